@@ -1,0 +1,28 @@
+# Two commands do all the set-up: `make demo` and `make test`. Each installs what is missing.
+VENV    ?= .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.bagbc-installed
+EXTRAS  ?= ray
+
+.PHONY: setup test demo bench clean
+
+$(STAMP): pyproject.toml scripts/install.sh scripts/system-deps.sh
+	BAGBC_EXTRAS=$(EXTRAS) VENV=$(VENV) scripts/install.sh
+	@touch $@
+
+setup: $(STAMP)
+
+test: setup
+	scripts/system-deps.sh
+	$(BIN)/python -m pytest -q
+
+demo: setup
+	scripts/system-deps.sh
+	$(BIN)/bagbc demo
+
+bench: setup
+	scripts/system-deps.sh
+	$(BIN)/python benchmarks/run.py
+
+clean:
+	rm -rf $(VENV) bench-out demo-out

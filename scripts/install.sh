@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# Sets up everything bagbc needs, only what is missing: system packages (Vulkan driver), a
+# virtual environment in .venv, torch (the CPU wheel where there is no GPU), and bagbc itself.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+VENV=${VENV:-.venv}
+PYTHON=${PYTHON:-python3}
+
+scripts/system-deps.sh
+
+if [ ! -x "$VENV/bin/python" ]; then
+  "$PYTHON" -m venv "$VENV"
+  "$VENV/bin/pip" install -q --upgrade pip 2>&1 | grep -v "is ignored" || true
+fi
+pip_q() { "$VENV/bin/pip" install -q "$@" 2>&1 | grep -v "is ignored: it is neither" || true; }
+
+if ! "$VENV/bin/python" -c "import torch" 2>/dev/null; then
+  if command -v nvidia-smi >/dev/null 2>&1 && nvidia-smi -L >/dev/null 2>&1; then
+    pip_q torch                # a GPU machine: the normal (CUDA) wheel
+  else
+    pip_q "torch==2.13.0"      # no GPU: the CPU wheel (2.13.0+cpu) where the index has it
+  fi
+fi
+pip_q -e ".[test${BAGBC_EXTRAS:+,$BAGBC_EXTRAS}]"
+"$VENV/bin/python" -c "import bagbc, torch, mani_skill, mplib, numpy; assert numpy.__version__ < '2', numpy.__version__" \
+  || { echo "install: the environment is incomplete (see the messages above)" >&2; exit 1; }

@@ -1,0 +1,69 @@
+"""The ``bagbc`` command line: one subcommand per stage of the flow.
+
+    collect -> convert -> inspect -> train -> eval -> report
+
+Every subcommand takes a dataclass of arguments (see ``bagbc SUBCOMMAND --help``). A mistake in
+the input prints one line, ``bagbc: error: ...``, and exits with status 2.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Callable
+
+from bagbc.errors import UserError
+
+
+def _commands() -> dict[str, tuple[type, Callable]]:
+    from bagbc.collect.collect import CollectConfig, collect
+    from bagbc.convert.convert import ConvertConfig, convert
+    from bagbc.data.inspect import InspectConfig, inspect
+
+    cmds: dict[str, tuple[type, Callable]] = {
+        "collect": (CollectConfig, collect),
+        "convert": (ConvertConfig, convert),
+        "inspect": (InspectConfig, inspect),
+    }
+    for extra in ("bagbc.model.info", "bagbc.train.cli", "bagbc.evaluate.cli", "bagbc.report.cli", "bagbc.scale.cli"):
+        try:
+            mod = __import__(extra, fromlist=["COMMANDS"])
+        except ModuleNotFoundError as e:
+            if e.name and e.name.startswith("bagbc"):
+                continue
+            raise
+        cmds.update(mod.COMMANDS)
+    return cmds
+
+
+def main(argv: list[str] | None = None) -> int:
+    import tyro
+
+    argv = sys.argv[1:] if argv is None else argv
+    cmds = _commands()
+    if argv and argv[0] == "collect" and "--list" in argv:
+        from bagbc.collect.experts import expert_env_ids
+
+        print("\n".join(expert_env_ids()))
+        return 0
+    try:
+        cfg = tyro.extras.subcommand_cli_from_dict(
+            {name: cls for name, (cls, _) in cmds.items()},
+            args=argv,
+            prog="bagbc",
+            description=__doc__,
+        )
+        for cls, fn in cmds.values():
+            if type(cfg) is cls:
+                fn(cfg)
+                return 0
+        raise AssertionError("unreachable: no handler for the parsed config")
+    except UserError as e:
+        print(f"bagbc: error: {e}", file=sys.stderr)
+        return e.exit_code
+    except KeyboardInterrupt:
+        print("bagbc: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

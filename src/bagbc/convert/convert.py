@@ -1,0 +1,263 @@
+"""``bagbc convert``: replay raw trajectories in the simulator and write a point-cloud dataset.
+
+For each successful episode: reset with its seed, restore each recorded env state (no physics
+is stepped: the states are exact), render the cameras, map segmentation to groups, downsample to
+the point budget, and store the frame with its agent state and action. When another control
+mode is asked for, the actions are first converted at the state level (see
+:mod:`bagbc.convert.actions`) and the clouds rendered from the converted run's states.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Annotated, Literal
+
+import numpy as np
+import tyro
+
+from bagbc.errors import UserError
+from bagbc.sim.observe import ObsConfig
+
+
+@dataclass
+class ConvertConfig:
+    """Replay a ManiSkill3 trajectory (.h5 + .json) and write a point-cloud dataset."""
+
+    raw: Annotated[Path, tyro.conf.Positional]
+    """The raw trajectory .h5 (its .json must sit beside it)."""
+    out: Path = Path("dataset")
+    """Output dataset folder (must not exist unless --overwrite)."""
+    control_mode: str | None = None
+    """Control mode of the stored actions; default: the recorded one (e.g. pd_ee_delta_pos)."""
+    obs: ObsConfig = field(default_factory=ObsConfig)
+    """How point clouds are rendered and reduced."""
+    max_episodes: int | None = None
+    """Convert only the first N successful episodes."""
+    procs: int = 1
+    """Parallel worker processes."""
+    seed: int = 0
+    """Seed of the random downsampling (the dataset is deterministic given it)."""
+    overwrite: bool = False
+    """Replace an existing output folder."""
+
+
+def _object_name(env, env_id: str) -> str:
+    name = getattr(env.unwrapped, "bagbc_object_id", None)
+    if name is None:
+        return env_id
+    if isinstance(name, (list, tuple)):
+        name = name[0]
+    return str(name)
+
+
+class _Replayer:
+    """Owns the simulator(s) of one process and turns raw episodes into frames."""
+
+    def __init__(self, raw_path: str, target_mode: str, obs_cfg: ObsConfig, spec_dict: dict, seed: int):
+        from bagbc.convert.actions import ActionConverter
+        from bagbc.convert.raw import RawTrajectory
+        from bagbc.sim.groups import GroupSpec
+        from bagbc.sim.quiet import quiet_maniskill
+        from bagbc.sim.scene import make_pointcloud_env
+
+        quiet_maniskill()
+        self.raw = RawTrajectory(Path(raw_path))
+        self.target = target_mode
+        self.seed = seed
+        kw = {k: v for k, v in self.raw.env_kwargs.items()
+              if k not in ("obs_mode", "control_mode", "sim_backend", "render_mode", "num_envs", "sensor_configs")}
+        self.env_kwargs = kw
+        self.spec = GroupSpec.from_dict(spec_dict)
+        self.env, self.observer = make_pointcloud_env(
+            self.raw.env_id, obs_cfg, self.spec, control_mode=target_mode,
+            max_episode_steps=self.raw.max_episode_steps, env_kwargs=kw,
+        )
+        self.converters: dict[str, ActionConverter] = {}
+
+    def converter(self, source: str):
+        from bagbc.convert.actions import ActionConverter
+
+        if source not in self.converters:
+            self.converters[source] = ActionConverter(
+                self.raw.env_id, source, self.target, self.env_kwargs, self.raw.max_episode_steps
+            )
+        return self.converters[source]
+
+    def episode(self, ep_meta: dict) -> dict:
+        import torch
+        from mani_skill.trajectory.utils import dict_to_list_of_dicts
+
+        from bagbc.convert.actions import ActionConverter, _Recorder  # noqa: F401
+
+        ep = self.raw.load(ep_meta)
+        actions, states = ep.actions, ep.env_states
+        if ep.control_mode != self.target or states is None:
+            actions, states, ok = self.converter(ep.control_mode).convert(ep)
+            if not ok:
+                return {"skip": f"episode {ep.episode_id}: conversion to {self.target} did not succeed"}
+        state_list = dict_to_list_of_dicts(states)
+        base = self.env.unwrapped
+        gen = torch.Generator().manual_seed(int(np.random.SeedSequence([self.seed, ep.episode_id]).generate_state(1)[0]))
+        self.env.reset(**ep.reset_kwargs)
+        frames = {k: [] for k in ("xyz", "rgb", "group", "state")}
+        for t in range(len(actions)):
+            base.set_state_dict(state_list[t])
+            obs = base.get_obs()
+            if t == 0:
+                self.observer.reset(obs)
+            f = self.observer.process(obs, gen)
+            for k in frames:
+                frames[k].append(f[k][0].numpy())
+        out = {k: np.stack(v) for k, v in frames.items()}
+        out["action"] = np.asarray(actions, dtype=np.float32).reshape(len(actions), -1)
+        out["seed"] = ep.seed
+        out["source_id"] = ep.episode_id
+        out["object"] = _object_name(self.env, self.raw.env_id)
+        return out
+
+    def describe(self) -> dict:
+        base = self.env.unwrapped
+        space = base.single_action_space
+        cams = {uid: [int(c.width), int(c.height)] for uid, c in getattr(base, "_sensor_configs", {}).items()}
+        return {
+            "state_layout": self.observer.layout,
+            "action_dim": int(np.prod(space.shape)),
+            "action_low": np.asarray(space.low, dtype=float).reshape(-1).tolist(),
+            "action_high": np.asarray(space.high, dtype=float).reshape(-1).tolist(),
+            "cameras": cams,
+        }
+
+
+_WORKER: _Replayer | None = None
+
+
+def _init_worker(args) -> None:
+    global _WORKER
+    _WORKER = _Replayer(*args)
+
+
+def _run_episode(ep_meta: dict) -> dict:
+    assert _WORKER is not None
+    return _WORKER.episode(ep_meta)
+
+
+def convert(cfg: ConvertConfig) -> Path:
+    from bagbc.convert.actions import check_convertible
+    from bagbc.convert.raw import RawTrajectory
+    from bagbc.data.format import DatasetWriter, file_sha256
+    from bagbc.progress import console, progress
+    from bagbc.sim.groups import default_groups
+    from bagbc.sim.make import check_env_id
+    from bagbc.sim.quiet import quiet_maniskill
+
+    quiet_maniskill()
+    cfg.obs.validate()
+    if cfg.procs < 1:
+        raise UserError("--procs must be at least 1")
+    out = Path(cfg.out)
+    if out.exists() and not cfg.overwrite:
+        raise UserError(f"{out} exists; choose another --out or pass --overwrite")
+    raw = RawTrajectory(cfg.raw)
+    check_env_id(raw.env_id)
+    episodes = raw.successful()
+    if not episodes:
+        raise UserError(f"{cfg.raw} holds no successful episodes ({len(raw.episodes)} in all); nothing to convert")
+    if cfg.max_episodes is not None:
+        if cfg.max_episodes < 1:
+            raise UserError("--max-episodes must be at least 1")
+        episodes = episodes[: cfg.max_episodes]
+    modes = raw.control_modes()
+    target = cfg.control_mode or (modes.pop() if len(modes) == 1 else None)
+    if target is None:
+        raise UserError(f"the episodes use several control modes ({', '.join(sorted(modes))}); pass --control-mode")
+    spec = default_groups(raw.env_id)
+
+    t0 = time.time()
+    main = _Replayer(str(cfg.raw), target, cfg.obs, spec.to_dict(), cfg.seed)
+    from bagbc.sim.make import supported_control_modes
+
+    for source in raw.control_modes():
+        check_convertible(source, target, supported_control_modes(main.env))
+    raw_sha = file_sha256(cfg.raw)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UserError(f"cannot create {out.parent}: {e.strerror}") from None
+
+    procs = min(cfg.procs, len(episodes))
+    objects: list[str] = []
+    writer = None
+    skipped: list[str] = []
+    n_frames = 0
+    pool = None
+    try:
+        if procs > 1:
+            ctx = mp.get_context("spawn")
+            pool = ctx.Pool(procs - 1, initializer=_init_worker,
+                            initargs=((str(cfg.raw), target, cfg.obs, spec.to_dict(), cfg.seed),))
+            # the main process's replayer takes every procs-th episode; the pool the rest
+            results = _interleave(main, pool, episodes, procs)
+        else:
+            results = (main.episode(e) for e in episodes)
+        with progress() as bar:
+            task = bar.add_task(f"convert {raw.env_id}", total=len(episodes), info="")
+            for res in results:
+                bar.advance(task)
+                if "skip" in res:
+                    skipped.append(res["skip"])
+                    continue
+                if writer is None:
+                    d = main.describe()
+                    writer = DatasetWriter(out, cfg.obs.points, res["state"].shape[1], res["action"].shape[1], spec.num_groups)
+                if res["object"] not in objects:
+                    objects.append(res["object"])
+                writer.add_episode(res, res["seed"], res["source_id"], objects.index(res["object"]))
+                n_frames += len(res["action"])
+                bar.update(task, info=f"{n_frames} frames, {n_frames / (time.time() - t0):.1f} frames/s")
+        if writer is None:
+            raise UserError(f"no episode of {cfg.raw} could be converted to {target}: " + "; ".join(skipped[:3]))
+        d = main.describe()
+        manifest = {
+            "env_id": raw.env_id,
+            "task": raw.env_id,
+            "control_mode": target,
+            "source_control_modes": sorted(raw.control_modes()),
+            "sources": [{"path": str(Path(cfg.raw).resolve()), "sha256": raw_sha, "episodes": len(episodes)}],
+            "env_kwargs": main.env_kwargs,
+            "max_episode_steps": raw.max_episode_steps,
+            "obs": asdict(cfg.obs),
+            "group_spec": spec.to_dict(),
+            "group_names": list(spec.names),
+            "objects": objects,
+            "seed": cfg.seed,
+            "skipped": skipped,
+            **d,
+        }
+        path = writer.finish(manifest, list(spec.names))
+    except BaseException:
+        if writer is not None:
+            writer.abort()
+        raise
+    finally:
+        if pool is not None:
+            pool.terminate()
+        raw.close()
+    dt = time.time() - t0
+    console.print(
+        f"converted {len(episodes) - len(skipped)} episodes, {n_frames} frames in {dt:.1f} s "
+        f"({n_frames / dt:.1f} frames/s) -> {path}"
+        + (f"; skipped {len(skipped)}" if skipped else "")
+    )
+    return path
+
+
+def _interleave(main: _Replayer, pool, episodes: list[dict], procs: int):
+    """Yield results in episode order; the main process converts every procs-th episode itself."""
+    mine = set(range(0, len(episodes), procs))
+    others = [e for i, e in enumerate(episodes) if i not in mine]
+    it = pool.imap(_run_episode, others)
+    for i, e in enumerate(episodes):
+        yield main.episode(e) if i in mine else next(it)

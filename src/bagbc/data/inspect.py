@@ -1,0 +1,98 @@
+"""``bagbc inspect``: what is in a dataset, and a picture of one frame coloured by group."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import tyro
+
+from bagbc.errors import UserError
+
+
+@dataclass
+class InspectConfig:
+    """Summarise a dataset and render one frame to a PNG coloured by group."""
+
+    dataset: Annotated[Path, tyro.conf.Positional]
+    """The dataset folder."""
+    frame: int = 0
+    """Which frame to render."""
+    png: Path | None = None
+    """Where to write the picture (default: DATASET/frame_<frame>.png)."""
+
+
+GROUP_COLOURS = ["#e41a1c", "#377eb8", "#4daf4a", "#984ea3", "#ff7f00", "#a65628", "#f781bf"]
+
+
+def render_frame(ds, i: int, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fr = ds[i]
+    xyz, group = fr["xyz"], fr["group"].astype(int)
+    names = ds.group_names + ["background"]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5))
+    for ax, (a, b, la, lb) in zip(axes, [(0, 1, "x (m)", "y (m)"), (0, 2, "x (m)", "z (m)")]):
+        for c, name in enumerate(names):
+            sel = group == c
+            if not sel.any():
+                continue
+            colour = "#999999" if c == len(names) - 1 else GROUP_COLOURS[c % len(GROUP_COLOURS)]
+            ax.scatter(xyz[sel, a], xyz[sel, b], s=4, c=colour, label=f"{name} ({sel.sum()})")
+        ax.set_xlabel(la)
+        ax.set_ylabel(lb)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(alpha=0.3)
+    axes[0].set_title("top view")
+    axes[1].set_title("side view")
+    axes[1].legend(loc="best", fontsize=8, markerscale=3)
+    ep, t = int(fr["episode"]), int(fr["t"])
+    fig.suptitle(f"{ds.env_id}: frame {i} (episode {ep}, step {t}), {int((group != 255).sum())}/{len(group)} points")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def summary(ds) -> str:
+    m, s = ds.manifest, ds.stats
+    size = sum(p.stat().st_size for p in ds.path.iterdir() if p.is_file())
+    lines = [
+        f"dataset      {ds.path}",
+        f"env / task   {m['env_id']} / {ds.task}   control mode {m['control_mode']}",
+        f"episodes     {ds.num_episodes}   frames {ds.num_frames}   (mean length {ds.num_frames / max(ds.num_episodes, 1):.1f})",
+        f"objects      {', '.join(m.get('objects', []))}",
+        f"on disk      {size / 1e6:.2f} MB   {size / max(ds.num_frames, 1) / 1e3:.2f} KB per frame",
+        f"points       budget {ds.points} (per group {m['obs']['per_group']}, masked to {m['obs']['masked_total']})   "
+        f"cameras {m.get('cameras')}   render {m['obs']['render']}",
+        f"state        {ds.state_dim} = " + " + ".join(f"{k}[{w}]" for k, w in m["state_layout"]),
+        f"content hash {m['content_hash'][:16]}",
+        "points per frame by group (mean [min, max], share of frames where empty):",
+    ]
+    for name, g in s["group_points"].items():
+        lines.append(f"  {name:<12} {g['mean']:8.1f} [{g['min']}, {g['max']}]  empty in {g['frames_empty']:.0%}")
+    a = s["action"]
+    lines.append(f"actions      {ds.action_dim} dims (env range {m['action_low'][0]:g}..{m['action_high'][0]:g})")
+    for d in range(ds.action_dim):
+        lines.append(f"  a[{d}] mean {a['mean'][d]:+.3f} std {a['std'][d]:.3f} range [{a['min'][d]:+.3f}, {a['max'][d]:+.3f}]")
+    return "\n".join(lines)
+
+
+def inspect(cfg: InspectConfig) -> None:
+    from bagbc.data.dataset import Dataset
+
+    ds = Dataset(cfg.dataset)
+    if not 0 <= cfg.frame < ds.num_frames:
+        raise UserError(f"--frame must be in [0, {ds.num_frames})")
+    print(summary(ds))
+    path = cfg.png or ds.path / f"frame_{cfg.frame}.png"
+    try:
+        render_frame(ds, cfg.frame, Path(path))
+    except OSError as e:
+        raise UserError(f"cannot write {path}: {e.strerror}") from None
+    print(f"frame {cfg.frame} rendered to {path}")

@@ -1,0 +1,1 @@
+"""bagbc's own ManiSkill3 tasks; importing this package registers them with gymnasium."""

@@ -1,0 +1,80 @@
+"""Making ManiSkill3 envs the way every bagbc stage needs them."""
+
+from __future__ import annotations
+
+import difflib
+from typing import Any
+
+from bagbc.errors import UserError
+from bagbc.sim.quiet import quiet_maniskill
+
+
+def registered_env_ids() -> list[str]:
+    quiet_maniskill()
+    import gymnasium as gym
+    import mani_skill.envs  # noqa: F401  (registers the ManiSkill3 tasks)
+
+    import bagbc.envs  # noqa: F401  (registers bagbc's own tasks)
+
+    return sorted(k for k in gym.registry.keys())
+
+
+def check_env_id(env_id: str) -> None:
+    ids = registered_env_ids()
+    if env_id not in ids:
+        close = difflib.get_close_matches(env_id, ids, n=3)
+        hint = f" Did you mean {', '.join(close)}?" if close else ""
+        raise UserError(f"unknown env id '{env_id}'.{hint}")
+
+
+def cuda_available() -> bool:
+    import torch
+
+    return torch.cuda.is_available()
+
+
+def resolve_sim_backend(sim_backend: str, num_envs: int = 1) -> str:
+    """'auto' picks ManiSkill3's GPU simulation when CUDA is there and several envs run."""
+    if sim_backend != "auto":
+        return sim_backend
+    return "gpu" if cuda_available() and num_envs > 1 else "cpu"
+
+
+def make_env(
+    env_id: str,
+    *,
+    obs_mode: str = "none",
+    control_mode: str | None = None,
+    num_envs: int = 1,
+    sim_backend: str = "cpu",
+    max_episode_steps: int | None = None,
+    camera: tuple[int, int] | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+    render_mode: str | None = None,
+):
+    """gym.make with bagbc's conventions; raises UserError for an unknown id or control mode."""
+    check_env_id(env_id)
+    import gymnasium as gym
+
+    kwargs: dict[str, Any] = dict(env_kwargs or {})
+    kwargs.update(obs_mode=obs_mode, num_envs=num_envs, sim_backend=sim_backend)
+    if control_mode is not None:
+        kwargs["control_mode"] = control_mode
+    if max_episode_steps is not None:
+        kwargs["max_episode_steps"] = max_episode_steps
+    if render_mode is not None:
+        kwargs["render_mode"] = render_mode
+    if camera is not None:
+        kwargs["sensor_configs"] = dict(width=int(camera[0]), height=int(camera[1]))
+    try:
+        env = gym.make(env_id, **kwargs)
+    except AssertionError as e:  # ManiSkill3 asserts on a control mode the robot lacks
+        msg = str(e)
+        if "control_mode" in msg.lower() or "control mode" in msg.lower() or (control_mode and control_mode in msg):
+            raise UserError(f"{env_id} does not support control mode '{control_mode}': {msg}") from None
+        raise
+    return env
+
+
+def supported_control_modes(env) -> list[str]:
+    return list(env.unwrapped.agent.supported_control_modes)

@@ -1,0 +1,58 @@
+"""The point-cloud env every stage uses: cameras, lighter geometry, and the Observer."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+from bagbc.sim.fastrender import lighten_scene
+from bagbc.sim.groups import GroupSpec
+from bagbc.sim.make import make_env
+from bagbc.sim.observe import ObsConfig, Observer
+
+
+class LightRender(gym.Wrapper):
+    """Re-applies :func:`lighten_scene` after every reset (a reset may rebuild the scene)."""
+
+    def __init__(self, env, keep: float):
+        super().__init__(env)
+        self.keep = keep
+        self.stats = lighten_scene(env, keep=keep)
+
+    def reset(self, **kwargs):
+        out = self.env.reset(**kwargs)
+        before = self.stats
+        self.stats = lighten_scene(self.env, keep=self.keep)
+        if self.stats["triangles_before"] == 0:
+            self.stats = before
+        else:  # the scene was rebuilt: render the new geometry before the first observation
+            out = (self.env.unwrapped.get_obs(), out[1])
+        return out
+
+
+def make_pointcloud_env(
+    env_id: str,
+    obs_cfg: ObsConfig,
+    spec: GroupSpec,
+    *,
+    control_mode: str | None,
+    num_envs: int = 1,
+    sim_backend: str = "cpu",
+    max_episode_steps: int | None = None,
+    env_kwargs: dict | None = None,
+    render_mode: str | None = None,
+):
+    """Returns ``(env, observer)``; the env's observations are ManiSkill3 point clouds."""
+    env = make_env(
+        env_id,
+        obs_mode="pointcloud",
+        control_mode=control_mode,
+        num_envs=num_envs,
+        sim_backend=sim_backend,
+        max_episode_steps=max_episode_steps,
+        camera=obs_cfg.camera,
+        env_kwargs=env_kwargs,
+        render_mode=render_mode,
+    )
+    if obs_cfg.render == "fast" and sim_backend in ("cpu", "physx_cpu"):
+        env = LightRender(env, obs_cfg.decimate_keep)
+    return env, Observer(env, obs_cfg, spec)
