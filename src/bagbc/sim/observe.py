@@ -33,8 +33,9 @@ class ObsConfig:
     """Point budget per frame (the challenge baseline's 1200)."""
     per_group: int = 50
     """Points guaranteed to each segmentation mask (when it has them)."""
-    masked_total: int = 800
-    """Masked points are topped up to this many before background is added."""
+    masked_total: int | None = None
+    """Masked points are topped up to this many before background is added (default: two thirds
+    of the budget, the baseline's 800 of 1200)."""
     camera: tuple[int, int] | None = None
     """Camera width and height for every sensor; None keeps the task's default (128x128 for most)."""
     render: Literal["fast", "full"] = "fast"
@@ -45,15 +46,19 @@ class ObsConfig:
     state_keys: tuple[str, ...] | None = None
     """Observation keys flattened into the agent state; None: agent/* and extra/* except is_grasped."""
 
+    @property
+    def masked(self) -> int:
+        return self.masked_total if self.masked_total is not None else round(self.points * 2 / 3)
+
     def validate(self) -> None:
         from bagbc.errors import UserError
 
         if self.points < 1:
             raise UserError("points must be at least 1")
-        if self.per_group < 0 or self.masked_total < 0:
+        if self.per_group < 0 or self.masked < 0:
             raise UserError("per_group and masked_total must be >= 0")
-        if self.masked_total > self.points:
-            raise UserError(f"masked_total ({self.masked_total}) cannot exceed points ({self.points})")
+        if self.masked > self.points:
+            raise UserError(f"masked_total ({self.masked}) cannot exceed points ({self.points})")
         if self.camera is not None and min(self.camera) < 8:
             raise UserError("camera width and height must be at least 8 pixels")
         if not 0.0 < self.decimate_keep <= 1.0:
@@ -134,11 +139,11 @@ def downsample(
     take = (~sel).to(torch.uint8).argsort(dim=1, stable=True)
     if N < points:
         take = torch.cat([take, torch.zeros(B, points - N, dtype=torch.long, device=dev)], 1)
-        sel = torch.cat([sel, torch.zeros(B, points - N, dtype=torch.bool, device=dev)], 1)
     take = take[:, :points]
-    valid = sel.gather(1, take)
-    index = order2.gather(1, take.clamp(max=N - 1)) if N > 0 else torch.zeros(B, points, dtype=torch.long, device=dev)
-    index = torch.where(valid, index, torch.zeros_like(index))
+    valid = torch.arange(points, device=dev).expand(B, points) < sel.sum(1, keepdim=True)
+    if N == 0:
+        return torch.zeros(B, points, dtype=torch.long, device=dev), valid
+    index = torch.where(valid, order2.gather(1, take), torch.zeros_like(take))
     return index, valid
 
 
@@ -173,7 +178,7 @@ class Observer:
         pc = obs["pointcloud"]
         code = self.codes(pc)
         index, valid = downsample(
-            code, self.spec.num_groups, self.cfg.points, self.cfg.per_group, self.cfg.masked_total, generator
+            code, self.spec.num_groups, self.cfg.points, self.cfg.per_group, self.cfg.masked, generator
         )
         xyz = torch.as_tensor(pc["xyzw"])[..., :3].float()
         rgb = torch.as_tensor(pc["rgb"])

@@ -1,0 +1,61 @@
+"""The baseline's seg-aware downsampling quotas, on synthetic clouds whose answer is known."""
+
+import torch
+
+from bagbc.sim.groups import DROP
+from bagbc.sim.observe import downsample
+
+
+def _cloud(counts: dict[int, int]) -> torch.Tensor:
+    code = torch.cat([torch.full((n,), c, dtype=torch.long) for c, n in counts.items()])
+    return code[torch.randperm(len(code), generator=torch.Generator().manual_seed(0))].unsqueeze(0)
+
+
+def _kept(code, idx, valid):
+    chosen = code[0][idx[0][valid[0]]]
+    return {int(c): int((chosen == c).sum()) for c in chosen.unique()}, int(valid.sum())
+
+
+def test_small_groups_kept_whole_and_masked_topped_up():
+    # 3 masks: 20 points, 3000 points, 0 points; background 5000; dropped 4000
+    code = _cloud({0: 20, 1: 3000, 3: 5000, DROP: 4000})
+    idx, valid = downsample(code, 3, 1200, 50, 800, torch.Generator().manual_seed(1))
+    kept, n = _kept(code, idx, valid)
+    assert n == 1200
+    assert kept[0] == 20  # a small mask keeps all its points
+    assert kept[0] + kept[1] == 800  # masked points topped up to 800
+    assert kept[3] == 400  # background fills the rest
+    assert DROP not in kept
+    assert len(set(idx[0][valid[0]].tolist())) == 1200  # no point twice
+
+
+def test_quota_guarantees_every_mask_its_share():
+    code = _cloud({0: 10000, 1: 60, 2: 10000, 3: 10000})
+    idx, valid = downsample(code, 3, 1200, 50, 800, torch.Generator().manual_seed(2))
+    kept, _ = _kept(code, idx, valid)
+    assert kept[1] >= 50
+    assert kept[0] + kept[1] + kept[2] == 800
+
+
+def test_short_background_is_filled_with_masked_then_padded():
+    code = _cloud({0: 700, 1: 200, 3: 100})
+    idx, valid = downsample(code, 3, 1200, 50, 800, torch.Generator().manual_seed(3))
+    kept, n = _kept(code, idx, valid)
+    assert kept == {0: 700, 1: 200, 3: 100}  # everything there is, then padding
+    assert n == 1000
+    assert not valid[0, 1000:].any()
+
+
+def test_fewer_points_than_budget():
+    code = _cloud({0: 5, 1: 7})
+    idx, valid = downsample(code, 1, 64, 50, 40)
+    assert idx.shape == (1, 64) and int(valid.sum()) == 12
+
+
+def test_batched_rows_are_independent_and_seeded():
+    code = torch.cat([_cloud({0: 300, 1: 3000}), _cloud({0: 3290, 1: 10})])
+    a = downsample(code, 1, 256, 50, 170, torch.Generator().manual_seed(5))
+    b = downsample(code, 1, 256, 50, 170, torch.Generator().manual_seed(5))
+    assert torch.equal(a[0], b[0])
+    chosen1 = code[1][a[0][1][a[1][1]]]
+    assert int((chosen1 == 1).sum()) == 10 and int(a[1][1].sum()) == 256
