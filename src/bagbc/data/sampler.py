@@ -21,6 +21,10 @@ class BootstrapSampler:
         self.seed = seed
         self.bootstrap = bootstrap
         N = len(frames)
+        # int32 halves the resident index arrays (20 members x 1.5M frames: 120 MB, not 240)
+        itype = np.int32 if frames.max(initial=0) < 2**31 - 1 and N < 2**31 - 1 else np.int64
+        frames = frames.astype(itype)
+        self.frames = frames
         self.resamples = []
         for m in range(members):
             if bootstrap:
@@ -36,7 +40,7 @@ class BootstrapSampler:
             if len(self._perm_cache) > 4 * self.members:
                 self._perm_cache.clear()
             rng = np.random.default_rng([self.seed, m, epoch, 0x5EED])
-            self._perm_cache[key] = rng.permutation(len(self.frames))
+            self._perm_cache[key] = rng.permutation(len(self.frames)).astype(self.frames.dtype)
         return self._perm_cache[key]
 
     def member_indices(self, m: int, step: int, batch_size: int) -> np.ndarray:

@@ -1,0 +1,92 @@
+"""Issue 2: collection, conversion (side by side with ManiSkill3's replay tool), storage, reading."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from common import OUT, report, timer
+
+EPISODES = int(os.environ.get("BENCH_EPISODES", "10"))
+
+
+def main() -> None:
+    os.environ["BAGBC_PROGRESS"] = "0"
+    from bagbc.collect.collect import CollectConfig, collect
+    from bagbc.convert.convert import ConvertConfig, convert
+    from bagbc.data import BootstrapSampler, Dataset
+    from bagbc.sim.observe import ObsConfig
+
+    work = OUT / "data"
+    shutil.rmtree(work, ignore_errors=True)
+    work.mkdir(parents=True)
+
+    # -- collection ---------------------------------------------------------------------------
+    for procs in (1, 2):
+        with timer() as t:
+            raw = collect(CollectConfig(env="PickCube-v1", episodes=2 * EPISODES, out=work / f"raw{procs}", procs=procs))
+        report(f"collect PickCube-v1 procs={procs}", episodes=2 * EPISODES, seconds=t["s"], episodes_per_s=2 * EPISODES / t["s"])
+
+    # a raw file of EPISODES episodes for the conversion comparison
+    raw = collect(CollectConfig(env="PickCube-v1", episodes=EPISODES, out=work / "raw", seed=1000))
+    frames = sum(e["elapsed_steps"] for e in json.loads(raw.with_suffix(".json").read_text())["episodes"])
+
+    # -- conversion: ManiSkill3's replay tool vs bagbc, same raw file, one process each --------------
+    ms_dir = work / "ms"
+    ms_dir.mkdir()
+    shutil.copy(raw, ms_dir / raw.name)
+    shutil.copy(raw.with_suffix(".json"), ms_dir / raw.with_suffix(".json").name)
+    cmd = [sys.executable, "-m", "mani_skill.trajectory.replay_trajectory", "--traj-path", str(ms_dir / raw.name),
+           "-o", "pointcloud", "--save-traj", "--use-env-states", "-b", "physx_cpu", "--num-envs", "1"]
+    with timer() as t:
+        subprocess.run(cmd, check=True, capture_output=True)
+    ms_out = next(p for p in ms_dir.glob("*.pointcloud.*.h5"))
+    ms_fps = frames / t["s"]
+    ms_bpf = ms_out.stat().st_size / frames
+    report("convert maniskill_replay_tool", frames=frames, seconds=t["s"], frames_per_s=ms_fps, bytes_per_frame=int(ms_bpf))
+
+    results = {}
+    for render in ("fast", "full"):
+        with timer() as t:
+            out = convert(ConvertConfig(raw=raw, out=work / f"ds-{render}", obs=ObsConfig(render=render)))
+        size = sum(p.stat().st_size for p in out.iterdir())
+        results[render] = (frames / t["s"], size / frames)
+        report(f"convert bagbc render={render} points=1200", frames=frames, seconds=t["s"],
+               frames_per_s=frames / t["s"], bytes_per_frame=int(size / frames))
+    fps, bpf = results["fast"]
+    report("convert ratio bagbc_vs_maniskill", frames_per_s_ratio=fps / ms_fps, bytes_per_frame_ratio=bpf / ms_bpf)
+    with timer() as t:
+        convert(ConvertConfig(raw=raw, out=work / "ds-2procs", procs=2))
+    report("convert bagbc render=fast procs=2", frames_per_s=frames / t["s"])
+
+    # -- reading ------------------------------------------------------------------------------
+    ds = Dataset(work / "ds-fast")
+    rng = np.random.default_rng(0)
+    ds.read(rng.integers(0, ds.num_frames, 64))
+    n, batch = 0, 256
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < 3.0:
+        ds.read(rng.integers(0, ds.num_frames, batch))
+        n += batch
+    report("read random_access batch=256", samples_per_s=n / (time.perf_counter() - t0))
+
+    # -- memory for a 1.5M-frame dataset while training -----------------------------------------
+    N, M = 1_500_000, 20
+    bpf = results["fast"][1]
+    sampler = BootstrapSampler(np.arange(N), members=M, seed=0)
+    sampler.indices(0, 1024)
+    resident_sampler = sum(r.nbytes for r in sampler.resamples) + sum(p.nbytes for p in sampler._perm_cache.values())
+    per_frame_mapped = ds.frames("state").itemsize * ds.state_dim + ds.frames("action").itemsize * ds.action_dim + 14
+    report("memory dataset=1.5M_frames", on_disk_gb=N * bpf / 1e9, if_resident_gb=N * (1200 * 16 + per_frame_mapped) / 1e9,
+           streamed_resident_mb=resident_sampler / 1e6, mapped_per_frame_arrays_mb=N * per_frame_mapped / 1e6)
+
+
+if __name__ == "__main__":
+    main()

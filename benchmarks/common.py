@@ -1,0 +1,31 @@
+"""Helpers for the benchmarks: timing, a work folder, printing figures in one format."""
+
+from __future__ import annotations
+
+import os
+import resource
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+OUT = Path(os.environ.get("BAGBC_BENCH_OUT", Path(__file__).resolve().parent.parent / "bench-out"))
+
+
+def report(name: str, **figures) -> None:
+    """One line per measurement: `name key=value ...` (machine-readable)."""
+    parts = []
+    for k, v in figures.items():
+        parts.append(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}")
+    print(f"{name} " + " ".join(parts), flush=True)
+
+
+@contextmanager
+def timer():
+    t = {"s": 0.0}
+    t0 = time.perf_counter()
+    yield t
+    t["s"] = time.perf_counter() - t0
+
+
+def max_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

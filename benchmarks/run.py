@@ -1,0 +1,23 @@
+"""`make bench`: every benchmark, one after another (never two heavy jobs at once on 2 cores)."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+BENCHES = ["bench_data", "bench_model", "bench_train", "bench_eval"]
+
+if __name__ == "__main__":
+    wanted = sys.argv[1:] or BENCHES
+    for name in wanted:
+        try:
+            mod = importlib.import_module(name)
+        except ModuleNotFoundError as e:
+            if e.name == name:
+                continue
+            raise
+        print(f"## {name}", flush=True)
+        mod.main()
