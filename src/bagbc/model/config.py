@@ -1,0 +1,85 @@
+"""Model configuration (one dataclass, saved with every checkpoint) and the named presets."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+
+@dataclass
+class ModelConfig:
+    """Every width, depth, head count and dropout of the PointNet+Transformer learner."""
+
+    state_dim: int = 38
+    """Agent-state width from the dataset (without the task one-hot)."""
+    action_dim: int = 13
+    """Action width."""
+    num_groups: int = 3
+    """Segmentation masks C; the model has C + 2 PointNets (each mask, background, whole cloud)."""
+    num_tasks: int = 0
+    """Tasks of a multi-task model; with 2 or more, a one-hot task id is appended to the state."""
+    pn_hidden: int = 256
+    """Per-point MLP widths of each PointNet (in -> pn_hidden -> pn_hidden)."""
+    embed_dim: int = 256
+    """Token width: each PointNet's and the state MLP's output, and the Transformer's width."""
+    heads: int = 4
+    """Attention heads."""
+    head_dim: int = 32
+    """Width of each attention head (the baseline's latent_dim)."""
+    mlp_dim: int = 1024
+    """Hidden width of each Transformer block's MLP."""
+    blocks: int = 6
+    """Transformer blocks (post-norm)."""
+    dropout: float = 0.1
+    """Dropout in attention and after each block's MLP."""
+    head_hidden: int = 256
+    """Hidden width of the action head (embed_dim -> head_hidden -> action)."""
+    head_dropout: float = 0.0
+    """Dropout before each of the head's two linear layers (seed 000's robust learner: 0.15)."""
+    feature_diversity: bool = False
+    """Project each member's global feature by its own fixed random orthogonal basis (seed 000 §2.4)."""
+    members: int = 1
+    """Ensemble members M, held as stacked weights."""
+    seed: int = 0
+    """Initialisation seed; member j's weights and basis depend only on (seed, j)."""
+
+    @property
+    def state_in(self) -> int:
+        return self.state_dim + (self.num_tasks if self.num_tasks > 1 else 0)
+
+    @property
+    def num_pointnets(self) -> int:
+        return self.num_groups + 2
+
+    def replace(self, **kw) -> "ModelConfig":
+        return dataclasses.replace(self, **kw)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @staticmethod
+    def from_dict(d: dict) -> "ModelConfig":
+        names = {f.name for f in dataclasses.fields(ModelConfig)}
+        return ModelConfig(**{k: v for k, v in d.items() if k in names})
+
+
+#: Named architectures. Data-dependent fields (state/action dims, groups) are filled in later.
+PRESETS: dict[str, dict] = {
+    # ManiSkill-Learn's challenge baseline, exactly.
+    "baseline": {},
+    # seed 000 §2.3: dropout p = 0.15 before the head's last two linear layers.
+    "robust": dict(head_dropout=0.15),
+    # seed 001 A.2.1 (Multi-task++): 8 heads, every free width doubled.
+    "large": dict(pn_hidden=512, embed_dim=512, heads=8, head_dim=32, mlp_dim=1024, head_hidden=512, head_dropout=0.15),
+    # Sized for CPU runs on a 2-core machine.
+    "small": dict(pn_hidden=64, embed_dim=64, heads=2, head_dim=32, mlp_dim=128, blocks=2, head_hidden=128,
+                  head_dropout=0.15),
+}
+
+
+def preset(name: str, **fields) -> ModelConfig:
+    if name not in PRESETS:
+        from bagbc.errors import UserError
+
+        raise UserError(f"unknown model preset '{name}'; choose from {', '.join(PRESETS)}")
+    return ModelConfig(**{**PRESETS[name], **fields})

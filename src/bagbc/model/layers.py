@@ -1,0 +1,117 @@
+"""Stacked layers: each parameter has a leading member axis M, so one call runs all members.
+
+Initialisation follows the challenge baseline (Xavier-normal weights, zero biases), drawn per
+member from a generator seeded by (seed, member): member j is the same network whatever M is.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+
+def member_generators(seed: int, members: int) -> list[torch.Generator]:
+    return [torch.Generator().manual_seed(int(seed) * 100_003 + j) for j in range(members)]
+
+
+def xavier_normal(shape: tuple[int, ...], fan_in: int, fan_out: int, gens: list[torch.Generator]) -> torch.Tensor:
+    std = math.sqrt(2.0 / (fan_in + fan_out))
+    return torch.stack([torch.randn(shape, generator=g) * std for g in gens])
+
+
+class StackedLinear(nn.Module):
+    """``y[m] = x[m] @ W[m] + b[m]`` for every member m; optional extra axes ``groups`` (e.g. one
+    weight per PointNet) sit between the member axis and the matrix."""
+
+    def __init__(self, fan_in: int, fan_out: int, gens: list[torch.Generator], groups: tuple[int, ...] = ()):
+        super().__init__()
+        shape = (*groups, fan_in, fan_out)
+        self.weight = nn.Parameter(xavier_normal(shape, fan_in, fan_out, gens))
+        self.bias = nn.Parameter(torch.zeros(len(gens), *groups, fan_out))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """x: (M, ..., fan_in) for a layer without groups."""
+        M = x.shape[0]
+        y = torch.bmm(x.reshape(M, -1, x.shape[-1]), self.weight)
+        return y.reshape(*x.shape[:-1], -1) + self.bias.view(M, *([1] * (x.dim() - 2)), -1)
+
+    def grouped(self, x: torch.Tensor) -> torch.Tensor:
+        """x: (M, B, G, fan_in) with one weight per group g (groups=(G,))."""
+        return torch.einsum("mbgi,mgio->mbgo", x, self.weight) + self.bias.unsqueeze(1)
+
+
+class StackedLayerNorm(nn.Module):
+    def __init__(self, dim: int, members: int):
+        super().__init__()
+        self.weight = nn.Parameter(torch.ones(members, dim))
+        self.bias = nn.Parameter(torch.zeros(members, dim))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = nn.functional.layer_norm(x, x.shape[-1:])
+        shape = (x.shape[0], *([1] * (x.dim() - 2)), -1)
+        return y * self.weight.view(shape) + self.bias.view(shape)
+
+
+def _attend(q, k, v, key_mask, dropout: nn.Module):
+    """q (M,B,H,Q,L), k/v (M,B,H,T,L), key_mask (M,B,T) True where the key exists."""
+    score = torch.einsum("mbhql,mbhtl->mbhqt", q, k) / math.sqrt(q.shape[-1])
+    score = score.masked_fill(~key_mask[:, :, None, None, :], float("-inf"))
+    return torch.einsum("mbhqt,mbhtl->mbhql", dropout(score.softmax(-1)), v)
+
+
+class StackedSelfAttention(nn.Module):
+    """Multi-head self-attention without biases (per head: E -> L for q, k, v; L -> E out)."""
+
+    def __init__(self, embed_dim: int, heads: int, head_dim: int, dropout: float, gens):
+        super().__init__()
+        fi, fo = embed_dim * head_dim, heads * head_dim  # torch's fans for an (H, E, L) tensor
+        self.w_q = nn.Parameter(xavier_normal((heads, embed_dim, head_dim), fi, fo, gens))
+        self.w_k = nn.Parameter(xavier_normal((heads, embed_dim, head_dim), fi, fo, gens))
+        self.w_v = nn.Parameter(xavier_normal((heads, embed_dim, head_dim), fi, fo, gens))
+        self.w_o = nn.Parameter(xavier_normal((heads, head_dim, embed_dim), head_dim * embed_dim, heads * embed_dim, gens))
+        self.dropout = nn.Dropout(dropout) if dropout else nn.Identity()
+
+    def forward(self, x: torch.Tensor, key_mask: torch.Tensor) -> torch.Tensor:
+        q = torch.einsum("mbte,mhel->mbhtl", x, self.w_q)
+        k = torch.einsum("mbte,mhel->mbhtl", x, self.w_k)
+        v = torch.einsum("mbte,mhel->mbhtl", x, self.w_v)
+        out = _attend(q, k, v, key_mask, self.dropout)
+        return torch.einsum("mbhtl,mhle->mbte", out, self.w_o)
+
+
+class StackedAttentionPooling(nn.Module):
+    """Attention with one learned query per head: (M, B, T, E) -> (M, B, E)."""
+
+    def __init__(self, embed_dim: int, heads: int, head_dim: int, gens):
+        super().__init__()
+        fi, fo = embed_dim * head_dim, heads * head_dim
+        self.q = nn.Parameter(xavier_normal((heads, 1, head_dim), head_dim, heads * head_dim, gens))
+        self.w_k = nn.Parameter(xavier_normal((heads, embed_dim, head_dim), fi, fo, gens))
+        self.w_v = nn.Parameter(xavier_normal((heads, embed_dim, head_dim), fi, fo, gens))
+        self.w_o = nn.Parameter(xavier_normal((heads, head_dim, embed_dim), head_dim * embed_dim, heads * embed_dim, gens))
+
+    def forward(self, x: torch.Tensor, key_mask: torch.Tensor) -> torch.Tensor:
+        M, B = x.shape[:2]
+        k = torch.einsum("mbte,mhel->mbhtl", x, self.w_k)
+        v = torch.einsum("mbte,mhel->mbhtl", x, self.w_v)
+        q = self.q.unsqueeze(1).expand(M, B, *self.q.shape[1:])
+        out = _attend(q, k, v, key_mask, nn.Identity())
+        return torch.einsum("mbhql,mhle->mbqe", out, self.w_o)[:, :, 0]
+
+
+class StackedBlock(nn.Module):
+    """Post-norm block as in the baseline: one LayerNorm after the attention and after the MLP."""
+
+    def __init__(self, embed_dim: int, heads: int, head_dim: int, mlp_dim: int, dropout: float, gens):
+        super().__init__()
+        self.attn = StackedSelfAttention(embed_dim, heads, head_dim, dropout, gens)
+        self.fc1 = StackedLinear(embed_dim, mlp_dim, gens)
+        self.fc2 = StackedLinear(mlp_dim, embed_dim, gens)
+        self.ln = StackedLayerNorm(embed_dim, len(gens))
+        self.dropout = nn.Dropout(dropout) if dropout else nn.Identity()
+
+    def forward(self, x: torch.Tensor, key_mask: torch.Tensor) -> torch.Tensor:
+        x = self.ln(x + self.attn(x, key_mask))
+        return self.ln(x + self.dropout(self.fc2(torch.relu(self.fc1(x)))))

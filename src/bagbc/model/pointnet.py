@@ -1,0 +1,152 @@
+"""The C + 2 PointNets of the baseline, in two forms that compute the same function.
+
+Per PointNet n (each mask, background, the whole cloud), each point's input is
+``[xyz - mean_n, rgb, mean_n, state]``; a per-point MLP (in -> H -> H, ReLU between) is pooled
+over the PointNet's points (max over the first H/2 channels, mean over the last H/2), then an
+MLP (H -> E -> E) makes the PointNet's token.
+
+``masked``: the baseline's formulation: every PointNet runs on every point and masks the pooling:
+(C + 2) x P point evaluations per sample.
+
+``efficient``: the masks and the background partition the cloud, so each point goes through its
+own group's PointNet and the whole-cloud one only: 2 x P point evaluations. The first layer is
+split into a per-point part (on xyz, rgb: 6 inputs) and a per-(sample, PointNet) part (the mean
+and the state), computed once per group instead of once per point. Points are sorted by
+(member, group, sample) so that each group's points form one contiguous block for one matmul,
+and pooling is a segment reduction.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from bagbc.model.layers import StackedLinear
+
+PAD = 255
+
+
+class GroupedPointNets(nn.Module):
+    def __init__(self, num_groups: int, state_in: int, hidden: int, embed: int, gens):
+        super().__init__()
+        self.C = num_groups
+        self.NP = num_groups + 2  # masks 0..C-1, background C, whole cloud C+1
+        d_in = 9 + state_in
+        self.l1 = StackedLinear(d_in, hidden, gens, groups=(self.NP,))
+        self.l2 = StackedLinear(hidden, hidden, gens, groups=(self.NP,))
+        self.g1 = StackedLinear(hidden, embed, gens, groups=(self.NP,))
+        self.g2 = StackedLinear(embed, embed, gens, groups=(self.NP,))
+        self.hidden = hidden
+
+    # -- shared pieces ------------------------------------------------------------------------
+    def _group_stats(self, xyz, group):
+        """counts (M,B,NP) and means (M,B,NP,3) of every PointNet's points."""
+        K = self.C + 1
+        g = group.long().clamp(max=K)  # PAD -> K (an extra, ignored slot)
+        onehot = nn.functional.one_hot(g, K + 1)[..., :K].to(xyz.dtype)  # (M,B,P,K)
+        valid = (group != PAD).to(xyz.dtype)
+        counts = torch.cat([onehot.sum(2), valid.sum(2, keepdim=True)], -1)  # (M,B,NP)
+        sums = torch.cat([torch.einsum("mbpk,mbpc->mbkc", onehot, xyz),
+                          (xyz * valid.unsqueeze(-1)).sum(2, keepdim=True)], 2)
+        means = sums / counts.clamp(min=1).unsqueeze(-1)
+        return counts, means
+
+    def _tokens(self, pooled):
+        """(M,B,NP,H) pooled features -> (M,B,NP,E) tokens."""
+        return self.g2.grouped(torch.relu(self.g1.grouped(pooled)))
+
+    def _mix_pool(self, feats, mask):
+        """Masked max (first half) and mean (second half) over points: feats (M,B,P,H), mask (M,B,P)."""
+        h = self.hidden // 2
+        m = mask.unsqueeze(-1)
+        mx = feats[..., :h].masked_fill(~m, float("-inf")).amax(2)
+        mx = torch.where(torch.isfinite(mx), mx, torch.zeros_like(mx))
+        mean = (feats[..., h:] * m).sum(2) / m.sum(2).clamp(min=1)
+        return torch.cat([mx, mean], -1)
+
+    # -- the baseline's formulation -------------------------------------------------------------
+    def forward_masked(self, xyz, rgb, group, state):
+        M, B, P, _ = xyz.shape
+        counts, means = self._group_stats(xyz, group)
+        pooled = []
+        for n in range(self.NP):
+            mask = (group != PAD) if n == self.C + 1 else (group == n)
+            mean = means[:, :, n : n + 1]  # (M,B,1,3)
+            x = torch.cat([xyz - mean, rgb, mean.expand(-1, -1, P, -1), state.unsqueeze(2).expand(-1, -1, P, -1)], -1)
+            h = torch.relu(torch.einsum("mbpi,mio->mbpo", x, self.l1.weight[:, n]) + self.l1.bias[:, n, None, None])
+            h = torch.einsum("mbpi,mio->mbpo", h, self.l2.weight[:, n]) + self.l2.bias[:, n, None, None]
+            pooled.append(self._mix_pool(h, mask))
+        return self._tokens(torch.stack(pooled, 2)), counts > 0
+
+    # -- the efficient formulation --------------------------------------------------------------
+    def forward(self, xyz, rgb, group, state):
+        M, B, P, _ = xyz.shape
+        K = self.C + 1
+        H = self.hidden
+        half = H // 2
+        counts, means = self._group_stats(xyz, group)
+        W1, W2, b2 = self.l1.weight, self.l2.weight, self.l2.bias  # W1 (M, NP, 9+S, H)
+        w_loc = W1[:, :, :6]  # applies to [xyz, rgb]
+        w_mean = W1[:, :, 6:9] - W1[:, :, :3]  # (xyz - mean) . Wx + mean . Wm
+        w_state = W1[:, :, 9:]
+        # per-(member, sample, PointNet) part of the first layer
+        c = (torch.einsum("mbnc,mnch->mbnh", means, w_mean)
+             + torch.einsum("mbs,mnsh->mbnh", state, w_state)
+             + self.l1.bias.unsqueeze(1))  # (M,B,NP,H)
+        x6 = torch.cat([xyz, rgb], -1)  # (M,B,P,6)
+        # The second layer is linear before pooling: its mean half is applied to the mean of the
+        # first layer's output (one row per group), so only the max half runs per point.
+
+        # whole cloud: dense over every valid point
+        n = K
+        valid = (group != PAD).unsqueeze(-1)
+        h = torch.relu(torch.bmm(x6.reshape(M, B * P, 6), w_loc[:, n]).view(M, B, P, H) + c[:, :, n].unsqueeze(2))
+        hmax = torch.bmm(h.view(M, B * P, H), W2[:, n, :, :half]).view(M, B, P, half)
+        mx = hmax.masked_fill(~valid, float("-inf")).amax(2)
+        mx = torch.where(torch.isfinite(mx), mx, 0.0) + b2[:, n, None, :half]
+        h_mean = (h * valid).sum(2) / valid.sum(2).clamp(min=1)
+        mean = torch.bmm(h_mean, W2[:, n, :, half:]) + b2[:, n, None, half:]
+        whole = torch.cat([mx, mean], -1)  # (M,B,H)
+
+        # partition groups: sort points by (member, group, sample), one block per (member, group)
+        g = group.long()
+        m_idx = torch.arange(M, device=xyz.device).view(M, 1, 1)
+        b_idx = torch.arange(B, device=xyz.device).view(1, B, 1)
+        key = torch.where(g < K, (m_idx * K + g) * B + b_idx, torch.full_like(g, M * K * B)).reshape(-1)
+        order = torch.argsort(key, stable=True)
+        seg_len = torch.bincount(key, minlength=M * K * B + 1)[: M * K * B]  # per (m, k, b)
+        seg_len_list = seg_len.view(M * K, B).tolist()  # one host sync for the whole loop
+        x_sorted = x6.reshape(-1, 6).index_select(0, order)
+        c_rows = c[:, :, :K].permute(0, 2, 1, 3).reshape(M * K * B, H)  # rows by (m, k, b)
+        row_key = key.index_select(0, order)
+        n_valid = int(sum(map(sum, seg_len_list)))
+        row_key = row_key[:n_valid]
+        seg_start = torch.cumsum(seg_len, 0) - seg_len
+        row_pos = torch.arange(n_valid, device=xyz.device) - seg_start.index_select(0, row_key)
+        pooled = []
+        start = 0
+        for e in range(M * K):
+            m, k = divmod(e, K)
+            lengths = seg_len_list[e]
+            n_e = sum(lengths)
+            if n_e == 0:
+                pooled.append(torch.zeros(B, H, dtype=xyz.dtype, device=xyz.device))
+                continue
+            rows = slice(start, start + n_e)
+            start += n_e
+            keys = row_key[rows]
+            h = torch.relu(torch.addmm(c_rows.index_select(0, keys), x_sorted[rows], w_loc[m, k]))
+            sample = keys - e * B
+            # max half: pad each sample's rows to the block's longest, then a dense max
+            L = max(lengths)
+            hmax = h @ W2[m, k, :, :half]
+            buf = hmax.new_full((B * L, half), float("-inf")).index_copy(0, sample * L + row_pos[rows], hmax)
+            mx = buf.view(B, L, half).amax(1)
+            # mean half: the second layer applied to the per-sample mean of the first
+            cnt = torch.tensor(lengths, dtype=h.dtype, device=h.device).unsqueeze(1)
+            h_mean = h.new_zeros(B, H).index_add(0, sample, h) / cnt.clamp(min=1)
+            pooled_e = torch.cat([mx + b2[m, k, :half], torch.addmm(b2[m, k, half:], h_mean, W2[m, k, :, half:])], 1)
+            pooled.append(torch.where(cnt > 0, pooled_e, 0.0))
+        part = torch.stack(pooled).view(M, K, B, H).permute(0, 2, 1, 3)  # (M,B,K,H)
+        tokens = self._tokens(torch.cat([part, whole.unsqueeze(2)], 2))
+        return tokens, counts > 0
