@@ -78,6 +78,19 @@ class GroupedPointNets(nn.Module):
             pooled.append(self._mix_pool(h, mask))
         return self._tokens(torch.stack(pooled, 2)), counts > 0
 
+    def _whole(self, x6, wmean, c, w_loc, w2, b2):
+        """The whole-cloud PointNet for a chunk of members: x6 (m,B,P,6), wmean (m,B,1,P)."""
+        m, B, P, _ = x6.shape
+        H = self.hidden
+        half = H // 2
+        w = w_loc.unsqueeze(1).expand(m, B, 6, H).reshape(m * B, 6, H)
+        h = torch.baddbmm(c.reshape(m * B, 1, H), x6.reshape(m * B, P, 6), w).relu_()  # (mB,P,H)
+        hmax = torch.bmm(h.view(m, B * P, H), w2[:, :, :half]).view(m, B, P, half)
+        mx = hmax.max(2).values + b2[:, None, :half]
+        h_mean = torch.bmm(wmean.reshape(m * B, 1, P), h).view(m, B, H)
+        mean = torch.baddbmm(b2[:, None, half:], h_mean, w2[:, :, half:])
+        return torch.cat([mx, mean], -1)
+
     # -- the efficient formulation --------------------------------------------------------------
     def forward(self, xyz, rgb, group, state):
         M, B, P, _ = xyz.shape
@@ -97,16 +110,19 @@ class GroupedPointNets(nn.Module):
         # The second layer is linear before pooling: its mean half is applied to the mean of the
         # first layer's output (one row per group), so only the max half runs per point.
 
-        # whole cloud: dense over every valid point
+        # whole cloud: dense over every point, a chunk of members at a time (on a CPU, tensors of
+        # one member's size stay in cache; on a GPU all members go at once)
         n = K
-        valid = (group != PAD).unsqueeze(-1)
-        h = torch.relu(torch.bmm(x6.reshape(M, B * P, 6), w_loc[:, n]).view(M, B, P, H) + c[:, :, n].unsqueeze(2))
-        hmax = torch.bmm(h.view(M, B * P, H), W2[:, n, :, :half]).view(M, B, P, half)
-        mx = hmax.masked_fill(~valid, float("-inf")).amax(2)
-        mx = torch.where(torch.isfinite(mx), mx, 0.0) + b2[:, n, None, :half]
-        h_mean = (h * valid).sum(2) / valid.sum(2).clamp(min=1)
-        mean = torch.bmm(h_mean, W2[:, n, :, half:]) + b2[:, n, None, half:]
-        whole = torch.cat([mx, mean], -1)  # (M,B,H)
+        valid = group != PAD
+        # padding points duplicate a valid point of their sample: the max ignores duplicates
+        first = valid.to(torch.uint8).argmax(2, keepdim=True)  # (M,B,1)
+        src = torch.where(valid, torch.arange(P, device=xyz.device).view(1, 1, P), first)
+        x6w = x6.gather(2, src.unsqueeze(-1).expand(-1, -1, -1, 6))
+        wmean = (valid.to(xyz.dtype) / valid.sum(2, keepdim=True).clamp(min=1)).unsqueeze(2)  # (M,B,1,P)
+        chunk = M if xyz.is_cuda else max(1, (8 << 20) // max(1, B * P * H))
+        # split (not slice) the weights: split's backward concatenates the chunks' grads once
+        parts = [t.split(chunk, 0) for t in (x6w, wmean, c[:, :, n], w_loc[:, n], W2[:, n], b2[:, n])]
+        whole = torch.cat([self._whole(*args) for args in zip(*parts)])  # (M,B,H)
 
         # partition groups: sort points by (member, group, sample), one block per (member, group)
         g = group.long()
@@ -123,6 +139,12 @@ class GroupedPointNets(nn.Module):
         row_key = row_key[:n_valid]
         seg_start = torch.cumsum(seg_len, 0) - seg_len
         row_pos = torch.arange(n_valid, device=xyz.device) - seg_start.index_select(0, row_key)
+        # Per-(member, group) weights as separate tensors: unbind's backward stacks their grads
+        # once, where indexing W[m, k] in the loop would allocate a full-size zero grad each time.
+        NP = self.NP
+        w_loc_e = w_loc.reshape(M * NP, 6, H).unbind(0)
+        w2_e = W2.reshape(M * NP, H, H).unbind(0)
+        b2_e = b2.reshape(M * NP, H).unbind(0)
         pooled = []
         start = 0
         for e in range(M * K):
@@ -135,17 +157,18 @@ class GroupedPointNets(nn.Module):
             rows = slice(start, start + n_e)
             start += n_e
             keys = row_key[rows]
-            h = torch.relu(torch.addmm(c_rows.index_select(0, keys), x_sorted[rows], w_loc[m, k]))
+            p = m * NP + k
+            h = torch.addmm(c_rows.index_select(0, keys), x_sorted[rows], w_loc_e[p]).relu_()
             sample = keys - e * B
             # max half: pad each sample's rows to the block's longest, then a dense max
             L = max(lengths)
-            hmax = h @ W2[m, k, :, :half]
+            hmax = h @ w2_e[p][:, :half]
             buf = hmax.new_full((B * L, half), float("-inf")).index_copy(0, sample * L + row_pos[rows], hmax)
             mx = buf.view(B, L, half).amax(1)
             # mean half: the second layer applied to the per-sample mean of the first
             cnt = torch.tensor(lengths, dtype=h.dtype, device=h.device).unsqueeze(1)
             h_mean = h.new_zeros(B, H).index_add(0, sample, h) / cnt.clamp(min=1)
-            pooled_e = torch.cat([mx + b2[m, k, :half], torch.addmm(b2[m, k, half:], h_mean, W2[m, k, :, half:])], 1)
+            pooled_e = torch.cat([mx + b2_e[p][:half], torch.addmm(b2_e[p][half:], h_mean, w2_e[p][:, half:])], 1)
             pooled.append(torch.where(cnt > 0, pooled_e, 0.0))
         part = torch.stack(pooled).view(M, K, B, H).permute(0, 2, 1, 3)  # (M,B,K,H)
         tokens = self._tokens(torch.cat([part, whole.unsqueeze(2)], 2))
