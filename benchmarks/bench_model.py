@@ -58,12 +58,13 @@ def main() -> None:
     # stacked M = 20 ensemble vs a Python loop over 20 separate members, same batch per member
     M = 20
     one_step = min(_time(_step(Ensemble(preset("baseline")).to(dev), data), repeats=3) for _ in range(2))
-    members = [Ensemble(preset("baseline", seed=j)).to(dev) for j in range(M)]
-    steps = [_step(m, data) for m in members]
-    loop = _time(lambda: [s() for s in steps], repeats=1)
-    del members, steps
     ens = Ensemble(preset("baseline", members=M)).to(dev)
-    stacked = _time(_step(ens, [t.expand(M, *t.shape[1:]).contiguous() for t in data]), repeats=2)
+    stacked_data = [t.to(dev) for t in _data(M, B, P, seed=1)]
+    stacked = min(_time(_step(ens, stacked_data), repeats=2) for _ in range(2))
+    members = [Ensemble(preset("baseline", seed=j)).to(dev) for j in range(M)]
+    steps = [_step(m, [t[j : j + 1] for t in stacked_data]) for j, m in enumerate(members)]
+    loop = _time(lambda: [s() for s in steps], repeats=2)
+    del members, steps
     report(f"ensemble_step M={M} device={dev} batch_per_member={B}", stacked_s=stacked, loop_s=loop,
            one_member_s=one_step, stacked_vs_20x_one=stacked / (M * one_step), loop_vs_stacked=loop / stacked)
 

@@ -1,0 +1,168 @@
+"""``bagbc train`` arguments, and the training presets that reproduce the papers' settings."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from bagbc.errors import UserError
+from bagbc.train.augment import AugmentConfig
+
+#: Training presets: the model preset and the optimisation of each paper setting.
+TRAIN_PRESETS: dict[str, dict] = {
+    # ManiSkill-Learn's challenge baseline: Adam lr 3e-4 (wd 5e-6), batch 128, 150k steps.
+    "baseline": dict(model="baseline", optimizer="adam", schedule="constant", lr=3e-4, weight_decay=5e-6,
+                     batch_size=128, steps=150_000),
+    # seed 000 §2.3: batch 1024 and head dropout 0.15.
+    "robust": dict(model="robust", optimizer="adam", schedule="constant", lr=3e-4, weight_decay=5e-6,
+                   batch_size=1024, steps=150_000),
+    # seed 000 §2.4: 20 robust learners, bootstrap resamples, feature-diversity bases.
+    "ensemble": dict(model="robust", optimizer="adam", schedule="constant", lr=3e-4, weight_decay=5e-6,
+                     batch_size=1024, steps=150_000, members=20, bootstrap=True, feature_diversity=True),
+    # seed 001 §2: AdamW + OneCycle, 75k steps.
+    "onecycle": dict(model="baseline", optimizer="adamw", schedule="onecycle", lr=1e-3, weight_decay=1e-2,
+                     batch_size=128, steps=75_000),
+    # seed 001 §3: multi-task with a task one-hot, OneCycle, on-the-fly augmentation.
+    "multitask": dict(model="baseline", optimizer="adamw", schedule="onecycle", lr=1e-3, weight_decay=1e-2,
+                      batch_size=128, steps=75_000, augment=True),
+    # seed 001 §3.4 (Multi-task++): the large model.
+    "multitask-large": dict(model="large", optimizer="adamw", schedule="onecycle", lr=1e-3, weight_decay=1e-2,
+                            batch_size=128, steps=75_000, augment=True),
+    # A useful policy in minutes on a 2-core CPU.
+    "cpu-small": dict(model="small", optimizer="adamw", schedule="onecycle", lr=2e-3, weight_decay=1e-2,
+                      batch_size=64, steps=3000),
+}
+
+
+@dataclass
+class ModelOverrides:
+    """Architecture fields that replace the preset's (unset: the preset's value)."""
+
+    pn_hidden: int | None = None
+    embed_dim: int | None = None
+    heads: int | None = None
+    head_dim: int | None = None
+    mlp_dim: int | None = None
+    blocks: int | None = None
+    dropout: float | None = None
+    head_hidden: int | None = None
+    head_dropout: float | None = None
+
+
+@dataclass
+class TrainConfig:
+    """Train a policy (one learner or a bagged ensemble) on one or more datasets."""
+
+    data: list[Path] = field(default_factory=list)
+    """Dataset folder(s); several tasks with the same action space make a multi-task model."""
+    out: Path = Path("runs/run")
+    """Run folder: config, checkpoints, TensorBoard logs, metrics and the final model."""
+    preset: str = "cpu-small"
+    """Training preset: baseline, robust, ensemble, onecycle, multitask, multitask-large, cpu-small."""
+    steps: int | None = None
+    """Gradient steps (preset default)."""
+    batch_size: int | None = None
+    """Samples per step per member (preset default)."""
+    members: int | None = None
+    """Ensemble members M (preset default; 1 is a single learner)."""
+    bootstrap: bool | None = None
+    """Each member trains on its own bootstrap resample (default: on when members > 1)."""
+    feature_diversity: bool | None = None
+    """Per-member orthogonal projection of the global feature (default: on when members > 1)."""
+    optimizer: Literal["adam", "adamw"] | None = None
+    """Optimiser (preset default)."""
+    schedule: Literal["constant", "onecycle"] | None = None
+    """Learning-rate schedule (preset default)."""
+    lr: float | None = None
+    """Learning rate: the constant rate, or OneCycle's max_lr (preset default)."""
+    weight_decay: float | None = None
+    """Weight decay (preset default)."""
+    pct_start: float = 0.3
+    """OneCycle: fraction of steps spent warming up."""
+    div_factor: float = 25.0
+    """OneCycle: initial lr = max_lr / div_factor."""
+    final_div_factor: float = 1e4
+    """OneCycle: final lr = initial lr / final_div_factor."""
+    augment: bool | None = None
+    """All three augmentations at seed 001's sizes (preset default); the fields below refine it."""
+    aug: AugmentConfig = field(default_factory=AugmentConfig)
+    """Individual augmentations (override --augment)."""
+    model: ModelOverrides = field(default_factory=ModelOverrides)
+    """Architecture overrides."""
+    val_fraction: float = 0.1
+    """Share of episodes held out for the validation loss."""
+    log_every: int = 50
+    """Steps between logged metrics (loss, lr, validation loss)."""
+    checkpoint_every: int = 500
+    """Steps between checkpoints (also written at the end)."""
+    eval_every: int = 0
+    """Steps between rollouts in the simulator during training (0: none)."""
+    eval_episodes: int = 10
+    """Episodes per periodic evaluation."""
+    seed: int = 0
+    """Run seed: initialisation, bootstrap, batches, augmentation, dropout."""
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    """Where to train (auto: CUDA when present)."""
+    resume: Path | None = None
+    """Continue the run in this folder from its last checkpoint."""
+    overwrite: bool = False
+    """Replace an existing run folder."""
+
+
+#: Fields that may differ between a run and its resumption.
+RESUME_FREE = {"resume", "overwrite", "out", "log_every", "eval_every", "eval_episodes", "device"}
+
+
+@dataclass
+class Resolved:
+    """The effective settings after the preset and overrides are applied (saved in the run)."""
+
+    model_preset: str
+    steps: int
+    batch_size: int
+    members: int
+    bootstrap: bool
+    feature_diversity: bool
+    optimizer: str
+    schedule: str
+    lr: float
+    weight_decay: float
+    augment: AugmentConfig
+
+
+def resolve(cfg: TrainConfig) -> Resolved:
+    if cfg.preset not in TRAIN_PRESETS:
+        raise UserError(f"unknown training preset '{cfg.preset}'; choose from {', '.join(TRAIN_PRESETS)}")
+    p = TRAIN_PRESETS[cfg.preset]
+    pick = lambda name, default=None: getattr(cfg, name) if getattr(cfg, name) is not None else p.get(name, default)  # noqa: E731
+    members = pick("members", 1)
+    aug_on = pick("augment", False)
+    aug = AugmentConfig(rgb_permute=True, color_jitter=0.025, xyz_jitter=0.001) if aug_on else AugmentConfig()
+    if cfg.aug != AugmentConfig():
+        aug = cfg.aug
+    r = Resolved(
+        model_preset=p["model"], steps=pick("steps"), batch_size=pick("batch_size"), members=members,
+        bootstrap=pick("bootstrap", members > 1), feature_diversity=pick("feature_diversity", members > 1),
+        optimizer=pick("optimizer"), schedule=pick("schedule"), lr=pick("lr"), weight_decay=pick("weight_decay"),
+        augment=aug,
+    )
+    if r.steps < 1 or r.batch_size < 1 or r.members < 1:
+        raise UserError("--steps, --batch-size and --members must be at least 1")
+    if not 0 <= cfg.val_fraction < 1:
+        raise UserError("--val-fraction must be in [0, 1)")
+    return r
+
+
+def config_dict(cfg: TrainConfig) -> dict:
+    def conv(v):
+        if isinstance(v, Path):
+            return str(v)
+        if isinstance(v, list):
+            return [conv(x) for x in v]
+        if dataclasses.is_dataclass(v):
+            return {f.name: conv(getattr(v, f.name)) for f in dataclasses.fields(v)}
+        return v
+
+    return conv(cfg)

@@ -1,0 +1,119 @@
+"""Training batches from one or several datasets (multi-task), per ensemble member.
+
+Each task keeps its own bootstrap sampler; a member's batch takes an equal share from every task
+(balanced sampling, seed 001 §3), so a small task is not drowned by a large one. Batch k of
+member m is a pure function of (seed, m, k): resuming draws exactly the same batches.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+
+import numpy as np
+import torch
+
+from bagbc.data import BootstrapSampler, Dataset
+from bagbc.errors import UserError
+
+
+class TaskStreams:
+    def __init__(self, datasets: list[Dataset], members: int, seed: int, bootstrap: bool, val_fraction: float):
+        self.datasets = datasets
+        self.members = members
+        self.train_frames, self.val_frames, self.samplers = [], [], []
+        for t, ds in enumerate(datasets):
+            train, val = ds.split(val_fraction, seed=seed)
+            if len(train) == 0:
+                raise UserError(f"{ds.path}: no training frames left after the validation split")
+            self.train_frames.append(train)
+            self.val_frames.append(val)
+            self.samplers.append(BootstrapSampler(train, members, seed=seed * 1000 + t, bootstrap=bootstrap))
+
+    @property
+    def num_tasks(self) -> int:
+        return len(self.datasets)
+
+    def shares(self, batch_size: int) -> list[int]:
+        T = self.num_tasks
+        return [batch_size // T + (t < batch_size % T) for t in range(T)]
+
+    def step_indices(self, step: int, batch_size: int) -> list[np.ndarray]:
+        """Per task: (members, share) frame indices for this step."""
+        return [s.indices(step, n) for s, n in zip(self.samplers, self.shares(batch_size))]
+
+    def load(self, per_task: list[np.ndarray]) -> dict[str, np.ndarray]:
+        """Read the frames; arrays shaped (members, batch, ...), plus the task index."""
+        parts = []
+        for t, idx in enumerate(per_task):
+            if idx.size == 0:
+                continue
+            M, n = idx.shape
+            fr = self.datasets[t].read(idx.reshape(-1))
+            fr = {k: fr[k].reshape(M, n, *fr[k].shape[1:]) for k in ("xyz", "rgb", "group", "state", "action")}
+            fr["task"] = np.full((M, n), t, dtype=np.int64)
+            parts.append(fr)
+        batch = {k: np.concatenate([p[k] for p in parts], axis=1) for k in parts[0]}
+        for k in ("xyz", "state", "action"):
+            if not np.isfinite(batch[k]).all():
+                bad = [self.datasets[t].path for t, idx in enumerate(per_task) if idx.size]
+                raise UserError(f"NaN or inf in the '{k}' of a training batch (from {', '.join(map(str, bad))}); "
+                                "the dataset is corrupt: reconvert it")
+        return batch
+
+    def val_batch(self, limit: int = 512, seed: int = 0) -> dict[str, np.ndarray] | None:
+        """A fixed validation set (the same frames for every member), or None without one."""
+        rng = np.random.default_rng(seed)
+        per_task = []
+        total = sum(len(v) for v in self.val_frames)
+        if total == 0:
+            return None
+        for v in self.val_frames:
+            n = min(len(v), max(1, limit * len(v) // total)) if len(v) else 0
+            sel = np.sort(rng.choice(v, n, replace=False)) if n else np.zeros(0, np.int64)
+            per_task.append(sel[None].repeat(1, 0))
+        return self.load(per_task)
+
+
+class Prefetcher:
+    """Loads the batches of the coming steps in a background thread (h5py and numpy release
+    the GIL while torch computes), keeping at most ``depth`` ready."""
+
+    def __init__(self, streams: TaskStreams, batch_size: int, start: int, stop: int, depth: int = 2):
+        self.q: queue.Queue = queue.Queue(maxsize=depth)
+        self._stop = threading.Event()
+
+        def work():
+            try:
+                for k in range(start, stop):
+                    if self._stop.is_set():
+                        return
+                    self.q.put((k, streams.load(streams.step_indices(k, batch_size))))
+            except BaseException as e:  # hand the error to the training loop
+                self.q.put((None, e))
+
+        self.thread = threading.Thread(target=work, daemon=True)
+        self.thread.start()
+
+    def get(self, step: int) -> dict[str, np.ndarray]:
+        k, batch = self.q.get()
+        if k is None:
+            raise batch
+        assert k == step, f"prefetcher out of order: {k} != {step}"
+        return batch
+
+    def close(self) -> None:
+        self._stop.set()
+        try:
+            while True:
+                self.q.get_nowait()
+        except queue.Empty:
+            pass
+
+
+def to_torch(batch: dict[str, np.ndarray], device) -> dict[str, torch.Tensor]:
+    out = {}
+    for k, v in batch.items():
+        t = torch.from_numpy(np.ascontiguousarray(v))
+        out[k] = t.to(device, non_blocking=True)
+    return out
