@@ -33,6 +33,33 @@ def pick_dataset(workdir, pick_raw) -> Path:
     return convert(ConvertConfig(raw=pick_raw, out=workdir / "ds-default", seed=0))
 
 
+@pytest.fixture(scope="session")
+def pick_small(workdir, pick_raw) -> Path:
+    """The PickCube demonstrations in pd_ee_delta_pos at a small budget (256 points, 64x64 camera)."""
+    from bagbc.convert.convert import ConvertConfig, convert
+    from bagbc.sim.observe import ObsConfig
+
+    return convert(ConvertConfig(raw=pick_raw, out=workdir / "ds-small", control_mode="pd_ee_delta_pos",
+                                 obs=ObsConfig(points=256, camera=(64, 64))))
+
+
+@pytest.fixture(scope="session")
+def pull_small(workdir) -> Path:
+    """Two PullCube-v1 demonstrations, converted like pick_small (same action space and groups)."""
+    from bagbc.collect.collect import CollectConfig, collect
+    from bagbc.convert.convert import ConvertConfig, convert
+    from bagbc.sim.observe import ObsConfig
+
+    raw = collect(CollectConfig(env="PullCube-v1", episodes=2, out=workdir / "raw-pull", seed=0))
+    return convert(ConvertConfig(raw=raw, out=workdir / "ds-pull", control_mode="pd_ee_delta_pos",
+                                 obs=ObsConfig(points=256, camera=(64, 64))))
+
+
+#: A model small enough to train in seconds in tests.
+TINY_MODEL = ["--model.pn-hidden", "32", "--model.embed-dim", "32", "--model.heads", "2", "--model.head-dim", "16",
+              "--model.mlp-dim", "64", "--model.blocks", "1", "--model.head-hidden", "32"]
+
+
 def run_cli(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
     """Run the real ``bagbc`` command line."""
     env = dict(os.environ, BAGBC_PROGRESS="0")

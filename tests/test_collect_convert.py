@@ -135,18 +135,14 @@ def test_conversion_is_deterministic(pick_raw, pick_dataset, workdir):
     assert Dataset(other).manifest["content_hash"] != h
 
 
-def test_convert_to_another_control_mode_small_budget(pick_raw, workdir):
-    from bagbc.convert.convert import ConvertConfig, convert
-    from bagbc.sim.observe import ObsConfig
-
-    out = convert(ConvertConfig(raw=pick_raw, out=workdir / "ds-ee", control_mode="pd_ee_delta_pos",
-                                obs=ObsConfig(points=256, camera=(64, 64)), max_episodes=2))
-    ds = Dataset(out)
+def test_convert_to_another_control_mode_small_budget(pick_small):
+    ds = Dataset(pick_small)
     assert ds.manifest["control_mode"] == "pd_ee_delta_pos" and ds.action_dim == 4
     fr = ds.read(np.arange(ds.num_frames))
     assert fr["xyz"].shape[1] == 256
     assert np.abs(fr["action"]).max() <= 1.0 + 1e-6  # normalised delta-position actions
     assert ds.manifest["cameras"] == {"base_camera": [64, 64]}
+    assert ds.num_episodes == 3  # every conversion succeeded
 
 
 def test_inspect_prints_summary_and_renders_png(pick_dataset, workdir):

@@ -5,7 +5,9 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
+
+import tyro
 
 from bagbc.errors import UserError
 from bagbc.train.augment import AugmentConfig
@@ -55,8 +57,8 @@ class ModelOverrides:
 class TrainConfig:
     """Train a policy (one learner or a bagged ensemble) on one or more datasets."""
 
-    data: list[Path] = field(default_factory=list)
-    """Dataset folder(s); several tasks with the same action space make a multi-task model."""
+    data: Annotated[list[Path], tyro.conf.UseAppendAction] = field(default_factory=list)
+    """Dataset folder; repeat (--data A --data B) for a multi-task model of tasks with one action space."""
     out: Path = Path("runs/run")
     """Run folder: config, checkpoints, TensorBoard logs, metrics and the final model."""
     preset: str = "cpu-small"

@@ -1,0 +1,182 @@
+"""Training on real tiny datasets (issue 4)."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+import torch
+from conftest import TINY_MODEL, run_cli
+
+from bagbc.train.augment import AugmentConfig, augment
+
+
+def _train_args(data, out, *extra):
+    args = ["train", *sum((["--data", str(d)] for d in data), []), "--out", str(out), "--preset", "cpu-small",
+            "--batch-size", "16", *TINY_MODEL, *extra]
+    return args
+
+
+def _metrics(run: Path) -> list[dict]:
+    return [json.loads(l) for l in (run / "metrics.jsonl").read_text().splitlines()]
+
+
+def test_loss_falls_and_onecycle_shape(pick_small, tmp_path):
+    run = tmp_path / "run"
+    r = run_cli(*_train_args([pick_small], run, "--steps", "300", "--log-every", "10", "--lr", "3e-3"))
+    assert r.returncode == 0, r.stderr
+    rows = _metrics(run)
+    assert rows[-1]["step"] == 300
+    assert np.mean([x["loss"] for x in rows[-3:]]) < 0.4 * rows[0]["loss"]  # loss falls clearly
+    lrs = np.array([x["lr"] for x in rows])
+    peak = int(lrs.argmax())
+    assert 0 < peak < len(lrs) - 1  # rises, then falls
+    assert abs(lrs.max() - 3e-3) / 3e-3 < 0.05  # peaks at max_lr near 30% of the run
+    assert 0.2 < rows[peak]["step"] / 300 < 0.4
+    assert lrs[-1] < 3e-3 / 25 / 1e4 * 50  # ends near max_lr / div_factor / final_div_factor
+    assert list((run / "tb").iterdir())  # TensorBoard scalars
+    saved = json.loads((run / "model" / "model.json").read_text())
+    assert saved["obs"]["points"] == 256 and saved["control_mode"] == "pd_ee_delta_pos"
+    assert saved["train_seeds"] == {"PickCube-v1": [0, 1, 2]}
+
+
+def test_multitask_one_hot_and_balanced_sampling(pick_small, pull_small, tmp_path):
+    from bagbc.model.io import load_model
+    from bagbc.train.data import TaskStreams
+    from bagbc.data import Dataset
+
+    run = tmp_path / "mt"
+    r = run_cli(*_train_args([pick_small, pull_small], run, "--steps", "20", "--augment", "True"))
+    assert r.returncode == 0, r.stderr
+    model, meta = load_model(run)
+    assert model.cfg.num_tasks == 2 and model.cfg.state_in == model.cfg.state_dim + 2
+    assert meta["tasks"] == ["PickCube-v1", "PullCube-v1"]
+    streams = TaskStreams([Dataset(pick_small), Dataset(pull_small)], members=2, seed=0, bootstrap=True, val_fraction=0)
+    batch = streams.load(streams.step_indices(0, 16))
+    assert batch["xyz"].shape == (2, 16, 256, 3)
+    assert (batch["task"] == 0).sum(1).tolist() == [8, 8]  # balanced across tasks, per member
+
+
+def test_bootstrap_members_see_different_frames(pick_small):
+    from bagbc.data import Dataset
+    from bagbc.train.data import TaskStreams
+
+    on = TaskStreams([Dataset(pick_small)], members=3, seed=0, bootstrap=True, val_fraction=0)
+    idx = on.step_indices(0, 32)[0]
+    assert not np.array_equal(idx[0], idx[1])
+    off = TaskStreams([Dataset(pick_small)], members=3, seed=0, bootstrap=False, val_fraction=0)
+    assert off.samplers[0].unique_fraction(1) == 1.0
+
+
+def test_augmentation_bounds_and_targets_untouched():
+    g = torch.Generator().manual_seed(0)
+    xyz = torch.rand(4, 2, 500, 3)
+    rgb = torch.rand(4, 2, 500, 3) * 0.9 + 0.05
+    group = torch.randint(0, 4, (4, 2, 500), dtype=torch.uint8)
+    group[..., :20] = 255
+    xyz[..., :20, :] = 0
+    rgb[..., :20, :] = 0
+    cfg = AugmentConfig(rgb_permute=False, color_jitter=0.025, xyz_jitter=0.001)
+    x2, r2 = augment(xyz, rgb, group, cfg, g)
+    d = x2 - xyz
+    assert d.abs().max() <= 0.001 + 1e-7 and d.abs().max() > 0.0009  # per point, within 1 mm
+    assert d[..., 20:, :].std(dim=-2).min() > 0.0003  # independent per point
+    c = r2 - rgb
+    assert c.abs().max() <= 0.025 + 1e-6
+    assert torch.allclose(c[..., 20:, :], c[..., 20:21, :].expand_as(c[..., 20:, :]), atol=1e-6)  # whole cloud
+    assert torch.equal(x2[..., :20, :], xyz[..., :20, :]) and torch.equal(r2[..., :20, :], rgb[..., :20, :])  # padding
+    perm = AugmentConfig(rgb_permute=True)
+    _, r3 = augment(xyz, rgb, group, perm, torch.Generator().manual_seed(1))
+    assert torch.allclose(r3.sort(-1).values, rgb.sort(-1).values)  # channels permuted, values kept
+    assert not torch.equal(r3, rgb)
+    # the training loss never augments its targets
+    from bagbc.model import Ensemble, ModelConfig
+    from bagbc.train.loop import batch_loss
+
+    m = Ensemble(ModelConfig(state_dim=5, action_dim=3, num_groups=3, pn_hidden=16, embed_dim=16, heads=1,
+                             head_dim=8, mlp_dim=16, blocks=1, head_hidden=16, members=4))
+    batch = {"xyz": xyz, "rgb": (rgb * 255).to(torch.uint8), "group": group, "state": torch.randn(4, 2, 5),
+             "action": torch.randn(4, 2, 3), "task": torch.zeros(4, 2, dtype=torch.long)}
+    before = batch["action"].clone()
+    batch_loss(m, batch, AugmentConfig(True, 0.025, 0.001), g, "cpu", False)
+    assert torch.equal(batch["action"], before)
+
+
+def _popen_train(args):
+    env = dict(os.environ, BAGBC_PROGRESS="0")
+    return subprocess.Popen([sys.executable, "-m", "bagbc.cli", *args], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def test_resume_after_kill_is_bit_exact(pick_small, tmp_path):
+    from safetensors.torch import load_file
+
+    common = ["--steps", "400", "--checkpoint-every", "100", "--log-every", "100", "--members", "2",
+              "--augment", "True", "--seed", "3"]
+    ref = tmp_path / "ref"
+    r = run_cli(*_train_args([pick_small], ref, *common))
+    assert r.returncode == 0, r.stderr
+
+    run = tmp_path / "killed"
+    p = _popen_train(_train_args([pick_small], run, *common))
+    latest = run / "checkpoints" / "latest"
+    t0 = time.time()
+    while not latest.exists() and p.poll() is None and time.time() - t0 < 300:
+        time.sleep(0.02)
+    p.send_signal(signal.SIGKILL)  # really killed, mid-run
+    p.wait()
+    assert p.returncode == -signal.SIGKILL
+    assert not (run / "model").exists(), "the run finished before it could be killed"
+    killed_at = latest.read_text().strip()
+    assert killed_at != "step_0000400"
+
+    r = run_cli("train", "--resume", str(run))
+    assert r.returncode == 0, r.stderr
+    assert "resuming" in r.stderr
+    a = load_file(str(ref / "model" / "model.safetensors"))
+    b = load_file(str(run / "model" / "model.safetensors"))
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k  # bit for bit
+
+
+def test_bad_training_input(pick_small, pull_small, pick_dataset, tmp_path):
+    # different action spaces in one multi-task run
+    r = run_cli(*_train_args([pick_small, pick_dataset], tmp_path / "a", "--steps", "5"))
+    assert r.returncode == 2 and "different action spaces" in r.stderr and "Traceback" not in r.stderr
+
+    # a resume folder from another config
+    run = tmp_path / "b"
+    assert run_cli(*_train_args([pick_small], run, "--steps", "10", "--checkpoint-every", "5")).returncode == 0
+    r = run_cli("train", "--resume", str(run), "--lr", "0.5")
+    assert r.returncode == 2 and "another config" in r.stderr
+
+    # NaN in a batch
+    bad = tmp_path / "nan"
+    shutil.copytree(pick_small, bad)
+    with h5py.File(bad / "data.h5", "r+") as f:
+        f["frames/state"][:, 0] = np.nan
+    r = run_cli(*_train_args([bad], tmp_path / "c", "--steps", "5"))
+    assert r.returncode == 2 and "NaN" in r.stderr
+
+    # a dataset whose groups differ from the others'
+    other = tmp_path / "groups"
+    shutil.copytree(pull_small, other)
+    m = json.loads((other / "manifest.json").read_text())
+    m["group_names"] = ["peg", "robot"]
+    (other / "manifest.json").write_text(json.dumps(m))
+    r = run_cli(*_train_args([pick_small, other], tmp_path / "d", "--steps", "5"))
+    assert r.returncode == 2 and "segmentation groups" in r.stderr
+
+    # an existing run folder
+    r = run_cli(*_train_args([pick_small], run, "--steps", "5"))
+    assert r.returncode == 2 and "exists" in r.stderr
