@@ -74,6 +74,9 @@ def model_meta(datasets) -> dict:
         "action_low": first["action_low"],
         "action_high": first["action_high"],
         "train_seeds": {ds.task: sorted(set(int(s) for s in ds.episode_seed)) for ds in datasets},
+        "demo_length": {ds.task: {"max": int(ds.episode_length.max()), "mean": float(ds.episode_length.mean())}
+                        for ds in datasets},
+        "objects": {ds.task: ds.manifest.get("objects", []) for ds in datasets},
         "datasets": [{"path": str(ds.path.resolve()), "task": ds.task, "content_hash": ds.manifest["content_hash"],
                       "frames": ds.num_frames, "episodes": ds.num_episodes} for ds in datasets],
     }

@@ -1,0 +1,5 @@
+"""Registers ``bagbc eval``."""
+
+from bagbc.evaluate.evaluate import EvalConfig, evaluate
+
+COMMANDS = {"eval": (EvalConfig, evaluate)}

@@ -1,0 +1,174 @@
+"""Vectorised point-cloud envs for evaluation, observed exactly as at conversion time.
+
+``ProcessEnvs``: N CPU simulators in worker processes (each renders its own cameras); the policy
+runs once per step in the main process on the batch of N observations.
+``GPUEnvs``: ManiSkill3's GPU simulation with N parallel envs in one process (CUDA only).
+
+Both return frames as dicts of arrays shaped (N, ...) and take actions shaped (N, A).
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import traceback
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class EnvSpec:
+    """Everything needed to build the env the way the model's data was made."""
+
+    env_id: str
+    control_mode: str
+    obs: dict
+    group_spec: dict
+    max_steps: int
+    env_kwargs: dict
+    video_size: int = 256
+
+
+def _make(spec: EnvSpec, num_envs: int = 1, sim_backend: str = "cpu", render: bool = False):
+    from bagbc.sim.groups import GroupSpec
+    from bagbc.sim.observe import ObsConfig
+    from bagbc.sim.quiet import quiet_maniskill
+    from bagbc.sim.scene import make_pointcloud_env
+
+    quiet_maniskill()
+    obs = dict(spec.obs)
+    if obs.get("camera") is not None:
+        obs["camera"] = tuple(obs["camera"])
+    if obs.get("state_keys") is not None:
+        obs["state_keys"] = tuple(obs["state_keys"])
+    kw = dict(spec.env_kwargs)
+    if render:
+        kw["human_render_camera_configs"] = dict(width=spec.video_size, height=spec.video_size)
+    return make_pointcloud_env(
+        spec.env_id, ObsConfig(**obs), GroupSpec.from_dict(spec.group_spec), control_mode=spec.control_mode,
+        num_envs=num_envs, sim_backend=sim_backend, max_episode_steps=spec.max_steps, env_kwargs=kw,
+        render_mode="rgb_array" if render else None,
+    )
+
+
+def _info_value(info: dict, key: str) -> float:
+    v = info.get(key)
+    if v is None:
+        return 0.0
+    return float(v.float().mean()) if hasattr(v, "float") else float(np.mean(v))
+
+
+def _frame_numpy(f: dict) -> dict:
+    return {k: v.cpu().numpy() for k, v in f.items()}
+
+
+class _Single:
+    """One CPU env with its observer, inside a worker (or the main process)."""
+
+    def __init__(self, spec: EnvSpec, render: bool):
+        import torch
+
+        self.env, self.observer = _make(spec, render=render)
+        self.gen = torch.Generator()
+        self.render_on = render
+
+    def reset(self, seed: int) -> dict:
+        from bagbc.convert.convert import _object_name
+
+        obs, _ = self.env.reset(seed=int(seed))
+        self.observer.reset(obs)
+        self.gen.manual_seed(int(seed) + 7919)
+        frame = _frame_numpy(self.observer.process(obs, self.gen))
+        return {"frame": frame, "object": _object_name(self.env, self.env.unwrapped.spec.id),
+                "layout": self.observer.layout}
+
+    def step(self, action: np.ndarray) -> dict:
+        obs, reward, terminated, truncated, info = self.env.step(action.reshape(1, -1))
+        out = {
+            "frame": _frame_numpy(self.observer.process(obs, self.gen)),
+            "reward": float(reward.float().mean()) if hasattr(reward, "float") else float(reward),
+            "success": _info_value(info, "success") > 0.5,
+        }
+        if self.render_on:
+            img = self.env.render()
+            out["image"] = (img.cpu().numpy() if hasattr(img, "cpu") else np.asarray(img))[0]
+        return out
+
+    def close(self):
+        self.env.close()
+
+
+def _worker(spec: EnvSpec, render: bool, conn) -> None:
+    try:
+        env = _Single(spec, render)
+        conn.send(("ready", None))
+        while True:
+            cmd, arg = conn.recv()
+            if cmd == "reset":
+                conn.send(("ok", env.reset(arg)))
+            elif cmd == "step":
+                conn.send(("ok", env.step(arg)))
+            elif cmd == "close":
+                env.close()
+                conn.send(("ok", None))
+                return
+    except BaseException as e:
+        try:
+            conn.send(("error", f"{type(e).__name__}: {e}\n{traceback.format_exc()}"))
+        except Exception:
+            pass
+
+
+class ProcessEnvs:
+    """N CPU envs; with N = 1 the env lives in this process (no start-up cost)."""
+
+    def __init__(self, spec: EnvSpec, num_envs: int, render_first: int = 0):
+        self.n = num_envs
+        self.local = None
+        if num_envs == 1:
+            self.local = _Single(spec, render=render_first > 0)
+            return
+        ctx = mp.get_context("spawn")
+        self.conns, self.procs = [], []
+        for i in range(num_envs):
+            a, b = ctx.Pipe()
+            p = ctx.Process(target=_worker, args=(spec, i < render_first, b), daemon=True)
+            p.start()
+            self.conns.append(a)
+            self.procs.append(p)
+        for c in self.conns:
+            self._recv(c)
+
+    @staticmethod
+    def _recv(conn):
+        kind, val = conn.recv()
+        if kind == "error":
+            raise RuntimeError(f"evaluation worker failed: {val}")
+        return val
+
+    def reset(self, i: int, seed: int) -> dict:
+        if self.local is not None:
+            return self.local.reset(seed)
+        self.conns[i].send(("reset", seed))
+        return self._recv(self.conns[i])
+
+    def step(self, actions: dict[int, np.ndarray]) -> dict[int, dict]:
+        if self.local is not None:
+            return {i: self.local.step(a) for i, a in actions.items()}
+        for i, a in actions.items():
+            self.conns[i].send(("step", a))
+        return {i: self._recv(self.conns[i]) for i in actions}
+
+    def close(self) -> None:
+        if self.local is not None:
+            self.local.close()
+            return
+        for c, p in zip(self.conns, self.procs):
+            try:
+                c.send(("close", None))
+                c.recv()
+            except Exception:
+                pass
+            p.join(timeout=5)
+            if p.is_alive():
+                p.terminate()

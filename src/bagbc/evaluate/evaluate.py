@@ -1,0 +1,236 @@
+"""``bagbc eval``: success rates in the simulator, on training objects and on unseen ones."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Annotated, Literal
+
+import numpy as np
+import tyro
+
+from bagbc.errors import UserError
+
+#: Evaluation episode seeds live far from collection's (which start at 0): round r, episode i.
+EVAL_SEED_BASE = 1_000_000
+
+
+@dataclass
+class EvalConfig:
+    """Roll a trained policy out in ManiSkill3 and measure its success."""
+
+    model: Annotated[Path, tyro.conf.Positional]
+    """A run folder, a checkpoint folder, or a model folder."""
+    env: str | None = None
+    """Env id to evaluate on (default: the model's task; required for multi-task models)."""
+    split: Literal["train", "test", "all"] = "all"
+    """Objects to evaluate on, for tasks with object splits (bagbc's cabinets): training, unseen, or both."""
+    episodes: int = 50
+    """Episodes per evaluation seed (and per split)."""
+    seeds: list[int] = field(default_factory=lambda: [0])
+    """Evaluation seeds (rounds); results are reported as mean ± std over them."""
+    max_steps: int | None = None
+    """Step limit per episode (default: 1.2 x the longest demonstration, rounded up to 10)."""
+    num_envs: int = 1
+    """Parallel environments (CPU: worker processes)."""
+    video: int = 0
+    """Save mp4 videos of the first K episodes."""
+    out: Path | None = None
+    """Output folder (default: MODEL/eval/<env>-<split>)."""
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    """Where the policy runs."""
+    allow_seed_overlap: bool = False
+    """Evaluate even if an episode seed appears in the training data (not an honest test)."""
+
+
+def episode_seeds(rounds: list[int], episodes: int) -> dict[int, list[int]]:
+    return {r: [EVAL_SEED_BASE * (r + 1) + i for i in range(episodes)] for r in rounds}
+
+
+def default_max_steps(meta: dict, task: str) -> int:
+    demo = (meta.get("demo_length") or {}).get(task, {}).get("max")
+    if not demo:
+        return 100
+    return int(math.ceil(1.2 * demo / 10.0) * 10)
+
+
+def check_seeds(meta: dict, task: str, seeds: dict[int, list[int]], allow: bool) -> None:
+    train = set(meta.get("train_seeds", {}).get(task, []))
+    overlap = sorted(train & {s for v in seeds.values() for s in v})
+    if overlap and not allow:
+        raise UserError(f"{len(overlap)} evaluation episode seed(s) appear in the training data "
+                        f"(e.g. {overlap[:3]}); pick other --seeds, or --allow-seed-overlap for a non-honest check")
+
+
+def task_splits(env_id: str) -> list[str] | None:
+    from bagbc.envs import SPLITS
+
+    return SPLITS.get(env_id)
+
+
+def summarize(episodes: list[dict]) -> dict:
+    """Per split, per object and per seed round; mean ± std over rounds."""
+    def agg(eps):
+        return {
+            "episodes": len(eps),
+            "success_once": float(np.mean([e["success_once"] for e in eps])) if eps else float("nan"),
+            "success_at_end": float(np.mean([e["success_at_end"] for e in eps])) if eps else float("nan"),
+            "return": float(np.mean([e["return"] for e in eps])) if eps else float("nan"),
+            "length": float(np.mean([e["length"] for e in eps])) if eps else float("nan"),
+            "disagreement": float(np.mean([e["disagreement"] for e in eps])) if eps else float("nan"),
+        }
+
+    out: dict = {"splits": {}}
+    for split in sorted({e["split"] for e in episodes}):
+        eps = [e for e in episodes if e["split"] == split]
+        rounds = sorted({e["round"] for e in eps})
+        per_round = [agg([e for e in eps if e["round"] == r])["success_once"] for r in rounds]
+        out["splits"][split] = {
+            **agg(eps),
+            "success_by_round": per_round,
+            "success_mean": float(np.mean(per_round)),
+            "success_std": float(np.std(per_round)),
+            "objects": {o: agg([e for e in eps if e["object"] == o]) for o in sorted({e["object"] for e in eps})},
+        }
+    s = out["splits"]
+    if "train" in s and "test" in s:
+        out["challenge_score"] = (s["train"]["success_mean"] + s["test"]["success_mean"]) / 2
+    return out
+
+
+def print_table(summary: dict, title: str) -> None:
+    from rich.table import Table
+
+    from bagbc.progress import console
+
+    t = Table(title=title)
+    for col in ("split", "object", "episodes", "success (once)", "success (end)", "return", "length", "disagreement"):
+        t.add_column(col, justify="right" if col not in ("split", "object") else "left")
+    for split, s in summary["splits"].items():
+        for obj, o in s["objects"].items():
+            t.add_row(split, obj, str(o["episodes"]), f"{o['success_once']:.2f}", f"{o['success_at_end']:.2f}",
+                      f"{o['return']:.1f}", f"{o['length']:.0f}", f"{o['disagreement']:.3f}")
+        rounds = len(s["success_by_round"])
+        t.add_row(f"[bold]{split}", "[bold]all", str(s["episodes"]),
+                  f"[bold]{s['success_mean']:.2f} ± {s['success_std']:.2f}" if rounds > 1 else f"[bold]{s['success_once']:.2f}",
+                  f"{s['success_at_end']:.2f}", f"{s['return']:.1f}", f"{s['length']:.0f}", f"{s['disagreement']:.3f}")
+    console.print(t)
+    if "challenge_score" in summary:
+        console.print(f"challenge score (mean of train and test success): {summary['challenge_score']:.3f}")
+
+
+def _prepare_out(out: Path) -> Path:
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write-test"
+        probe.write_text("ok")
+        probe.unlink()
+    except OSError as e:
+        raise UserError(f"cannot write to {out}: {e.strerror}") from None
+    return out
+
+
+def evaluate_model(model, meta: dict, env_id: str, split: str, episodes: int, rounds: list[int],
+                   max_steps: int | None = None, num_envs: int = 1, device="cpu", video: int = 0,
+                   video_dir: Path | None = None, allow_seed_overlap: bool = False, show_progress: bool = True,
+                   label: str = "eval") -> dict:
+    """The whole evaluation; returns the results dict (also what results.json holds)."""
+    from bagbc.evaluate.envs import EnvSpec
+    from bagbc.evaluate.rollout import run_episodes
+    from bagbc.progress import progress
+    from bagbc.sim.make import check_env_id
+
+    check_env_id(env_id)
+    tasks = meta["tasks"]
+    task = env_id if env_id in tasks else None
+    if task is None:
+        raise UserError(f"the model was trained on {', '.join(tasks)}, not {env_id}")
+    if episodes < 1:
+        raise UserError("--episodes must be at least 1")
+    if num_envs < 1:
+        raise UserError("--num-envs must be at least 1")
+    splits_avail = task_splits(env_id)
+    if splits_avail is None:
+        splits = ["all"]
+    else:
+        splits = ["train", "test"] if split == "all" else [split]
+    seeds = episode_seeds(rounds, episodes)
+    check_seeds(meta, task, seeds, allow_seed_overlap)
+    steps = max_steps or default_max_steps(meta, task)
+    all_eps: list[dict] = []
+    timing = {"env_steps": 0, "seconds": 0.0, "policy_seconds": 0.0}
+    total = episodes * len(rounds) * len(splits)
+    with progress() as bar:
+        t = bar.add_task(f"{label} {env_id}", total=total, info="")
+        done = {"n": 0, "ok": 0}
+
+        def on_episode(ep):
+            done["n"] += 1
+            done["ok"] += ep["success_once"]
+            bar.update(t, advance=1, info=f"success {done['ok']}/{done['n']}")
+
+        for sp in splits:
+            kw = dict(meta.get("env_kwargs", {}).get(task, {}))
+            if sp != "all":
+                kw["split"] = sp
+            spec = EnvSpec(env_id=env_id, control_mode=meta["control_mode"], obs=meta["obs"],
+                           group_spec=meta["group_spec"], max_steps=steps, env_kwargs=kw)
+            for r in rounds:
+                eps, tm = run_episodes(model, meta, spec, seeds[r], tasks.index(task), num_envs, device,
+                                       video_first=video if r == rounds[0] else 0, on_episode=on_episode)
+                for e in eps:
+                    e.update(split=sp, round=r)
+                    frames = e.pop("video", None)
+                    if frames and video_dir is not None:
+                        _save_video(frames, video_dir / f"{sp}-seed{e['seed']}.mp4")
+                all_eps.extend(eps)
+                for k in timing:
+                    timing[k] += tm[k]
+    timing["steps_per_s"] = timing["env_steps"] / max(timing["seconds"], 1e-9)
+    return {"env_id": env_id, "task": task, "split": split, "max_steps": steps, "num_envs": num_envs,
+            "rounds": rounds, "episodes_per_round": episodes, "summary": summarize(all_eps), "timing": timing,
+            "members": model.cfg.members, "episodes": all_eps}
+
+
+def _save_video(frames: list, path: Path) -> None:
+    import imageio
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    imageio.mimsave(str(path), [np.asarray(f, dtype=np.uint8) for f in frames], fps=20)
+
+
+def evaluate(cfg: EvalConfig) -> dict:
+    import torch
+
+    from bagbc.model.io import find_model_folder, load_model
+    from bagbc.progress import console
+
+    if cfg.episodes < 1:
+        raise UserError("--episodes must be at least 1")
+    if not cfg.seeds:
+        raise UserError("--seeds needs at least one seed")
+    if cfg.device == "cuda" and not torch.cuda.is_available():
+        raise UserError("--device cuda, but CUDA is not available here")
+    device = "cuda" if cfg.device == "cuda" or (cfg.device == "auto" and torch.cuda.is_available()) else "cpu"
+    folder = find_model_folder(cfg.model)
+    model, meta = load_model(folder, device)
+    env_id = cfg.env
+    if env_id is None:
+        if len(meta["tasks"]) > 1:
+            raise UserError(f"a multi-task model: choose --env from {', '.join(meta['tasks'])}")
+        env_id = meta["tasks"][0]
+    run_dir = Path(cfg.model)
+    out = _prepare_out(cfg.out or run_dir / "eval" / f"{env_id}-{cfg.split}")
+    t0 = time.time()
+    res = evaluate_model(model, meta, env_id, cfg.split, cfg.episodes, list(cfg.seeds), cfg.max_steps,
+                         cfg.num_envs, device, cfg.video, out / "videos", cfg.allow_seed_overlap)
+    res.update(model=str(folder.resolve()), config={k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()},
+               wall_seconds=time.time() - t0)
+    (out / "results.json").write_text(json.dumps(res, indent=1))
+    print_table(res["summary"], f"{env_id}: {model.cfg.members}-member policy, {cfg.episodes} episodes x {len(cfg.seeds)} seed(s), "
+                                f"limit {res['max_steps']} steps")
+    console.print(f"{res['timing']['steps_per_s']:.1f} env steps/s; results -> {out / 'results.json'}")
+    return res

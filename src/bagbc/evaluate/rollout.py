@@ -1,0 +1,95 @@
+"""Rolling a policy out: N envs, a queue of episode seeds, one batched policy call per step."""
+
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+import numpy as np
+import torch
+
+from bagbc.evaluate.envs import EnvSpec, ProcessEnvs
+
+
+def check_layout(layout, meta: dict, env_id: str) -> None:
+    from bagbc.errors import UserError
+
+    got = [list(x) for x in layout]
+    want = [list(x) for x in meta["state_layout"]]
+    if got != want:
+        raise UserError(f"{env_id}'s observation layout {got} differs from the model's {want}: "
+                        "the checkpoint was trained for another env or observation set-up")
+
+
+def run_episodes(
+    model,
+    meta: dict,
+    spec: EnvSpec,
+    seeds: list[int],
+    task_index: int,
+    num_envs: int = 1,
+    device: str | torch.device = "cpu",
+    video_first: int = 0,
+    on_episode: Callable[[dict], None] | None = None,
+) -> tuple[list[dict], dict]:
+    """Returns (one dict per episode in seed order, timing)."""
+    num_envs = max(1, min(num_envs, len(seeds)))
+    envs = ProcessEnvs(spec, num_envs, render_first=min(video_first, num_envs) if video_first else 0)
+    pending = list(enumerate(seeds))
+    active: dict[int, dict] = {}
+    frames: dict[int, dict] = {}
+    results: dict[int, dict] = {}
+    steps_done = 0
+    t_policy = 0.0
+    t0 = time.perf_counter()
+
+    def start(i: int) -> None:
+        k, seed = pending.pop(0)
+        out = envs.reset(i, seed)
+        check_layout(out["layout"], meta, spec.env_id)
+        frames[i] = out["frame"]
+        active[i] = {"index": k, "seed": int(seed), "object": out["object"], "return": 0.0, "length": 0,
+                     "success_once": False, "success_at_end": False, "spread": [],
+                     "video": [] if (video_first and k < video_first and i < video_first) else None}
+
+    try:
+        for i in range(num_envs):
+            if pending:
+                start(i)
+        while active:
+            ids = sorted(active)
+            batch = {key: torch.from_numpy(np.concatenate([frames[i][key] for i in ids])).to(device)
+                     for key in ("xyz", "rgb", "group", "state")}
+            task = torch.full((len(ids),), task_index, dtype=torch.long, device=device)
+            tp = time.perf_counter()
+            out = model.act(batch["xyz"], batch["rgb"], batch["group"], batch["state"],
+                            task if model.cfg.num_tasks > 1 else None)
+            t_policy += time.perf_counter() - tp
+            actions = out["action"].float().cpu().numpy()
+            spread = out["spread"].float().norm(dim=-1).cpu().numpy()
+            res = envs.step({i: actions[j] for j, i in enumerate(ids)})
+            steps_done += len(ids)
+            for j, i in enumerate(ids):
+                ep, r = active[i], res[i]
+                frames[i] = r["frame"]
+                ep["return"] += r["reward"]
+                ep["length"] += 1
+                ep["success_once"] |= r["success"]
+                ep["success_at_end"] = r["success"]
+                ep["spread"].append(float(spread[j]))
+                if ep["video"] is not None and "image" in r:
+                    ep["video"].append(r["image"])
+                if ep["length"] >= spec.max_steps:
+                    ep["disagreement"] = float(np.mean(ep.pop("spread")))
+                    results[ep["index"]] = ep
+                    if on_episode is not None:
+                        on_episode(ep)
+                    del active[i]
+                    if pending:
+                        start(i)
+    finally:
+        envs.close()
+    wall = time.perf_counter() - t0
+    return [results[k] for k in sorted(results)], {"env_steps": steps_done, "seconds": wall,
+                                                   "policy_seconds": t_policy,
+                                                   "steps_per_s": steps_done / max(wall, 1e-9)}
