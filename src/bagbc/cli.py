@@ -24,7 +24,8 @@ def _commands() -> dict[str, tuple[type, Callable]]:
         "convert": (ConvertConfig, convert),
         "inspect": (InspectConfig, inspect),
     }
-    for extra in ("bagbc.model.info", "bagbc.train.cli", "bagbc.evaluate.cli", "bagbc.report.cli", "bagbc.scale.cli"):
+    for extra in ("bagbc.model.info", "bagbc.train.cli", "bagbc.evaluate.cli", "bagbc.report.cli", "bagbc.demo",
+                  "bagbc.scale.cli"):
         try:
             mod = __import__(extra, fromlist=["COMMANDS"])
         except ModuleNotFoundError as e:

@@ -36,6 +36,8 @@ class ModelConfig:
     """Hidden width of the action head (embed_dim -> head_hidden -> action)."""
     head_dropout: float = 0.0
     """Dropout before each of the head's two linear layers (seed 000's robust learner: 0.15)."""
+    xyz_scale: float = 1.0
+    """Point coordinates are multiplied by this before the PointNets (metres -> decimetres at 10)."""
     feature_diversity: bool = False
     """Project each member's global feature by its own fixed random orthogonal basis (seed 000 §2.4)."""
     members: int = 1
@@ -73,7 +75,7 @@ PRESETS: dict[str, dict] = {
     "large": dict(pn_hidden=512, embed_dim=512, heads=8, head_dim=32, mlp_dim=1024, head_hidden=512, head_dropout=0.15),
     # Sized for CPU runs on a 2-core machine.
     "small": dict(pn_hidden=64, embed_dim=64, heads=2, head_dim=32, mlp_dim=128, blocks=2, head_hidden=128,
-                  head_dropout=0.15),
+                  head_dropout=0.15, xyz_scale=10.0),
 }
 
 

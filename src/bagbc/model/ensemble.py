@@ -62,10 +62,19 @@ class Ensemble(nn.Module):
     # -- normalisation --------------------------------------------------------------------------
     def set_normalization(self, state_mean, state_std, action_mean, action_std, action_low, action_high,
                           min_std: float = 1e-3) -> None:
-        """Install dataset statistics; the action range is the env's, in standardised units."""
+        """Install dataset statistics; the action range is the env's, in standardised units.
+
+        A dimension that never varies in the data (std ~ 0, e.g. a gripper kept closed) is left
+        unscaled (std 1): dividing by a tiny std would blow its range and its loss up.
+        """
         t = lambda v: torch.as_tensor(np.asarray(v, dtype=np.float32))  # noqa: E731
-        s_std = t(state_std).clamp(min=min_std)
-        a_std = t(action_std).clamp(min=min_std)
+
+        def safe(std):
+            std = t(std)
+            return torch.where(std < 1e-6, torch.ones_like(std), std.clamp(min=min_std))
+
+        s_std = safe(state_std)
+        a_std = safe(action_std)
         a_mean = t(action_mean)
         self.state_mean.copy_(t(state_mean))
         self.state_std.copy_(s_std)
@@ -94,7 +103,7 @@ class Ensemble(nn.Module):
         (255 = padding); state (M,B,S) raw; task (M,B) int task index for multi-task models.
         """
         dt = self.basis.dtype
-        xyz = self._expand(xyz, 4).to(dt)
+        xyz = self._expand(xyz, 4).to(dt) * self.cfg.xyz_scale
         rgb = self._expand(rgb, 4)
         rgb = rgb.to(dt) / 255.0 if rgb.dtype == torch.uint8 else rgb.to(dt)
         group = self._expand(group, 3)

@@ -51,6 +51,7 @@ class ModelOverrides:
     dropout: float | None = None
     head_hidden: int | None = None
     head_dropout: float | None = None
+    xyz_scale: float | None = None
 
 
 @dataclass
