@@ -79,8 +79,9 @@ class _Single:
         self.observer.reset(obs)
         self.gen.manual_seed(int(seed) + 7919)
         frame = _frame_numpy(self.observer.process(obs, self.gen))
-        return {"frame": frame, "object": _object_name(self.env, self.env.unwrapped.spec.id),
-                "layout": self.observer.layout}
+        base = self.env.unwrapped
+        return {"frame": frame, "object": _object_name(self.env, base.spec.id), "layout": self.observer.layout,
+                "action_dim": int(np.prod(base.single_action_space.shape)), "control_mode": base.control_mode}
 
     def step(self, action: np.ndarray) -> dict:
         obs, reward, terminated, truncated, info = self.env.step(action.reshape(1, -1))

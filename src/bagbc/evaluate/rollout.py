@@ -11,6 +11,16 @@ import torch
 from bagbc.evaluate.envs import EnvSpec, ProcessEnvs
 
 
+def check_env(out: dict, model, meta: dict, env_id: str) -> None:
+    """The env must act and observe as the model's training data did."""
+    from bagbc.errors import UserError
+
+    if out["action_dim"] != model.cfg.action_dim:
+        raise UserError(f"{env_id} in control mode {out['control_mode']} takes {out['action_dim']} actions, the model "
+                        f"gives {model.cfg.action_dim}: the checkpoint was trained for another control mode")
+    check_layout(out["layout"], meta, env_id)
+
+
 def check_layout(layout, meta: dict, env_id: str) -> None:
     from bagbc.errors import UserError
 
@@ -46,7 +56,7 @@ def run_episodes(
     def start(i: int) -> None:
         k, seed = pending.pop(0)
         out = envs.reset(i, seed)
-        check_layout(out["layout"], meta, spec.env_id)
+        check_env(out, model, meta, spec.env_id)
         frames[i] = out["frame"]
         active[i] = {"index": k, "seed": int(seed), "object": out["object"], "return": 0.0, "length": 0,
                      "success_once": False, "success_at_end": False, "spread": [],

@@ -1,0 +1,76 @@
+"""Issue 5: evaluation env steps/s (1, 2, 4 parallel envs; single vs 20-member ensemble) and the
+env's own point-cloud steps/s against ManiSkill3's default set-up."""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+import torch
+
+from common import report
+
+ENV = "PushCube-v1"
+
+
+def _raw_env_steps(env, n=60) -> float:
+    env.reset(seed=0)
+    a = env.action_space.sample() * 0
+    env.step(a)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        env.step(a)
+    return n / (time.perf_counter() - t0)
+
+
+def main() -> None:
+    os.environ["BAGBC_PROGRESS"] = "0"
+    import gymnasium as gym
+
+    from bagbc.evaluate.envs import EnvSpec
+    from bagbc.evaluate.rollout import run_episodes
+    from bagbc.model import Ensemble, preset
+    from bagbc.sim.groups import default_groups
+    from bagbc.sim.observe import ObsConfig
+    from bagbc.sim.quiet import quiet_maniskill
+    from bagbc.sim.scene import make_pointcloud_env
+
+    quiet_maniskill()
+    # -- the env alone: ManiSkill3's default point-cloud set-up vs bagbc's -----------------------
+    default = gym.make(ENV, obs_mode="pointcloud", control_mode="pd_ee_delta_pos", sim_backend="cpu")
+    ms = _raw_env_steps(default)
+    default.close()
+    env, observer = make_pointcloud_env(ENV, ObsConfig(points=512), default_groups(ENV), control_mode="pd_ee_delta_pos")
+    ours = _raw_env_steps(env)
+    obs, _ = env.reset(seed=0)
+    observer.reset(obs)
+    t0 = time.perf_counter()
+    for _ in range(60):
+        obs, *_ = env.step(env.action_space.sample() * 0)
+        observer.process(obs)
+    ours_processed = 60 / (time.perf_counter() - t0)
+    env.close()
+    report(f"env_steps {ENV} pointcloud", maniskill_default_per_s=ms, bagbc_per_s=ours,
+           bagbc_with_downsampling_per_s=ours_processed, ratio=ours / ms)
+
+    # -- full evaluation rollouts -----------------------------------------------------------------
+    meta_obs = {"points": 512, "per_group": 50, "masked_total": None, "camera": None, "render": "fast",
+                "decimate_keep": 0.1, "state_keys": None}
+    spec = EnvSpec(env_id=ENV, control_mode="pd_ee_delta_pos", obs=meta_obs, group_spec=default_groups(ENV).to_dict(),
+                   max_steps=40, env_kwargs={})
+    layout = [["agent/qpos", 9], ["agent/qvel", 9], ["extra/tcp_pose", 7]]
+    meta = {"state_layout": layout}
+    single = Ensemble(preset("small", state_dim=25, action_dim=4, num_groups=3)).eval()
+    ens = Ensemble(preset("small", state_dim=25, action_dim=4, num_groups=3, members=20, feature_diversity=True)).eval()
+    rates = {}
+    for n_envs in (1, 2, 4):
+        _, t = run_episodes(single, meta, spec, list(range(10_000, 10_000 + 4)), 0, num_envs=n_envs)
+        rates[n_envs] = t["steps_per_s"]
+        report(f"eval_steps single envs={n_envs}", steps_per_s=t["steps_per_s"])
+    _, t = run_episodes(ens, meta, spec, list(range(10_000, 10_000 + 4)), 0, num_envs=1)
+    report("eval_steps ensemble20 envs=1", steps_per_s=t["steps_per_s"], vs_single=t["steps_per_s"] / rates[1])
+
+
+if __name__ == "__main__":
+    main()

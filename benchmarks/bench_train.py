@@ -1,0 +1,48 @@
+"""Issue 4: training samples/s per member for M = 1, 5, 20 (cpu-small and baseline presets)."""
+
+from __future__ import annotations
+
+import time
+
+import torch
+
+from common import report
+
+
+def main() -> None:
+    from bagbc.model import Ensemble, preset
+    from bagbc.train.augment import AugmentConfig
+    from bagbc.train.loop import batch_loss, step_generator
+
+    dev = "cuda" if torch.cuda.is_available() else "cpu"
+    cases = [("small", 512, 64, 25, 4), ("baseline", 1200, 16, 38, 13)]
+    aug = AugmentConfig(rgb_permute=True, color_jitter=0.025, xyz_jitter=0.001)
+    for name, P, B, S, A in cases:
+        for M in (1, 5, 20):
+            model = Ensemble(preset(name, state_dim=S, action_dim=A, num_groups=3, members=M,
+                                   feature_diversity=M > 1)).to(dev)
+            opt = torch.optim.AdamW(model.parameters(), 1e-3, fused=True)
+            g = torch.Generator().manual_seed(0)
+            batch = {"xyz": torch.randn(M, B, P, 3, generator=g), "rgb": torch.randint(0, 256, (M, B, P, 3), dtype=torch.uint8, generator=g),
+                     "group": torch.randint(0, 4, (M, B, P), dtype=torch.uint8, generator=g), "state": torch.randn(M, B, S, generator=g),
+                     "action": torch.randn(M, B, A, generator=g), "task": torch.zeros(M, B, dtype=torch.long)}
+            batch = {k: v.to(dev) for k, v in batch.items()}
+
+            def step(k):
+                loss = batch_loss(model, batch, aug, step_generator(0, k), dev, dev == "cuda").sum()
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+
+            step(0)
+            n = 3 if name == "baseline" and M == 20 else 6
+            t0 = time.perf_counter()
+            for k in range(n):
+                step(k + 1)
+            dt = (time.perf_counter() - t0) / n
+            report(f"train preset={name} points={P} batch={B} members={M} device={dev}",
+                   samples_per_s_per_member=B / dt, samples_per_s_total=M * B / dt)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,120 @@
+"""Evaluation in the real simulator and the report (issue 5)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+from conftest import TINY_MODEL, run_cli
+
+from bagbc.evaluate.evaluate import EVAL_SEED_BASE
+
+
+def _train(data, out, *extra):
+    r = run_cli("train", "--data", str(data), "--out", str(out), "--preset", "cpu-small", "--batch-size", "16",
+                "--steps", "30", *TINY_MODEL, *extra)
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+@pytest.fixture(scope="module")
+def runs(pick_small, tmp_path_factory):
+    base = tmp_path_factory.mktemp("evalruns")
+    return {"single": _train(pick_small, base / "single"),
+            "ensemble": _train(pick_small, base / "ensemble", "--members", "2")}
+
+
+def test_rollout_writes_well_formed_results(runs):
+    run = runs["ensemble"]
+    r = run_cli("eval", str(run), "--episodes", "2", "--max-steps", "12")
+    assert r.returncode == 0, r.stderr
+    res = json.loads((run / "eval" / "PickCube-v1-all" / "results.json").read_text())
+    assert res["env_id"] == "PickCube-v1" and res["max_steps"] == 12 and res["members"] == 2
+    eps = res["episodes"]
+    assert len(eps) == 2
+    for e in eps:
+        assert e["length"] == 12 and isinstance(e["success_once"], bool) and isinstance(e["success_at_end"], bool)
+        assert e["seed"] >= EVAL_SEED_BASE and e["object"] == "PickCube-v1"
+        assert e["disagreement"] > 0  # two members disagree a little
+    assert len({e["seed"] for e in eps}) == 2
+    s = res["summary"]["splits"]["all"]
+    assert s["episodes"] == 2 and 0 <= s["success_once"] <= 1
+    assert res["timing"]["env_steps"] == 24 and res["timing"]["steps_per_s"] > 0
+    assert "success" in r.stderr + r.stdout
+
+
+def test_parallel_envs_give_the_same_episodes(runs, tmp_path):
+    run = runs["single"]
+    one = run_cli("eval", str(run), "--episodes", "2", "--max-steps", "8", "--out", str(tmp_path / "a"))
+    two = run_cli("eval", str(run), "--episodes", "2", "--max-steps", "8", "--num-envs", "2", "--out", str(tmp_path / "b"))
+    assert one.returncode == 0 and two.returncode == 0, two.stderr
+    a = json.loads((tmp_path / "a" / "results.json").read_text())["episodes"]
+    b = json.loads((tmp_path / "b" / "results.json").read_text())["episodes"]
+    assert [e["seed"] for e in a] == [e["seed"] for e in b]
+    assert [round(e["return"], 4) for e in a] == [round(e["return"], 4) for e in b]
+
+
+def test_seed_overlap_is_refused(runs, tmp_path):
+    run = tmp_path / "overlap"
+    shutil.copytree(runs["single"], run)
+    meta_path = run / "model" / "model.json"
+    meta = json.loads(meta_path.read_text())
+    meta["train_seeds"]["PickCube-v1"].append(EVAL_SEED_BASE + 1)  # as if that seed had been a demonstration
+    meta_path.write_text(json.dumps(meta))
+    r = run_cli("eval", str(run), "--episodes", "2", "--max-steps", "5")
+    assert r.returncode == 2 and "appear in the training data" in r.stderr
+    r = run_cli("eval", str(run), "--episodes", "2", "--max-steps", "5", "--seeds", "3")
+    assert r.returncode == 0, r.stderr  # other seeds do not overlap
+    r = run_cli("eval", str(run), "--episodes", "2", "--max-steps", "5", "--allow-seed-overlap")
+    assert r.returncode == 0, r.stderr
+
+
+def _edited(run, tmp_path, name, fn):
+    out = tmp_path / name
+    shutil.copytree(run, out)
+    p = out / "model" / "model.json"
+    meta = json.loads(p.read_text())
+    fn(meta)
+    p.write_text(json.dumps(meta))
+    return out
+
+
+def test_bad_eval_input(runs, tmp_path):
+    run = runs["single"]
+
+    def fails(args, needle):
+        r = run_cli("eval", *map(str, args))
+        assert r.returncode == 2, r.stderr
+        assert needle in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+    fails([run, "--env", "PushCube-v1"], "trained on")  # a checkpoint for another env
+    fails([run, "--env", "PickCub-v1"], "unknown env id")
+    fails([run, "--episodes", "0"], "at least 1")
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    fails([run, "--episodes", "1", "--out", blocker / "sub"], "cannot write")
+    layout = _edited(run, tmp_path, "layout", lambda m: m["state_layout"].append(["extra/obj_pose", 7]))
+    fails([layout, "--episodes", "1", "--max-steps", "3"], "observation layout")
+    mode = _edited(run, tmp_path, "mode", lambda m: m.update(control_mode="pd_joint_pos"))
+    fails([mode, "--episodes", "1", "--max-steps", "3"], "control mode")
+    fails([tmp_path, "--episodes", "1"], "no bagbc model")
+
+
+def test_report_renders_from_two_runs(runs, tmp_path):
+    for run in runs.values():
+        if not (run / "eval").exists():
+            assert run_cli("eval", str(run), "--episodes", "2", "--max-steps", "6").returncode == 0
+    out = tmp_path / "report"
+    r = run_cli("report", str(runs["single"]), str(runs["ensemble"]), "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    md = (out / "report.md").read_text()
+    assert "| # | run | M | F | bootstrap |" in md  # the knobs that differ become columns
+    assert "single" in md and "ensemble" in md and "PickCube-v1" in md
+    for png in ("curves.png", "success.png"):
+        data = (out / png).read_bytes()
+        assert data[:4] == b"\x89PNG" and len(data) > 20_000
+        assert f"]({png})" in md
+    r = run_cli("report", str(tmp_path / "nothing"), "--out", str(out))
+    assert r.returncode == 2 and "not a bagbc run folder" in r.stderr
