@@ -63,13 +63,18 @@ def main() -> None:
     meta = {"state_layout": layout}
     single = Ensemble(preset("small", state_dim=25, action_dim=4, num_groups=3)).eval()
     ens = Ensemble(preset("small", state_dim=25, action_dim=4, num_groups=3, members=20, feature_diversity=True)).eval()
-    rates = {}
+    seeds = list(range(10_000, 10_000 + 6))
     for n_envs in (1, 2, 4):
-        _, t = run_episodes(single, meta, spec, list(range(10_000, 10_000 + 4)), 0, num_envs=n_envs)
-        rates[n_envs] = t["steps_per_s"]
-        report(f"eval_steps single envs={n_envs}", steps_per_s=t["steps_per_s"])
-    _, t = run_episodes(ens, meta, spec, list(range(10_000, 10_000 + 4)), 0, num_envs=1)
-    report("eval_steps ensemble20 envs=1", steps_per_s=t["steps_per_s"], vs_single=t["steps_per_s"] / rates[1])
+        _, t = run_episodes(single, meta, spec, seeds, 0, num_envs=n_envs)
+        report(f"eval_steps single envs={n_envs}", steps_per_s=t["steps_per_s"],
+               policy_ms_per_step=1e3 * t["policy_seconds"] / t["env_steps"] * n_envs)
+    best = {"single": 0.0, "ensemble20": 0.0}
+    for _ in range(2):  # interleaved, best of two: machine noise hits both alike
+        for name, m in (("single", single), ("ensemble20", ens)):
+            _, t = run_episodes(m, meta, spec, seeds, 0, num_envs=1)
+            best[name] = max(best[name], t["steps_per_s"])
+    report("eval_steps ensemble20_vs_single envs=1", single_steps_per_s=best["single"],
+           ensemble20_steps_per_s=best["ensemble20"], ratio=best["ensemble20"] / best["single"])
 
 
 if __name__ == "__main__":

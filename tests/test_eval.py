@@ -118,3 +118,16 @@ def test_report_renders_from_two_runs(runs, tmp_path):
         assert f"]({png})" in md
     r = run_cli("report", str(tmp_path / "nothing"), "--out", str(out))
     assert r.returncode == 2 and "not a bagbc run folder" in r.stderr
+
+
+def test_demo_runs_end_to_end_at_tiny_size(tmp_path):
+    out = tmp_path / "demo"
+    args = ["demo", "--env", "PickCube-v1", "--demos", "2", "--points", "128", "--steps", "10", "--members", "2",
+            "--episodes", "1", "--max-steps", "4", "--out", str(out)]
+    r = run_cli(*args)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((out / "demo.json").read_text())
+    assert set(summary["results"]) == {"single", "ensemble2"}
+    assert (out / "report" / "report.md").exists() and (out / "dataset" / "manifest.json").exists()
+    r = run_cli(*args)  # a second run reuses every stage
+    assert r.returncode == 0 and r.stderr.count("reusing") >= 5

@@ -133,3 +133,14 @@ def test_info_cli():
     r = run_cli("info", "--preset", "baseline", "--state-dim", "38", "--action-dim", "13", "--groups", "3")
     assert r.returncode == 0, r.stderr
     assert "5,234,829" in r.stdout and "FLOPs per sample" in r.stdout
+
+
+def test_shared_input_path_equals_per_member_path():
+    # one observation batch for all members (inference) runs the members batched per group
+    m = Ensemble(ModelConfig(**TINY, members=4, feature_diversity=True)).double().eval()
+    xyz, rgb, group, state = _inputs(1, 5, 30)
+    shared = m(xyz[0], rgb[0], group[0], state[0])
+    per_member = m(*(t.expand(4, *t.shape[1:]) for t in (xyz, rgb, group, state)))
+    masked = m(xyz[0], rgb[0], group[0], state[0], form="masked")
+    torch.testing.assert_close(shared, per_member, atol=1e-12, rtol=0)
+    torch.testing.assert_close(shared, masked, atol=1e-10, rtol=0)

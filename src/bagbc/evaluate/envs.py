@@ -99,8 +99,15 @@ class _Single:
         self.env.close()
 
 
-def _worker(spec: EnvSpec, render: bool, conn) -> None:
+def _worker(spec: EnvSpec, render: bool, conn, threads: int) -> None:
+    import os
+
+    # N workers share the machine: each renders (lavapipe) and computes with its share of cores
+    os.environ["LP_NUM_THREADS"] = str(threads)
     try:
+        import torch
+
+        torch.set_num_threads(threads)
         env = _Single(spec, render)
         conn.send(("ready", None))
         while True:
@@ -129,11 +136,14 @@ class ProcessEnvs:
         if num_envs == 1:
             self.local = _Single(spec, render=render_first > 0)
             return
+        import os
+
         ctx = mp.get_context("spawn")
         self.conns, self.procs = [], []
+        threads = max(1, (os.cpu_count() or 1) // num_envs)
         for i in range(num_envs):
             a, b = ctx.Pipe()
-            p = ctx.Process(target=_worker, args=(spec, i < render_first, b), daemon=True)
+            p = ctx.Process(target=_worker, args=(spec, i < render_first, b, threads), daemon=True)
             p.start()
             self.conns.append(a)
             self.procs.append(p)

@@ -90,12 +90,6 @@ class Ensemble(nn.Module):
         return a * self.action_std + self.action_mean
 
     # -- forward --------------------------------------------------------------------------------
-    def _expand(self, x: torch.Tensor, member_dims: int) -> torch.Tensor:
-        """Add the member axis to an input that lacks it."""
-        if x.dim() == member_dims:
-            return x
-        return x.unsqueeze(0).expand(self.cfg.members, *x.shape)
-
     def forward(self, xyz, rgb, group, state, task=None, form: str = "efficient") -> torch.Tensor:
         """Standardised actions (M, B, A).
 
@@ -103,21 +97,28 @@ class Ensemble(nn.Module):
         (255 = padding); state (M,B,S) raw; task (M,B) int task index for multi-task models.
         """
         dt = self.basis.dtype
-        xyz = self._expand(xyz, 4).to(dt) * self.cfg.xyz_scale
-        rgb = self._expand(rgb, 4)
+        # inputs without the member axis are shared: they get a member axis of size 1, which the
+        # efficient PointNets run for all members at once (the masked form expands it)
+        lift = lambda x, dims: x if x.dim() == dims else x.unsqueeze(0)  # noqa: E731
+        xyz = lift(xyz, 4).to(dt) * self.cfg.xyz_scale
+        rgb = lift(rgb, 4)
         rgb = rgb.to(dt) / 255.0 if rgb.dtype == torch.uint8 else rgb.to(dt)
-        group = self._expand(group, 3)
-        state = (self._expand(state, 3).to(dt) - self.state_mean) / self.state_std
+        group = lift(group, 3)
+        state = (lift(state, 3).to(dt) - self.state_mean) / self.state_std
         if self.cfg.num_tasks > 1:
             if task is None:
                 raise ValueError("a multi-task model needs the task index of each sample")
-            onehot = nn.functional.one_hot(self._expand(task, 2).long(), self.cfg.num_tasks).to(state.dtype)
+            onehot = nn.functional.one_hot(lift(task, 2).long(), self.cfg.num_tasks).to(state.dtype)
             state = torch.cat([state, onehot], -1)
+        if form == "masked" or xyz.shape[0] != 1:
+            M = self.cfg.members
+            xyz, rgb, group = (t.expand(M, *t.shape[1:]) for t in (xyz, rgb, group))
+        state = state.expand(self.cfg.members, *state.shape[1:])
         return self.features_to_action(self.global_feature(xyz, rgb, group, state, form))
 
     def global_feature(self, xyz, rgb, group, state, form: str = "efficient") -> torch.Tensor:
         """g (M, B, E): the Transformer's attention-pooled feature."""
-        M, B = xyz.shape[:2]
+        M, B = state.shape[:2]
         pn = self.pointnets.forward_masked if form == "masked" else self.pointnets.forward
         pn_tokens, present = pn(xyz, rgb, group, state)  # (M,B,NP,E), (M,B,NP)
         s_tok = self.state2(torch.relu(self.state1(state))).unsqueeze(2)

@@ -93,20 +93,26 @@ class GroupedPointNets(nn.Module):
 
     # -- the efficient formulation --------------------------------------------------------------
     def forward(self, xyz, rgb, group, state):
-        M, B, P, _ = xyz.shape
+        """Inputs carry D = M (each member its own batch) or D = 1 (one batch shared by all
+        members, as at inference): then each group's points go through all members at once."""
+        D, B, P, _ = xyz.shape
+        W1, W2, b2 = self.l1.weight, self.l2.weight, self.l2.bias  # W1 (M, NP, 9+S, H)
+        M = W1.shape[0]
+        shared = D == 1 and M > 1
         K = self.C + 1
+        NP = self.NP
         H = self.hidden
         half = H // 2
+        dev = xyz.device
         counts, means = self._group_stats(xyz, group)
-        W1, W2, b2 = self.l1.weight, self.l2.weight, self.l2.bias  # W1 (M, NP, 9+S, H)
         w_loc = W1[:, :, :6]  # applies to [xyz, rgb]
         w_mean = W1[:, :, 6:9] - W1[:, :, :3]  # (xyz - mean) . Wx + mean . Wm
         w_state = W1[:, :, 9:]
         # per-(member, sample, PointNet) part of the first layer
-        c = (torch.einsum("mbnc,mnch->mbnh", means, w_mean)
-             + torch.einsum("mbs,mnsh->mbnh", state, w_state)
+        c = (torch.einsum("mbnc,mnch->mbnh", means.expand(M, -1, -1, -1), w_mean)
+             + torch.einsum("mbs,mnsh->mbnh", state.expand(M, -1, -1), w_state)
              + self.l1.bias.unsqueeze(1))  # (M,B,NP,H)
-        x6 = torch.cat([xyz, rgb], -1)  # (M,B,P,6)
+        x6 = torch.cat([xyz, rgb], -1)  # (D,B,P,6)
         # The second layer is linear before pooling: its mean half is applied to the mean of the
         # first layer's output (one row per group), so only the max half runs per point.
 
@@ -115,61 +121,72 @@ class GroupedPointNets(nn.Module):
         n = K
         valid = group != PAD
         # padding points duplicate a valid point of their sample: the max ignores duplicates
-        first = valid.to(torch.uint8).argmax(2, keepdim=True)  # (M,B,1)
-        src = torch.where(valid, torch.arange(P, device=xyz.device).view(1, 1, P), first)
-        x6w = x6.gather(2, src.unsqueeze(-1).expand(-1, -1, -1, 6))
-        wmean = (valid.to(xyz.dtype) / valid.sum(2, keepdim=True).clamp(min=1)).unsqueeze(2)  # (M,B,1,P)
+        first = valid.to(torch.uint8).argmax(2, keepdim=True)  # (D,B,1)
+        src = torch.where(valid, torch.arange(P, device=dev).view(1, 1, P), first)
+        x6w = x6.gather(2, src.unsqueeze(-1).expand(-1, -1, -1, 6)).expand(M, -1, -1, -1)
+        wmean = (valid.to(xyz.dtype) / valid.sum(2, keepdim=True).clamp(min=1)).unsqueeze(2).expand(M, -1, -1, -1)
         chunk = M if xyz.is_cuda else max(1, (8 << 20) // max(1, B * P * H))
         # split (not slice) the weights: split's backward concatenates the chunks' grads once
         parts = [t.split(chunk, 0) for t in (x6w, wmean, c[:, :, n], w_loc[:, n], W2[:, n], b2[:, n])]
         whole = torch.cat([self._whole(*args) for args in zip(*parts)])  # (M,B,H)
 
-        # partition groups: sort points by (member, group, sample), one block per (member, group)
+        # partition groups: sort points by (data row, group, sample): one block per (row, group)
         g = group.long()
-        m_idx = torch.arange(M, device=xyz.device).view(M, 1, 1)
-        b_idx = torch.arange(B, device=xyz.device).view(1, B, 1)
-        key = torch.where(g < K, (m_idx * K + g) * B + b_idx, torch.full_like(g, M * K * B)).reshape(-1)
+        d_idx = torch.arange(D, device=dev).view(D, 1, 1)
+        b_idx = torch.arange(B, device=dev).view(1, B, 1)
+        key = torch.where(g < K, (d_idx * K + g) * B + b_idx, torch.full_like(g, D * K * B)).reshape(-1)
         order = torch.argsort(key, stable=True)
-        seg_len = torch.bincount(key, minlength=M * K * B + 1)[: M * K * B]  # per (m, k, b)
-        seg_len_list = seg_len.view(M * K, B).tolist()  # one host sync for the whole loop
+        seg_len = torch.bincount(key, minlength=D * K * B + 1)[: D * K * B]  # per (d, k, b)
+        seg_len_list = seg_len.view(D * K, B).tolist()  # one host sync for the whole loop
         x_sorted = x6.reshape(-1, 6).index_select(0, order)
-        c_rows = c[:, :, :K].permute(0, 2, 1, 3).reshape(M * K * B, H)  # rows by (m, k, b)
         row_key = key.index_select(0, order)
         n_valid = int(sum(map(sum, seg_len_list)))
         row_key = row_key[:n_valid]
         seg_start = torch.cumsum(seg_len, 0) - seg_len
-        row_pos = torch.arange(n_valid, device=xyz.device) - seg_start.index_select(0, row_key)
-        # Per-(member, group) weights as separate tensors: unbind's backward stacks their grads
-        # once, where indexing W[m, k] in the loop would allocate a full-size zero grad each time.
-        NP = self.NP
-        w_loc_e = w_loc.reshape(M * NP, 6, H).unbind(0)
-        w2_e = W2.reshape(M * NP, H, H).unbind(0)
-        b2_e = b2.reshape(M * NP, H).unbind(0)
+        row_pos = torch.arange(n_valid, device=dev) - seg_start.index_select(0, row_key)
+        if shared:  # every block runs all members: weights per group, members batched
+            blocks_w = [(w_loc[:, k], W2[:, k], b2[:, k]) for k in range(K)]
+        else:  # one member per block. Separate tensors: unbind's backward stacks their grads once,
+            # where indexing W[m, k] in the loop would allocate a full-size zero grad each time.
+            w_loc_e = w_loc.reshape(M * NP, 6, H).unbind(0)
+            w2_e = W2.reshape(M * NP, H, H).unbind(0)
+            b2_e = b2.reshape(M * NP, H).unbind(0)
+        c_blk = c[:, :, :K]  # (M,B,K,H)
         pooled = []
         start = 0
-        for e in range(M * K):
-            m, k = divmod(e, K)
+        for e in range(D * K):
+            d, k = divmod(e, K)
+            mb = M if shared else 1
             lengths = seg_len_list[e]
             n_e = sum(lengths)
             if n_e == 0:
-                pooled.append(torch.zeros(B, H, dtype=xyz.dtype, device=xyz.device))
+                pooled.append(torch.zeros(mb, B, H, dtype=xyz.dtype, device=dev))
                 continue
             rows = slice(start, start + n_e)
             start += n_e
-            keys = row_key[rows]
-            p = m * NP + k
-            h = torch.addmm(c_rows.index_select(0, keys), x_sorted[rows], w_loc_e[p]).relu_()
-            sample = keys - e * B
+            sample = row_key[rows] - e * B
+            if shared:
+                wl, w2, bb = blocks_w[k]
+                cb = c_blk[:, :, k]  # (M,B,H)
+            else:
+                p = d * NP + k
+                wl, w2, bb = w_loc_e[p].unsqueeze(0), w2_e[p].unsqueeze(0), b2_e[p].unsqueeze(0)
+                cb = c_blk[d : d + 1, :, k]
+            xs = x_sorted[rows].unsqueeze(0).expand(mb, -1, -1)
+            h = torch.baddbmm(cb.index_select(1, sample), xs, wl).relu_()  # (mb, n_e, H)
             # max half: pad each sample's rows to the block's longest, then a dense max
             L = max(lengths)
-            hmax = h @ w2_e[p][:, :half]
-            buf = hmax.new_full((B * L, half), float("-inf")).index_copy(0, sample * L + row_pos[rows], hmax)
-            mx = buf.view(B, L, half).amax(1)
+            hmax = torch.bmm(h, w2[:, :, :half])
+            buf = hmax.new_full((mb, B * L, half), float("-inf")).index_copy(1, sample * L + row_pos[rows], hmax)
+            mx = buf.view(mb, B, L, half).amax(2)
             # mean half: the second layer applied to the per-sample mean of the first
-            cnt = torch.tensor(lengths, dtype=h.dtype, device=h.device).unsqueeze(1)
-            h_mean = h.new_zeros(B, H).index_add(0, sample, h) / cnt.clamp(min=1)
-            pooled_e = torch.cat([mx + b2_e[p][:half], torch.addmm(b2_e[p][half:], h_mean, w2_e[p][:, half:])], 1)
-            pooled.append(torch.where(cnt > 0, pooled_e, 0.0))
-        part = torch.stack(pooled).view(M, K, B, H).permute(0, 2, 1, 3)  # (M,B,K,H)
+            cnt = torch.tensor(lengths, dtype=h.dtype, device=dev).view(1, B, 1)
+            h_mean = h.new_zeros(mb, B, H).index_add(1, sample, h) / cnt.clamp(min=1)
+            mean = torch.baddbmm(bb[:, None, half:], h_mean, w2[:, :, half:])
+            pooled.append(torch.where(cnt > 0, torch.cat([mx + bb[:, None, :half], mean], 2), 0.0))
+        if shared:
+            part = torch.stack(pooled, 2)  # (M,B,K,H)
+        else:
+            part = torch.cat(pooled).view(M, K, B, H).permute(0, 2, 1, 3)  # (M,B,K,H)
         tokens = self._tokens(torch.cat([part, whole.unsqueeze(2)], 2))
-        return tokens, counts > 0
+        return tokens, (counts > 0).expand(M, -1, -1)
