@@ -1,4 +1,9 @@
 """bagbc's own ManiSkill3 tasks; importing this package registers them with gymnasium."""
 
 #: env id -> the object splits it supports (tasks with training and unseen objects).
-SPLITS: dict[str, list[str]] = {}
+SPLITS: dict[str, list[str]] = {
+    "BagbcOpenDrawer-v1": ["train", "test"],
+    "BagbcOpenDoor-v1": ["train", "test"],
+}
+
+from bagbc.envs import open_cabinet  # noqa: E402,F401  (registers the cabinet tasks)
