@@ -7,3 +7,14 @@ SPLITS: dict[str, list[str]] = {
 }
 
 from bagbc.envs import open_cabinet  # noqa: E402,F401  (registers the cabinet tasks)
+
+
+def _register_experts() -> None:
+    from bagbc.collect.experts import EXTRA_EXPERTS
+    from bagbc.envs.cabinet_expert import solve_cabinet
+
+    EXTRA_EXPERTS.setdefault("BagbcOpenDrawer-v1", solve_cabinet)
+    EXTRA_EXPERTS.setdefault("BagbcOpenDoor-v1", solve_cabinet)
+
+
+_register_experts()

@@ -59,6 +59,7 @@ class CabinetSpec:
     height: float
     depth: float
     parts: tuple[PartSpec, ...]
+    plinth: float  # height of the solid base below the lowest part
     joint_range: float  # metres (drawers) or radians (doors)
     damping: float
     friction: float
@@ -75,20 +76,22 @@ def _color(rng, sat=(0.15, 0.6), val=(0.35, 0.95)) -> tuple[float, float, float]
     return tuple(float(c) for c in colorsys.hsv_to_rgb(rng.uniform(0, 1), rng.uniform(*sat), rng.uniform(*val)))
 
 
-def _handle(rng, part_width: float, part_height: float, kind_of_part: str) -> HandleSpec:
+def _handle(rng, part_width: float, part_height: float, kind_of_part: str, top: bool = True) -> HandleSpec:
     kind = str(rng.choice(["bar", "knob", "edge"], p=[0.5, 0.25, 0.25]))
+    if kind == "edge" and (not top or kind_of_part == "door"):  # a lip needs free space above it:
+        kind = "bar"  # only top drawers have one
     if kind == "bar":
         length = float(rng.uniform(0.08, min(0.16, part_width - 0.06)))
         thick = float(rng.uniform(0.012, 0.018))
-        standoff = float(rng.uniform(0.03, 0.045))
+        standoff = float(rng.uniform(0.04, 0.05))
     elif kind == "knob":
         length = float(rng.uniform(0.025, 0.035))
         thick = float(rng.uniform(0.018, 0.024))
-        standoff = float(rng.uniform(0.03, 0.04))
+        standoff = float(rng.uniform(0.04, 0.045))
     else:  # a lip along the top of the front, grasped like a bar
         length = float(part_width - 0.04) if kind_of_part == "drawer" else float(rng.uniform(0.08, 0.12))
         thick = float(rng.uniform(0.010, 0.014))
-        standoff = float(rng.uniform(0.022, 0.03))
+        standoff = float(rng.uniform(0.03, 0.036))
     if kind_of_part == "drawer":
         z_off = part_height / 2 - thick / 2 - 0.005 if kind == "edge" else float(rng.uniform(-0.2, 0.2) * part_height)
         y_off = float(rng.uniform(-0.15, 0.15) * (part_width - length)) if kind != "edge" else 0.0
@@ -107,15 +110,16 @@ def generate(cabinet_id: int, kind: str) -> CabinetSpec:
     parts = []
     if kind == "drawer":
         n = int(rng.integers(1, 4))
-        slot_h = float(rng.uniform(0.10, 0.15))
+        slot_h = float(rng.uniform(0.13, 0.17))
         width = float(rng.uniform(0.34, 0.5))
-        height = n * slot_h + (n + 1) * WALL
+        plinth = float(rng.uniform(0.05, 0.09))  # the body's base: keeps the lowest handle off the table
+        height = plinth + n * slot_h + (n + 1) * WALL
         inner_w = width - 2 * WALL
         for i in range(n):
-            zc = WALL + i * (slot_h + WALL) + slot_h / 2
+            zc = plinth + WALL + i * (slot_h + WALL) + slot_h / 2
             w, h = inner_w - 2 * GAP, slot_h - 2 * GAP
             parts.append(PartSpec(center=(-depth / 2 - FRONT / 2, 0.0, zc), size=(w, h), depth=depth - 2 * WALL,
-                                  hinge="", handle=_handle(rng, w, h, "drawer")))
+                                  hinge="", handle=_handle(rng, w, h, "drawer", top=i == n - 1)))
         joint_range = float(rng.uniform(0.18, 0.26))
     else:
         n = int(rng.integers(1, 3))
@@ -130,9 +134,14 @@ def generate(cabinet_id: int, kind: str) -> CabinetSpec:
             parts.append(PartSpec(center=(-depth / 2 - FRONT / 2, yc, height / 2), size=(w, h), depth=0.0,
                                   hinge=hinges[i], handle=_handle(rng, w, h, "door")))
         joint_range = float(rng.uniform(1.35, 1.6))
+        plinth = 0.0
     return CabinetSpec(
         cabinet_id=int(cabinet_id), kind=kind, width=width, height=height, depth=depth, parts=tuple(parts),
-        joint_range=joint_range, damping=float(rng.uniform(3.0, 8.0)), friction=float(rng.uniform(0.0, 0.3)),
+        # damping holds a part where the gripper leaves it; a door's is per radian at a lever arm of
+        # ~0.2 m, so it is set lower for a similar force at the handle
+        plinth=plinth, joint_range=joint_range,
+        damping=float(rng.uniform(3.0, 8.0) if kind == "drawer" else rng.uniform(0.2, 0.5)),
+        friction=float(rng.uniform(0.0, 0.3) if kind == "drawer" else rng.uniform(0.0, 0.03)),
         body_color=_color(rng), front_color=_color(rng), handle_color=_color(rng, sat=(0.0, 0.3), val=(0.1, 0.9)),
     )
 

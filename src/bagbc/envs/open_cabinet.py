@@ -28,6 +28,8 @@ from bagbc.envs.cabinets import FRONT, SPLIT_IDS, WALL, CabinetSpec, generate, h
 #: reachable (>= ~0.43 m from the robot base), near enough that the closed one is.
 CABINET_X = {"drawer": 0.33, "door": 0.30}
 OPEN_FRACTION = 0.9
+#: Friction of handle grips: a rubbery grip, so a parallel gripper holds it while pulling.
+HANDLE_FRICTION = 2.0
 
 
 def _q_axis(axis: str) -> list[float]:
@@ -36,18 +38,19 @@ def _q_axis(axis: str) -> list[float]:
     return {"-x": [0.0, 0.0, 0.0, 1.0], "+z": [s, 0.0, -s, 0.0], "-z": [s, 0.0, s, 0.0]}[axis]
 
 
-def _box(link, center, half, color, collision: bool = True) -> None:
+def _box(link, center, half, color, collision: bool = True, material=None) -> None:
     pose = sapien.Pose(p=[float(c) for c in center])
     half = [float(h) for h in half]
     if collision:
-        link.add_box_collision(pose=pose, half_size=half)
+        link.add_box_collision(pose=pose, half_size=half, material=material)
     link.add_box_visual(pose=pose, half_size=half, material=sapien.render.RenderMaterial(base_color=[*color, 1.0]))
 
 
 def _add_handle(link, spec: CabinetSpec, h) -> None:
     """Grip centred at the link origin; posts reach back (+x) to the front surface at x = standoff."""
     c = spec.handle_color
-    _box(link, (0, 0, 0), (h.thickness / 2, h.length / 2, h.thickness / 2), c)
+    grip = sapien.physx.PhysxMaterial(static_friction=HANDLE_FRICTION, dynamic_friction=HANDLE_FRICTION, restitution=0)
+    _box(link, (0, 0, 0), (h.thickness / 2, h.length / 2, h.thickness / 2), c, material=grip)
     post_len = h.standoff - h.thickness / 2
     post_x = h.thickness / 2 + post_len / 2
     post_half = (post_len / 2, min(0.006, h.length / 4), min(0.006, h.thickness / 2))
@@ -70,7 +73,7 @@ def build_cabinet(scene, spec: CabinetSpec, name: str, scene_idx: int):
     body = b.create_link_builder()
     body.set_name("body")
     col = spec.body_color
-    _box(body, (0, 0, WALL / 2), (D / 2, W / 2, WALL / 2), col)  # bottom
+    _box(body, (0, 0, (spec.plinth + WALL) / 2), (D / 2, W / 2, (spec.plinth + WALL) / 2), col)  # base
     _box(body, (0, 0, H - WALL / 2), (D / 2, W / 2, WALL / 2), col)  # top
     _box(body, (0, W / 2 - WALL / 2, H / 2), (D / 2, WALL / 2, H / 2), col)  # left (+y)
     _box(body, (0, -W / 2 + WALL / 2, H / 2), (D / 2, WALL / 2, H / 2), col)  # right
