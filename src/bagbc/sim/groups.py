@@ -79,6 +79,11 @@ DEFAULT_GROUPS: dict[str, GroupSpec] = {
     "LiftPegUpright-v1": GroupSpec(("peg", "robot"), (("peg",), ROBOT)),
     "PegInsertionSide-v1": GroupSpec(("peg", "box", "robot"), (("peg*",), ("box_with_hole*",), ROBOT)),
     "PlugCharger-v1": GroupSpec(("charger", "receptacle", "robot"), (("charger",), ("receptacle",), ROBOT)),
+    # bagbc's procedural cabinets: the challenge's three masks; the body and other parts are background
+    "BagbcOpenDrawer-v1": GroupSpec(("handle", "target", "robot"),
+                                    (("@attr:target_handle",), ("@attr:target_link",), ROBOT)),
+    "BagbcOpenDoor-v1": GroupSpec(("handle", "target", "robot"),
+                                  (("@attr:target_handle",), ("@attr:target_link",), ROBOT)),
 }
 
 

@@ -1,0 +1,121 @@
+"""bagbc's procedural cabinet tasks and their expert (issue 6)."""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from conftest import run_cli
+
+from bagbc.envs.cabinets import SPLIT_IDS, TEST_IDS, TRAIN_IDS, generate
+from bagbc.sim.quiet import quiet_maniskill
+
+quiet_maniskill()
+import bagbc.envs  # noqa: E402,F401
+
+
+def test_generation_is_deterministic_and_varied():
+    for kind in ("drawer", "door"):
+        assert generate(7, kind) == generate(7, kind)
+        specs = [generate(i, kind) for i in TRAIN_IDS]
+        assert len({(s.width, s.height, s.depth) for s in specs}) == len(specs)
+        assert len({p.handle.kind for s in specs for p in s.parts}) >= 2
+        assert len({len(s.parts) for s in specs}) >= 2
+    assert generate(3, "drawer") != generate(3, "door")
+    assert {p.hinge for i in TRAIN_IDS for p in generate(i, "door").parts} == {"left", "right"}
+
+
+def test_splits_are_fixed_and_disjoint():
+    assert set(TRAIN_IDS).isdisjoint(TEST_IDS)
+    assert len(TEST_IDS) == 10 and len(TRAIN_IDS) >= 30
+    assert SPLIT_IDS["test"] == tuple(range(1000, 1010))
+
+
+@pytest.mark.parametrize("env_id,kind", [("BagbcOpenDrawer-v1", "drawer"), ("BagbcOpenDoor-v1", "door")])
+def test_every_cabinet_loads_and_its_joints_move(env_id, kind):
+    env = gym.make(env_id, obs_mode="none", sim_backend="cpu")
+    u = env.unwrapped
+    for cid in TRAIN_IDS + TEST_IDS:
+        u.cabinet_ids = (cid,)
+        env.reset(seed=cid)
+        assert u.bagbc_object_id == [f"{kind}-{cid}"]
+        spec = u.specs[0]
+        handle0 = u.handle_position().clone()
+        q = torch.zeros_like(u.cabinet.qpos)
+        q[0, u.target_index[0]] = spec.joint_range * 0.5
+        u.cabinet.set_qpos(q)
+        u.cabinet.set_qvel(torch.zeros_like(q))
+        assert abs(float(u.open_fraction()[0]) - 0.5) < 1e-4, cid  # the target joint moved
+        moved = float(torch.linalg.norm(u.handle_position() - handle0))
+        if kind == "drawer":  # the handle travels with the drawer, straight out
+            assert abs(moved - 0.5 * spec.joint_range) < 1e-3, cid
+        else:
+            assert moved > 0.05, cid
+        for _ in range(3):  # and the physics stays sound
+            u.scene.step()
+        assert torch.isfinite(u.cabinet.qpos).all() and 0 <= float(u.open_fraction()[0]) <= 1, cid
+    env.close()
+
+
+def test_success_fires_at_90_percent_not_80():
+    env = gym.make("BagbcOpenDrawer-v1", obs_mode="none", sim_backend="cpu")
+    u = env.unwrapped
+    env.reset(seed=0)
+    for frac, expected in ((0.91, True), (0.8, False), (0.3, False)):
+        q = torch.zeros_like(u.cabinet.qpos)
+        q[0, u.target_index[0]] = u.specs[0].joint_range * frac
+        u.cabinet.set_qpos(q)
+        u.cabinet.set_qvel(torch.zeros_like(q))
+        assert bool(u.evaluate()["success"][0]) is expected, frac
+    # open enough but moving fast: not a success
+    q[0, u.target_index[0]] = u.specs[0].joint_range * 0.95
+    u.cabinet.set_qpos(q)
+    qv = torch.zeros_like(q)
+    qv[0, u.target_index[0]] = 1.0
+    u.cabinet.set_qvel(qv)
+    assert not bool(u.evaluate()["success"][0])
+    env.close()
+
+
+def test_splits_draw_their_own_cabinets():
+    seen = {}
+    for split in ("train", "test"):
+        env = gym.make("BagbcOpenDoor-v1", obs_mode="none", sim_backend="cpu", split=split)
+        ids = set()
+        for s in range(6):
+            env.reset(seed=s)
+            ids.add(env.unwrapped.specs[0].cabinet_id)
+        seen[split] = ids
+        env.close()
+    assert seen["train"] <= set(TRAIN_IDS) and seen["test"] <= set(TEST_IDS)
+
+
+@pytest.mark.parametrize("env_id", ["BagbcOpenDrawer-v1", "BagbcOpenDoor-v1"])
+def test_expert_solves_train_and_test_cabinets(env_id, tmp_path):
+    for split in ("train", "test"):
+        out = tmp_path / split
+        r = run_cli("collect", "--env", env_id, "--episodes", "2", "--out", str(out), "--seed", "0",
+                    "--max-attempts", "3", "--env-kwargs", json.dumps({"split": split}))
+        assert r.returncode == 0, r.stderr
+        meta = json.loads((out / f"{env_id}.json").read_text())
+        assert len(meta["episodes"]) == 2 and all(e["success"] for e in meta["episodes"])
+        assert meta["env_info"]["env_kwargs"]["split"] == split
+
+
+def test_cabinet_dataset_has_the_challenge_masks(tmp_path):
+    from bagbc.convert.convert import ConvertConfig, convert
+    from bagbc.collect.collect import CollectConfig, collect
+    from bagbc.data import Dataset
+    from bagbc.sim.observe import ObsConfig
+
+    raw = collect(CollectConfig(env="BagbcOpenDrawer-v1", episodes=1, out=tmp_path / "raw"))
+    ds = Dataset(convert(ConvertConfig(raw=raw, out=tmp_path / "ds", control_mode="pd_joint_delta_pos",
+                                       obs=ObsConfig(points=256))))
+    assert ds.group_names == ["handle", "target", "robot"]
+    g = ds.read(np.arange(ds.num_frames))["group"]
+    assert (g == 0).any(1).mean() > 0.9  # the target handle is seen in nearly every frame
+    assert (g == 1).any(1).all() and (g == 3).any(1).all()  # target link; body as background
+    assert ds.manifest["objects"][0].startswith("drawer-")
