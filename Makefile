@@ -4,7 +4,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.bagbc-installed
 EXTRAS  ?=
 
-.PHONY: setup test demo bench clean
+.PHONY: setup test demo bench clean cabinets
 
 $(STAMP): pyproject.toml scripts/install.sh scripts/system-deps.sh
 	BAGBC_EXTRAS=$(EXTRAS) VENV=$(VENV) scripts/install.sh
@@ -26,3 +26,7 @@ bench: setup
 
 clean:
 	rm -rf $(VENV) bench-out demo-out
+
+cabinets: setup
+	scripts/system-deps.sh
+	$(BIN)/python benchmarks/cabinet_study.py

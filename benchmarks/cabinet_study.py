@@ -1,0 +1,105 @@
+"""Issue 6's benchmark: generalisation to unseen procedural cabinets, at CPU scale.
+
+For each task (BagbcOpenDrawer-v1, BagbcOpenDoor-v1): expert demonstrations on the training
+cabinets, converted to point clouds; then a baseline-style learner (Adam, constant lr, no dropout),
+a robust learner (seed 000 §2.3: larger batch + head dropout), a bagged ensemble of robust learners
+(bootstrap + feature diversity) and one multi-task learner on both tasks (seed 001 §3: one-hot task
+id + augmentation); each evaluated on training cabinets and on the 10 unseen test cabinets over
+several evaluation seeds. Stages whose output exists are reused, so a killed run continues.
+
+    python benchmarks/cabinet_study.py [--out cabinet-study] [--demos 80] [--steps 2000] ...
+(or `make cabinets`). Writes OUT/report/report.md and OUT/table.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+TASKS = ["BagbcOpenDrawer-v1", "BagbcOpenDoor-v1"]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, default=Path("cabinet-study"))
+    ap.add_argument("--demos", type=int, default=80)
+    ap.add_argument("--points", type=int, default=512)
+    ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--members", type=int, default=3)
+    ap.add_argument("--episodes", type=int, default=10, help="per split and evaluation seed")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    args = ap.parse_args()
+    os.environ.setdefault("BAGBC_PROGRESS", "0")
+
+    from bagbc.collect.collect import CollectConfig, collect
+    from bagbc.convert.convert import ConvertConfig, convert
+    from bagbc.evaluate.evaluate import EvalConfig, evaluate
+    from bagbc.report.report import ReportConfig, report
+    from bagbc.sim.observe import ObsConfig
+    from bagbc.train.config import ModelOverrides, TrainConfig
+    from bagbc.train.loop import train
+
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    log = out / "timings.jsonl"
+
+    def timed(name, fn):
+        t0 = time.time()
+        fn()
+        with open(log, "a") as f:
+            f.write(json.dumps({"stage": name, "seconds": time.time() - t0}) + "\n")
+
+    data = {}
+    for task in TASKS:
+        raw = out / "demos" / task / f"{task}.h5"
+        if not raw.exists():
+            timed(f"collect {task}", lambda: collect(CollectConfig(env=task, episodes=args.demos, out=raw.parent,
+                                                                   env_kwargs=json.dumps({"split": "train"}))))
+        ds = out / "data" / task
+        if not (ds / "manifest.json").exists():
+            timed(f"convert {task}", lambda: convert(ConvertConfig(raw=raw, out=ds, control_mode="pd_joint_delta_pos",
+                                                                   obs=ObsConfig(points=args.points), overwrite=True)))
+        data[task] = ds
+
+    base = dict(preset="cpu-small", steps=args.steps, log_every=100, checkpoint_every=args.steps, overwrite=True)
+    recipes = {
+        "baseline": dict(optimizer="adam", schedule="constant", lr=3e-4, weight_decay=5e-6, batch_size=64,
+                         model=ModelOverrides(head_dropout=0.0)),
+        "robust": dict(optimizer="adam", schedule="constant", lr=3e-4, weight_decay=5e-6, batch_size=128,
+                       model=ModelOverrides(head_dropout=0.15)),
+        f"ensemble{args.members}": dict(optimizer="adam", schedule="constant", lr=3e-4, weight_decay=5e-6,
+                                        batch_size=128, members=args.members, model=ModelOverrides(head_dropout=0.15)),
+    }
+    runs = []
+    for task in TASKS:
+        short = "drawer" if "Drawer" in task else "door"
+        for name, kw in recipes.items():
+            runs.append((out / "runs" / f"{short}-{name}", [data[task]], kw, [task]))
+    runs.append((out / "runs" / "multitask", [data[t] for t in TASKS],
+                 dict(optimizer="adam", schedule="constant", lr=3e-4, weight_decay=5e-6, batch_size=128,
+                      augment=True, model=ModelOverrides(head_dropout=0.15)), TASKS))
+    for run, ds, kw, tasks in runs:
+        if not (run / "model" / "model.safetensors").exists():
+            timed(f"train {run.name}", lambda: train(TrainConfig(data=ds, out=run, **base, **kw)))
+        for task in tasks:
+            res = run / "eval" / f"{task}-all" / "results.json"
+            if not res.exists():
+                timed(f"eval {run.name} {task}", lambda: evaluate(EvalConfig(model=run, env=task, split="all",
+                                                                              episodes=args.episodes, seeds=args.seeds)))
+    report(ReportConfig(runs=[r for r, *_ in runs], out=out / "report", title="bagbc: unseen procedural cabinets"))
+    rows = ["| learner | task | train cabinets | unseen cabinets | score |", "|---|---|---|---|---|"]
+    for run, _, _, tasks in runs:
+        for task in tasks:
+            s = json.loads((run / "eval" / f"{task}-all" / "results.json").read_text())["summary"]
+            tr, te = s["splits"]["train"], s["splits"]["test"]
+            rows.append(f"| {run.name} | {task} | {tr['success_mean']:.2f} ± {tr['success_std']:.2f} | "
+                        f"{te['success_mean']:.2f} ± {te['success_std']:.2f} | {s['challenge_score']:.2f} |")
+    (out / "table.md").write_text("\n".join(rows) + "\n")
+    print("\n".join(rows))
+
+
+if __name__ == "__main__":
+    main()
