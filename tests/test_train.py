@@ -107,7 +107,7 @@ def test_augmentation_bounds_and_targets_untouched():
     batch = {"xyz": xyz, "rgb": (rgb * 255).to(torch.uint8), "group": group, "state": torch.randn(4, 2, 5),
              "action": torch.randn(4, 2, 3), "task": torch.zeros(4, 2, dtype=torch.long)}
     before = batch["action"].clone()
-    batch_loss(m, batch, AugmentConfig(True, 0.025, 0.001), g, "cpu", False)
+    batch_loss(m, batch, AugmentConfig(True, 0.025, 0.001), 0, 0, "cpu", False)
     assert torch.equal(batch["action"], before)
 
 

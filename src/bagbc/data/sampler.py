@@ -12,7 +12,7 @@ import numpy as np
 
 
 class BootstrapSampler:
-    def __init__(self, frames: np.ndarray, members: int, seed: int, bootstrap: bool = True):
+    def __init__(self, frames: np.ndarray, members: int, seed: int, bootstrap: bool = True, member_offset: int = 0):
         frames = np.asarray(frames, dtype=np.int64)
         if frames.size == 0:
             raise ValueError("BootstrapSampler needs at least one frame")
@@ -20,6 +20,7 @@ class BootstrapSampler:
         self.members = members
         self.seed = seed
         self.bootstrap = bootstrap
+        self.member_offset = member_offset  # streams depend on each member's index in the whole ensemble
         N = len(frames)
         # int32 halves the resident index arrays (20 members x 1.5M frames: 120 MB, not 240)
         itype = np.int32 if frames.max(initial=0) < 2**31 - 1 and N < 2**31 - 1 else np.int64
@@ -28,7 +29,7 @@ class BootstrapSampler:
         self.resamples = []
         for m in range(members):
             if bootstrap:
-                rng = np.random.default_rng([seed, m, 0xB007])
+                rng = np.random.default_rng([seed, member_offset + m, 0xB007])
                 self.resamples.append(frames[rng.integers(0, N, N)])
             else:
                 self.resamples.append(frames)
@@ -39,7 +40,7 @@ class BootstrapSampler:
         if key not in self._perm_cache:
             if len(self._perm_cache) > 4 * self.members:
                 self._perm_cache.clear()
-            rng = np.random.default_rng([self.seed, m, epoch, 0x5EED])
+            rng = np.random.default_rng([self.seed, self.member_offset + m, epoch, 0x5EED])
             self._perm_cache[key] = rng.permutation(len(self.frames)).astype(self.frames.dtype)
         return self._perm_cache[key]
 

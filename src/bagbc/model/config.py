@@ -43,7 +43,10 @@ class ModelConfig:
     members: int = 1
     """Ensemble members M, held as stacked weights."""
     seed: int = 0
-    """Initialisation seed; member j's weights and basis depend only on (seed, j)."""
+    """Initialisation seed; member j's weights, basis and dropout masks depend only on (seed, j)."""
+    member_offset: int = 0
+    """Index of this module's first member within the whole ensemble (members trained apart, e.g.
+    on Ray workers, are the same networks as when trained together)."""
 
     @property
     def state_in(self) -> int:

@@ -17,7 +17,15 @@ import torch
 from torch import nn
 
 from bagbc.model.config import ModelConfig
-from bagbc.model.layers import StackedAttentionPooling, StackedBlock, StackedLinear, member_generators, xavier_normal
+from bagbc.model.layers import (
+    DropoutRng,
+    StackedAttentionPooling,
+    StackedBlock,
+    StackedLinear,
+    dropout,
+    member_generators,
+    xavier_normal,
+)
 from bagbc.model.pointnet import GroupedPointNets
 
 
@@ -35,20 +43,23 @@ class Ensemble(nn.Module):
         super().__init__()
         self.cfg = cfg
         M, E = cfg.members, cfg.embed_dim
-        gens = member_generators(cfg.seed, M)
+        gens = member_generators(cfg.seed, M, cfg.member_offset)
+        self.dropout_rng = DropoutRng(cfg.seed, list(range(cfg.member_offset, cfg.member_offset + M)))
         S = cfg.state_in
         self.pointnets = GroupedPointNets(cfg.num_groups, S, cfg.pn_hidden, E, gens)
         self.state1 = StackedLinear(S, E, gens)
         self.state2 = StackedLinear(E, E, gens)
         self.task_token = nn.Parameter(xavier_normal((1, E), E, E, gens))
         self.blocks = nn.ModuleList(
-            [StackedBlock(E, cfg.heads, cfg.head_dim, cfg.mlp_dim, cfg.dropout, gens) for _ in range(cfg.blocks)]
+            [StackedBlock(E, cfg.heads, cfg.head_dim, cfg.mlp_dim, cfg.dropout, gens, self.dropout_rng)
+             for _ in range(cfg.blocks)]
         )
         self.pool = StackedAttentionPooling(E, cfg.heads, cfg.head_dim, gens)
         self.head1 = StackedLinear(E, cfg.head_hidden, gens)
         self.head2 = StackedLinear(cfg.head_hidden, cfg.action_dim, gens)
-        self.head_dropout = nn.Dropout(cfg.head_dropout) if cfg.head_dropout else nn.Identity()
-        basis = (torch.stack([diversity_basis(E, cfg.seed, j) for j in range(M)]) if cfg.feature_diversity
+        self.head_dropout = dropout(cfg.head_dropout, self.dropout_rng)
+        basis = (torch.stack([diversity_basis(E, cfg.seed, cfg.member_offset + j) for j in range(M)])
+                 if cfg.feature_diversity
                  else torch.eye(E).expand(M, E, E).clone())
         self.register_buffer("basis", basis)
         A, Sd = cfg.action_dim, cfg.state_dim
@@ -58,6 +69,10 @@ class Ensemble(nn.Module):
         self.register_buffer("action_std", torch.ones(A))
         self.register_buffer("action_low", -torch.ones(A))  # in standardised units
         self.register_buffer("action_high", torch.ones(A))
+
+    def set_step(self, step: int) -> None:
+        """Training step whose dropout masks the next forward passes draw (see DropoutRng)."""
+        self.dropout_rng.step, self.dropout_rng.calls = int(step), 0
 
     # -- normalisation --------------------------------------------------------------------------
     def set_normalization(self, state_mean, state_std, action_mean, action_std, action_low, action_high,
@@ -147,7 +162,7 @@ class Ensemble(nn.Module):
     # -- members --------------------------------------------------------------------------------
     def member(self, j: int) -> "Ensemble":
         """Member j as a one-member ensemble (a single learner)."""
-        cfg = self.cfg.replace(members=1)
+        cfg = self.cfg.replace(members=1, member_offset=self.cfg.member_offset + j)
         out = Ensemble(cfg).to(device=self.basis.device, dtype=self.basis.dtype).train(self.training)
         sd = {}
         for k, v in self.state_dict().items():
@@ -158,7 +173,7 @@ class Ensemble(nn.Module):
     @staticmethod
     def assemble(learners: list["Ensemble"]) -> "Ensemble":
         """Stack several ensembles (or single learners) into one."""
-        cfgs = [l.cfg.replace(members=1, seed=0) for l in learners]
+        cfgs = [l.cfg.replace(members=1, seed=0, member_offset=0) for l in learners]
         if any(c != cfgs[0] for c in cfgs):
             raise ValueError("only learners with the same architecture can be assembled")
         total = sum(l.cfg.members for l in learners)

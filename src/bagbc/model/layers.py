@@ -12,8 +12,46 @@ import torch
 from torch import nn
 
 
-def member_generators(seed: int, members: int) -> list[torch.Generator]:
-    return [torch.Generator().manual_seed(int(seed) * 100_003 + j) for j in range(members)]
+def member_generators(seed: int, members: int, offset: int = 0) -> list[torch.Generator]:
+    return [torch.Generator().manual_seed(int(seed) * 100_003 + offset + j) for j in range(members)]
+
+
+class DropoutRng:
+    """Where stacked dropout draws its masks: member j's masks at training step k come from a
+    generator seeded by (seed, j, k, call), so they do not depend on which other members share the
+    forward pass (or the machine). ``Ensemble.set_step(k)`` moves it to step k."""
+
+    def __init__(self, seed: int, members: list[int]):
+        self.seed, self.members = int(seed), list(members)
+        self.step, self.calls = 0, 0
+
+    def masks(self, shape: torch.Size, p: float, device) -> torch.Tensor:
+        """(M, *shape) keep-masks scaled by 1 / (1 - p)."""
+        self.calls += 1
+        out = []
+        for j in self.members:
+            g = torch.Generator(device=device)
+            g.manual_seed(hash((self.seed, j, self.step, self.calls)) & 0x7FFF_FFFF_FFFF_FFFF)
+            out.append(torch.rand(shape, generator=g, device=device) >= p)
+        return torch.stack(out).to(torch.get_default_dtype()) / (1.0 - p)
+
+
+class StackedDropout(nn.Module):
+    """Dropout whose masks are drawn per member from a :class:`DropoutRng`."""
+
+    def __init__(self, p: float, rng: DropoutRng):
+        super().__init__()
+        self.p = float(p)
+        self._rng = [rng]  # a list: keep the shared object out of the module tree
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training or self.p == 0.0:
+            return x
+        return x * self._rng[0].masks(x.shape[1:], self.p, x.device).to(x.dtype)
+
+
+def dropout(p: float, rng: DropoutRng) -> nn.Module:
+    return StackedDropout(p, rng) if p else nn.Identity()
 
 
 def xavier_normal(shape: tuple[int, ...], fan_in: int, fan_out: int, gens: list[torch.Generator]) -> torch.Tensor:
@@ -64,14 +102,14 @@ def _attend(q, k, v, key_mask, dropout: nn.Module):
 class StackedSelfAttention(nn.Module):
     """Multi-head self-attention without biases (per head: E -> L for q, k, v; L -> E out)."""
 
-    def __init__(self, embed_dim: int, heads: int, head_dim: int, dropout: float, gens):
+    def __init__(self, embed_dim: int, heads: int, head_dim: int, p_drop: float, gens, rng: DropoutRng):
         super().__init__()
         fi, fo = embed_dim * head_dim, heads * head_dim  # torch's fans for an (H, E, L) tensor
         self.w_q = nn.Parameter(xavier_normal((heads, embed_dim, head_dim), fi, fo, gens))
         self.w_k = nn.Parameter(xavier_normal((heads, embed_dim, head_dim), fi, fo, gens))
         self.w_v = nn.Parameter(xavier_normal((heads, embed_dim, head_dim), fi, fo, gens))
         self.w_o = nn.Parameter(xavier_normal((heads, head_dim, embed_dim), head_dim * embed_dim, heads * embed_dim, gens))
-        self.dropout = nn.Dropout(dropout) if dropout else nn.Identity()
+        self.dropout = dropout(p_drop, rng)
 
     def forward(self, x: torch.Tensor, key_mask: torch.Tensor) -> torch.Tensor:
         q = torch.einsum("mbte,mhel->mbhtl", x, self.w_q)
@@ -104,13 +142,14 @@ class StackedAttentionPooling(nn.Module):
 class StackedBlock(nn.Module):
     """Post-norm block as in the baseline: one LayerNorm after the attention and after the MLP."""
 
-    def __init__(self, embed_dim: int, heads: int, head_dim: int, mlp_dim: int, dropout: float, gens):
+    def __init__(self, embed_dim: int, heads: int, head_dim: int, mlp_dim: int, p_drop: float, gens,
+                 rng: DropoutRng):
         super().__init__()
-        self.attn = StackedSelfAttention(embed_dim, heads, head_dim, dropout, gens)
+        self.attn = StackedSelfAttention(embed_dim, heads, head_dim, p_drop, gens, rng)
         self.fc1 = StackedLinear(embed_dim, mlp_dim, gens)
         self.fc2 = StackedLinear(mlp_dim, embed_dim, gens)
         self.ln = StackedLayerNorm(embed_dim, len(gens))
-        self.dropout = nn.Dropout(dropout) if dropout else nn.Identity()
+        self.dropout = dropout(p_drop, rng)
 
     def forward(self, x: torch.Tensor, key_mask: torch.Tensor) -> torch.Tensor:
         x = self.ln(x + self.attn(x, key_mask))

@@ -112,10 +112,17 @@ class TrainConfig:
     """Continue the run in this folder from its last checkpoint."""
     overwrite: bool = False
     """Replace an existing run folder."""
+    ray: str | None = None
+    """Train the members on Ray workers: 'local' starts a local Ray instance, else a cluster address."""
+    ray_workers: int | None = None
+    """Ray workers to spread the members over (default: one per GPU, else per CPU, at most M)."""
+    first_member: int = 0
+    """Index of this run's first member within a larger ensemble (set for each Ray worker's share)."""
 
 
 #: Fields that may differ between a run and its resumption.
-RESUME_FREE = {"resume", "overwrite", "out", "log_every", "eval_every", "eval_episodes", "device"}
+RESUME_FREE = {"resume", "overwrite", "out", "log_every", "eval_every", "eval_episodes", "device", "ray",
+               "ray_workers"}
 
 
 @dataclass

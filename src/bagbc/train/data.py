@@ -18,7 +18,8 @@ from bagbc.errors import UserError
 
 
 class TaskStreams:
-    def __init__(self, datasets: list[Dataset], members: int, seed: int, bootstrap: bool, val_fraction: float):
+    def __init__(self, datasets: list[Dataset], members: int, seed: int, bootstrap: bool, val_fraction: float,
+                 member_offset: int = 0):
         self.datasets = datasets
         self.members = members
         self.train_frames, self.val_frames, self.samplers = [], [], []
@@ -28,7 +29,8 @@ class TaskStreams:
                 raise UserError(f"{ds.path}: no training frames left after the validation split")
             self.train_frames.append(train)
             self.val_frames.append(val)
-            self.samplers.append(BootstrapSampler(train, members, seed=seed * 1000 + t, bootstrap=bootstrap))
+            self.samplers.append(BootstrapSampler(train, members, seed=seed * 1000 + t, bootstrap=bootstrap,
+                                                  member_offset=member_offset))
 
     @property
     def num_tasks(self) -> int:

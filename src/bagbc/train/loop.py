@@ -144,7 +144,7 @@ def build_model(cfg: TrainConfig, r, datasets):
     ov = {k: v for k, v in dataclasses.asdict(cfg.model).items() if v is not None}
     mcfg = preset(r.model_preset, state_dim=datasets[0].state_dim, action_dim=datasets[0].action_dim,
                   num_groups=datasets[0].num_groups, num_tasks=T if T > 1 else 0, members=r.members,
-                  feature_diversity=r.feature_diversity, seed=cfg.seed, **ov)
+                  feature_diversity=r.feature_diversity, seed=cfg.seed, member_offset=cfg.first_member, **ov)
     if mcfg.embed_dim % 2 or mcfg.pn_hidden % 2:
         raise UserError("pn_hidden and embed_dim must be even (max/mean pooling splits them in halves)")
     model = Ensemble(mcfg)
@@ -169,15 +169,26 @@ def make_optimizer(model, r, cfg: TrainConfig):
     return opt, sched
 
 
-def step_generator(seed: int, step: int) -> torch.Generator:
-    return torch.Generator().manual_seed(int(np.random.SeedSequence([seed, step, 0xA06]).generate_state(1)[0]))
+def step_generator(seed: int, step: int, member: int = 0) -> torch.Generator:
+    """Augmentation randomness of one member at one step."""
+    state = np.random.SeedSequence([seed, step, member, 0xA06]).generate_state(1)[0]
+    return torch.Generator().manual_seed(int(state))
 
 
-def batch_loss(model, batch: dict, cfg_aug, gen, device, autocast: bool):
+def batch_loss(model, batch: dict, cfg_aug, seed: int, step: int, device, autocast: bool):
+    """Per-member MSE (M,) on standardised actions; augmentation and dropout draw from per-member
+    streams of (seed, member, step), so a member trains alike alone or stacked with others."""
     from bagbc.train.augment import augment
 
     rgb = batch["rgb"].float() / 255.0
-    xyz, rgb = augment(batch["xyz"], rgb, batch["group"], cfg_aug, gen)
+    xyz = batch["xyz"]
+    if cfg_aug.any:
+        first = model.cfg.member_offset
+        pairs = [augment(xyz[m], rgb[m], batch["group"][m], cfg_aug, step_generator(seed, step, first + m))
+                 for m in range(xyz.shape[0])]
+        xyz = torch.stack([p[0] for p in pairs])
+        rgb = torch.stack([p[1] for p in pairs])
+    model.set_step(step)
     task = batch["task"] if model.cfg.num_tasks > 1 else None
     with torch.autocast(device_type="cuda", dtype=torch.bfloat16, enabled=autocast):
         pred = model(xyz, rgb, batch["group"], batch["state"], task)
@@ -207,6 +218,10 @@ def train(cfg: TrainConfig) -> Path:
     from bagbc.train.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
     from bagbc.train.data import Prefetcher, TaskStreams, to_torch
 
+    if cfg.ray is not None:
+        from bagbc.scale.ray_train import train_on_ray
+
+        return train_on_ray(cfg)
     cfg, run, resuming = _prepare_run(cfg)
     datasets = open_datasets(cfg.data)
     r = resolve(cfg)
@@ -246,7 +261,7 @@ def train(cfg: TrainConfig) -> Path:
         "datasets": meta["datasets"],
     }, indent=1))
 
-    streams = TaskStreams(datasets, r.members, cfg.seed, r.bootstrap, cfg.val_fraction)
+    streams = TaskStreams(datasets, r.members, cfg.seed, r.bootstrap, cfg.val_fraction, member_offset=cfg.first_member)
     val = streams.val_batch()
     val = to_torch(val, device) if val is not None else None
     writer = None
@@ -273,7 +288,7 @@ def train(cfg: TrainConfig) -> Path:
             task_bar = bar.add_task(f"train {run.name}", total=r.steps, completed=start, info="")
             for k in range(start, r.steps):
                 batch = to_torch(prefetch.get(k), device)
-                per_member = batch_loss(model, batch, r.augment, step_generator(cfg.seed, k), device, autocast)
+                per_member = batch_loss(model, batch, r.augment, cfg.seed, k, device, autocast)
                 loss = per_member.sum()
                 if not torch.isfinite(loss):
                     raise UserError(f"the loss became {loss.item()} at step {k} (learning rate {opt.param_groups[0]['lr']:.3g} "

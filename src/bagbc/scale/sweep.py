@@ -1,0 +1,209 @@
+"""``bagbc sweep GRID``: a grid over training settings, each cell trained and evaluated (on Ray
+workers with ``--ray``, else one after another), then one report over all cells.
+
+A grid file (YAML)::
+
+    name: seed000-table2
+    base:                     # TrainConfig fields shared by every cell
+      preset: cpu-small
+      steps: 2000
+    grid:                     # every combination of these; dotted names reach nested fields
+      batch_size: [128, 256, 512, 1024]
+      model.head_dropout: [0.0, 0.15]
+    eval: {episodes: 50, seeds: [0, 1], split: all}
+
+Ready-made grids (``bagbc sweep seed000-table2`` etc.) live in bagbc/scale/grids. Cells whose
+model and results exist are skipped, so a re-run finishes what is missing. Each cell's log is
+CELL/cell.log.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated
+
+import tyro
+
+from bagbc.errors import UserError
+
+GRIDS = Path(__file__).resolve().parent / "grids"
+
+
+@dataclass
+class SweepConfig:
+    """Train and evaluate every cell of a grid of settings, then report them side by side."""
+
+    grid: Annotated[str, tyro.conf.Positional]
+    """A grid YAML file, or the name of a ready-made one: seed000-table2, seed000-table3, seed001-table1."""
+    data: Annotated[list[Path], tyro.conf.UseAppendAction] = field(default_factory=list)
+    """Dataset(s) for every cell (replace the grid's base.data)."""
+    out: Path | None = None
+    """Sweep folder (default: sweeps/<grid name>)."""
+    ray: str | None = None
+    """Run the cells as Ray tasks: 'local' or a cluster address."""
+    steps: int | None = None
+    """Replace the grid's base steps (cells that set their own steps keep them)."""
+    episodes: int | None = None
+    """Override the evaluation episodes per seed."""
+    dry_run: bool = False
+    """Print the cells and exit."""
+
+
+def load_grid(name: str) -> dict:
+    import yaml
+
+    path = Path(name)
+    if not path.exists():
+        path = GRIDS / f"{name}.yaml"
+    if not path.exists():
+        known = ", ".join(sorted(p.stem for p in GRIDS.glob("*.yaml")))
+        raise UserError(f"no grid file {name!r}; ready-made grids: {known}")
+    try:
+        grid = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as e:
+        raise UserError(f"{path} is not valid YAML: {e}") from None
+    if not isinstance(grid, dict) or "grid" not in grid:
+        raise UserError(f"{path}: a grid file needs a 'grid' mapping (and optionally 'base', 'eval', 'name')")
+    grid.setdefault("name", path.stem)
+    return grid
+
+
+def _set(d: dict, dotted: str, value) -> None:
+    keys = dotted.split(".")
+    for k in keys[:-1]:
+        d = d.setdefault(k, {})
+    d[keys[-1]] = value
+
+
+def cells(grid: dict) -> list[tuple[str, dict]]:
+    names = list(grid["grid"])
+    values = [v if isinstance(v, list) else [v] for v in grid["grid"].values()]
+    out = []
+    for combo in itertools.product(*values):
+        cfg = json.loads(json.dumps(grid.get("base", {})))
+        parts = []
+        for k, v in zip(names, combo):
+            if isinstance(v, dict):  # one value that sets several fields at once
+                for kk, vv in v.items():
+                    _set(cfg, kk, vv)
+                parts.append("-".join(str(x) for x in v.values()))
+            else:
+                _set(cfg, k, v)
+                parts.append(f"{k.split('.')[-1]}={v}")
+        out.append(("-".join(parts).replace("/", "_"), cfg))
+    return out
+
+
+def _train_config(d: dict, out: Path):
+    from bagbc.train.augment import AugmentConfig
+    from bagbc.train.config import ModelOverrides, TrainConfig
+
+    d = dict(d)
+    try:
+        d["model"] = ModelOverrides(**d.get("model", {}))
+        d["aug"] = AugmentConfig(**d.get("aug", {}))
+        d["data"] = [Path(p) for p in d.get("data", [])]
+        return TrainConfig(**{**d, "out": out, "overwrite": True})
+    except TypeError as e:
+        raise UserError(f"a grid cell has a field TrainConfig does not know: {e}") from None
+
+
+def run_cell(label: str, cfg_dict: dict, eval_cfg: dict, cell_dir: str) -> dict:
+    """Train (unless done) and evaluate (unless done) one cell; runs in a Ray task or inline."""
+    import sys
+
+    from bagbc.evaluate.evaluate import EvalConfig, evaluate
+    from bagbc.model.io import load_model
+    from bagbc.train.loop import train
+
+    cell = Path(cell_dir)
+    cell.mkdir(parents=True, exist_ok=True)
+    log = open(cell / "cell.log", "a")
+    old = sys.stdout, sys.stderr
+    sys.stdout = sys.stderr = log
+    os.environ["BAGBC_PROGRESS"] = "0"
+    try:
+        run = cell / "run"
+        if not (run / "model" / "model.safetensors").exists():
+            train(_train_config(cfg_dict, run))
+        _, meta = load_model(run)
+        results = {}
+        for task in meta["tasks"]:
+            split = eval_cfg.get("split", "all")
+            res_file = run / "eval" / f"{task}-{split}" / "results.json"
+            if not res_file.exists():
+                evaluate(EvalConfig(model=run, env=task, split=split, episodes=int(eval_cfg.get("episodes", 20)),
+                                    seeds=list(eval_cfg.get("seeds", [0])), max_steps=eval_cfg.get("max_steps")))
+            results[task] = json.loads(res_file.read_text())["summary"]
+        return {"label": label, "run": str(run), "summary": results}
+    finally:
+        sys.stdout, sys.stderr = old
+        log.close()
+
+
+def sweep(cfg: SweepConfig) -> Path:
+    from bagbc.progress import console, progress
+    from bagbc.report.report import ReportConfig, report
+
+    grid = load_grid(cfg.grid)
+    if cfg.data:
+        grid.setdefault("base", {})["data"] = [str(p) for p in cfg.data]
+    if cfg.steps is not None:
+        grid.setdefault("base", {})["steps"] = cfg.steps
+    eval_cfg = dict(grid.get("eval", {}))
+    if cfg.episodes is not None:
+        eval_cfg["episodes"] = cfg.episodes
+    todo = cells(grid)
+    if cfg.dry_run:
+        for label, c in todo:
+            print(label, json.dumps(c))
+        return Path(".")
+    if not grid.get("base", {}).get("data"):
+        raise UserError("the grid has no datasets: give --data (or base.data in the grid file)")
+    from bagbc.train.loop import open_datasets
+
+    open_datasets([Path(p) for p in grid["base"]["data"]])  # fail early on bad datasets
+    for label, c in todo:
+        _train_config(c, Path("unused"))  # and on unknown fields
+    out = Path(cfg.out or Path("sweeps") / grid["name"])
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "grid.json").write_text(json.dumps(grid, indent=1))
+    t0 = time.time()
+    results = []
+    with progress() as bar:
+        task = bar.add_task(f"sweep {grid['name']}", total=len(todo), info="")
+        if cfg.ray is not None:
+            from bagbc.scale.cluster import ray_init
+
+            ray = ray_init(cfg.ray)
+            remote = ray.remote(max_retries=2, num_cpus=1)(run_cell)
+            refs = [remote.remote(label, c, eval_cfg, str(out / label)) for label, c in todo]
+            pending = list(refs)
+            while pending:
+                done, pending = ray.wait(pending, timeout=2.0)
+                for ref in done:
+                    try:
+                        results.append(ray.get(ref))
+                    except Exception as e:
+                        raise UserError(f"a sweep cell failed: {type(e).__name__}: {str(e).splitlines()[0]} "
+                                        f"(see the cell's cell.log under {out})") from None
+                    bar.advance(task)
+        else:
+            for label, c in todo:
+                results.append(run_cell(label, c, eval_cfg, str(out / label)))
+                bar.advance(task)
+    order = {label: i for i, (label, _) in enumerate(todo)}
+    results.sort(key=lambda r: order[r["label"]])
+    (out / "results.json").write_text(json.dumps(results, indent=1))
+    report(ReportConfig(runs=[Path(r["run"]) for r in results], out=out / "report", title=f"sweep {grid['name']}"))
+    console.print(f"{len(results)} cells in {time.time() - t0:.0f} s -> {out / 'report' / 'report.md'}")
+    return out
+
+
+COMMANDS = {"sweep": (SweepConfig, sweep)}
