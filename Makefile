@@ -2,7 +2,7 @@
 VENV    ?= .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.bagbc-installed
-EXTRAS  ?=
+EXTRAS  ?= ray
 
 .PHONY: setup test demo bench clean cabinets
 

@@ -28,28 +28,27 @@ def _weights(run: Path) -> dict:
     return load_file(str(run / "model" / "model.safetensors"))
 
 
-def _assert_same(a: dict, b: dict) -> None:
+def _assert_same(a: dict, b: dict, exact: bool = False) -> None:
     assert a.keys() == b.keys()
     for k in a:
-        # the stacked kernels of one process sum in another order than two 1-member runs:
-        # equal up to float32 rounding, not bit for bit
-        torch.testing.assert_close(a[k], b[k], atol=1e-5, rtol=1e-5, msg=k)
+        if exact:
+            assert torch.equal(a[k], b[k]), k
+        else:
+            assert torch.allclose(a[k], b[k], atol=1e-5, rtol=1e-5), (k, float((a[k] - b[k]).abs().max()))
 
 
-@pytest.fixture(scope="module")
-def reference(pick_small, tmp_path_factory):
-    run = tmp_path_factory.mktemp("ref") / "run"
-    r = run_cli(*_args(pick_small, run, "--steps", "240", "--checkpoint-every", "40", "--log-every", "40"))
+def test_two_workers_give_the_single_process_weights(pick_small, tmp_path):
+    single = tmp_path / "single"
+    r = run_cli(*_args(pick_small, single, "--steps", "30", "--checkpoint-every", "30", "--log-every", "10"))
     assert r.returncode == 0, r.stderr
-    return run
-
-
-def test_two_workers_give_the_single_process_weights(pick_small, reference, tmp_path):
     run = tmp_path / "ray"
-    r = run_cli(*_args(pick_small, run, "--steps", "240", "--checkpoint-every", "40", "--log-every", "40",
+    r = run_cli(*_args(pick_small, run, "--steps", "30", "--checkpoint-every", "30", "--log-every", "10",
                        "--ray", "local", "--ray-workers", "2"))
     assert r.returncode == 0, r.stderr
-    _assert_same(_weights(reference), _weights(run))
+    # Same seeds, same member streams: the same networks. The stacked kernels of one process add in
+    # another order than two 1-member runs, so they agree to float32 rounding, not bit for bit
+    # (training amplifies that: compare after a few steps).
+    _assert_same(_weights(single), _weights(run))
     meta = json.loads((run / "run.json").read_text())
     assert meta["ray_workers"] == 2 and meta["shares"] == [[0, 1], [1, 2]]
     assert (run / "members" / "000-000.log").exists() and (run / "members" / "001-001.log").exists()
@@ -57,6 +56,16 @@ def test_two_workers_give_the_single_process_weights(pick_small, reference, tmp_
     # the assembled model evaluates like any other
     r = run_cli("eval", str(run), "--episodes", "1", "--max-steps", "3")
     assert r.returncode == 0, r.stderr
+
+
+@pytest.fixture(scope="module")
+def reference(pick_small, tmp_path_factory):
+    """An uninterrupted 2-worker run."""
+    run = tmp_path_factory.mktemp("ref") / "run"
+    r = run_cli(*_args(pick_small, run, "--steps", "240", "--checkpoint-every", "40", "--log-every", "40",
+                       "--ray", "local", "--ray-workers", "2"))
+    assert r.returncode == 0, r.stderr
+    return run
 
 
 def test_a_killed_worker_is_retried_from_its_checkpoint(pick_small, reference, tmp_path):
@@ -82,7 +91,7 @@ def test_a_killed_worker_is_retried_from_its_checkpoint(pick_small, reference, t
     assert int((run / "members" / "001-001.pid").read_text()) != pid
     assert int((run / "members" / "000-000.pid").read_text()) == other_pid  # the other share undisturbed
     assert (run / "members" / "000-000.log").read_text().count("training members") == 1
-    _assert_same(_weights(reference), _weights(run))
+    _assert_same(_weights(reference), _weights(run), exact=True)  # as if it had never been killed
 
 
 def test_a_two_cell_sweep_completes_and_reports(pick_small, tmp_path):
@@ -99,10 +108,23 @@ def test_a_two_cell_sweep_completes_and_reports(pick_small, tmp_path):
     assert [c["label"] for c in results] == ["members=1", "members=2"]
     md = (out / "report" / "report.md").read_text()
     assert "members=1" in md and "members=2" in md and "| M |" in md.replace("| # | run | M", "| M |")
-    assert (out / "members=2" / "cell.log").exists()
-    before = (out / "members=2" / "run" / "model" / "model.safetensors").stat().st_mtime
+    assert "trained 2 member(s)" in (out / "members=2.log").read_text()
+    before = (out / "members=2" / "model" / "model.safetensors").stat().st_mtime
     r = run_cli("sweep", str(grid), "--data", str(pick_small), "--out", str(out))  # a re-run skips done cells
     assert r.returncode == 0, r.stderr
-    assert (out / "members=2" / "run" / "model" / "model.safetensors").stat().st_mtime == before
+    assert (out / "members=2" / "model" / "model.safetensors").stat().st_mtime == before
     r = run_cli("sweep", "no-such-grid")
     assert r.returncode == 2 and "ready-made grids" in r.stderr
+
+
+def test_evaluation_spread_over_ray_workers(pick_small, tmp_path):
+    run = tmp_path / "run"
+    assert run_cli(*_args(pick_small, run, "--steps", "10")).returncode == 0
+    local = run_cli("eval", str(run), "--episodes", "2", "--max-steps", "5", "--out", str(tmp_path / "a"))
+    spread = run_cli("eval", str(run), "--episodes", "2", "--max-steps", "5", "--out", str(tmp_path / "b"),
+                     "--ray", "local")
+    assert local.returncode == 0 and spread.returncode == 0, spread.stderr
+    a = json.loads((tmp_path / "a" / "results.json").read_text())["episodes"]
+    b = json.loads((tmp_path / "b" / "results.json").read_text())["episodes"]
+    assert [e["seed"] for e in a] == [e["seed"] for e in b]
+    assert [round(e["return"], 4) for e in a] == [round(e["return"], 4) for e in b]

@@ -44,6 +44,8 @@ class EvalConfig:
     """Where the policy runs."""
     allow_seed_overlap: bool = False
     """Evaluate even if an episode seed appears in the training data (not an honest test)."""
+    ray: str | None = None
+    """Spread the episodes over Ray workers: 'local' or a cluster address."""
 
 
 def episode_seeds(rounds: list[int], episodes: int) -> dict[int, list[int]]:
@@ -136,7 +138,7 @@ def _prepare_out(out: Path) -> Path:
 def evaluate_model(model, meta: dict, env_id: str, split: str, episodes: int, rounds: list[int],
                    max_steps: int | None = None, num_envs: int = 1, device="cpu", video: int = 0,
                    video_dir: Path | None = None, allow_seed_overlap: bool = False, show_progress: bool = True,
-                   label: str = "eval") -> dict:
+                   label: str = "eval", ray_address: str | None = None) -> dict:
     """The whole evaluation; returns the results dict (also what results.json holds)."""
     from bagbc.evaluate.envs import EnvSpec
     from bagbc.evaluate.rollout import run_episodes
@@ -179,8 +181,14 @@ def evaluate_model(model, meta: dict, env_id: str, split: str, episodes: int, ro
             spec = EnvSpec(env_id=env_id, control_mode=meta["control_mode"], obs=meta["obs"],
                            group_spec=meta["group_spec"], max_steps=steps, env_kwargs=kw)
             for r in rounds:
-                eps, tm = run_episodes(model, meta, spec, seeds[r], tasks.index(task), num_envs, device,
-                                       video_first=video if r == rounds[0] else 0, on_episode=on_episode)
+                if ray_address is not None:
+                    from bagbc.scale.ray_eval import run_episodes_on_ray
+
+                    eps, tm = run_episodes_on_ray(ray_address, model, meta, spec, seeds[r], tasks.index(task),
+                                                  on_episode=on_episode)
+                else:
+                    eps, tm = run_episodes(model, meta, spec, seeds[r], tasks.index(task), num_envs, device,
+                                           video_first=video if r == rounds[0] else 0, on_episode=on_episode)
                 for e in eps:
                     e.update(split=sp, round=r)
                     frames = e.pop("video", None)
@@ -226,7 +234,8 @@ def evaluate(cfg: EvalConfig) -> dict:
     out = _prepare_out(cfg.out or run_dir / "eval" / f"{env_id}-{cfg.split}")
     t0 = time.time()
     res = evaluate_model(model, meta, env_id, cfg.split, cfg.episodes, list(cfg.seeds), cfg.max_steps,
-                         cfg.num_envs, device, cfg.video, out / "videos", cfg.allow_seed_overlap)
+                         cfg.num_envs, device, cfg.video, out / "videos", cfg.allow_seed_overlap,
+                         ray_address=cfg.ray)
     res.update(model=str(folder.resolve()), config={k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()},
                wall_seconds=time.time() - t0)
     (out / "results.json").write_text(json.dumps(res, indent=1))

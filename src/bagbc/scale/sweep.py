@@ -13,8 +13,8 @@ A grid file (YAML)::
     eval: {episodes: 50, seeds: [0, 1], split: all}
 
 Ready-made grids (``bagbc sweep seed000-table2`` etc.) live in bagbc/scale/grids. Cells whose
-model and results exist are skipped, so a re-run finishes what is missing. Each cell's log is
-CELL/cell.log.
+model and results exist are skipped, so a re-run finishes what is missing. Each cell is a run folder
+OUT/<cell>, its log OUT/<cell>.log.
 """
 
 from __future__ import annotations
@@ -122,14 +122,13 @@ def run_cell(label: str, cfg_dict: dict, eval_cfg: dict, cell_dir: str) -> dict:
     from bagbc.model.io import load_model
     from bagbc.train.loop import train
 
-    cell = Path(cell_dir)
-    cell.mkdir(parents=True, exist_ok=True)
-    log = open(cell / "cell.log", "a")
+    run = Path(cell_dir)  # the cell's run folder; its log sits beside it (a fresh run replaces the folder)
+    run.parent.mkdir(parents=True, exist_ok=True)
+    log = open(run.with_name(run.name + ".log"), "a")
     old = sys.stdout, sys.stderr
     sys.stdout = sys.stderr = log
     os.environ["BAGBC_PROGRESS"] = "0"
     try:
-        run = cell / "run"
         if not (run / "model" / "model.safetensors").exists():
             train(_train_config(cfg_dict, run))
         _, meta = load_model(run)
@@ -192,7 +191,7 @@ def sweep(cfg: SweepConfig) -> Path:
                         results.append(ray.get(ref))
                     except Exception as e:
                         raise UserError(f"a sweep cell failed: {type(e).__name__}: {str(e).splitlines()[0]} "
-                                        f"(see the cell's cell.log under {out})") from None
+                                        f"(see the cell's .log under {out})") from None
                     bar.advance(task)
         else:
             for label, c in todo:

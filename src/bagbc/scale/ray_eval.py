@@ -1,0 +1,43 @@
+"""Evaluation episodes spread over Ray workers (each runs one CPU env and its own policy copy)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def _episodes(state: dict, cfg_dict: dict, meta: dict, spec, seeds: list[int], task_index: int, threads: int):
+    import torch
+
+    from bagbc.evaluate.rollout import run_episodes
+    from bagbc.model import Ensemble, ModelConfig
+
+    torch.set_num_threads(threads)
+    model = Ensemble(ModelConfig.from_dict(cfg_dict))
+    model.load_state_dict(state)
+    model.eval()
+    return run_episodes(model, meta, spec, seeds, task_index, num_envs=1)
+
+
+def run_episodes_on_ray(address: str, model, meta: dict, spec, seeds: list[int], task_index: int, on_episode=None):
+    from bagbc.scale.cluster import ray_init
+
+    ray = ray_init(address)
+    workers = max(1, min(len(seeds), int(ray.cluster_resources().get("CPU", 1))))
+    chunks = [list(c) for c in np.array_split(np.asarray(seeds), workers) if len(c)]
+    state = ray.put({k: v.cpu() for k, v in model.state_dict().items()})
+    remote = ray.remote(num_cpus=1, max_retries=2)(_episodes)
+    refs = [remote.remote(state, model.cfg.to_dict(), meta, spec, [int(s) for s in c], task_index, 1) for c in chunks]
+    episodes, timing = [], {"env_steps": 0, "seconds": 0.0, "policy_seconds": 0.0}
+    for ref in refs:
+        eps, tm = ray.get(ref)
+        for e in eps:
+            if on_episode is not None:
+                on_episode(e)
+        episodes.extend(eps)
+        timing["env_steps"] += tm["env_steps"]
+        timing["policy_seconds"] += tm["policy_seconds"]
+        timing["seconds"] = max(timing["seconds"], tm["seconds"])  # the workers ran side by side
+    timing["steps_per_s"] = timing["env_steps"] / max(timing["seconds"], 1e-9)
+    order = {s: i for i, s in enumerate(seeds)}
+    episodes.sort(key=lambda e: order[e["seed"]])
+    return episodes, timing
