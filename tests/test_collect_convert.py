@@ -6,7 +6,6 @@ import json
 
 import h5py
 import numpy as np
-import pytest
 
 from bagbc.data import BootstrapSampler, Dataset
 

@@ -16,7 +16,7 @@ import multiprocessing as mp
 import shutil
 import time
 import traceback
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from bagbc.errors import UserError

@@ -13,7 +13,7 @@ import multiprocessing as mp
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated
 
 import numpy as np
 import tyro
@@ -89,8 +89,6 @@ class _Replayer:
     def episode(self, ep_meta: dict) -> dict:
         import torch
         from mani_skill.trajectory.utils import dict_to_list_of_dicts
-
-        from bagbc.convert.actions import ActionConverter, _Recorder  # noqa: F401
 
         ep = self.raw.load(ep_meta)
         actions, states = ep.actions, ep.env_states

@@ -137,7 +137,7 @@ def _prepare_out(out: Path) -> Path:
 
 def evaluate_model(model, meta: dict, env_id: str, split: str, episodes: int, rounds: list[int],
                    max_steps: int | None = None, num_envs: int = 1, device="cpu", video: int = 0,
-                   video_dir: Path | None = None, allow_seed_overlap: bool = False, show_progress: bool = True,
+                   video_dir: Path | None = None, allow_seed_overlap: bool = False,
                    label: str = "eval", ray_address: str | None = None) -> dict:
     """The whole evaluation; returns the results dict (also what results.json holds)."""
     from bagbc.evaluate.envs import EnvSpec

@@ -6,7 +6,6 @@ from dataclasses import dataclass
 
 import torch
 
-from bagbc.model.config import PRESETS
 
 
 @dataclass

@@ -19,7 +19,6 @@ OUT/<cell>, its log OUT/<cell>.log.
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import json
 import os

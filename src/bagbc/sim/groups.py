@@ -18,7 +18,7 @@ Group codes in the dataset: ``0..C-1`` the masks in spec order, ``C`` background
 from __future__ import annotations
 
 import fnmatch
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 import numpy as np
 

@@ -27,19 +27,6 @@ def check_env_id(env_id: str) -> None:
         raise UserError(f"unknown env id '{env_id}'.{hint}")
 
 
-def cuda_available() -> bool:
-    import torch
-
-    return torch.cuda.is_available()
-
-
-def resolve_sim_backend(sim_backend: str, num_envs: int = 1) -> str:
-    """'auto' picks ManiSkill3's GPU simulation when CUDA is there and several envs run."""
-    if sim_backend != "auto":
-        return sim_backend
-    return "gpu" if cuda_available() and num_envs > 1 else "cpu"
-
-
 def make_env(
     env_id: str,
     *,
