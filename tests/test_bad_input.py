@@ -89,3 +89,21 @@ def test_missing_json(pick_raw, tmp_path):
     h5 = _copy_raw(pick_raw, tmp_path)
     h5.with_suffix(".json").unlink()
     _assert_clean_failure(run_cli("convert", str(h5), "--out", str(tmp_path / "ds")), tmp_path / "ds", ".json")
+
+
+def test_trajectory_without_env_states_is_replayed(pick_raw, tmp_path):
+    """Trajectories made elsewhere may hold actions only: they are replayed to recover the states."""
+    import h5py
+
+    from bagbc.data import Dataset
+
+    h5 = _copy_raw(pick_raw, tmp_path)
+    with h5py.File(h5, "r+") as f:
+        for k in list(f.keys()):
+            del f[k]["env_states"]
+    _edit_json(h5, lambda m: m.update(episodes=m["episodes"][:1]))
+    out = tmp_path / "ds"
+    r = run_cli("convert", str(h5), "--out", str(out), "--obs.points", "128")
+    assert r.returncode == 0, r.stderr
+    ds = Dataset(out)
+    assert ds.num_episodes == 1 and ds.num_frames == json.loads(h5.with_suffix(".json").read_text())["episodes"][0]["elapsed_steps"]

@@ -83,7 +83,8 @@ class ActionConverter:
 
         kw = {k: v for k, v in env_kwargs.items() if k not in ("obs_mode", "control_mode", "sim_backend", "render_mode", "num_envs")}
         self.source, self.target = source, target
-        self.ori = make_env(env_id, obs_mode="none", control_mode=source, env_kwargs=kw, max_episode_steps=max_episode_steps)
+        self.ori = (make_env(env_id, obs_mode="none", control_mode=source, env_kwargs=kw, max_episode_steps=max_episode_steps)
+                    if source != target else None)
         self.env = _Recorder(make_env(env_id, obs_mode="none", control_mode=target, env_kwargs=kw, max_episode_steps=max_episode_steps))
 
     def convert(self, episode) -> tuple[np.ndarray, dict, bool]:
@@ -91,13 +92,22 @@ class ActionConverter:
         from mani_skill.trajectory.utils import dict_to_list_of_dicts
         from mani_skill.trajectory.utils.actions import conversion
 
-        self.ori.reset(**episode.reset_kwargs)
+        if self.ori is not None:
+            self.ori.reset(**episode.reset_kwargs)
         self.env.reset(**episode.reset_kwargs)
         if episode.env_states is not None:
             first = dict_to_list_of_dicts(episode.env_states)[0]
-            self.ori.unwrapped.set_state_dict(first)
+            if self.ori is not None:
+                self.ori.unwrapped.set_state_dict(first)
             self.env.unwrapped.set_state_dict(first)
         self.env.start()
+        if self.source == self.target:  # no env states recorded: replay the actions to get them
+            info = {}
+            for a in episode.actions:
+                _, _, _, _, info = self.env.step(a)
+            ok = info.get("success", False)
+            ok = bool(ok.item() if hasattr(ok, "item") else ok)
+            return np.stack(self.env.actions), stack_states(self.env.states), ok
         fn = conversion.from_pd_joint_pos if self.source == "pd_joint_pos" else conversion.from_pd_joint_delta_pos
         try:
             with contextlib.redirect_stdout(io.StringIO()):
@@ -109,5 +119,6 @@ class ActionConverter:
         return np.stack(self.env.actions), stack_states(self.env.states), ok
 
     def close(self):
-        self.ori.close()
+        if self.ori is not None:
+            self.ori.close()
         self.env.close()

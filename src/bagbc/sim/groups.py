@@ -79,6 +79,9 @@ DEFAULT_GROUPS: dict[str, GroupSpec] = {
     "LiftPegUpright-v1": GroupSpec(("peg", "robot"), (("peg",), ROBOT)),
     "PegInsertionSide-v1": GroupSpec(("peg", "box", "robot"), (("peg*",), ("box_with_hole*",), ROBOT)),
     "PlugCharger-v1": GroupSpec(("charger", "receptacle", "robot"), (("charger",), ("receptacle",), ROBOT)),
+    # ManiSkill3's own cabinet task (PartNet-Mobility assets, where they can be downloaded): its
+    # handle is a mesh of the target link, so the link is the mask
+    "OpenCabinetDrawer-v1": GroupSpec(("target", "robot"), (("@attr:handle_link",), ROBOT), drop=("ground",)),
     # bagbc's procedural cabinets: the challenge's three masks; the body and other parts are background
     "BagbcOpenDrawer-v1": GroupSpec(("handle", "target", "robot"),
                                     (("@attr:target_handle",), ("@attr:target_link",), ROBOT)),
