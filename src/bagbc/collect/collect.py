@@ -13,6 +13,7 @@ import contextlib
 import io
 import json
 import multiprocessing as mp
+import os
 import shutil
 import time
 import traceback
@@ -188,7 +189,9 @@ def collect(cfg: CollectConfig) -> Path:
                 elif kind == "done":
                     done += 1
                 elif kind == "error":
-                    raise RuntimeError(f"collection worker failed: {b}")
+                    if os.environ.get("BAGBC_DEBUG") == "1":
+                        raise RuntimeError(f"collection worker failed: {b}")
+                    raise UserError(f"collection failed: {b.splitlines()[0]} (BAGBC_DEBUG=1 shows the traceback)")
                 rate = ok / max(ok + fail, 1)
                 bar.update(task, info=f"success {rate:.0%} ({ok}/{ok + fail} seeds)")
         for w in workers:
