@@ -90,13 +90,15 @@ def main() -> None:
                 timed(f"eval {run.name} {task}", lambda: evaluate(EvalConfig(model=run, env=task, split="all",
                                                                               episodes=args.episodes, seeds=args.seeds)))
     report(ReportConfig(runs=[r for r, *_ in runs], out=out / "report", title="bagbc: unseen procedural cabinets"))
-    rows = ["| learner | task | train cabinets | unseen cabinets | score |", "|---|---|---|---|---|"]
+    rows = ["| learner | task | success, train cabinets | success, unseen cabinets | score | mean return, train / unseen |",
+            "|---|---|---|---|---|---|"]
     for run, _, _, tasks in runs:
         for task in tasks:
             s = json.loads((run / "eval" / f"{task}-all" / "results.json").read_text())["summary"]
             tr, te = s["splits"]["train"], s["splits"]["test"]
             rows.append(f"| {run.name} | {task} | {tr['success_mean']:.2f} ± {tr['success_std']:.2f} | "
-                        f"{te['success_mean']:.2f} ± {te['success_std']:.2f} | {s['challenge_score']:.2f} |")
+                        f"{te['success_mean']:.2f} ± {te['success_std']:.2f} | {s['challenge_score']:.2f} | "
+                        f"{tr['return']:.0f} / {te['return']:.0f} |")
     (out / "table.md").write_text("\n".join(rows) + "\n")
     print("\n".join(rows))
 
