@@ -57,7 +57,7 @@ def main() -> None:
         raw = out / "demos" / task / f"{task}.h5"
         if not raw.exists():
             timed(f"collect {task}", lambda: collect(CollectConfig(env=task, episodes=args.demos, out=raw.parent,
-                                                                   env_kwargs=json.dumps({"split": "train"}))))
+                                                                   split="train")))
         ds = out / "data" / task
         if not (ds / "manifest.json").exists():
             timed(f"convert {task}", lambda: convert(ConvertConfig(raw=raw, out=ds, control_mode="pd_joint_delta_pos",

@@ -75,6 +75,13 @@ def test_output_exists(pick_raw, pick_dataset):
     assert sorted(p.name for p in pick_dataset.iterdir()) == before
 
 
+def test_collect_split_that_the_task_does_not_have(tmp_path):
+    r = run_cli("collect", "--env", "PickCube-v1", "--split", "test", "--out", str(tmp_path / "a"))
+    _assert_clean_failure(r, tmp_path / "a", "has no object splits")
+    r = run_cli("collect", "--env", "BagbcOpenDrawer-v1", "--split", "val", "--out", str(tmp_path / "b"))
+    _assert_clean_failure(r, tmp_path / "b", "--split must be one of train, test")
+
+
 def test_collect_unknown_env_and_existing_output(pick_raw):
     _assert_clean_failure(run_cli("collect", "--env", "NoSuchTask-v9", "--out", "/tmp/x"), None, "unknown env id")
     r = run_cli("collect", "--env", "PickCube-v1", "--episodes", "1", "--out", str(pick_raw.parent))

@@ -98,7 +98,7 @@ def test_expert_solves_train_and_test_cabinets(env_id, tmp_path):
     for split in ("train", "test"):
         out = tmp_path / split
         r = run_cli("collect", "--env", env_id, "--episodes", "2", "--out", str(out), "--seed", "0",
-                    "--max-attempts", "3", "--env-kwargs", json.dumps({"split": split}))
+                    "--max-attempts", "3", "--split", split)
         assert r.returncode == 0, r.stderr
         meta = json.loads((out / f"{env_id}.json").read_text())
         assert len(meta["episodes"]) == 2 and all(e["success"] for e in meta["episodes"])

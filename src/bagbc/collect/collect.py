@@ -41,8 +41,10 @@ class CollectConfig:
     """Step limit per demonstration (the planners need more than some tasks' default 50)."""
     max_attempts: int | None = None
     """Stop after this many seeds in all (default: 3 x episodes + 10)."""
+    split: str | None = None
+    """Object split for tasks that have one (bagbc's cabinets: train or test; default: the task's own, train)."""
     env_kwargs: str = "{}"
-    """Extra gym.make keyword arguments as JSON, e.g. '{"split": "train"}' for bagbc's cabinets."""
+    """Extra gym.make keyword arguments as JSON, e.g. '{"cabinet_ids": [0, 1]}' for bagbc's cabinets."""
     overwrite: bool = False
     """Replace an existing OUT/<env>.h5."""
     list: bool = False
@@ -55,7 +57,7 @@ def _parse_env_kwargs(text: str) -> dict:
     except json.JSONDecodeError as e:
         raise UserError(f"--env-kwargs is not valid JSON: {e}") from None
     if not isinstance(kw, dict):
-        raise UserError("--env-kwargs must be a JSON object, e.g. '{\"split\": \"train\"}'")
+        raise UserError("--env-kwargs must be a JSON object, e.g. '{\"cabinet_ids\": [0, 1]}'")
     return kw
 
 
@@ -127,6 +129,16 @@ def collect(cfg: CollectConfig) -> Path:
     if get_expert(cfg.env) is None:
         raise UserError(f"no expert for '{cfg.env}'; experts exist for: {', '.join(expert_env_ids())}")
     env_kwargs = _parse_env_kwargs(cfg.env_kwargs)
+    if cfg.split is not None:
+        from bagbc.envs import SPLITS
+
+        if cfg.env not in SPLITS:
+            raise UserError(f"'{cfg.env}' has no object splits; --split applies to: {', '.join(SPLITS)}")
+        if cfg.split not in SPLITS[cfg.env]:
+            raise UserError(f"--split must be one of {', '.join(SPLITS[cfg.env])} for {cfg.env}, not '{cfg.split}'")
+        if env_kwargs.get("split", cfg.split) != cfg.split:
+            raise UserError(f"--split {cfg.split} contradicts --env-kwargs split '{env_kwargs['split']}'")
+        env_kwargs["split"] = cfg.split
     out_dir = cfg.out
     final_h5 = out_dir / f"{cfg.env}.h5"
     if final_h5.exists() and not cfg.overwrite:
