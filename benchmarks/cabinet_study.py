@@ -1,9 +1,10 @@
 """Issue 6's benchmark: generalisation to unseen procedural cabinets, at CPU scale.
 
 For each task (BagbcOpenDrawer-v1, BagbcOpenDoor-v1): expert demonstrations on the training
-cabinets, converted to point clouds; then a baseline-style learner (Adam, constant lr, no dropout),
+cabinets, converted to point clouds; then a baseline-style learner (Adam, constant lr, no head dropout),
 a robust learner (seed 000 §2.3: larger batch + head dropout), a bagged ensemble of robust learners
-(bootstrap + feature diversity) and one multi-task learner on both tasks (seed 001 §3: one-hot task
+(bootstrap + feature diversity), a robust learner trained 5x longer with AdamW + OneCycle (seed 001
+§2) and one multi-task learner on both tasks (seed 001 §3: one-hot task
 id + augmentation); each evaluated on training cabinets and on the 10 unseen test cabinets over
 several evaluation seeds. Stages whose output exists are reused, so a killed run continues.
 
@@ -28,6 +29,8 @@ def main() -> None:
     ap.add_argument("--demos", type=int, default=80)
     ap.add_argument("--points", type=int, default=512)
     ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--long-steps", type=int, default=10000,
+                    help="steps of the longer AdamW + OneCycle learner per task (0: leave it out)")
     ap.add_argument("--members", type=int, default=3)
     ap.add_argument("--episodes", type=int, default=10, help="per split and evaluation seed")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
@@ -78,12 +81,16 @@ def main() -> None:
         short = "drawer" if "Drawer" in task else "door"
         for name, kw in recipes.items():
             runs.append((out / "runs" / f"{short}-{name}", [data[task]], kw, [task]))
+        if args.long_steps:  # seed 001 §2's schedule, run longer: cpu-small's AdamW + OneCycle at max_lr 2e-3
+            runs.append((out / "runs" / f"{short}-onecycle-{args.long_steps // 1000}k", [data[task]],
+                         dict(steps=args.long_steps, batch_size=128, log_every=50, checkpoint_every=500,
+                              model=ModelOverrides(head_dropout=0.15)), [task]))
     runs.append((out / "runs" / "multitask", [data[t] for t in TASKS],
                  dict(optimizer="adam", schedule="constant", lr=3e-4, weight_decay=5e-6, batch_size=128,
                       augment=True, model=ModelOverrides(head_dropout=0.15)), TASKS))
     for run, ds, kw, tasks in runs:
         if not (run / "model" / "model.safetensors").exists():
-            timed(f"train {run.name}", lambda: train(TrainConfig(data=ds, out=run, **base, **kw)))
+            timed(f"train {run.name}", lambda: train(TrainConfig(data=ds, out=run, **{**base, **kw})))
         for task in tasks:
             res = run / "eval" / f"{task}-all" / "results.json"
             if not res.exists():
