@@ -80,6 +80,9 @@ def test_collect_split_that_the_task_does_not_have(tmp_path):
     _assert_clean_failure(r, tmp_path / "a", "has no object splits")
     r = run_cli("collect", "--env", "BagbcOpenDrawer-v1", "--split", "val", "--out", str(tmp_path / "b"))
     _assert_clean_failure(r, tmp_path / "b", "--split must be one of train, test")
+    r = run_cli("collect", "--env", "BagbcOpenDrawer-v1", "--split", "test", "--env-kwargs", '{"split": "train"}',
+                "--out", str(tmp_path / "c"))
+    _assert_clean_failure(r, tmp_path / "c", "contradicts")
 
 
 def test_collect_unknown_env_and_existing_output(pick_raw):
