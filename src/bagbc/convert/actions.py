@@ -75,6 +75,12 @@ def stack_states(states: list[dict]) -> dict:
     return out
 
 
+def _succeeded(info: dict) -> bool:
+    """The episode's final success flag (a tensor or a bool in ManiSkill3's info)."""
+    ok = info.get("success", False)
+    return bool(ok.item() if hasattr(ok, "item") else ok)
+
+
 class ActionConverter:
     """Two state-only CPU envs: the original control mode and the target one."""
 
@@ -105,18 +111,14 @@ class ActionConverter:
             info = {}
             for a in episode.actions:
                 _, _, _, _, info = self.env.step(a)
-            ok = info.get("success", False)
-            ok = bool(ok.item() if hasattr(ok, "item") else ok)
-            return np.stack(self.env.actions), stack_states(self.env.states), ok
+            return np.stack(self.env.actions), stack_states(self.env.states), _succeeded(info)
         fn = conversion.from_pd_joint_pos if self.source == "pd_joint_pos" else conversion.from_pd_joint_delta_pos
         try:
             with contextlib.redirect_stdout(io.StringIO()):
                 info = fn(self.target, episode.actions, self.ori, self.env)
         except NotImplementedError as e:
             raise UserError(f"cannot convert actions from '{self.source}' to '{self.target}': {e}") from None
-        ok = info.get("success", False)
-        ok = bool(ok.item() if hasattr(ok, "item") else ok)
-        return np.stack(self.env.actions), stack_states(self.env.states), ok
+        return np.stack(self.env.actions), stack_states(self.env.states), _succeeded(info)
 
     def close(self):
         if self.ori is not None:

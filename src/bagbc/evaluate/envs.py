@@ -10,6 +10,7 @@ Both return frames as dicts of arrays shaped (N, ...) and take actions shaped (N
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import traceback
 from dataclasses import dataclass
 
@@ -100,8 +101,6 @@ class _Single:
 
 
 def _worker(spec: EnvSpec, render: bool, conn, threads: int) -> None:
-    import os
-
     # N workers share the machine: each renders (lavapipe) and computes with its share of cores
     os.environ["LP_NUM_THREADS"] = str(threads)
     try:
@@ -136,8 +135,6 @@ class ProcessEnvs:
         if num_envs == 1:
             self.local = _Single(spec, render=render_first > 0)
             return
-        import os
-
         ctx = mp.get_context("spawn")
         self.conns, self.procs = [], []
         threads = max(1, (os.cpu_count() or 1) // num_envs)

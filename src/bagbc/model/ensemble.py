@@ -10,7 +10,6 @@ tanh scaled to the action range, and :meth:`act` returns actions in the env's un
 
 from __future__ import annotations
 
-
 import numpy as np
 import torch
 from torch import nn

@@ -7,7 +7,6 @@ from dataclasses import dataclass
 import torch
 
 
-
 @dataclass
 class InfoConfig:
     """Print a model preset's parameter count and FLOPs per sample."""

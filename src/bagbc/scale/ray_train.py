@@ -127,9 +127,9 @@ def train_on_ray(cfg) -> Path:
                     lines = f.read_text().splitlines()
                     steps += json.loads(lines[-1])["step"] if lines else 0
             bar.update(task, completed=steps, info=f"{len(pending)} share(s) running")
-    parts = [load_model(sub / "model")[0] for sub in subs]
-    model = Ensemble.assemble(parts)
-    _, meta = load_model(subs[0] / "model")
+    loaded = [load_model(sub / "model") for sub in subs]
+    model = Ensemble.assemble([m for m, _ in loaded])
+    meta = dict(loaded[0][1])
     meta.pop("model_config", None)
     save_model(model, run / "model", meta)
     _merge_metrics(subs, [b - a for a, b in shares], run / "metrics.jsonl")
