@@ -10,7 +10,7 @@ import pytest
 import torch
 from conftest import run_cli
 
-from bagbc.envs.cabinets import SPLIT_IDS, TEST_IDS, TRAIN_IDS, generate
+from bagbc.envs.cabinets import SPLIT_IDS, TEST_IDS, TRAIN_IDS, VAL_IDS, generate
 from bagbc.sim.quiet import quiet_maniskill
 
 quiet_maniskill()
@@ -30,6 +30,7 @@ def test_generation_is_deterministic_and_varied():
 
 def test_splits_are_fixed_and_disjoint():
     assert set(TRAIN_IDS).isdisjoint(TEST_IDS)
+    assert set(VAL_IDS).isdisjoint(TRAIN_IDS) and set(VAL_IDS).isdisjoint(TEST_IDS) and len(VAL_IDS) == 10
     assert len(TEST_IDS) == 10 and len(TRAIN_IDS) >= 30
     assert SPLIT_IDS["test"] == tuple(range(1000, 1010))
 
@@ -38,7 +39,7 @@ def test_splits_are_fixed_and_disjoint():
 def test_every_cabinet_loads_and_its_joints_move(env_id, kind):
     env = gym.make(env_id, obs_mode="none", sim_backend="cpu")
     u = env.unwrapped
-    for cid in TRAIN_IDS + TEST_IDS:
+    for cid in TRAIN_IDS + VAL_IDS + TEST_IDS:
         u.cabinet_ids = (cid,)
         env.reset(seed=cid)
         assert u.bagbc_object_id == [f"{kind}-{cid}"]

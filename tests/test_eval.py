@@ -130,3 +130,37 @@ def test_demo_runs_end_to_end_at_tiny_size(tmp_path):
     assert (out / "report" / "report.md").exists() and (out / "dataset" / "manifest.json").exists()
     r = run_cli(*args)  # a second run reuses every stage
     assert r.returncode == 0 and r.stderr.count("reusing") >= 5
+
+
+def test_success_intervals_are_binomial_and_wilson():
+    from bagbc.evaluate.evaluate import binomial_se, summarize, wilson_interval
+
+    assert binomial_se(5, 20) == pytest.approx((0.25 * 0.75 / 20) ** 0.5)
+    lo, hi = wilson_interval(0, 40)
+    assert lo == 0.0 and 0.05 < hi < 0.1  # not empty at zero successes
+    lo, hi = wilson_interval(20, 40)
+    assert lo == pytest.approx(1 - hi) and lo < 0.5 < hi
+    eps = [dict(split="train", round=0, object="a", success_once=i < 3, success_at_end=False, **{"return": 1.0},
+                length=5, disagreement=0.0) for i in range(10)]
+    s = summarize(eps)["splits"]["train"]
+    assert s["successes"] == 3 and s["success_se"] == pytest.approx(binomial_se(3, 10))
+    assert s["success_ci95"] == pytest.approx(list(wilson_interval(3, 10)))
+
+
+def test_until_success_ends_an_episode_at_its_first_success(runs, tmp_path):
+    from bagbc.evaluate.envs import EnvSpec
+    from bagbc.evaluate.rollout import run_episodes
+    from bagbc.model.io import find_model_folder, load_model
+
+    model, meta = load_model(find_model_folder(runs["single"]), "cpu")
+    spec = EnvSpec(env_id="PickCube-v1", control_mode=meta["control_mode"], obs=meta["obs"],
+                   group_spec=meta["group_spec"], max_steps=6, env_kwargs={})
+    # PickCube counts as a success once the cube is at the goal; a constant policy never gets there,
+    # so the episode runs to the limit either way; the flag must not cut a failing episode short
+    eps, _ = run_episodes(model, meta, spec, [EVAL_SEED_BASE], 0, until_success=True)
+    assert eps[0]["length"] == 6 and not eps[0]["success_once"]
+
+
+def test_split_on_a_task_without_splits_is_refused(runs):
+    r = run_cli("eval", str(runs["single"]), "--episodes", "1", "--max-steps", "2", "--split", "val")
+    assert r.returncode == 2 and "no object splits" in r.stderr and "Traceback" not in r.stderr

@@ -76,7 +76,7 @@ def _worker(args: dict, queue) -> None:
         env = make_env(
             args["env_id"],
             obs_mode="none",
-            control_mode=EXPERT_CONTROL_MODE,
+            control_mode=getattr(solve, "control_mode", EXPERT_CONTROL_MODE),
             sim_backend="cpu",
             max_episode_steps=args["max_episode_steps"],
             env_kwargs=args["env_kwargs"],
@@ -88,7 +88,7 @@ def _worker(args: dict, queue) -> None:
             output_dir=str(part.parent),
             trajectory_name=part.stem,
             save_video=False,
-            source_type="motionplanning",
+            source_type=getattr(solve, "source_type", "motionplanning"),
             source_desc=f"bagbc collect: expert for {args['env_id']}",
             record_reward=True,
             save_on_reset=False,

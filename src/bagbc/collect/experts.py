@@ -2,7 +2,8 @@
 
 ManiSkill3 ships motion-planning solutions (mplib) for its tabletop tasks; bagbc's own tasks
 register theirs here too. An expert is ``solve(env, seed) -> result``: it resets ``env`` with
-``seed``, drives it in ``pd_joint_pos`` and returns the last step's info (or -1 on failure).
+``seed``, drives it in its ``control_mode`` attribute (default ``pd_joint_pos``, what the motion
+planners emit) and returns the step results, the last one's info last (or -1 on failure).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ _MANISKILL_SOLUTIONS = {
 #: bagbc's own experts, filled in by bagbc.envs modules: env id -> solve function.
 EXTRA_EXPERTS: dict[str, Callable] = {}
 
-#: The control mode every expert drives in (the motion planners emit joint positions).
+#: The control mode of an expert without a ``control_mode`` attribute (the motion planners emit joint positions).
 EXPERT_CONTROL_MODE = "pd_joint_pos"
 
 

@@ -2,8 +2,8 @@
 
 #: env id -> the object splits it supports (tasks with training and unseen objects).
 SPLITS: dict[str, list[str]] = {
-    "BagbcOpenDrawer-v1": ["train", "test"],
-    "BagbcOpenDoor-v1": ["train", "test"],
+    "BagbcOpenDrawer-v1": ["train", "val", "test"],
+    "BagbcOpenDoor-v1": ["train", "val", "test"],
 }
 
 from bagbc.envs import open_cabinet  # noqa: E402,F401  (registers the cabinet tasks)

@@ -31,12 +31,12 @@ from transforms3d.quaternions import mat2quat, qinverse, qmult, quat2axangle, qu
 
 #: The control mode this expert drives in (recorded in the trajectory; convert may convert it).
 CONTROL_MODE = "pd_ee_delta_pose"
-#: Downward tilt of the approach direction (a level, forward grasp at handle height is outside the
-#: Panda's wrist range here; 45-60 degrees worked for the planner expert).
-import os
-PITCH = np.deg2rad(float(os.environ.get("BAGBC_PITCH", 40)))
+#: Downward tilt of the approach direction. Expert success on training drawers (20 seeds, standoff
+#: 0.08): 25 deg 13/20, 30-35 deg 14/20, 40 deg 15/20, 50 deg 12/20, 60 deg 5/20; steeper grasps
+#: hit the handle of the drawer above with the palm.
+PITCH = np.deg2rad(40)
 #: Distance of the pre-grasp point in front of the grip along the approach (m).
-STANDOFF = float(os.environ.get("BAGBC_STANDOFF", 0.08))
+STANDOFF = 0.08
 #: Lateral error (m) below which the tool moves in from the pre-grasp point onto the grip.
 ALIGN_TOL = 0.012
 #: Distance (m) from the grip at which the gripper closes.
@@ -175,3 +175,7 @@ def solve_cabinet(env, seed=None, debug=False, vis=False, max_steps: int | None 
         if bool(res[-1]["success"].item()):
             break
     return res
+
+
+solve_cabinet.control_mode = CONTROL_MODE
+solve_cabinet.source_type = "scripted"

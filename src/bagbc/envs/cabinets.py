@@ -9,8 +9,9 @@ and colours all vary with the id.
 Frames: the cabinet's origin is at the centre of its base; its front faces -x (toward the robot),
 +z is up. Drawers slide toward -x; doors swing toward -x about a vertical hinge at a front edge.
 
-Splits are fixed and disjoint: training ids 0..TRAIN_COUNT-1, test ids 1000..1009 (ten unseen
-cabinets per task, like the challenge).
+Splits are fixed and disjoint: training ids 0..TRAIN_COUNT-1, validation ids 2000..2009 (for
+choosing a recipe: neither trained on nor reported as the result) and test ids 1000..1009 (ten
+unseen cabinets per task, like the challenge).
 """
 
 from __future__ import annotations
@@ -23,7 +24,8 @@ import numpy as np
 TRAIN_COUNT = 40
 TRAIN_IDS: tuple[int, ...] = tuple(range(TRAIN_COUNT))
 TEST_IDS: tuple[int, ...] = tuple(range(1000, 1010))
-SPLIT_IDS = {"train": TRAIN_IDS, "test": TEST_IDS}
+VAL_IDS: tuple[int, ...] = tuple(range(2000, 2010))
+SPLIT_IDS = {"train": TRAIN_IDS, "val": VAL_IDS, "test": TEST_IDS}
 
 WALL = 0.012  # body wall thickness (m)
 FRONT = 0.015  # drawer front / door thickness (m)

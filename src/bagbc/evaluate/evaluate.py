@@ -26,14 +26,18 @@ class EvalConfig:
     """A run folder, a checkpoint folder, or a model folder."""
     env: str | None = None
     """Env id to evaluate on (default: the model's task; required for multi-task models)."""
-    split: Literal["train", "test", "all"] = "all"
-    """Objects to evaluate on, for tasks with object splits (bagbc's cabinets): training, unseen, or both."""
+    split: Literal["train", "val", "test", "all"] = "all"
+    """Objects to evaluate on, for tasks with object splits (bagbc's cabinets): training, validation
+    (for choosing a recipe), unseen test objects, or all of the task's splits."""
     episodes: int = 50
     """Episodes per evaluation seed (and per split)."""
     seeds: list[int] = field(default_factory=lambda: [0])
     """Evaluation seeds (rounds); results are reported as mean ± std over them."""
     max_steps: int | None = None
     """Step limit per episode (default: 1.2 x the longest demonstration, rounded up to 10)."""
+    until_success: bool = True
+    """End an episode at its first success (the challenge's measure, success once); off: run every
+    episode to the step limit, so that success at the end is meaningful too."""
     num_envs: int = 1
     """Parallel environments (CPU: worker processes)."""
     video: int = 0
@@ -73,11 +77,42 @@ def task_splits(env_id: str) -> list[str] | None:
     return SPLITS.get(env_id)
 
 
+def task_split_envs() -> list[str]:
+    from bagbc.envs import SPLITS
+
+    return sorted(SPLITS)
+
+
+def binomial_se(successes: int, n: int) -> float:
+    """Standard error of a success rate measured on n independent episodes."""
+    if n == 0:
+        return float("nan")
+    p = successes / n
+    return math.sqrt(p * (1 - p) / n)
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """The Wilson score interval (95% by default) of a success rate: unlike p ± 1.96 s.e. it stays
+    inside [0, 1] and is not empty at 0 or n successes."""
+    if n == 0:
+        return float("nan"), float("nan")
+    p = successes / n
+    den = 1 + z * z / n
+    mid = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return max(0.0, mid - half), min(1.0, mid + half)
+
+
 def summarize(episodes: list[dict]) -> dict:
-    """Per split, per object and per seed round; mean ± std over rounds."""
+    """Per split, per object and per seed round; mean ± std over rounds, binomial s.e. and a
+    Wilson 95% interval over all episodes."""
     def agg(eps):
+        k = int(sum(bool(e["success_once"]) for e in eps))
         return {
             "episodes": len(eps),
+            "successes": k,
+            "success_se": binomial_se(k, len(eps)),
+            "success_ci95": list(wilson_interval(k, len(eps))),
             "success_once": float(np.mean([e["success_once"] for e in eps])) if eps else float("nan"),
             "success_at_end": float(np.mean([e["success_at_end"] for e in eps])) if eps else float("nan"),
             "return": float(np.mean([e["return"] for e in eps])) if eps else float("nan"),
@@ -98,7 +133,7 @@ def summarize(episodes: list[dict]) -> dict:
             "objects": {o: agg([e for e in eps if e["object"] == o]) for o in sorted({e["object"] for e in eps})},
         }
     s = out["splits"]
-    if "train" in s and "test" in s:
+    if "train" in s and "test" in s:  # the challenge's score: training and unseen objects alike
         out["challenge_score"] = (s["train"]["success_mean"] + s["test"]["success_mean"]) / 2
     return out
 
@@ -109,19 +144,21 @@ def print_table(summary: dict, title: str) -> None:
     from bagbc.progress import console
 
     t = Table(title=title)
-    for col in ("split", "object", "episodes", "success (once)", "success (end)", "return", "length", "disagreement"):
+    for col in ("split", "object", "episodes", "success (once) ± s.e. [95% CI]", "success (end)", "return", "length", "disagreement"):
         t.add_column(col, justify="right" if col not in ("split", "object") else "left")
     for split, s in summary["splits"].items():
         for obj, o in s["objects"].items():
-            t.add_row(split, obj, str(o["episodes"]), f"{o['success_once']:.2f}", f"{o['success_at_end']:.2f}",
+            t.add_row(split, obj, str(o["episodes"]), f"{o['success_once']:.2f} ± {o['success_se']:.2f}",
+                      f"{o['success_at_end']:.2f}",
                       f"{o['return']:.1f}", f"{o['length']:.0f}", f"{o['disagreement']:.3f}")
-        rounds = len(s["success_by_round"])
+        lo, hi = s["success_ci95"]
         t.add_row(f"[bold]{split}", "[bold]all", str(s["episodes"]),
-                  f"[bold]{s['success_mean']:.2f} ± {s['success_std']:.2f}" if rounds > 1 else f"[bold]{s['success_once']:.2f}",
+                  f"[bold]{s['success_once']:.2f} ± {s['success_se']:.2f} [{lo:.2f}, {hi:.2f}]",
                   f"{s['success_at_end']:.2f}", f"{s['return']:.1f}", f"{s['length']:.0f}", f"{s['disagreement']:.3f}")
     console.print(t)
     if "challenge_score" in summary:
         console.print(f"challenge score (mean of train and test success): {summary['challenge_score']:.3f}")
+    console.print("s.e.: binomial standard error over all episodes; CI: Wilson 95% interval")
 
 
 def _prepare_out(out: Path) -> Path:
@@ -138,7 +175,7 @@ def _prepare_out(out: Path) -> Path:
 def evaluate_model(model, meta: dict, env_id: str, split: str, episodes: int, rounds: list[int],
                    max_steps: int | None = None, num_envs: int = 1, device="cpu", video: int = 0,
                    video_dir: Path | None = None, allow_seed_overlap: bool = False,
-                   label: str = "eval", ray_address: str | None = None) -> dict:
+                   label: str = "eval", ray_address: str | None = None, until_success: bool = True) -> dict:
     """The whole evaluation; returns the results dict (also what results.json holds)."""
     from bagbc.evaluate.envs import EnvSpec
     from bagbc.evaluate.rollout import run_episodes
@@ -156,9 +193,13 @@ def evaluate_model(model, meta: dict, env_id: str, split: str, episodes: int, ro
         raise UserError("--num-envs must be at least 1")
     splits_avail = task_splits(env_id)
     if splits_avail is None:
+        if split != "all":
+            raise UserError(f"{env_id} has no object splits; --split {split} applies to: {', '.join(task_split_envs())}")
         splits = ["all"]
     else:
-        splits = ["train", "test"] if split == "all" else [split]
+        if split != "all" and split not in splits_avail:
+            raise UserError(f"{env_id} has the splits {', '.join(splits_avail)}, not '{split}'")
+        splits = list(splits_avail) if split == "all" else [split]
     seeds = episode_seeds(rounds, episodes)
     check_seeds(meta, task, seeds, allow_seed_overlap)
     steps = max_steps or default_max_steps(meta, task)
@@ -185,10 +226,11 @@ def evaluate_model(model, meta: dict, env_id: str, split: str, episodes: int, ro
                     from bagbc.scale.ray_eval import run_episodes_on_ray
 
                     eps, tm = run_episodes_on_ray(ray_address, model, meta, spec, seeds[r], tasks.index(task),
-                                                  on_episode=on_episode)
+                                                  on_episode=on_episode, until_success=until_success)
                 else:
                     eps, tm = run_episodes(model, meta, spec, seeds[r], tasks.index(task), num_envs, device,
-                                           video_first=video if r == rounds[0] else 0, on_episode=on_episode)
+                                           video_first=video if r == rounds[0] else 0, on_episode=on_episode,
+                                           until_success=until_success)
                 for e in eps:
                     e.update(split=sp, round=r)
                     frames = e.pop("video", None)
@@ -199,6 +241,7 @@ def evaluate_model(model, meta: dict, env_id: str, split: str, episodes: int, ro
                     timing[k] += tm[k]
     timing["steps_per_s"] = timing["env_steps"] / max(timing["seconds"], 1e-9)
     return {"env_id": env_id, "task": task, "split": split, "max_steps": steps, "num_envs": num_envs,
+            "until_success": until_success,
             "rounds": rounds, "episodes_per_round": episodes, "summary": summarize(all_eps), "timing": timing,
             "members": model.cfg.members, "episodes": all_eps}
 
@@ -235,7 +278,7 @@ def evaluate(cfg: EvalConfig) -> dict:
     t0 = time.time()
     res = evaluate_model(model, meta, env_id, cfg.split, cfg.episodes, list(cfg.seeds), cfg.max_steps,
                          cfg.num_envs, device, cfg.video, out / "videos", cfg.allow_seed_overlap,
-                         ray_address=cfg.ray)
+                         ray_address=cfg.ray, until_success=cfg.until_success)
     res.update(model=str(folder.resolve()), config={k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()},
                wall_seconds=time.time() - t0)
     (out / "results.json").write_text(json.dumps(res, indent=1))

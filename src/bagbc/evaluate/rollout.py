@@ -41,8 +41,11 @@ def run_episodes(
     device: str | torch.device = "cpu",
     video_first: int = 0,
     on_episode: Callable[[dict], None] | None = None,
+    until_success: bool = False,
 ) -> tuple[list[dict], dict]:
-    """Returns (one dict per episode in seed order, timing)."""
+    """Returns (one dict per episode in seed order, timing). With ``until_success`` an episode ends
+    at its first success (success once is then final; the rest of the episode would cost render
+    time and change nothing the challenge counts)."""
     num_envs = max(1, min(num_envs, len(seeds)))
     envs = ProcessEnvs(spec, num_envs, render_first=min(video_first, num_envs) if video_first else 0)
     pending = list(enumerate(seeds))
@@ -89,7 +92,7 @@ def run_episodes(
                 ep["spread"].append(float(spread[j]))
                 if ep["video"] is not None and "image" in r:
                     ep["video"].append(r["image"])
-                if ep["length"] >= spec.max_steps:
+                if ep["length"] >= spec.max_steps or (until_success and r["success"]):
                     ep["disagreement"] = float(np.mean(ep.pop("spread")))
                     results[ep["index"]] = ep
                     if on_episode is not None:

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 
-def _episodes(state: dict, cfg_dict: dict, meta: dict, spec, seeds: list[int], task_index: int, threads: int):
+def _episodes(state: dict, cfg_dict: dict, meta: dict, spec, seeds: list[int], task_index: int, threads: int,
+              until_success: bool = False):
     import torch
 
     from bagbc.evaluate.rollout import run_episodes
@@ -15,10 +16,11 @@ def _episodes(state: dict, cfg_dict: dict, meta: dict, spec, seeds: list[int], t
     model = Ensemble(ModelConfig.from_dict(cfg_dict))
     model.load_state_dict(state)
     model.eval()
-    return run_episodes(model, meta, spec, seeds, task_index, num_envs=1)
+    return run_episodes(model, meta, spec, seeds, task_index, num_envs=1, until_success=until_success)
 
 
-def run_episodes_on_ray(address: str, model, meta: dict, spec, seeds: list[int], task_index: int, on_episode=None):
+def run_episodes_on_ray(address: str, model, meta: dict, spec, seeds: list[int], task_index: int, on_episode=None,
+                        until_success: bool = False):
     from bagbc.scale.cluster import ray_init
 
     ray = ray_init(address)
@@ -26,7 +28,8 @@ def run_episodes_on_ray(address: str, model, meta: dict, spec, seeds: list[int],
     chunks = [list(c) for c in np.array_split(np.asarray(seeds), workers) if len(c)]
     state = ray.put({k: v.cpu() for k, v in model.state_dict().items()})
     remote = ray.remote(num_cpus=1, max_retries=2)(_episodes)
-    refs = [remote.remote(state, model.cfg.to_dict(), meta, spec, [int(s) for s in c], task_index, 1) for c in chunks]
+    refs = [remote.remote(state, model.cfg.to_dict(), meta, spec, [int(s) for s in c], task_index, 1, until_success)
+            for c in chunks]
     episodes, timing = [], {"env_steps": 0, "seconds": 0.0, "policy_seconds": 0.0}
     for ref in refs:
         eps, tm = ray.get(ref)
