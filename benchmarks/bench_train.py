@@ -12,7 +12,7 @@ from common import report
 def main() -> None:
     from bagbc.model import Ensemble, preset
     from bagbc.train.augment import AugmentConfig
-    from bagbc.train.loop import batch_loss
+    from bagbc.train.learner import batch_loss
 
     dev = "cuda" if torch.cuda.is_available() else "cpu"
     cases = [("small", 512, 64, 25, 4), ("baseline", 1200, 16, 38, 13)]
@@ -29,7 +29,7 @@ def main() -> None:
             batch = {k: v.to(dev) for k, v in batch.items()}
 
             def step(k):
-                loss = batch_loss(model, batch, aug, 0, k, dev, dev == "cuda").sum()
+                loss = batch_loss(model, batch, aug, 0, k, dev == "cuda").sum()
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()

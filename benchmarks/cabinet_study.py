@@ -39,11 +39,11 @@ def main() -> None:
 
     from bagbc.collect.collect import CollectConfig, collect
     from bagbc.convert.convert import ConvertConfig, convert
-    from bagbc.evaluate.evaluate import EvalConfig, evaluate
+    from bagbc.evaluate.evaluate import EvalConfig
     from bagbc.report.report import ReportConfig, report
     from bagbc.sim.observe import ObsConfig
+    from bagbc.stages import evaluate_unless_done, train_unless_done
     from bagbc.train.config import ModelOverrides, TrainConfig
-    from bagbc.train.loop import train
 
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -54,6 +54,10 @@ def main() -> None:
         fn()
         with open(log, "a") as f:
             f.write(json.dumps({"stage": name, "seconds": time.time() - t0}) + "\n")
+
+    def runner(name, done, fn):
+        if not done:
+            timed(name, fn)
 
     data = {}
     for task in TASKS:
@@ -89,13 +93,10 @@ def main() -> None:
                  dict(optimizer="adam", schedule="constant", lr=3e-4, weight_decay=5e-6, batch_size=128,
                       augment=True, model=ModelOverrides(head_dropout=0.15)), TASKS))
     for run, ds, kw, tasks in runs:
-        if not (run / "model" / "model.safetensors").exists():
-            timed(f"train {run.name}", lambda: train(TrainConfig(data=ds, out=run, **{**base, **kw})))
+        train_unless_done(TrainConfig(data=ds, out=run, **{**base, **kw}), f"train {run.name}", runner)
         for task in tasks:
-            res = run / "eval" / f"{task}-all" / "results.json"
-            if not res.exists():
-                timed(f"eval {run.name} {task}", lambda: evaluate(EvalConfig(model=run, env=task, split="all",
-                                                                              episodes=args.episodes, seeds=args.seeds)))
+            evaluate_unless_done(EvalConfig(model=run, env=task, split="all", episodes=args.episodes, seeds=args.seeds),
+                                 f"eval {run.name} {task}", runner)
     report(ReportConfig(runs=[r for r, *_ in runs], out=out / "report", title="bagbc: unseen procedural cabinets"))
     rows = ["| learner | task | success, train cabinets | success, unseen cabinets | score | mean return, train / unseen |",
             "|---|---|---|---|---|---|"]

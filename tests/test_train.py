@@ -99,14 +99,14 @@ def test_augmentation_bounds_and_targets_untouched():
     assert not torch.equal(r3, rgb)
     # the training loss never augments its targets
     from bagbc.model import Ensemble, ModelConfig
-    from bagbc.train.loop import batch_loss
+    from bagbc.train.learner import batch_loss
 
     m = Ensemble(ModelConfig(state_dim=5, action_dim=3, num_groups=3, pn_hidden=16, embed_dim=16, heads=1,
                              head_dim=8, mlp_dim=16, blocks=1, head_hidden=16, members=4))
     batch = {"xyz": xyz, "rgb": (rgb * 255).to(torch.uint8), "group": group, "state": torch.randn(4, 2, 5),
              "action": torch.randn(4, 2, 3), "task": torch.zeros(4, 2, dtype=torch.long)}
     before = batch["action"].clone()
-    batch_loss(m, batch, AugmentConfig(True, 0.025, 0.001), 0, 0, "cpu", False)
+    batch_loss(m, batch, AugmentConfig(True, 0.025, 0.001), 0, 0, False)
     assert torch.equal(batch["action"], before)
 
 

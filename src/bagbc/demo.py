@@ -47,12 +47,12 @@ class DemoConfig:
 def demo(cfg: DemoConfig) -> dict:
     from bagbc.collect.collect import CollectConfig, collect
     from bagbc.convert.convert import ConvertConfig, convert
-    from bagbc.evaluate.evaluate import EvalConfig, evaluate
+    from bagbc.evaluate.evaluate import EvalConfig
     from bagbc.progress import console
     from bagbc.report.report import ReportConfig, report
     from bagbc.sim.observe import ObsConfig
+    from bagbc.stages import evaluate_unless_done, train_unless_done
     from bagbc.train.config import TrainConfig
-    from bagbc.train.loop import train
 
     out = Path(cfg.out)
     if cfg.fresh and out.exists():
@@ -80,18 +80,15 @@ def demo(cfg: DemoConfig) -> dict:
           lambda: convert(ConvertConfig(raw=raw, out=data, control_mode=cfg.control_mode,
                                         obs=ObsConfig(points=cfg.points), seed=cfg.seed, overwrite=True)))
     runs = {"single": 1, f"ensemble{cfg.members}": cfg.members}
-    for i, (name, members) in enumerate(runs.items()):
-        run = out / "runs" / name
-        stage(f"3/5 train {name}", (run / "model" / "model.safetensors").exists(),
-              lambda: train(TrainConfig(data=[data], out=run, preset="cpu-small", steps=cfg.steps, members=members,
-                                        seed=cfg.seed, overwrite=True, log_every=100, checkpoint_every=cfg.steps)))
+    for name, members in runs.items():
+        train_unless_done(TrainConfig(data=[data], out=out / "runs" / name, preset="cpu-small", steps=cfg.steps,
+                                      members=members, seed=cfg.seed, overwrite=True, log_every=100,
+                                      checkpoint_every=cfg.steps), name=f"3/5 train {name}", runner=stage)
     results = {}
     for name in runs:
-        run = out / "runs" / name
-        res_file = run / "eval" / f"{cfg.env}-all" / "results.json"
-        stage(f"4/5 evaluate {name}", res_file.exists(),
-              lambda: evaluate(EvalConfig(model=run, env=cfg.env, episodes=cfg.episodes, max_steps=cfg.max_steps)))
-        results[name] = json.loads(res_file.read_text())
+        results[name] = evaluate_unless_done(EvalConfig(model=out / "runs" / name, env=cfg.env, episodes=cfg.episodes,
+                                                        max_steps=cfg.max_steps),
+                                             name=f"4/5 evaluate {name}", runner=stage)
     stage("5/5 report", False, lambda: report(ReportConfig(runs=[out / "runs" / n for n in runs], out=out / "report",
                                                             title=f"bagbc demo: {cfg.env}")))
     console.rule("result")

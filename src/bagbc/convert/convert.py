@@ -20,6 +20,7 @@ import tyro
 
 from bagbc.errors import UserError
 from bagbc.sim.observe import ObsConfig
+from bagbc.streams import conversion_sampling_generator
 
 
 @dataclass
@@ -87,7 +88,6 @@ class _Replayer:
         return self.converters[source]
 
     def episode(self, ep_meta: dict) -> dict:
-        import torch
         from mani_skill.trajectory.utils import dict_to_list_of_dicts
 
         ep = self.raw.load(ep_meta)
@@ -98,7 +98,7 @@ class _Replayer:
                 return {"skip": f"episode {ep.episode_id}: conversion to {self.target} did not succeed"}
         state_list = dict_to_list_of_dicts(states)
         base = self.env.unwrapped
-        gen = torch.Generator().manual_seed(int(np.random.SeedSequence([self.seed, ep.episode_id]).generate_state(1)[0]))
+        gen = conversion_sampling_generator(self.seed, ep.episode_id)
         self.env.reset(**ep.reset_kwargs)
         frames = {k: [] for k in ("xyz", "rgb", "group", "state")}
         for t in range(len(actions)):

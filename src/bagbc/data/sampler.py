@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from bagbc.streams import bootstrap_rng, epoch_order_rng
+
 
 class BootstrapSampler:
     def __init__(self, frames: np.ndarray, members: int, seed: int, bootstrap: bool = True, member_offset: int = 0):
@@ -29,7 +31,7 @@ class BootstrapSampler:
         self.resamples = []
         for m in range(members):
             if bootstrap:
-                rng = np.random.default_rng([seed, member_offset + m, 0xB007])
+                rng = bootstrap_rng(seed, member_offset + m)
                 self.resamples.append(frames[rng.integers(0, N, N)])
             else:
                 self.resamples.append(frames)
@@ -40,7 +42,7 @@ class BootstrapSampler:
         if key not in self._perm_cache:
             if len(self._perm_cache) > 4 * self.members:
                 self._perm_cache.clear()
-            rng = np.random.default_rng([self.seed, self.member_offset + m, epoch, 0x5EED])
+            rng = epoch_order_rng(self.seed, self.member_offset + m, epoch)
             self._perm_cache[key] = rng.permutation(len(self.frames)).astype(self.frames.dtype)
         return self._perm_cache[key]
 

@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bagbc.streams import cabinet_rng
+
 TRAIN_COUNT = 40
 TRAIN_IDS: tuple[int, ...] = tuple(range(TRAIN_COUNT))
 TEST_IDS: tuple[int, ...] = tuple(range(1000, 1010))
@@ -105,7 +107,7 @@ def generate(cabinet_id: int, kind: str) -> CabinetSpec:
     """The cabinet with this id, for the task kind ('drawer' or 'door'). Deterministic."""
     if kind not in ("drawer", "door"):
         raise ValueError(f"kind must be 'drawer' or 'door', not {kind!r}")
-    rng = np.random.default_rng([int(cabinet_id), 0 if kind == "drawer" else 1, 0xCAB])
+    rng = cabinet_rng(cabinet_id, kind)
     depth = float(rng.uniform(0.26, 0.34))
     parts = []
     if kind == "drawer":

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bagbc.streams import evaluation_sampling_seed
+
 
 @dataclass
 class EnvSpec:
@@ -78,7 +80,7 @@ class _Single:
 
         obs, _ = self.env.reset(seed=int(seed))
         self.observer.reset(obs)
-        self.gen.manual_seed(int(seed) + 7919)
+        self.gen.manual_seed(evaluation_sampling_seed(seed))
         frame = _frame_numpy(self.observer.process(obs, self.gen))
         base = self.env.unwrapped
         return {"frame": frame, "object": _object_name(self.env, base.spec.id), "layout": self.observer.layout,

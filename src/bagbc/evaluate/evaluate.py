@@ -210,9 +210,13 @@ def _save_video(frames: list, path: Path) -> None:
     imageio.mimsave(str(path), [np.asarray(f, dtype=np.uint8) for f in frames], fps=20)
 
 
-def evaluate(cfg: EvalConfig) -> dict:
-    import torch
+def results_folder(cfg: EvalConfig, env_id: str) -> Path:
+    """Where ``bagbc eval`` writes results.json (and videos): --out, else MODEL/eval/<env>-<split>."""
+    return Path(cfg.out or Path(cfg.model) / "eval" / f"{env_id}-{cfg.split}")
 
+
+def evaluate(cfg: EvalConfig) -> dict:
+    from bagbc.device import select_device
     from bagbc.model.io import find_model_folder, load_model
     from bagbc.progress import console
 
@@ -220,9 +224,7 @@ def evaluate(cfg: EvalConfig) -> dict:
         raise UserError("--episodes must be at least 1")
     if not cfg.seeds:
         raise UserError("--seeds needs at least one seed")
-    if cfg.device == "cuda" and not torch.cuda.is_available():
-        raise UserError("--device cuda, but CUDA is not available here")
-    device = "cuda" if cfg.device == "cuda" or (cfg.device == "auto" and torch.cuda.is_available()) else "cpu"
+    device = select_device(cfg.device)
     folder = find_model_folder(cfg.model)
     model, meta = load_model(folder, device)
     env_id = cfg.env
@@ -230,8 +232,7 @@ def evaluate(cfg: EvalConfig) -> dict:
         if len(meta["tasks"]) > 1:
             raise UserError(f"a multi-task model: choose --env from {', '.join(meta['tasks'])}")
         env_id = meta["tasks"][0]
-    run_dir = Path(cfg.model)
-    out = _prepare_out(cfg.out or run_dir / "eval" / f"{env_id}-{cfg.split}")
+    out = _prepare_out(results_folder(cfg, env_id))
     t0 = time.time()
     res = evaluate_model(model, meta, env_id, cfg.split, cfg.episodes, list(cfg.seeds), cfg.max_steps,
                          cfg.num_envs, device, cfg.video, out / "videos", cfg.allow_seed_overlap,

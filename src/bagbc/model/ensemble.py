@@ -25,11 +25,12 @@ from bagbc.model.layers import (
     xavier_normal,
 )
 from bagbc.model.pointnet import GroupedPointNets
+from bagbc.streams import diversity_basis_rng
 
 
 def diversity_basis(dim: int, seed: int, member: int) -> torch.Tensor:
     """Seed 000 §2.4: eigenvectors of a symmetric matrix with U(0,1) entries, an orthogonal basis."""
-    rng = np.random.default_rng([seed, member, 0xD1CE])
+    rng = diversity_basis_rng(seed, member)
     a = rng.uniform(0.0, 1.0, size=(dim, dim))
     a = np.triu(a) + np.triu(a, 1).T  # symmetric, entries U(0,1)
     _, vecs = np.linalg.eigh(a)

@@ -11,9 +11,11 @@ import math
 import torch
 from torch import nn
 
+from bagbc.streams import dropout_seed, init_generators
+
 
 def member_generators(seed: int, members: int, offset: int = 0) -> list[torch.Generator]:
-    return [torch.Generator().manual_seed(int(seed) * 100_003 + offset + j) for j in range(members)]
+    return init_generators(seed, members, offset)
 
 
 class DropoutRng:
@@ -31,7 +33,7 @@ class DropoutRng:
         out = []
         for j in self.members:
             g = torch.Generator(device=device)
-            g.manual_seed(hash((self.seed, j, self.step, self.calls)) & 0x7FFF_FFFF_FFFF_FFFF)
+            g.manual_seed(dropout_seed(self.seed, j, self.step, self.calls))
             out.append(torch.rand(shape, generator=g, device=device) >= p)
         return torch.stack(out).to(torch.get_default_dtype()) / (1.0 - p)
 

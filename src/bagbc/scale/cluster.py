@@ -38,3 +38,20 @@ def worker_resources(ray, workers: int) -> dict:
 def default_workers(ray, members: int) -> int:
     res = ray.cluster_resources()
     return max(1, min(members, int(res.get("GPU", 0)) or int(res.get("CPU", 1))))
+
+
+def wait_all(ray, refs: list, on_result=None, on_poll=None, failure: str = "a Ray task failed", hint: str = "") -> None:
+    """Wait for every task of ``refs``; ``on_result(value)`` as each finishes, ``on_poll(running)`` every
+    2 s. A task that failed beyond its retries is a UserError: ``failure: Error: first line`` + ``hint``."""
+    pending = list(refs)
+    while pending:
+        done, pending = ray.wait(pending, timeout=2.0)
+        for ref in done:
+            try:
+                value = ray.get(ref)
+            except Exception as e:
+                raise UserError(f"{failure}: {type(e).__name__}: {str(e).splitlines()[0]}{hint}") from None
+            if on_result is not None:
+                on_result(value)
+        if on_poll is not None:
+            on_poll(len(pending))

@@ -26,34 +26,32 @@ def _chunks(members: int, workers: int) -> list[tuple[int, int]]:
     return bounds
 
 
-def _train_share(cfg_dict: dict, a: int, b: int, sub: str, threads: int) -> str:
-    """One worker's share (runs inside a Ray worker process)."""
-    import sys
-
+def train_share(cfg_dict: dict, a: int, b: int, sub: str, threads: int) -> str:
+    """One worker's share, members [a, b) (runs inside a Ray worker process)."""
     import torch
 
+    from bagbc.logs import output_to_log
+    from bagbc.model.io import WEIGHTS
     from bagbc.train.checkpoint import latest_checkpoint
-    from bagbc.train.loop import _from_dict, train
+    from bagbc.train.config import config_from_dict
+    from bagbc.train.run import train_here
 
     sub_path = Path(sub)
     sub_path.parent.mkdir(parents=True, exist_ok=True)
     # beside the share's run folder (which a fresh start replaces): pid and log of each attempt
     sub_path.with_suffix(".pid").write_text(str(os.getpid()))
-    log = open(sub_path.with_suffix(".log"), "a")
-    sys.stdout = sys.stderr = log
-    os.environ["BAGBC_PROGRESS"] = "0"
-    torch.set_num_threads(threads)
-    cfg = _from_dict(cfg_dict)
-    cfg = dataclasses.replace(cfg, members=b - a, first_member=a, out=sub_path, ray=None, ray_workers=None,
-                              overwrite=True, resume=None)
-    if latest_checkpoint(sub_path) is not None and not (sub_path / "model" / "model.safetensors").exists():
-        print(f"worker {os.getpid()}: resuming members {a}..{b - 1} from their last checkpoint", flush=True)
-        cfg = dataclasses.replace(cfg, resume=sub_path, overwrite=False)
-    elif (sub_path / "model" / "model.safetensors").exists():
-        return sub  # already done (a re-run of a finished share)
-    print(f"worker {os.getpid()}: training members {a}..{b - 1}", flush=True)
-    train(cfg)
-    log.flush()
+    with output_to_log(sub_path.with_suffix(".log")):
+        torch.set_num_threads(threads)
+        cfg = config_from_dict(cfg_dict, members=b - a, first_member=a, out=sub_path, ray=None, ray_workers=None,
+                               overwrite=True, resume=None)
+        finished = (sub_path / "model" / WEIGHTS).exists()
+        if finished:
+            return sub  # already done (a re-run of a finished share)
+        if latest_checkpoint(sub_path) is not None:
+            print(f"worker {os.getpid()}: resuming members {a}..{b - 1} from their last checkpoint", flush=True)
+            cfg = dataclasses.replace(cfg, resume=sub_path, overwrite=False)
+        print(f"worker {os.getpid()}: training members {a}..{b - 1}", flush=True)
+        train_here(cfg)
     return sub
 
 
@@ -89,44 +87,42 @@ def train_on_ray(cfg) -> Path:
     from bagbc.model import Ensemble
     from bagbc.model.io import load_model, save_model
     from bagbc.progress import console, progress
-    from bagbc.scale.cluster import default_workers, ray_init, worker_resources
-    from bagbc.train.config import config_dict, resolve
-    from bagbc.train.loop import _prepare_run, open_datasets
+    from bagbc.scale.cluster import default_workers, ray_init, wait_all, worker_resources
+    from bagbc.train.config import config_dict, effective_settings
+    from bagbc.train.data import open_datasets
+    from bagbc.train.run import prepare_run
 
-    cfg, run, resuming = _prepare_run(dataclasses.replace(cfg))
+    cfg, run, _ = prepare_run(dataclasses.replace(cfg))
     open_datasets(cfg.data)  # fail early, here, on bad datasets
-    r = resolve(cfg)
+    settings = effective_settings(cfg)
     ray = ray_init(cfg.ray)
-    workers = min(r.members, cfg.ray_workers or default_workers(ray, r.members))
+    workers = min(settings.members, cfg.ray_workers or default_workers(ray, settings.members))
     res = worker_resources(ray, workers)
-    shares = _chunks(r.members, workers)
+    shares = _chunks(settings.members, workers)
     subs = [run / "members" / f"{a:03d}-{b - 1:03d}" for a, b in shares]
     cdict = {**config_dict(cfg), "data": [str(Path(p).resolve()) for p in cfg.data]}
     # a share has fewer members than the whole: settings that default by member count are fixed here
-    share_cfg = {**cdict, "bootstrap": r.bootstrap, "feature_diversity": r.feature_diversity}
+    share_cfg = {**cdict, "bootstrap": settings.bootstrap, "feature_diversity": settings.feature_diversity}
     (run / "run.json").write_text(json.dumps({"config": cdict, "ray_workers": workers,
                                               "shares": [list(s) for s in shares]}, indent=1))
-    remote = ray.remote(max_retries=3, retry_exceptions=False)(_train_share).options(**res)
+    remote = ray.remote(max_retries=3, retry_exceptions=False)(train_share).options(**res)
     threads = int(res.get("num_cpus", 1))
     pending = [remote.remote(share_cfg, a, b, str(sub), threads) for (a, b), sub in zip(shares, subs)]
-    total = r.steps * len(subs)
+    total = settings.steps * len(subs)
     t0 = time.time()
     with progress() as bar:
         task = bar.add_task(f"train {run.name} on {workers} Ray worker(s)", total=total, info="")
-        while pending:
-            done, pending = ray.wait(pending, timeout=2.0)
-            for ref in done:
-                try:
-                    ray.get(ref)
-                except Exception as e:  # a share that failed beyond its retries
-                    raise UserError(f"a Ray worker failed: {type(e).__name__}: {str(e).splitlines()[0]}") from None
+
+        def show(running: int) -> None:
             steps = 0
             for sub in subs:
                 f = sub / "metrics.jsonl"
                 if f.exists():
                     lines = f.read_text().splitlines()
                     steps += json.loads(lines[-1])["step"] if lines else 0
-            bar.update(task, completed=steps, info=f"{len(pending)} share(s) running")
+            bar.update(task, completed=steps, info=f"{running} share(s) running")
+
+        wait_all(ray, pending, on_poll=show, failure="a Ray worker failed")
     loaded = [load_model(sub / "model") for sub in subs]
     model = Ensemble.assemble([m for m, _ in loaded])
     meta = dict(loaded[0][1])
@@ -135,10 +131,10 @@ def train_on_ray(cfg) -> Path:
     _merge_metrics(subs, [b - a for a, b in shares], run / "metrics.jsonl")
     sub_run = json.loads((subs[0] / "run.json").read_text())
     (run / "run.json").write_text(json.dumps({
-        "config": cdict, "resolved": sub_run["resolved"] | {"members": r.members},
+        "config": cdict, "resolved": sub_run["resolved"] | {"members": settings.members},
         "model_config": model.cfg.to_dict(), "parameters_per_member": model.num_parameters(),
         "device": sub_run["device"], "datasets": sub_run["datasets"], "ray_workers": workers,
         "shares": [list(s) for s in shares],
     }, indent=1))
-    console.print(f"trained {r.members} member(s) on {workers} Ray worker(s) in {time.time() - t0:.0f} s -> {run / 'model'}")
+    console.print(f"trained {settings.members} member(s) on {workers} Ray worker(s) in {time.time() - t0:.0f} s -> {run / 'model'}")
     return run

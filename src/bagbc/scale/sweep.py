@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import itertools
 import json
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -99,50 +98,33 @@ def cells(grid: dict) -> list[tuple[str, dict]]:
     return out
 
 
-def _train_config(d: dict, out: Path):
-    from bagbc.train.augment import AugmentConfig
-    from bagbc.train.config import ModelOverrides, TrainConfig
+def cell_config(d: dict, out: Path):
+    """A grid cell's TrainConfig, trained into ``out`` (a field TrainConfig does not know is a UserError)."""
+    from bagbc.train.config import config_from_dict
 
-    d = dict(d)
-    try:
-        d["model"] = ModelOverrides(**d.get("model", {}))
-        d["aug"] = AugmentConfig(**d.get("aug", {}))
-        d["data"] = [Path(p) for p in d.get("data", [])]
-        return TrainConfig(**{**d, "out": out, "overwrite": True})
-    except TypeError as e:
-        raise UserError(f"a grid cell has a field TrainConfig does not know: {e}") from None
+    return config_from_dict(d, strict=True, out=out, overwrite=True)
 
 
 def run_cell(label: str, cfg_dict: dict, eval_cfg: dict, cell_dir: str) -> dict:
     """Train (unless done) and evaluate (unless done) one cell; runs in a Ray task or inline."""
-    import sys
-
-    from bagbc.evaluate.evaluate import EvalConfig, evaluate
+    from bagbc.evaluate.evaluate import EvalConfig
+    from bagbc.logs import output_to_log
     from bagbc.model.io import load_model
-    from bagbc.train.loop import train
+    from bagbc.stages import evaluate_unless_done, train_unless_done
 
     run = Path(cell_dir)  # the cell's run folder; its log sits beside it (a fresh run replaces the folder)
     run.parent.mkdir(parents=True, exist_ok=True)
-    log = open(run.with_name(run.name + ".log"), "a")
-    old = sys.stdout, sys.stderr
-    sys.stdout = sys.stderr = log
-    os.environ["BAGBC_PROGRESS"] = "0"
-    try:
-        if not (run / "model" / "model.safetensors").exists():
-            train(_train_config(cfg_dict, run))
+    with output_to_log(run.with_name(run.name + ".log")):
+        train_unless_done(cell_config(cfg_dict, run))
         _, meta = load_model(run)
         results = {}
         for task in meta["tasks"]:
-            split = eval_cfg.get("split", "all")
-            res_file = run / "eval" / f"{task}-{split}" / "results.json"
-            if not res_file.exists():
-                evaluate(EvalConfig(model=run, env=task, split=split, episodes=int(eval_cfg.get("episodes", 20)),
-                                    seeds=list(eval_cfg.get("seeds", [0])), max_steps=eval_cfg.get("max_steps")))
-            results[task] = json.loads(res_file.read_text())["summary"]
+            res = evaluate_unless_done(EvalConfig(model=run, env=task, split=eval_cfg.get("split", "all"),
+                                                  episodes=int(eval_cfg.get("episodes", 20)),
+                                                  seeds=list(eval_cfg.get("seeds", [0])),
+                                                  max_steps=eval_cfg.get("max_steps")))
+            results[task] = res["summary"]
         return {"label": label, "run": str(run), "summary": results}
-    finally:
-        sys.stdout, sys.stderr = old
-        log.close()
 
 
 def sweep(cfg: SweepConfig) -> Path:
@@ -164,11 +146,11 @@ def sweep(cfg: SweepConfig) -> Path:
         return Path(".")
     if not grid.get("base", {}).get("data"):
         raise UserError("the grid has no datasets: give --data (or base.data in the grid file)")
-    from bagbc.train.loop import open_datasets
+    from bagbc.train.data import open_datasets
 
     open_datasets([Path(p) for p in grid["base"]["data"]])  # fail early on bad datasets
     for label, c in todo:
-        _train_config(c, Path("unused"))  # and on unknown fields
+        cell_config(c, Path("unused"))  # and on unknown fields
     out = Path(cfg.out or Path("sweeps") / grid["name"])
     out.mkdir(parents=True, exist_ok=True)
     (out / "grid.json").write_text(json.dumps(grid, indent=1))
@@ -177,21 +159,18 @@ def sweep(cfg: SweepConfig) -> Path:
     with progress() as bar:
         task = bar.add_task(f"sweep {grid['name']}", total=len(todo), info="")
         if cfg.ray is not None:
-            from bagbc.scale.cluster import ray_init
+            from bagbc.scale.cluster import ray_init, wait_all
 
             ray = ray_init(cfg.ray)
             remote = ray.remote(max_retries=2, num_cpus=1)(run_cell)
             refs = [remote.remote(label, c, eval_cfg, str(out / label)) for label, c in todo]
-            pending = list(refs)
-            while pending:
-                done, pending = ray.wait(pending, timeout=2.0)
-                for ref in done:
-                    try:
-                        results.append(ray.get(ref))
-                    except Exception as e:
-                        raise UserError(f"a sweep cell failed: {type(e).__name__}: {str(e).splitlines()[0]} "
-                                        f"(see the cell's .log under {out})") from None
-                    bar.advance(task)
+
+            def finished(result: dict) -> None:
+                results.append(result)
+                bar.advance(task)
+
+            wait_all(ray, refs, on_result=finished, failure="a sweep cell failed",
+                     hint=f" (see the cell's .log under {out})")
         else:
             for label, c in todo:
                 results.append(run_cell(label, c, eval_cfg, str(out / label)))

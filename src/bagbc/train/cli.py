@@ -1,6 +1,21 @@
-"""Registers ``bagbc train``."""
+"""``bagbc train``: the caller that chooses where a run trains (this process, or Ray workers)."""
+
+from __future__ import annotations
+
+from pathlib import Path
 
 from bagbc.train.config import TrainConfig
-from bagbc.train.loop import train
+
+
+def train(cfg: TrainConfig) -> Path:
+    """Train ``cfg``'s run here, or its members on Ray workers with ``--ray``; returns the run folder."""
+    if cfg.ray is not None:
+        from bagbc.scale.ray_train import train_on_ray
+
+        return train_on_ray(cfg)
+    from bagbc.train.run import train_here
+
+    return train_here(cfg)
+
 
 COMMANDS = {"train": (TrainConfig, train)}

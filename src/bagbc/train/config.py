@@ -126,8 +126,8 @@ RESUME_FREE = {"resume", "overwrite", "out", "log_every", "eval_every", "eval_ep
 
 
 @dataclass
-class Resolved:
-    """The effective settings after the preset and overrides are applied (saved in the run)."""
+class EffectiveSettings:
+    """The effective settings after the preset and overrides are applied (saved in the run as "resolved")."""
 
     model_preset: str
     steps: int
@@ -142,27 +142,31 @@ class Resolved:
     augment: AugmentConfig
 
 
-def resolve(cfg: TrainConfig) -> Resolved:
+def effective_settings(cfg: TrainConfig) -> EffectiveSettings:
     if cfg.preset not in TRAIN_PRESETS:
         raise UserError(f"unknown training preset '{cfg.preset}'; choose from {', '.join(TRAIN_PRESETS)}")
-    p = TRAIN_PRESETS[cfg.preset]
-    pick = lambda name, default=None: getattr(cfg, name) if getattr(cfg, name) is not None else p.get(name, default)  # noqa: E731
-    members = pick("members", 1)
-    aug_on = pick("augment", False)
-    aug = AugmentConfig(rgb_permute=True, color_jitter=0.025, xyz_jitter=0.001) if aug_on else AugmentConfig()
+    preset_values = TRAIN_PRESETS[cfg.preset]
+
+    def setting(name: str, default=None):
+        """The command line's value, else the preset's, else ``default``."""
+        given = getattr(cfg, name)
+        return given if given is not None else preset_values.get(name, default)
+
+    members = setting("members", 1)
+    aug = AugmentConfig(rgb_permute=True, color_jitter=0.025, xyz_jitter=0.001) if setting("augment", False) else AugmentConfig()
     if cfg.aug != AugmentConfig():
         aug = cfg.aug
-    r = Resolved(
-        model_preset=p["model"], steps=pick("steps"), batch_size=pick("batch_size"), members=members,
-        bootstrap=pick("bootstrap", members > 1), feature_diversity=pick("feature_diversity", members > 1),
-        optimizer=pick("optimizer"), schedule=pick("schedule"), lr=pick("lr"), weight_decay=pick("weight_decay"),
-        augment=aug,
+    settings = EffectiveSettings(
+        model_preset=preset_values["model"], steps=setting("steps"), batch_size=setting("batch_size"), members=members,
+        bootstrap=setting("bootstrap", members > 1), feature_diversity=setting("feature_diversity", members > 1),
+        optimizer=setting("optimizer"), schedule=setting("schedule"), lr=setting("lr"),
+        weight_decay=setting("weight_decay"), augment=aug,
     )
-    if r.steps < 1 or r.batch_size < 1 or r.members < 1:
+    if settings.steps < 1 or settings.batch_size < 1 or settings.members < 1:
         raise UserError("--steps, --batch-size and --members must be at least 1")
     if not 0 <= cfg.val_fraction < 1:
         raise UserError("--val-fraction must be in [0, 1)")
-    return r
+    return settings
 
 
 def config_dict(cfg: TrainConfig) -> dict:
@@ -176,3 +180,24 @@ def config_dict(cfg: TrainConfig) -> dict:
         return v
 
     return conv(cfg)
+
+
+def config_from_dict(d: dict, strict: bool = False, **fields) -> TrainConfig:
+    """The :class:`TrainConfig` of a :func:`config_dict` (a run.json, a Ray share, a sweep cell);
+    ``fields`` replace entries. ``strict``: a field TrainConfig does not know is a UserError (a grid
+    cell's typo); else it is ignored (a run folder written by another version)."""
+    d = {**d, **fields}
+    names = {f.name for f in dataclasses.fields(TrainConfig)}
+    try:
+        d["data"] = [Path(p) for p in d.get("data", [])]
+        d["out"] = Path(d.get("out", TrainConfig.out))
+        d["resume"] = Path(d["resume"]) if d.get("resume") else None
+        d["aug"] = d["aug"] if isinstance(d.get("aug"), AugmentConfig) else AugmentConfig(**d.get("aug", {}))
+        d["model"] = d["model"] if isinstance(d.get("model"), ModelOverrides) else ModelOverrides(**d.get("model", {}))
+        if strict:
+            return TrainConfig(**d)
+    except TypeError as e:
+        if not strict:
+            raise
+        raise UserError(f"a grid cell has a field TrainConfig does not know: {e}") from None
+    return TrainConfig(**{k: v for k, v in d.items() if k in names})

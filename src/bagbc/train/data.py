@@ -1,4 +1,6 @@
-"""Training batches from one or several datasets (multi-task), per ensemble member.
+"""Training data: opening and checking the datasets, their pooled statistics and what evaluation
+needs to know of them, and the batches drawn from one or several datasets (multi-task), per
+ensemble member.
 
 Each task keeps its own bootstrap sampler; a member's batch takes an equal share from every task
 (balanced sampling, seed 001 §3), so a small task is not drowned by a large one. Batch k of
@@ -9,12 +11,76 @@ from __future__ import annotations
 
 import queue
 import threading
+from pathlib import Path
 
 import numpy as np
 import torch
 
 from bagbc.data import BootstrapSampler, Dataset
 from bagbc.errors import UserError
+
+
+def open_datasets(paths: list[Path]):
+    if not paths:
+        raise UserError("give at least one dataset with --data")
+    datasets = [Dataset(p) for p in paths]
+    first = datasets[0]
+    for ds in datasets[1:]:
+        if ds.action_dim != first.action_dim or ds.manifest["control_mode"] != first.manifest["control_mode"]:
+            raise UserError(
+                f"datasets with different action spaces cannot train one model: {first.path} has "
+                f"{first.action_dim} actions in {first.manifest['control_mode']}, {ds.path} has "
+                f"{ds.action_dim} in {ds.manifest['control_mode']}"
+            )
+        if ds.group_names != first.group_names:
+            raise UserError(f"datasets with different segmentation groups: {first.path} has {first.group_names}, "
+                            f"{ds.path} has {ds.group_names}")
+        if ds.manifest["state_layout"] != first.manifest["state_layout"]:
+            raise UserError(f"datasets with different agent-state layouts: {first.path} and {ds.path}")
+        if ds.points != first.points:
+            raise UserError(f"datasets with different point budgets: {first.path} ({first.points}) and {ds.path} ({ds.points})")
+    tasks = [ds.task for ds in datasets]
+    if len(set(tasks)) != len(tasks):
+        raise UserError(f"two datasets of the same task ({', '.join(tasks)}): merge them at collection time instead")
+    return datasets
+
+
+def pooled_stats(datasets) -> dict:
+    """Mean and std over all datasets' frames (each weighted by its frame count)."""
+    out = {}
+    for key in ("state", "action"):
+        n = np.array([ds.num_frames for ds in datasets], dtype=np.float64)
+        means = np.array([ds.stats[key]["mean"] for ds in datasets])
+        stds = np.array([ds.stats[key]["std"] for ds in datasets])
+        mean = (means * n[:, None]).sum(0) / n.sum()
+        var = ((stds**2 + (means - mean) ** 2) * n[:, None]).sum(0) / n.sum()
+        out[key] = (mean, np.sqrt(var))
+    return out
+
+
+def model_meta(datasets) -> dict:
+    """What evaluation needs to observe the env as the data was made."""
+    first = datasets[0].manifest
+    return {
+        "tasks": [ds.task for ds in datasets],
+        "env_ids": [ds.env_id for ds in datasets],
+        "env_kwargs": {ds.task: ds.manifest.get("env_kwargs", {}) for ds in datasets},
+        "max_episode_steps": {ds.task: ds.manifest.get("max_episode_steps") for ds in datasets},
+        "control_mode": first["control_mode"],
+        "obs": first["obs"],
+        "group_spec": first["group_spec"],
+        "group_names": first["group_names"],
+        "state_layout": first["state_layout"],
+        "cameras": first.get("cameras"),
+        "action_low": first["action_low"],
+        "action_high": first["action_high"],
+        "train_seeds": {ds.task: sorted(set(int(s) for s in ds.episode_seed)) for ds in datasets},
+        "demo_length": {ds.task: {"max": int(ds.episode_length.max()), "mean": float(ds.episode_length.mean())}
+                        for ds in datasets},
+        "objects": {ds.task: ds.manifest.get("objects", []) for ds in datasets},
+        "datasets": [{"path": str(ds.path.resolve()), "task": ds.task, "content_hash": ds.manifest["content_hash"],
+                      "frames": ds.num_frames, "episodes": ds.num_episodes} for ds in datasets],
+    }
 
 
 class TaskStreams:
@@ -36,13 +102,14 @@ class TaskStreams:
     def num_tasks(self) -> int:
         return len(self.datasets)
 
-    def shares(self, batch_size: int) -> list[int]:
+    def task_batch_sizes(self, batch_size: int) -> list[int]:
+        """How many of a member's ``batch_size`` samples each task gives (as equal as can be)."""
         T = self.num_tasks
         return [batch_size // T + (t < batch_size % T) for t in range(T)]
 
     def step_indices(self, step: int, batch_size: int) -> list[np.ndarray]:
-        """Per task: (members, share) frame indices for this step."""
-        return [s.indices(step, n) for s, n in zip(self.samplers, self.shares(batch_size))]
+        """Per task: (members, that task's batch size) frame indices for this step."""
+        return [s.indices(step, n) for s, n in zip(self.samplers, self.task_batch_sizes(batch_size))]
 
     def load(self, per_task: list[np.ndarray]) -> dict[str, np.ndarray]:
         """Read the frames; arrays shaped (members, batch, ...), plus the task index."""

@@ -1,0 +1,44 @@
+"""Train unless done, evaluate unless done: the stages the demo, the sweep and the studies reuse.
+
+A run is done when its final model exists (``RUN/model/model.safetensors``); an evaluation when
+its ``results.json`` does. ``runner(name, done, fn)`` decides how a stage runs (the demo prints
+and times it; the default just calls ``fn`` unless ``done``).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Callable
+
+Runner = Callable[[str, bool, Callable[[], object]], None]
+
+
+def _run_unless_done(name: str, done: bool, fn: Callable[[], object]) -> None:
+    if not done:
+        fn()
+
+
+def is_trained(run: Path) -> bool:
+    from bagbc.model.io import WEIGHTS
+
+    return (Path(run) / "model" / WEIGHTS).exists()
+
+
+def train_unless_done(cfg, name: str = "train", runner: Runner = _run_unless_done) -> Path:
+    """Train ``cfg`` (a TrainConfig) unless its run folder holds a final model; returns the run folder."""
+    from bagbc.train.cli import train
+
+    runner(name, is_trained(cfg.out), lambda: train(cfg))
+    return Path(cfg.out)
+
+
+def evaluate_unless_done(cfg, name: str = "evaluate", runner: Runner = _run_unless_done) -> dict:
+    """Evaluate ``cfg`` (an EvalConfig, with its env given) unless its results exist; returns the results."""
+    from bagbc.evaluate.evaluate import evaluate, results_folder
+
+    if cfg.env is None:
+        raise ValueError("evaluate_unless_done needs the EvalConfig's env")
+    results = results_folder(cfg, cfg.env) / "results.json"
+    runner(name, results.exists(), lambda: evaluate(cfg))
+    return json.loads(results.read_text())

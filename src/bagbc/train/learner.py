@@ -1,0 +1,126 @@
+"""The learner: what one training step does to a batch (robomimic's ``train_on_batch``).
+
+A :class:`Learner` holds the model, its optimiser and learning-rate schedule, and computes the
+loss: per-member MSE on standardised actions, with augmentation and dropout drawn from each
+member's own streams (:mod:`bagbc.streams`), so a member trains alike alone or stacked with
+others. It knows nothing of run folders, logs or Ray: :mod:`bagbc.train.run` drives it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+
+from bagbc.errors import UserError
+from bagbc.streams import augmentation_generator
+from bagbc.train.config import EffectiveSettings, TrainConfig
+from bagbc.train.data import pooled_stats
+
+
+def build_model(cfg: TrainConfig, settings: EffectiveSettings, datasets):
+    from bagbc.model import Ensemble, preset
+
+    T = len(datasets)
+    ov = {k: v for k, v in dataclasses.asdict(cfg.model).items() if v is not None}
+    mcfg = preset(settings.model_preset, state_dim=datasets[0].state_dim, action_dim=datasets[0].action_dim,
+                  num_groups=datasets[0].num_groups, num_tasks=T if T > 1 else 0, members=settings.members,
+                  feature_diversity=settings.feature_diversity, seed=cfg.seed, member_offset=cfg.first_member, **ov)
+    if mcfg.embed_dim % 2 or mcfg.pn_hidden % 2:
+        raise UserError("pn_hidden and embed_dim must be even (max/mean pooling splits them in halves)")
+    model = Ensemble(mcfg)
+    st = pooled_stats(datasets)
+    model.set_normalization(st["state"][0], st["state"][1], st["action"][0], st["action"][1],
+                            datasets[0].manifest["action_low"], datasets[0].manifest["action_high"])
+    return model
+
+
+def make_optimizer(model, settings: EffectiveSettings, cfg: TrainConfig):
+    cls = torch.optim.AdamW if settings.optimizer == "adamw" else torch.optim.Adam
+    try:
+        opt = cls(model.parameters(), lr=settings.lr, weight_decay=settings.weight_decay, fused=True)
+    except (RuntimeError, TypeError):  # fused kernels missing for this device/dtype
+        opt = cls(model.parameters(), lr=settings.lr, weight_decay=settings.weight_decay)
+    sched = None
+    if settings.schedule == "onecycle":
+        sched = torch.optim.lr_scheduler.OneCycleLR(
+            opt, max_lr=settings.lr, total_steps=settings.steps, pct_start=cfg.pct_start,
+            div_factor=cfg.div_factor, final_div_factor=cfg.final_div_factor,
+        )
+    return opt, sched
+
+
+def batch_loss(model, batch: dict, cfg_aug, seed: int, step: int, autocast: bool):
+    """Per-member MSE (M,) on standardised actions; augmentation and dropout draw from per-member
+    streams of (seed, member, step), so a member trains alike alone or stacked with others."""
+    from bagbc.train.augment import augment
+
+    rgb = batch["rgb"].float() / 255.0
+    xyz = batch["xyz"]
+    if cfg_aug.any:
+        first = model.cfg.member_offset
+        pairs = [augment(xyz[m], rgb[m], batch["group"][m], cfg_aug, augmentation_generator(seed, step, first + m))
+                 for m in range(xyz.shape[0])]
+        xyz = torch.stack([p[0] for p in pairs])
+        rgb = torch.stack([p[1] for p in pairs])
+    model.set_step(step)
+    task = batch["task"] if model.cfg.num_tasks > 1 else None
+    with torch.autocast(device_type="cuda", dtype=torch.bfloat16, enabled=autocast):
+        pred = model(xyz, rgb, batch["group"], batch["state"], task)
+    target = model.normalize_action(batch["action"].float())
+    per_member = ((pred.float() - target) ** 2).mean(dim=(1, 2))  # (M,)
+    return per_member
+
+
+@torch.no_grad()
+def validation_loss(model, val: dict | None) -> dict:
+    if val is None:
+        return {}
+    was = model.training
+    model.eval()
+    b = {k: v[0] for k, v in val.items()}  # one copy of the frames, shared by all members
+    task = b["task"] if model.cfg.num_tasks > 1 else None
+    pred = model(b["xyz"], b["rgb"], b["group"], b["state"], task).float()
+    target = model.normalize_action(b["action"].float())
+    member = ((pred - target) ** 2).mean(dim=(1, 2))
+    ens = ((pred.mean(0) - target) ** 2).mean()
+    model.train(was)
+    return {"val_loss": float(member.mean()), "val_loss_ensemble": float(ens)}
+
+
+class Learner:
+    """The model, its optimiser and schedule, and one training step on a batch."""
+
+    def __init__(self, cfg: TrainConfig, settings: EffectiveSettings, datasets, device):
+        self.seed = cfg.seed
+        self.augment = settings.augment
+        self.autocast = torch.device(device).type == "cuda"
+        self.model = build_model(cfg, settings, datasets).to(device)
+        self.optimizer, self.scheduler = make_optimizer(self.model, settings, cfg)
+
+    def train_on_batch(self, batch: dict, step: int) -> dict:
+        """One optimiser step on ``batch`` (arrays shaped (M, B, ...)) as training step ``step``.
+        Returns the members' mean loss and the learning rate the step used."""
+        per_member = batch_loss(self.model, batch, self.augment, self.seed, step, self.autocast)
+        loss = per_member.sum()
+        opt = self.optimizer
+        if not torch.isfinite(loss):
+            raise UserError(f"the loss became {loss.item()} at step {step} (learning rate {opt.param_groups[0]['lr']:.3g} "
+                            "too high?); the last checkpoint is intact")
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        lr = opt.param_groups[0]["lr"]
+        if self.scheduler is not None:
+            self.scheduler.step()
+        return {"loss": float(per_member.detach().mean()), "lr": lr}
+
+    def validation_loss(self, val: dict | None) -> dict:
+        return validation_loss(self.model, val)
+
+    def load_trainer_state(self, model_state: dict, trainer_state: dict) -> None:
+        """Restore weights, optimiser and schedule from a checkpoint (see bagbc.train.checkpoint)."""
+        self.model.load_state_dict(model_state)
+        self.optimizer.load_state_dict(trainer_state["optimizer"])
+        if self.scheduler is not None and trainer_state["scheduler"] is not None:
+            self.scheduler.load_state_dict(trainer_state["scheduler"])

@@ -1,0 +1,183 @@
+"""A training run on this machine: its folder, resumption, checkpoints, logs and periodic evaluation.
+
+The run drives a :class:`~bagbc.train.learner.Learner` through the steps: it prepares (or checks,
+when resuming) the run folder, restores the last checkpoint, writes ``run.json``, feeds the
+learner prefetched batches, and logs metrics (``metrics.jsonl``, TensorBoard), the validation loss
+and, every ``eval_every`` steps, rollouts in the simulator. A Ray worker runs the same function for
+its members (:mod:`bagbc.scale.ray_train`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import time
+from pathlib import Path
+
+import torch
+
+from bagbc.device import select_device
+from bagbc.errors import UserError
+from bagbc.train.config import RESUME_FREE, TrainConfig, config_dict, config_from_dict, effective_settings
+
+
+def prepare_run(cfg: TrainConfig) -> tuple[TrainConfig, Path, bool]:
+    """Returns (effective config, run folder, resuming)."""
+    if cfg.resume is None:
+        run = Path(cfg.out)
+        if run.exists() and any(run.iterdir()):
+            if not cfg.overwrite:
+                raise UserError(f"{run} exists; choose another --out, pass --overwrite, or --resume {run}")
+            shutil.rmtree(run)
+        try:
+            run.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise UserError(f"cannot create run folder {run}: {e.strerror}") from None
+        return cfg, run, False
+    run = Path(cfg.resume)
+    saved_path = run / "run.json"
+    if not saved_path.exists():
+        raise UserError(f"{run} is not a bagbc run folder (no run.json)")
+    saved = json.loads(saved_path.read_text())["config"]
+    given = config_dict(cfg)
+    default = config_dict(TrainConfig())
+    diffs = []
+    for k, v in given.items():
+        if k in RESUME_FREE or k not in saved:
+            continue
+        if k == "data" and v:
+            v = [str(Path(p).resolve()) for p in v]
+        if v != default.get(k) and v != saved[k]:
+            diffs.append(f"{k}: run has {saved[k]!r}, given {v!r}")
+    if diffs:
+        raise UserError(f"{run} was trained with another config; differing: " + "; ".join(diffs))
+    merged = config_from_dict(saved)
+    for k in RESUME_FREE:
+        if k in ("resume", "out"):
+            continue
+        setattr(merged, k, getattr(cfg, k))
+    merged.resume, merged.out = run, run
+    return merged, run, True
+
+
+def _resume(learner, run: Path, meta: dict, device) -> int:
+    """Restore the learner and the global RNG from the run's last checkpoint; returns its step."""
+    from bagbc.progress import console
+    from bagbc.train.checkpoint import latest_checkpoint, load_checkpoint
+
+    ck = latest_checkpoint(run)
+    if ck is None:
+        raise UserError(f"{run} has no complete checkpoint to resume from")
+    saved_model, saved_meta, state = load_checkpoint(ck, device)
+    if saved_model.cfg != learner.model.cfg:
+        raise UserError(f"{run}: its checkpoint's model differs from this config's")
+    if saved_meta.get("group_names") != meta["group_names"]:
+        raise UserError(f"the datasets' groups {meta['group_names']} differ from the run's {saved_meta.get('group_names')}")
+    learner.load_trainer_state(saved_model.state_dict(), state)
+    torch.set_rng_state(state["rng_cpu"])
+    if state.get("rng_cuda") is not None and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["rng_cuda"])
+    start = int(state["step"])
+    console.print(f"resuming {run} from step {start}")
+    return start
+
+
+class _MetricsLog:
+    """metrics.jsonl and, where installed, TensorBoard."""
+
+    def __init__(self, run: Path, purge_step: int | None):
+        self.writer = None
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.writer = SummaryWriter(str(run / "tb"), purge_step=purge_step)
+        except ImportError:
+            pass
+        self.file = open(run / "metrics.jsonl", "a")
+
+    def write(self, row: dict) -> None:
+        self.file.write(json.dumps(row) + "\n")
+        self.file.flush()
+        if self.writer is not None:
+            for key, v in row.items():
+                if key not in ("step", "time"):
+                    self.writer.add_scalar(key, v, row["step"])
+
+    def close(self) -> None:
+        self.file.close()
+        if self.writer is not None:
+            self.writer.close()
+
+
+def train_here(cfg: TrainConfig) -> Path:
+    """Train in this process (one learner or a stacked ensemble); returns the run folder."""
+    from bagbc.model.io import save_model
+    from bagbc.progress import console, progress
+    from bagbc.train.checkpoint import save_checkpoint
+    from bagbc.train.data import Prefetcher, TaskStreams, model_meta, open_datasets, to_torch
+    from bagbc.train.learner import Learner
+
+    cfg, run, resuming = prepare_run(cfg)
+    datasets = open_datasets(cfg.data)
+    settings = effective_settings(cfg)
+    device = select_device(cfg.device)
+    torch.manual_seed(cfg.seed)
+    learner = Learner(cfg, settings, datasets, device)
+    model = learner.model
+    meta = model_meta(datasets)
+    start = _resume(learner, run, meta, device) if resuming else 0
+    (run / "run.json").write_text(json.dumps({
+        "config": {**config_dict(cfg), "data": [str(Path(p).resolve()) for p in cfg.data]},
+        "resolved": dataclasses.asdict(settings),
+        "model_config": model.cfg.to_dict(),
+        "parameters_per_member": model.num_parameters(),
+        "device": str(device),
+        "datasets": meta["datasets"],
+    }, indent=1))
+
+    streams = TaskStreams(datasets, settings.members, cfg.seed, settings.bootstrap, cfg.val_fraction,
+                          member_offset=cfg.first_member)
+    val = streams.val_batch()
+    val = to_torch(val, device) if val is not None else None
+    log = _MetricsLog(run, purge_step=start if resuming else None)
+    evaluator = None
+    if cfg.eval_every > 0:
+        from bagbc.evaluate.periodic import PeriodicEval
+
+        evaluator = PeriodicEval(meta, cfg.eval_episodes, device, seed=cfg.seed)
+
+    model.train()
+    prefetch = Prefetcher(streams, settings.batch_size, start, settings.steps)
+    samples_per_step = settings.members * settings.batch_size
+    t_last, k_last = time.perf_counter(), start
+    loss_acc, n_acc = 0.0, 0
+    try:
+        with progress() as bar:
+            task_bar = bar.add_task(f"train {run.name}", total=settings.steps, completed=start, info="")
+            for k in range(start, settings.steps):
+                out = learner.train_on_batch(to_torch(prefetch.get(k), device), k)
+                loss_acc += out["loss"]
+                n_acc += 1
+                step = k + 1
+                bar.advance(task_bar)
+                if step % cfg.log_every == 0 or step == settings.steps:
+                    now = time.perf_counter()
+                    sps = (step - k_last) * samples_per_step / max(now - t_last, 1e-9)
+                    row = {"step": step, "loss": loss_acc / n_acc, "lr": out["lr"], "samples_per_s": sps}
+                    row.update(learner.validation_loss(val))
+                    if evaluator is not None and (step % cfg.eval_every == 0 or step == settings.steps):
+                        row.update(evaluator(model))
+                    row["time"] = time.time()
+                    log.write(row)
+                    info = f"loss {row['loss']:.4f}" + (f" val {row['val_loss']:.4f}" if "val_loss" in row else "")
+                    bar.update(task_bar, info=f"{info} lr {out['lr']:.2e} {sps:.0f} samples/s")
+                    t_last, k_last, loss_acc, n_acc = now, step, 0.0, 0
+                if step % cfg.checkpoint_every == 0 or step == settings.steps:
+                    save_checkpoint(run, step, model, learner.optimizer, learner.scheduler, meta)
+    finally:
+        prefetch.close()
+        log.close()
+    save_model(model, run / "model", {**meta, "step": settings.steps})
+    console.print(f"trained {settings.members} member(s) x {settings.steps} steps -> {run / 'model'}")
+    return run
