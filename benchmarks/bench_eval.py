@@ -29,7 +29,7 @@ def main() -> None:
     from bagbc.evaluate.envs import EnvSpec
     from bagbc.evaluate.rollout import run_episodes
     from bagbc.model import Ensemble, preset
-    from bagbc.sim.groups import default_groups
+    from bagbc.tasks import get_task
     from bagbc.sim.observe import ObsConfig
     from bagbc.sim.quiet import quiet_maniskill
     from bagbc.sim.scene import make_pointcloud_env
@@ -39,7 +39,7 @@ def main() -> None:
     default = gym.make(ENV, obs_mode="pointcloud", control_mode="pd_ee_delta_pos", sim_backend="cpu")
     ms = _raw_env_steps(default)
     default.close()
-    env, observer = make_pointcloud_env(ENV, ObsConfig(points=512), default_groups(ENV), control_mode="pd_ee_delta_pos")
+    env, observer = make_pointcloud_env(ENV, ObsConfig(points=512), get_task(ENV).groups, control_mode="pd_ee_delta_pos")
     ours = _raw_env_steps(env)
     obs, _ = env.reset(seed=0)
     observer.reset(obs)
@@ -55,7 +55,7 @@ def main() -> None:
     # -- full evaluation rollouts -----------------------------------------------------------------
     meta_obs = {"points": 512, "per_group": 50, "masked_total": None, "camera": None, "render": "fast",
                 "decimate_keep": 0.1, "state_keys": None}
-    spec = EnvSpec(env_id=ENV, control_mode="pd_ee_delta_pos", obs=meta_obs, group_spec=default_groups(ENV).to_dict(),
+    spec = EnvSpec(env_id=ENV, control_mode="pd_ee_delta_pos", obs=meta_obs, group_spec=get_task(ENV).groups.to_dict(),
                    max_steps=40, env_kwargs={})
     layout = [["agent/qpos", 9], ["agent/qvel", 9], ["extra/tcp_pose", 7]]
     meta = {"state_layout": layout}

@@ -17,7 +17,7 @@ from bagbc.errors import UserError
 def _commands() -> dict[str, tuple[type, Callable]]:
     from bagbc.collect.collect import CollectConfig, collect
     from bagbc.convert.convert import ConvertConfig, convert
-    from bagbc.data.inspect import InspectConfig, inspect
+    from bagbc.data.summary import InspectConfig, inspect
 
     cmds: dict[str, tuple[type, Callable]] = {
         "collect": (CollectConfig, collect),
@@ -42,7 +42,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     cmds = _commands()
     if argv and argv[0] == "collect" and "--list" in argv:
-        from bagbc.collect.experts import expert_env_ids
+        from bagbc.tasks import expert_env_ids
 
         print("\n".join(expert_env_ids()))
         return 0

@@ -69,10 +69,10 @@ def _worker(args: dict, queue) -> None:
         quiet_maniskill()
         from mani_skill.utils.wrappers.record import RecordEpisode
 
-        from bagbc.collect.experts import EXPERT_CONTROL_MODE, get_expert
         from bagbc.sim.make import make_env
+        from bagbc.tasks import EXPERT_CONTROL_MODE, get_task
 
-        solve = get_expert(args["env_id"])
+        solve = get_task(args["env_id"]).expert
         env = make_env(
             args["env_id"],
             obs_mode="none",
@@ -115,10 +115,10 @@ def _worker(args: dict, queue) -> None:
 
 
 def collect(cfg: CollectConfig) -> Path:
-    from bagbc.collect.experts import expert_env_ids, get_expert
     from bagbc.progress import console, progress
     from bagbc.sim.make import check_env_id
     from bagbc.sim.quiet import quiet_maniskill
+    from bagbc.tasks import expert_env_ids, get_task, split_env_ids
 
     if cfg.episodes < 1:
         raise UserError("--episodes must be at least 1")
@@ -126,16 +126,15 @@ def collect(cfg: CollectConfig) -> Path:
         raise UserError("--procs must be at least 1")
     check_env_id(cfg.env)
     quiet_maniskill()
-    if get_expert(cfg.env) is None:
+    task = get_task(cfg.env)
+    if task.expert is None:
         raise UserError(f"no expert for '{cfg.env}'; experts exist for: {', '.join(expert_env_ids())}")
     env_kwargs = _parse_env_kwargs(cfg.env_kwargs)
     if cfg.split is not None:
-        from bagbc.envs import SPLITS
-
-        if cfg.env not in SPLITS:
-            raise UserError(f"'{cfg.env}' has no object splits; --split applies to: {', '.join(SPLITS)}")
-        if cfg.split not in SPLITS[cfg.env]:
-            raise UserError(f"--split must be one of {', '.join(SPLITS[cfg.env])} for {cfg.env}, not '{cfg.split}'")
+        if not task.splits:
+            raise UserError(f"'{cfg.env}' has no object splits; --split applies to: {', '.join(split_env_ids())}")
+        if cfg.split not in task.splits:
+            raise UserError(f"--split must be one of {', '.join(task.splits)} for {cfg.env}, not '{cfg.split}'")
         if env_kwargs.get("split", cfg.split) != cfg.split:
             raise UserError(f"--split {cfg.split} contradicts --env-kwargs split '{env_kwargs['split']}'")
         env_kwargs["split"] = cfg.split

@@ -85,9 +85,9 @@ class ActionConverter:
     """Two state-only CPU envs: the original control mode and the target one."""
 
     def __init__(self, env_id: str, source: str, target: str, env_kwargs: dict, max_episode_steps: int | None):
-        from bagbc.sim.make import make_env
+        from bagbc.sim.make import make_env, recorded_env_kwargs
 
-        kw = {k: v for k, v in env_kwargs.items() if k not in ("obs_mode", "control_mode", "sim_backend", "render_mode", "num_envs")}
+        kw = recorded_env_kwargs(env_kwargs)
         self.source, self.target = source, target
         self.ori = (make_env(env_id, obs_mode="none", control_mode=source, env_kwargs=kw, max_episode_steps=max_episode_steps)
                     if source != target else None)

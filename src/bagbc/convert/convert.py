@@ -45,15 +45,6 @@ class ConvertConfig:
     """Replace an existing output folder."""
 
 
-def _object_name(env, env_id: str) -> str:
-    name = getattr(env.unwrapped, "bagbc_object_id", None)
-    if name is None:
-        return env_id
-    if isinstance(name, (list, tuple)):
-        name = name[0]
-    return str(name)
-
-
 class _Replayer:
     """Owns the simulator(s) of one process and turns raw episodes into frames."""
 
@@ -61,17 +52,19 @@ class _Replayer:
         from bagbc.convert.actions import ActionConverter
         from bagbc.convert.raw import RawTrajectory
         from bagbc.sim.groups import GroupSpec
+        from bagbc.sim.make import recorded_env_kwargs
         from bagbc.sim.quiet import quiet_maniskill
         from bagbc.sim.scene import make_pointcloud_env
+        from bagbc.tasks import get_task
 
         quiet_maniskill()
         self.raw = RawTrajectory(Path(raw_path))
         self.target = target_mode
         self.seed = seed
-        kw = {k: v for k, v in self.raw.env_kwargs.items()
-              if k not in ("obs_mode", "control_mode", "sim_backend", "render_mode", "num_envs", "sensor_configs")}
+        kw = recorded_env_kwargs(self.raw.env_kwargs)
         self.env_kwargs = kw
         self.spec = GroupSpec.from_dict(spec_dict)
+        self.task = get_task(self.raw.env_id)
         self.env, self.observer = make_pointcloud_env(
             self.raw.env_id, obs_cfg, self.spec, control_mode=target_mode,
             max_episode_steps=self.raw.max_episode_steps, env_kwargs=kw,
@@ -113,7 +106,7 @@ class _Replayer:
         out["action"] = np.asarray(actions, dtype=np.float32).reshape(len(actions), -1)
         out["seed"] = ep.seed
         out["source_id"] = ep.episode_id
-        out["object"] = _object_name(self.env, self.raw.env_id)
+        out["object"] = self.task.episode_object(self.env)
         return out
 
     def describe(self) -> dict:
@@ -147,9 +140,9 @@ def convert(cfg: ConvertConfig) -> Path:
     from bagbc.convert.raw import RawTrajectory
     from bagbc.data.format import DatasetWriter, file_sha256
     from bagbc.progress import console, progress
-    from bagbc.sim.groups import default_groups
     from bagbc.sim.make import check_env_id
     from bagbc.sim.quiet import quiet_maniskill
+    from bagbc.tasks import get_task
 
     quiet_maniskill()
     cfg.obs.validate()
@@ -171,7 +164,7 @@ def convert(cfg: ConvertConfig) -> Path:
     target = cfg.control_mode or (modes.pop() if len(modes) == 1 else None)
     if target is None:
         raise UserError(f"the episodes use several control modes ({', '.join(sorted(modes))}); pass --control-mode")
-    spec = default_groups(raw.env_id)
+    spec = get_task(raw.env_id).groups
 
     t0 = time.time()
     main = _Replayer(str(cfg.raw), target, cfg.obs, spec.to_dict(), cfg.seed)

@@ -27,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bagbc.sim.groups import PAD
+
 FORMAT = "bagbc-dataset"
 VERSION = 1
 POINT_KEYS = ("xyz", "rgb", "group")
@@ -118,7 +120,7 @@ class DatasetWriter:
         self.state_m.add(frames["state"])
         self.action_m.add(frames["action"])
         g = frames["group"].astype(np.int64)
-        counts = np.stack([(g == c).sum(1) for c in range(self.num_groups + 1)] + [(g == 255).sum(1)], 1)
+        counts = np.stack([(g == c).sum(1) for c in range(self.num_groups + 1)] + [(g == PAD).sum(1)], 1)
         self.group_counts.append(counts)
         self.episodes["start"].append(self.n)
         self.episodes["length"].append(T)

@@ -1,20 +1,5 @@
-"""bagbc's own ManiSkill3 tasks; importing this package registers them with gymnasium."""
+"""The tasks bagbc knows: importing this package registers bagbc's own ManiSkill3 envs with
+gymnasium and declares every task (bagbc's beside their env classes, ManiSkill3's in one table)
+with bagbc's task registry (see bagbc.registry; stages look tasks up with bagbc.tasks.get_task)."""
 
-#: env id -> the object splits it supports (tasks with training and unseen objects).
-SPLITS: dict[str, list[str]] = {
-    "BagbcOpenDrawer-v1": ["train", "test"],
-    "BagbcOpenDoor-v1": ["train", "test"],
-}
-
-from bagbc.envs import open_cabinet  # noqa: E402,F401  (registers the cabinet tasks)
-
-
-def _register_experts() -> None:
-    from bagbc.collect.experts import EXTRA_EXPERTS
-    from bagbc.envs.cabinet_expert import solve_cabinet
-
-    EXTRA_EXPERTS.setdefault("BagbcOpenDrawer-v1", solve_cabinet)
-    EXTRA_EXPERTS.setdefault("BagbcOpenDoor-v1", solve_cabinet)
-
-
-_register_experts()
+from bagbc.envs import maniskill, open_cabinet  # noqa: F401  (declare the tasks)

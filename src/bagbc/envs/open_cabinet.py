@@ -22,7 +22,10 @@ from mani_skill.utils.registration import register_env
 from mani_skill.utils.scene_builder.table import TableSceneBuilder
 from mani_skill.utils.structs import Articulation, Link, Pose
 
+from bagbc.envs.cabinet_expert import solve_cabinet
 from bagbc.envs.cabinets import FRONT, SPLIT_IDS, WALL, CabinetSpec, generate, handle_center
+from bagbc.registry import register_task
+from bagbc.sim.groups import ROBOT, GroupSpec
 
 #: Where the cabinet's base centre sits (x) before jitter: far enough that an opened handle stays
 #: reachable (>= ~0.43 m from the robot base), near enough that the closed one is.
@@ -238,6 +241,17 @@ class _CabinetEnv(BaseEnv):
         return self.compute_dense_reward(obs, action, info) / 5.0
 
 
+#: The challenge's three masks; the cabinet's body and other parts are background.
+CABINET_GROUPS = GroupSpec(("handle", "target", "robot"), (("@attr:target_handle",), ("@attr:target_link",), ROBOT))
+
+
+def cabinet_object(env) -> str:
+    """The episode's cabinet, e.g. 'drawer-3' (the first sub-scene's, with several)."""
+    return env.unwrapped.bagbc_object_id[0]
+
+
+@register_task("BagbcOpenDrawer-v1", expert=solve_cabinet, groups=CABINET_GROUPS, splits=tuple(SPLIT_IDS),
+               object_name=cabinet_object)
 @register_env("BagbcOpenDrawer-v1", max_episode_steps=400)
 class OpenDrawerEnv(_CabinetEnv):
     """Open the target drawer of a procedural cabinet to 90% of its travel."""
@@ -245,6 +259,8 @@ class OpenDrawerEnv(_CabinetEnv):
     kind = "drawer"
 
 
+@register_task("BagbcOpenDoor-v1", expert=solve_cabinet, groups=CABINET_GROUPS, splits=tuple(SPLIT_IDS),
+               object_name=cabinet_object)
 @register_env("BagbcOpenDoor-v1", max_episode_steps=500)
 class OpenDoorEnv(_CabinetEnv):
     """Open the target door of a procedural cabinet to 90% of its swing."""

@@ -71,19 +71,20 @@ class _Single:
     def __init__(self, spec: EnvSpec, render: bool):
         import torch
 
+        from bagbc.tasks import get_task
+
         self.env, self.observer = _make(spec, render=render)
+        self.task = get_task(spec.env_id)
         self.gen = torch.Generator()
         self.render_on = render
 
     def reset(self, seed: int) -> dict:
-        from bagbc.convert.convert import _object_name
-
         obs, _ = self.env.reset(seed=int(seed))
         self.observer.reset(obs)
         self.gen.manual_seed(evaluation_sampling_seed(seed))
         frame = _frame_numpy(self.observer.process(obs, self.gen))
         base = self.env.unwrapped
-        return {"frame": frame, "object": _object_name(self.env, base.spec.id), "layout": self.observer.layout,
+        return {"frame": frame, "object": self.task.episode_object(self.env), "layout": self.observer.layout,
                 "action_dim": int(np.prod(base.single_action_space.shape)), "control_mode": base.control_mode}
 
     def step(self, action: np.ndarray) -> dict:

@@ -52,6 +52,11 @@ def episode_seeds(rounds: list[int], episodes: int) -> dict[int, list[int]]:
     return {r: [EVAL_SEED_BASE * (r + 1) + i for i in range(episodes)] for r in rounds}
 
 
+def check_episodes(episodes: int) -> None:
+    if episodes < 1:
+        raise UserError("--episodes must be at least 1")
+
+
 def default_max_steps(meta: dict, task: str) -> int:
     demo = (meta.get("demo_length") or {}).get(task, {}).get("max")
     if not demo:
@@ -65,12 +70,6 @@ def check_seeds(meta: dict, task: str, seeds: dict[int, list[int]], allow: bool)
     if overlap and not allow:
         raise UserError(f"{len(overlap)} evaluation episode seed(s) appear in the training data "
                         f"(e.g. {overlap[:3]}); pick other --seeds, or --allow-seed-overlap for a non-honest check")
-
-
-def task_splits(env_id: str) -> list[str] | None:
-    from bagbc.envs import SPLITS
-
-    return SPLITS.get(env_id)
 
 
 def summarize(episodes: list[dict]) -> dict:
@@ -144,18 +143,17 @@ def evaluate_model(model, meta: dict, env_id: str, split: str, episodes: int, ro
     from bagbc.evaluate.rollout import run_episodes
     from bagbc.progress import progress
     from bagbc.sim.make import check_env_id
+    from bagbc.tasks import get_task
 
     check_env_id(env_id)
     tasks = meta["tasks"]
     task = env_id if env_id in tasks else None
     if task is None:
         raise UserError(f"the model was trained on {', '.join(tasks)}, not {env_id}")
-    if episodes < 1:
-        raise UserError("--episodes must be at least 1")
+    check_episodes(episodes)
     if num_envs < 1:
         raise UserError("--num-envs must be at least 1")
-    splits_avail = task_splits(env_id)
-    if splits_avail is None:
+    if not get_task(env_id).splits:
         splits = ["all"]
     else:
         splits = ["train", "test"] if split == "all" else [split]
@@ -220,8 +218,7 @@ def evaluate(cfg: EvalConfig) -> dict:
     from bagbc.model.io import find_model_folder, load_model
     from bagbc.progress import console
 
-    if cfg.episodes < 1:
-        raise UserError("--episodes must be at least 1")
+    check_episodes(cfg.episodes)  # before loading the model
     if not cfg.seeds:
         raise UserError("--seeds needs at least one seed")
     device = select_device(cfg.device)

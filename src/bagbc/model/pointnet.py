@@ -22,8 +22,8 @@ import torch
 from torch import nn
 
 from bagbc.model.layers import StackedLinear
+from bagbc.sim.groups import PAD
 
-PAD = 255
 
 
 class GroupedPointNets(nn.Module):

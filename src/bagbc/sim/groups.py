@@ -2,7 +2,7 @@
 
 The challenge baseline feeds C segmentation masks (for the cabinet tasks: handle, target link,
 robot) and treats every other point as background. A :class:`GroupSpec` says, per task, which
-entities form each mask, which are removed from the cloud altogether (the ground, the table),
+entities form each mask (each task's spec is declared with it, see bagbc.registry), which are removed from the cloud altogether (the ground, the table),
 and below which height unassigned points count as ground.
 
 Patterns match entity names with ``fnmatch``. Two special forms resolve against the live env:
@@ -68,31 +68,8 @@ class GroupSpec:
         )
 
 
+#: The robot's mask: every agent link and the camera mount.
 ROBOT = ("@robot", "camera_link", "camera_base_link")
-
-#: Per-task defaults; an env not listed gets ``objects`` (every other entity) and ``robot``.
-DEFAULT_GROUPS: dict[str, GroupSpec] = {
-    "PickCube-v1": GroupSpec(("cube", "goal", "robot"), (("cube",), ("goal_site",), ROBOT)),
-    "PushCube-v1": GroupSpec(("cube", "goal", "robot"), (("cube",), ("goal_region",), ROBOT)),
-    "PullCube-v1": GroupSpec(("cube", "goal", "robot"), (("cube",), ("goal_region",), ROBOT)),
-    "StackCube-v1": GroupSpec(("cubeA", "cubeB", "robot"), (("cubeA",), ("cubeB",), ROBOT)),
-    "LiftPegUpright-v1": GroupSpec(("peg", "robot"), (("peg",), ROBOT)),
-    "PegInsertionSide-v1": GroupSpec(("peg", "box", "robot"), (("peg*",), ("box_with_hole*",), ROBOT)),
-    "PlugCharger-v1": GroupSpec(("charger", "receptacle", "robot"), (("charger",), ("receptacle",), ROBOT)),
-    # ManiSkill3's own cabinet task (PartNet-Mobility assets, where they can be downloaded): its
-    # handle is a mesh of the target link, so the link is the mask
-    "OpenCabinetDrawer-v1": GroupSpec(("target", "robot"), (("@attr:handle_link",), ROBOT), drop=("ground",)),
-    # bagbc's procedural cabinets: the challenge's three masks; the body and other parts are background
-    "BagbcOpenDrawer-v1": GroupSpec(("handle", "target", "robot"),
-                                    (("@attr:target_handle",), ("@attr:target_link",), ROBOT)),
-    "BagbcOpenDoor-v1": GroupSpec(("handle", "target", "robot"),
-                                  (("@attr:target_handle",), ("@attr:target_link",), ROBOT)),
-}
-
-
-def default_groups(env_id: str) -> GroupSpec:
-    return DEFAULT_GROUPS.get(env_id, GroupSpec(("objects", "robot"), (("*",), ROBOT)))
-
 
 def _entity_ids(obj) -> list[int]:
     """Segmentation ids of a ManiSkill3 Actor/Link (possibly merged over sub-scenes)."""

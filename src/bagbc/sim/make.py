@@ -9,6 +9,15 @@ from bagbc.errors import UserError
 from bagbc.sim.quiet import quiet_maniskill
 
 
+#: Recorded env kwargs that bagbc sets itself when it rebuilds an env (replay, conversion, evaluation).
+SET_BY_BAGBC = ("obs_mode", "control_mode", "sim_backend", "render_mode", "num_envs", "sensor_configs")
+
+
+def recorded_env_kwargs(env_kwargs: dict) -> dict:
+    """A recording's env kwargs less the ones bagbc sets itself."""
+    return {k: v for k, v in env_kwargs.items() if k not in SET_BY_BAGBC}
+
+
 def registered_env_ids() -> list[str]:
     quiet_maniskill()
     import gymnasium as gym

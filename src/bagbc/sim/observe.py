@@ -25,6 +25,11 @@ import torch
 from bagbc.sim.groups import DROP, PAD, GroupSpec, build_lut
 
 
+def masked_points(masked_total: int | None, points: int) -> int:
+    """Points reserved for the masks: ``masked_total``, by default two thirds of the budget."""
+    return masked_total if masked_total is not None else round(points * 2 / 3)
+
+
 @dataclass
 class ObsConfig:
     """How observations are rendered and reduced (saved in the dataset manifest)."""
@@ -48,7 +53,7 @@ class ObsConfig:
 
     @property
     def masked(self) -> int:
-        return self.masked_total if self.masked_total is not None else round(self.points * 2 / 3)
+        return masked_points(self.masked_total, self.points)
 
     def validate(self) -> None:
         from bagbc.errors import UserError

@@ -14,7 +14,8 @@ from dataclasses import dataclass
 
 import torch
 
-PAD = 255
+from bagbc.sim.groups import PAD
+
 
 
 @dataclass

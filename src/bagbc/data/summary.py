@@ -9,6 +9,8 @@ from typing import Annotated
 import tyro
 
 from bagbc.errors import UserError
+from bagbc.sim.groups import PAD
+from bagbc.sim.observe import masked_points
 
 
 @dataclass
@@ -51,7 +53,7 @@ def render_frame(ds, i: int, path: Path) -> Path:
     axes[1].set_title("side view")
     axes[1].legend(loc="best", fontsize=8, markerscale=3)
     ep, t = int(fr["episode"]), int(fr["t"])
-    fig.suptitle(f"{ds.env_id}: frame {i} (episode {ep}, step {t}), {int((group != 255).sum())}/{len(group)} points")
+    fig.suptitle(f"{ds.env_id}: frame {i} (episode {ep}, step {t}), {int((group != PAD).sum())}/{len(group)} points")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -67,7 +69,7 @@ def summary(ds) -> str:
         f"episodes     {ds.num_episodes}   frames {ds.num_frames}   (mean length {ds.num_frames / max(ds.num_episodes, 1):.1f})",
         f"objects      {', '.join(m.get('objects', []))}",
         f"on disk      {size / 1e6:.2f} MB   {size / max(ds.num_frames, 1) / 1e3:.2f} KB per frame",
-        f"points       budget {ds.points} (per group {m['obs']['per_group']}, masked to {m['obs']['masked_total'] or round(ds.points * 2 / 3)})   "
+        f"points       budget {ds.points} (per group {m['obs']['per_group']}, masked to {masked_points(m['obs']['masked_total'], ds.points)})   "
         f"cameras {m.get('cameras')}   render {m['obs']['render']}",
         f"state        {ds.state_dim} = " + " + ".join(f"{k}[{w}]" for k, w in m["state_layout"]),
         f"content hash {m['content_hash'][:16]}",

@@ -1,0 +1,70 @@
+"""How a task is declared: one :class:`TaskSpec` per env id, in the spirit of ManiSkill3's
+``register_env``.
+
+A declaration says everything bagbc's stages need to know of a task:
+
+- ``expert``: ``solve(env, seed) -> result``, the scripted demonstrator ``bagbc collect`` drives;
+- ``groups``: the :class:`~bagbc.sim.groups.GroupSpec`, which entities form each point-cloud mask;
+- ``splits``: the object splits (training / unseen objects) the env takes as ``split=...``;
+- ``object_name``: how an episode names its object (for per-object results), default the env id.
+
+bagbc's own tasks declare theirs beside their env class (``@register_task(...)`` above
+``@register_env(...)``, see :mod:`bagbc.envs.open_cabinet`); ManiSkill3's tasks get theirs from one
+table in :mod:`bagbc.envs.maniskill`. Stages look tasks up with :func:`bagbc.tasks.get_task`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+from bagbc.sim.groups import ROBOT, GroupSpec
+
+#: The masks of a task nobody declared: its objects (every non-robot entity) and the robot.
+FALLBACK_GROUPS = GroupSpec(("objects", "robot"), (("*",), ROBOT))
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """What bagbc knows of one task (env id)."""
+
+    env_id: str
+    expert: Callable | None = None
+    """``solve(env, seed) -> result``: resets ``env`` with ``seed``, drives it in ``pd_joint_pos`` and
+    returns the last step's info (or -1 on failure); None: no expert, nothing to collect."""
+    groups: GroupSpec = FALLBACK_GROUPS
+    """Which entities form each segmentation mask of the point cloud."""
+    splits: tuple[str, ...] = ()
+    """Object splits the env accepts as ``split=...`` (empty: the task has none)."""
+    object_name: Callable | None = field(default=None, compare=False)
+    """``object_name(env) -> str``: the object of the env's current episode (None: the env id)."""
+
+    def episode_object(self, env) -> str:
+        """The name of the object in ``env``'s current episode."""
+        if self.object_name is None:
+            return self.env_id
+        return str(self.object_name(env))
+
+
+_TASKS: dict[str, TaskSpec] = {}
+
+
+def register_task(env_id: str, *, expert: Callable | None = None, groups: GroupSpec = FALLBACK_GROUPS,
+                  splits=(), object_name: Callable | None = None):
+    """Declare a task. Registers at once, and returns a class decorator that leaves the class as
+    it is, so a declaration can sit above an env class (or stand alone, as in a table)."""
+    _TASKS[env_id] = TaskSpec(env_id, expert, groups, tuple(splits), object_name)
+
+    def keep(cls):
+        return cls
+
+    return keep
+
+
+def declared_task(env_id: str) -> TaskSpec | None:
+    """The declaration made so far for ``env_id`` (see bagbc.tasks.get_task, which loads them all)."""
+    return _TASKS.get(env_id)
+
+
+def declared_tasks() -> list[TaskSpec]:
+    return list(_TASKS.values())
