@@ -40,7 +40,7 @@ def test_presets_differ_as_documented():
     base = preset("baseline")
     assert preset("robust").head_dropout == 0.15 and preset("robust").replace(head_dropout=0.0) == base
     large = Ensemble(preset("large", state_dim=38, action_dim=13, num_groups=3)).num_parameters()
-    assert 14e6 < large < 16e6  # seed 001 Table 4 quotes 15.1M
+    assert 14e6 < large < 16e6  # the super-convergence paper Table 4 quotes 15.1M
     assert Ensemble(preset("small", state_dim=38, action_dim=13, num_groups=3)).num_parameters() < 500_000
     with pytest.raises(Exception, match="unknown model preset"):
         preset("huge")

@@ -128,3 +128,11 @@ def test_evaluation_spread_over_ray_workers(pick_small, tmp_path):
     b = json.loads((tmp_path / "b" / "results.json").read_text())["episodes"]
     assert [e["seed"] for e in a] == [e["seed"] for e in b]
     assert [round(e["return"], 4) for e in a] == [round(e["return"], 4) for e in b]
+
+
+def test_old_grid_names_are_aliases(capsys):
+    from bagbc.scale.sweep import GRID_ALIASES, load_grid
+
+    for old, new in GRID_ALIASES.items():
+        assert load_grid(old) == load_grid(new) and load_grid(new)["name"] == new
+        assert f"'{old}' is now '{new}'" in capsys.readouterr().err

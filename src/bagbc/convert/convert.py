@@ -45,7 +45,7 @@ class ConvertConfig:
     """Replace an existing output folder."""
 
 
-class _Replayer:
+class EpisodeRenderer:
     """Owns the simulator(s) of one process and turns raw episodes into frames."""
 
     def __init__(self, raw_path: str, target_mode: str, obs_cfg: ObsConfig, spec_dict: dict, seed: int):
@@ -122,12 +122,12 @@ class _Replayer:
         }
 
 
-_WORKER: _Replayer | None = None
+_WORKER: EpisodeRenderer | None = None
 
 
 def _init_worker(args) -> None:
     global _WORKER
-    _WORKER = _Replayer(*args)
+    _WORKER = EpisodeRenderer(*args)
 
 
 def _run_episode(ep_meta: dict) -> dict:
@@ -167,7 +167,7 @@ def convert(cfg: ConvertConfig) -> Path:
     spec = get_task(raw.env_id).groups
 
     t0 = time.time()
-    main = _Replayer(str(cfg.raw), target, cfg.obs, spec.to_dict(), cfg.seed)
+    main = EpisodeRenderer(str(cfg.raw), target, cfg.obs, spec.to_dict(), cfg.seed)
     from bagbc.sim.make import supported_control_modes
 
     for source in raw.control_modes():
@@ -201,7 +201,6 @@ def convert(cfg: ConvertConfig) -> Path:
                     skipped.append(res["skip"])
                     continue
                 if writer is None:
-                    d = main.describe()
                     writer = DatasetWriter(out, cfg.obs.points, res["state"].shape[1], res["action"].shape[1], spec.num_groups)
                 if res["object"] not in objects:
                     objects.append(res["object"])
@@ -245,7 +244,7 @@ def convert(cfg: ConvertConfig) -> Path:
     return path
 
 
-def _interleave(main: _Replayer, pool, episodes: list[dict], procs: int):
+def _interleave(main: EpisodeRenderer, pool, episodes: list[dict], procs: int):
     """Yield results in episode order; the main process converts every procs-th episode itself."""
     mine = set(range(0, len(episodes), procs))
     others = [e for i, e in enumerate(episodes) if i not in mine]

@@ -1,4 +1,4 @@
-"""Per-member bootstrap index streams for bagging (seed 000, §2.4).
+"""Per-member bootstrap index streams for bagging (the ensemble paper §2.4).
 
 Member m draws its own resample of the N training frames (N draws with replacement, about
 63.2% of them unique) and walks through it in a fresh random order each epoch. The batch at a
@@ -18,7 +18,6 @@ class BootstrapSampler:
         frames = np.asarray(frames, dtype=np.int64)
         if frames.size == 0:
             raise ValueError("BootstrapSampler needs at least one frame")
-        self.frames = frames
         self.members = members
         self.seed = seed
         self.bootstrap = bootstrap

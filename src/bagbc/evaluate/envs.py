@@ -1,10 +1,8 @@
-"""Vectorised point-cloud envs for evaluation, observed exactly as at conversion time.
+"""Point-cloud envs for evaluation, observed exactly as at conversion time.
 
-``ProcessEnvs``: N CPU simulators in worker processes (each renders its own cameras); the policy
-runs once per step in the main process on the batch of N observations.
-``GPUEnvs``: ManiSkill3's GPU simulation with N parallel envs in one process (CUDA only).
-
-Both return frames as dicts of arrays shaped (N, ...) and take actions shaped (N, A).
+``LocalEnv``: one CPU simulator and its observer in this process. ``ProcessEnvs``: N of them, in
+worker processes when N > 1 (each renders its own cameras); the policy runs once per step in the
+main process on the batch of observations. Frames come back as dicts of numpy arrays.
 """
 
 from __future__ import annotations
@@ -65,7 +63,7 @@ def _frame_numpy(f: dict) -> dict:
     return {k: v.cpu().numpy() for k, v in f.items()}
 
 
-class _Single:
+class LocalEnv:
     """One CPU env with its observer, inside a worker (or the main process)."""
 
     def __init__(self, spec: EnvSpec, render: bool):
@@ -110,7 +108,7 @@ def _worker(spec: EnvSpec, render: bool, conn, threads: int) -> None:
         import torch
 
         torch.set_num_threads(threads)
-        env = _Single(spec, render)
+        env = LocalEnv(spec, render)
         conn.send(("ready", None))
         while True:
             cmd, arg = conn.recv()
@@ -136,7 +134,7 @@ class ProcessEnvs:
         self.n = num_envs
         self.local = None
         if num_envs == 1:
-            self.local = _Single(spec, render=render_first > 0)
+            self.local = LocalEnv(spec, render=render_first > 0)
             return
         ctx = mp.get_context("spawn")
         self.conns, self.procs = [], []

@@ -1,4 +1,4 @@
-"""Evaluation during training (seed 001 §2 tracks reward and success on 40 trials as it trains)."""
+"""Evaluation during training (the super-convergence paper §2 tracks reward and success on 40 trials as it trains)."""
 
 from __future__ import annotations
 

@@ -35,11 +35,11 @@ class ModelConfig:
     head_hidden: int = 256
     """Hidden width of the action head (embed_dim -> head_hidden -> action)."""
     head_dropout: float = 0.0
-    """Dropout before each of the head's two linear layers (seed 000's robust learner: 0.15)."""
+    """Dropout before each of the head's two linear layers (the ensemble paper's robust learner: 0.15)."""
     xyz_scale: float = 1.0
     """Point coordinates are multiplied by this before the PointNets (metres -> decimetres at 10)."""
     feature_diversity: bool = False
-    """Project each member's global feature by its own fixed random orthogonal basis (seed 000 §2.4)."""
+    """Project each member's global feature by its own fixed random orthogonal basis (the ensemble paper §2.4)."""
     members: int = 1
     """Ensemble members M, held as stacked weights."""
     seed: int = 0
@@ -72,9 +72,9 @@ class ModelConfig:
 PRESETS: dict[str, dict] = {
     # ManiSkill-Learn's challenge baseline, exactly.
     "baseline": {},
-    # seed 000 §2.3: dropout p = 0.15 before the head's last two linear layers.
+    # the ensemble paper §2.3: dropout p = 0.15 before the head's last two linear layers.
     "robust": dict(head_dropout=0.15),
-    # seed 001 A.2.1 (Multi-task++): 8 heads, every free width doubled.
+    # the super-convergence paper A.2.1 (Multi-task++): 8 heads, every free width doubled.
     "large": dict(pn_hidden=512, embed_dim=512, heads=8, head_dim=32, mlp_dim=1024, head_hidden=512, head_dropout=0.15),
     # Sized for CPU runs on a 2-core machine.
     "small": dict(pn_hidden=64, embed_dim=64, heads=2, head_dim=32, mlp_dim=128, blocks=2, head_hidden=128,

@@ -29,7 +29,7 @@ from bagbc.streams import diversity_basis_rng
 
 
 def diversity_basis(dim: int, seed: int, member: int) -> torch.Tensor:
-    """Seed 000 §2.4: eigenvectors of a symmetric matrix with U(0,1) entries, an orthogonal basis."""
+    """The ensemble paper §2.4: eigenvectors of a symmetric matrix with U(0,1) entries, an orthogonal basis."""
     rng = diversity_basis_rng(seed, member)
     a = rng.uniform(0.0, 1.0, size=(dim, dim))
     a = np.triu(a) + np.triu(a, 1).T  # symmetric, entries U(0,1)

@@ -1,8 +1,8 @@
 """``bagbc report``: training curves, success per object (train vs unseen) and comparison tables.
 
 Runs that differ in a few settings are laid out as the papers' ablation tables: one row per
-setting, the varied knobs as columns (seed 000 Tables 2-3: batch B, dropout D, members M,
-feature diversity F; seed 001 Table 1: schedule and steps), then success per task and split.
+setting, the varied knobs as columns (the ensemble paper Tables 2-3: batch B, dropout D, members M,
+feature diversity F; the super-convergence paper Table 1: schedule and steps), then success per task and split.
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@ workers with ``--ray``, else one after another), then one report over all cells.
 
 A grid file (YAML)::
 
-    name: seed000-table2
+    name: ensemble-table2
     base:                     # TrainConfig fields shared by every cell
       preset: cpu-small
       steps: 2000
@@ -12,7 +12,7 @@ A grid file (YAML)::
       model.head_dropout: [0.0, 0.15]
     eval: {episodes: 50, seeds: [0, 1], split: all}
 
-Ready-made grids (``bagbc sweep seed000-table2`` etc.) live in bagbc/scale/grids. Cells whose
+Ready-made grids (``bagbc sweep ensemble-table2`` etc.) live in bagbc/scale/grids. Cells whose
 model and results exist are skipped, so a re-run finishes what is missing. Each cell is a run folder
 OUT/<cell>, its log OUT/<cell>.log.
 """
@@ -32,13 +32,17 @@ from bagbc.errors import UserError
 
 GRIDS = Path(__file__).resolve().parent / "grids"
 
+#: Former names of the ready-made grids (accepted for one release, with a note).
+GRID_ALIASES = {"seed000-table2": "ensemble-table2", "seed000-table3": "ensemble-table3",
+                "seed001-table1": "superconvergence-table1"}
+
 
 @dataclass
 class SweepConfig:
     """Train and evaluate every cell of a grid of settings, then report them side by side."""
 
     grid: Annotated[str, tyro.conf.Positional]
-    """A grid YAML file, or the name of a ready-made one: seed000-table2, seed000-table3, seed001-table1."""
+    """A grid YAML file, or the name of a ready-made one: ensemble-table2, ensemble-table3, superconvergence-table1."""
     data: Annotated[list[Path], tyro.conf.UseAppendAction] = field(default_factory=list)
     """Dataset(s) for every cell (replace the grid's base.data)."""
     out: Path | None = None
@@ -57,6 +61,12 @@ def load_grid(name: str) -> dict:
     import yaml
 
     path = Path(name)
+    if not path.exists() and name in GRID_ALIASES:
+        import sys
+
+        print(f"bagbc: note: grid '{name}' is now '{GRID_ALIASES[name]}'; the old name goes in the next release",
+              file=sys.stderr)
+        name = GRID_ALIASES[name]
     if not path.exists():
         path = GRIDS / f"{name}.yaml"
     if not path.exists():

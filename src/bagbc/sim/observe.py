@@ -100,6 +100,11 @@ def flatten_state(obs: dict, layout: list[tuple[str, int]]) -> torch.Tensor:
     return torch.cat(parts, dim=1)
 
 
+#: Quota tiers of :func:`downsample`, filled in this order: a mask's first ``per_group`` points,
+#: the masks' other points (up to ``masked_total`` in all), background, then nothing.
+TIER_MASK_QUOTA, TIER_MASK_EXTRA, TIER_BACKGROUND, TIER_NONE = 0, 1, 2, 3
+
+
 def downsample(
     code: torch.Tensor,
     num_groups: int,
@@ -126,20 +131,24 @@ def downsample(
     rank = torch.empty_like(code).scatter_(1, order, pos - starts.gather(1, sorted_code))
     is_mask = code < num_groups
     is_bg = code == num_groups
+    # each point's quota tier: a mask's first per_group points, its others, background, none
     tier = torch.where(
         is_mask & (rank < per_group),
-        0,
-        torch.where(is_mask, 1, torch.where(is_bg, 2, 3)),
+        TIER_MASK_QUOTA,
+        torch.where(is_mask, TIER_MASK_EXTRA, torch.where(is_bg, TIER_BACKGROUND, TIER_NONE)),
     )
-    order2 = (tier.double() + u.double()).argsort(dim=1)
-    n0 = (tier == 0).sum(1, keepdim=True)
-    n1 = (tier == 1).sum(1, keepdim=True)
-    n2 = (tier == 2).sum(1, keepdim=True)
-    k0 = n0.clamp(max=points)
-    k1 = (masked_total - k0).clamp(min=0).minimum(n1)
-    k2 = (points - k0 - k1).clamp(min=0).minimum(n2)
-    k1x = (points - k0 - k1 - k2).clamp(min=0).minimum(n1 - k1)
-    sel = (pos < k0) | ((pos >= n0) & (pos < n0 + k1 + k1x)) | ((pos >= n0 + n1) & (pos < n0 + n1 + k2))
+    by_tier = (tier.double() + u.double()).argsort(dim=1)  # tier by tier, random within each
+    n_quota = (tier == TIER_MASK_QUOTA).sum(1, keepdim=True)
+    n_extra = (tier == TIER_MASK_EXTRA).sum(1, keepdim=True)
+    n_background = (tier == TIER_BACKGROUND).sum(1, keepdim=True)
+    take_quota = n_quota.clamp(max=points)
+    take_extra = (masked_total - take_quota).clamp(min=0).minimum(n_extra)
+    take_background = (points - take_quota - take_extra).clamp(min=0).minimum(n_background)
+    # mask points beyond the masked quota fill what the background leaves of the budget
+    take_extra_fill = (points - take_quota - take_extra - take_background).clamp(min=0).minimum(n_extra - take_extra)
+    sel = ((pos < take_quota)
+           | ((pos >= n_quota) & (pos < n_quota + take_extra + take_extra_fill))
+           | ((pos >= n_quota + n_extra) & (pos < n_quota + n_extra + take_background)))
     # stable: selected slots first, in sorted order
     take = (~sel).to(torch.uint8).argsort(dim=1, stable=True)
     if N < points:
@@ -148,7 +157,7 @@ def downsample(
     valid = torch.arange(points, device=dev).expand(B, points) < sel.sum(1, keepdim=True)
     if N == 0:
         return torch.zeros(B, points, dtype=torch.long, device=dev), valid
-    index = torch.where(valid, order2.gather(1, take), torch.zeros_like(take))
+    index = torch.where(valid, by_tier.gather(1, take), torch.zeros_like(take))
     return index, valid
 
 

@@ -1,4 +1,4 @@
-"""On-the-fly point-cloud augmentation (seed 001, A.4).
+"""On-the-fly point-cloud augmentation (the super-convergence paper, A.4).
 
 - RGB channel permutation: one random permutation per sample, applied to the whole cloud.
 - Colour jitter: U(-0.025, 0.025) per sample per channel (whole cloud), on the [0, 1] scale.
@@ -20,14 +20,14 @@ from bagbc.sim.groups import PAD
 
 @dataclass
 class AugmentConfig:
-    """Which augmentations run (seed 001 A.4)."""
+    """Which augmentations run (the super-convergence paper A.4)."""
 
     rgb_permute: bool = False
     """Swap RGB channels: one random permutation per sample (whole cloud)."""
     color_jitter: float = 0.0
-    """Half-width of the per-sample, per-channel colour offset (seed 001: 0.025)."""
+    """Half-width of the per-sample, per-channel colour offset (the super-convergence paper: 0.025)."""
     xyz_jitter: float = 0.0
-    """Half-width in metres of the per-point offset (seed 001: 0.001)."""
+    """Half-width in metres of the per-point offset (the super-convergence paper: 0.001)."""
 
     @property
     def any(self) -> bool:

@@ -17,19 +17,19 @@ TRAIN_PRESETS: dict[str, dict] = {
     # ManiSkill-Learn's challenge baseline: Adam lr 3e-4 (wd 5e-6), batch 128, 150k steps.
     "baseline": dict(model="baseline", optimizer="adam", schedule="constant", lr=3e-4, weight_decay=5e-6,
                      batch_size=128, steps=150_000),
-    # seed 000 §2.3: batch 1024 and head dropout 0.15.
+    # the ensemble paper §2.3: batch 1024 and head dropout 0.15.
     "robust": dict(model="robust", optimizer="adam", schedule="constant", lr=3e-4, weight_decay=5e-6,
                    batch_size=1024, steps=150_000),
-    # seed 000 §2.4: 20 robust learners, bootstrap resamples, feature-diversity bases.
+    # the ensemble paper §2.4: 20 robust learners, bootstrap resamples, feature-diversity bases.
     "ensemble": dict(model="robust", optimizer="adam", schedule="constant", lr=3e-4, weight_decay=5e-6,
                      batch_size=1024, steps=150_000, members=20, bootstrap=True, feature_diversity=True),
-    # seed 001 §2: AdamW + OneCycle, 75k steps.
+    # the super-convergence paper §2: AdamW + OneCycle, 75k steps.
     "onecycle": dict(model="baseline", optimizer="adamw", schedule="onecycle", lr=1e-3, weight_decay=1e-2,
                      batch_size=128, steps=75_000),
-    # seed 001 §3: multi-task with a task one-hot, OneCycle, on-the-fly augmentation.
+    # the super-convergence paper §3: multi-task with a task one-hot, OneCycle, on-the-fly augmentation.
     "multitask": dict(model="baseline", optimizer="adamw", schedule="onecycle", lr=1e-3, weight_decay=1e-2,
                       batch_size=128, steps=75_000, augment=True),
-    # seed 001 §3.4 (Multi-task++): the large model.
+    # the super-convergence paper §3.4 (Multi-task++): the large model.
     "multitask-large": dict(model="large", optimizer="adamw", schedule="onecycle", lr=1e-3, weight_decay=1e-2,
                             batch_size=128, steps=75_000, augment=True),
     # A useful policy in minutes on a 2-core CPU.
@@ -89,7 +89,7 @@ class TrainConfig:
     final_div_factor: float = 1e4
     """OneCycle: final lr = initial lr / final_div_factor."""
     augment: bool | None = None
-    """All three augmentations at seed 001's sizes (preset default); the fields below refine it."""
+    """All three augmentations at the super-convergence paper's sizes (preset default); the fields below refine it."""
     aug: AugmentConfig = field(default_factory=AugmentConfig)
     """Individual augmentations (override --augment)."""
     model: ModelOverrides = field(default_factory=ModelOverrides)

@@ -3,7 +3,7 @@ needs to know of them, and the batches drawn from one or several datasets (multi
 ensemble member.
 
 Each task keeps its own bootstrap sampler; a member's batch takes an equal share from every task
-(balanced sampling, seed 001 §3), so a small task is not drowned by a large one. Batch k of
+(balanced sampling, the super-convergence paper §3), so a small task is not drowned by a large one. Batch k of
 member m is a pure function of (seed, m, k): resuming draws exactly the same batches.
 """
 
@@ -140,7 +140,7 @@ class TaskStreams:
         for v in self.val_frames:
             n = min(len(v), max(1, limit * len(v) // total)) if len(v) else 0
             sel = np.sort(rng.choice(v, n, replace=False)) if n else np.zeros(0, np.int64)
-            per_task.append(sel[None].repeat(1, 0))
+            per_task.append(sel[None])
         return self.load(per_task)
 
 

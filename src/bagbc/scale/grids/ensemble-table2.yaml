@@ -1,6 +1,6 @@
-# seed 000 Table 2: batch size x head dropout (single learners). Paper scale: preset robust,
+# the ensemble paper Table 2: batch size x head dropout (single learners). Paper scale: preset robust,
 # 150k steps; pass --steps for a smaller look. Give the dataset(s) with --data.
-name: seed000-table2
+name: ensemble-table2
 base:
   preset: robust
   members: 1

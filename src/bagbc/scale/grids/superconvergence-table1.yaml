@@ -1,6 +1,6 @@
-# seed 001 Table 1: Adam at a constant rate for 150k steps vs AdamW + OneCycle at 25k/50k/75k.
+# the super-convergence paper Table 1: Adam at a constant rate for 150k steps vs AdamW + OneCycle at 25k/50k/75k.
 # (A grid of one axis whose values set several fields at once.)
-name: seed001-table1
+name: superconvergence-table1
 base:
   preset: onecycle
 grid:

@@ -1,5 +1,5 @@
-# seed 000 Table 3: ensemble members x feature diversity (robust learners, bootstrap).
-name: seed000-table3
+# the ensemble paper Table 3: ensemble members x feature diversity (robust learners, bootstrap).
+name: ensemble-table3
 base:
   preset: ensemble
   bootstrap: true
