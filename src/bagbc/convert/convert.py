@@ -20,6 +20,7 @@ import tyro
 
 from bagbc.errors import UserError
 from bagbc.sim.observe import ObsConfig
+from bagbc.streams import conversion_sampling_generator
 
 
 @dataclass
@@ -44,33 +45,26 @@ class ConvertConfig:
     """Replace an existing output folder."""
 
 
-def _object_name(env, env_id: str) -> str:
-    name = getattr(env.unwrapped, "bagbc_object_id", None)
-    if name is None:
-        return env_id
-    if isinstance(name, (list, tuple)):
-        name = name[0]
-    return str(name)
-
-
-class _Replayer:
+class EpisodeRenderer:
     """Owns the simulator(s) of one process and turns raw episodes into frames."""
 
     def __init__(self, raw_path: str, target_mode: str, obs_cfg: ObsConfig, spec_dict: dict, seed: int):
         from bagbc.convert.actions import ActionConverter
         from bagbc.convert.raw import RawTrajectory
         from bagbc.sim.groups import GroupSpec
+        from bagbc.sim.make import recorded_env_kwargs
         from bagbc.sim.quiet import quiet_maniskill
         from bagbc.sim.scene import make_pointcloud_env
+        from bagbc.tasks import get_task
 
         quiet_maniskill()
         self.raw = RawTrajectory(Path(raw_path))
         self.target = target_mode
         self.seed = seed
-        kw = {k: v for k, v in self.raw.env_kwargs.items()
-              if k not in ("obs_mode", "control_mode", "sim_backend", "render_mode", "num_envs", "sensor_configs")}
+        kw = recorded_env_kwargs(self.raw.env_kwargs)
         self.env_kwargs = kw
         self.spec = GroupSpec.from_dict(spec_dict)
+        self.task = get_task(self.raw.env_id)
         self.env, self.observer = make_pointcloud_env(
             self.raw.env_id, obs_cfg, self.spec, control_mode=target_mode,
             max_episode_steps=self.raw.max_episode_steps, env_kwargs=kw,
@@ -87,7 +81,6 @@ class _Replayer:
         return self.converters[source]
 
     def episode(self, ep_meta: dict) -> dict:
-        import torch
         from mani_skill.trajectory.utils import dict_to_list_of_dicts
 
         ep = self.raw.load(ep_meta)
@@ -98,7 +91,7 @@ class _Replayer:
                 return {"skip": f"episode {ep.episode_id}: conversion to {self.target} did not succeed"}
         state_list = dict_to_list_of_dicts(states)
         base = self.env.unwrapped
-        gen = torch.Generator().manual_seed(int(np.random.SeedSequence([self.seed, ep.episode_id]).generate_state(1)[0]))
+        gen = conversion_sampling_generator(self.seed, ep.episode_id)
         self.env.reset(**ep.reset_kwargs)
         frames = {k: [] for k in ("xyz", "rgb", "group", "state")}
         for t in range(len(actions)):
@@ -113,7 +106,7 @@ class _Replayer:
         out["action"] = np.asarray(actions, dtype=np.float32).reshape(len(actions), -1)
         out["seed"] = ep.seed
         out["source_id"] = ep.episode_id
-        out["object"] = _object_name(self.env, self.raw.env_id)
+        out["object"] = self.task.episode_object(self.env)
         return out
 
     def describe(self) -> dict:
@@ -129,12 +122,12 @@ class _Replayer:
         }
 
 
-_WORKER: _Replayer | None = None
+_WORKER: EpisodeRenderer | None = None
 
 
 def _init_worker(args) -> None:
     global _WORKER
-    _WORKER = _Replayer(*args)
+    _WORKER = EpisodeRenderer(*args)
 
 
 def _run_episode(ep_meta: dict) -> dict:
@@ -147,9 +140,9 @@ def convert(cfg: ConvertConfig) -> Path:
     from bagbc.convert.raw import RawTrajectory
     from bagbc.data.format import DatasetWriter, file_sha256
     from bagbc.progress import console, progress
-    from bagbc.sim.groups import default_groups
     from bagbc.sim.make import check_env_id
     from bagbc.sim.quiet import quiet_maniskill
+    from bagbc.tasks import get_task
 
     quiet_maniskill()
     cfg.obs.validate()
@@ -171,10 +164,10 @@ def convert(cfg: ConvertConfig) -> Path:
     target = cfg.control_mode or (modes.pop() if len(modes) == 1 else None)
     if target is None:
         raise UserError(f"the episodes use several control modes ({', '.join(sorted(modes))}); pass --control-mode")
-    spec = default_groups(raw.env_id)
+    spec = get_task(raw.env_id).groups
 
     t0 = time.time()
-    main = _Replayer(str(cfg.raw), target, cfg.obs, spec.to_dict(), cfg.seed)
+    main = EpisodeRenderer(str(cfg.raw), target, cfg.obs, spec.to_dict(), cfg.seed)
     from bagbc.sim.make import supported_control_modes
 
     for source in raw.control_modes():
@@ -208,7 +201,6 @@ def convert(cfg: ConvertConfig) -> Path:
                     skipped.append(res["skip"])
                     continue
                 if writer is None:
-                    d = main.describe()
                     writer = DatasetWriter(out, cfg.obs.points, res["state"].shape[1], res["action"].shape[1], spec.num_groups)
                 if res["object"] not in objects:
                     objects.append(res["object"])
@@ -252,7 +244,7 @@ def convert(cfg: ConvertConfig) -> Path:
     return path
 
 
-def _interleave(main: _Replayer, pool, episodes: list[dict], procs: int):
+def _interleave(main: EpisodeRenderer, pool, episodes: list[dict], procs: int):
     """Yield results in episode order; the main process converts every procs-th episode itself."""
     mine = set(range(0, len(episodes), procs))
     others = [e for i, e in enumerate(episodes) if i not in mine]

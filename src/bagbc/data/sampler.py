@@ -1,4 +1,4 @@
-"""Per-member bootstrap index streams for bagging (seed 000, §2.4).
+"""Per-member bootstrap index streams for bagging (the ensemble paper §2.4).
 
 Member m draws its own resample of the N training frames (N draws with replacement, about
 63.2% of them unique) and walks through it in a fresh random order each epoch. The batch at a
@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from bagbc.streams import bootstrap_rng, epoch_order_rng
+
 
 class BootstrapSampler:
     def __init__(self, frames: np.ndarray, members: int, seed: int, bootstrap: bool = True, member_offset: int = 0):
         frames = np.asarray(frames, dtype=np.int64)
         if frames.size == 0:
             raise ValueError("BootstrapSampler needs at least one frame")
-        self.frames = frames
         self.members = members
         self.seed = seed
         self.bootstrap = bootstrap
@@ -29,7 +30,7 @@ class BootstrapSampler:
         self.resamples = []
         for m in range(members):
             if bootstrap:
-                rng = np.random.default_rng([seed, member_offset + m, 0xB007])
+                rng = bootstrap_rng(seed, member_offset + m)
                 self.resamples.append(frames[rng.integers(0, N, N)])
             else:
                 self.resamples.append(frames)
@@ -40,7 +41,7 @@ class BootstrapSampler:
         if key not in self._perm_cache:
             if len(self._perm_cache) > 4 * self.members:
                 self._perm_cache.clear()
-            rng = np.random.default_rng([self.seed, self.member_offset + m, epoch, 0x5EED])
+            rng = epoch_order_rng(self.seed, self.member_offset + m, epoch)
             self._perm_cache[key] = rng.permutation(len(self.frames)).astype(self.frames.dtype)
         return self._perm_cache[key]
 

@@ -176,6 +176,3 @@ def solve_cabinet(env, seed=None, debug=False, vis=False, max_steps: int | None 
             break
     return res
 
-
-solve_cabinet.control_mode = CONTROL_MODE
-solve_cabinet.source_type = "scripted"

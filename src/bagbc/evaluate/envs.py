@@ -1,10 +1,8 @@
-"""Vectorised point-cloud envs for evaluation, observed exactly as at conversion time.
+"""Point-cloud envs for evaluation, observed exactly as at conversion time.
 
-``ProcessEnvs``: N CPU simulators in worker processes (each renders its own cameras); the policy
-runs once per step in the main process on the batch of N observations.
-``GPUEnvs``: ManiSkill3's GPU simulation with N parallel envs in one process (CUDA only).
-
-Both return frames as dicts of arrays shaped (N, ...) and take actions shaped (N, A).
+``LocalEnv``: one CPU simulator and its observer in this process. ``ProcessEnvs``: N of them, in
+worker processes when N > 1 (each renders its own cameras); the policy runs once per step in the
+main process on the batch of observations. Frames come back as dicts of numpy arrays.
 """
 
 from __future__ import annotations
@@ -15,6 +13,8 @@ import traceback
 from dataclasses import dataclass
 
 import numpy as np
+
+from bagbc.streams import evaluation_sampling_seed
 
 
 @dataclass
@@ -63,25 +63,26 @@ def _frame_numpy(f: dict) -> dict:
     return {k: v.cpu().numpy() for k, v in f.items()}
 
 
-class _Single:
+class LocalEnv:
     """One CPU env with its observer, inside a worker (or the main process)."""
 
     def __init__(self, spec: EnvSpec, render: bool):
         import torch
 
+        from bagbc.tasks import get_task
+
         self.env, self.observer = _make(spec, render=render)
+        self.task = get_task(spec.env_id)
         self.gen = torch.Generator()
         self.render_on = render
 
     def reset(self, seed: int) -> dict:
-        from bagbc.convert.convert import _object_name
-
         obs, _ = self.env.reset(seed=int(seed))
         self.observer.reset(obs)
-        self.gen.manual_seed(int(seed) + 7919)
+        self.gen.manual_seed(evaluation_sampling_seed(seed))
         frame = _frame_numpy(self.observer.process(obs, self.gen))
         base = self.env.unwrapped
-        return {"frame": frame, "object": _object_name(self.env, base.spec.id), "layout": self.observer.layout,
+        return {"frame": frame, "object": self.task.episode_object(self.env), "layout": self.observer.layout,
                 "action_dim": int(np.prod(base.single_action_space.shape)), "control_mode": base.control_mode}
 
     def step(self, action: np.ndarray) -> dict:
@@ -107,7 +108,7 @@ def _worker(spec: EnvSpec, render: bool, conn, threads: int) -> None:
         import torch
 
         torch.set_num_threads(threads)
-        env = _Single(spec, render)
+        env = LocalEnv(spec, render)
         conn.send(("ready", None))
         while True:
             cmd, arg = conn.recv()
@@ -133,7 +134,7 @@ class ProcessEnvs:
         self.n = num_envs
         self.local = None
         if num_envs == 1:
-            self.local = _Single(spec, render=render_first > 0)
+            self.local = LocalEnv(spec, render=render_first > 0)
             return
         ctx = mp.get_context("spawn")
         self.conns, self.procs = [], []

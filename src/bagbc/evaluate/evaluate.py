@@ -56,6 +56,11 @@ def episode_seeds(rounds: list[int], episodes: int) -> dict[int, list[int]]:
     return {r: [EVAL_SEED_BASE * (r + 1) + i for i in range(episodes)] for r in rounds}
 
 
+def check_episodes(episodes: int) -> None:
+    if episodes < 1:
+        raise UserError("--episodes must be at least 1")
+
+
 def default_max_steps(meta: dict, task: str) -> int:
     demo = (meta.get("demo_length") or {}).get(task, {}).get("max")
     if not demo:
@@ -69,18 +74,6 @@ def check_seeds(meta: dict, task: str, seeds: dict[int, list[int]], allow: bool)
     if overlap and not allow:
         raise UserError(f"{len(overlap)} evaluation episode seed(s) appear in the training data "
                         f"(e.g. {overlap[:3]}); pick other --seeds, or --allow-seed-overlap for a non-honest check")
-
-
-def task_splits(env_id: str) -> list[str] | None:
-    from bagbc.envs import SPLITS
-
-    return SPLITS.get(env_id)
-
-
-def task_split_envs() -> list[str]:
-    from bagbc.envs import SPLITS
-
-    return sorted(SPLITS)
 
 
 def binomial_se(successes: int, n: int) -> float:
@@ -181,20 +174,20 @@ def evaluate_model(model, meta: dict, env_id: str, split: str, episodes: int, ro
     from bagbc.evaluate.rollout import run_episodes
     from bagbc.progress import progress
     from bagbc.sim.make import check_env_id
+    from bagbc.tasks import get_task, split_env_ids
 
     check_env_id(env_id)
     tasks = meta["tasks"]
     task = env_id if env_id in tasks else None
     if task is None:
         raise UserError(f"the model was trained on {', '.join(tasks)}, not {env_id}")
-    if episodes < 1:
-        raise UserError("--episodes must be at least 1")
+    check_episodes(episodes)
     if num_envs < 1:
         raise UserError("--num-envs must be at least 1")
-    splits_avail = task_splits(env_id)
-    if splits_avail is None:
+    splits_avail = get_task(env_id).splits
+    if not splits_avail:
         if split != "all":
-            raise UserError(f"{env_id} has no object splits; --split {split} applies to: {', '.join(task_split_envs())}")
+            raise UserError(f"{env_id} has no object splits; --split {split} applies to: {', '.join(split_env_ids())}")
         splits = ["all"]
     else:
         if split != "all" and split not in splits_avail:
@@ -253,19 +246,20 @@ def _save_video(frames: list, path: Path) -> None:
     imageio.mimsave(str(path), [np.asarray(f, dtype=np.uint8) for f in frames], fps=20)
 
 
-def evaluate(cfg: EvalConfig) -> dict:
-    import torch
+def results_folder(cfg: EvalConfig, env_id: str) -> Path:
+    """Where ``bagbc eval`` writes results.json (and videos): --out, else MODEL/eval/<env>-<split>."""
+    return Path(cfg.out or Path(cfg.model) / "eval" / f"{env_id}-{cfg.split}")
 
+
+def evaluate(cfg: EvalConfig) -> dict:
+    from bagbc.device import select_device
     from bagbc.model.io import find_model_folder, load_model
     from bagbc.progress import console
 
-    if cfg.episodes < 1:
-        raise UserError("--episodes must be at least 1")
+    check_episodes(cfg.episodes)  # before loading the model
     if not cfg.seeds:
         raise UserError("--seeds needs at least one seed")
-    if cfg.device == "cuda" and not torch.cuda.is_available():
-        raise UserError("--device cuda, but CUDA is not available here")
-    device = "cuda" if cfg.device == "cuda" or (cfg.device == "auto" and torch.cuda.is_available()) else "cpu"
+    device = select_device(cfg.device)
     folder = find_model_folder(cfg.model)
     model, meta = load_model(folder, device)
     env_id = cfg.env
@@ -273,8 +267,7 @@ def evaluate(cfg: EvalConfig) -> dict:
         if len(meta["tasks"]) > 1:
             raise UserError(f"a multi-task model: choose --env from {', '.join(meta['tasks'])}")
         env_id = meta["tasks"][0]
-    run_dir = Path(cfg.model)
-    out = _prepare_out(cfg.out or run_dir / "eval" / f"{env_id}-{cfg.split}")
+    out = _prepare_out(results_folder(cfg, env_id))
     t0 = time.time()
     res = evaluate_model(model, meta, env_id, cfg.split, cfg.episodes, list(cfg.seeds), cfg.max_steps,
                          cfg.num_envs, device, cfg.video, out / "videos", cfg.allow_seed_overlap,
