@@ -1,15 +1,25 @@
-"""Issue 6's benchmark: generalisation to unseen procedural cabinets, at CPU scale.
+"""The cabinet study: single learner vs bagged ensemble on training, validation and unseen cabinets.
 
-For each task (BagbcOpenDrawer-v1, BagbcOpenDoor-v1): expert demonstrations on the training
-cabinets, converted to point clouds; then a baseline-style learner (Adam, constant lr, no head dropout),
-a robust learner (seed 000 §2.3: larger batch + head dropout), a bagged ensemble of robust learners
-(bootstrap + feature diversity), a robust learner trained 5x longer with AdamW + OneCycle (seed 001
-§2) and one multi-task learner on both tasks (seed 001 §3: one-hot task
-id + augmentation); each evaluated on training cabinets and on the 10 unseen test cabinets over
-several evaluation seeds. Stages whose output exists are reused, so a killed run continues.
+For each task (BagbcOpenDrawer-v1, then BagbcOpenDoor-v1), one command does the comparison:
 
-    python benchmarks/cabinet_study.py [--out cabinet-study] [--demos 80] [--steps 2000] ...
-(or `make cabinets`). Writes OUT/report/report.md and OUT/table.md.
+1. collect expert demonstrations on the training cabinets (the state-feedback expert, in
+   pd_ee_delta_pose; with ``--action-noise`` the executed actions are perturbed and the expert's
+   own actions recorded, so the data shows how to recover from small errors);
+2. convert them to point clouds (agent state + the three challenge masks; no object state);
+3. train, for every training seed, a single learner and an M-member bagged ensemble
+   (bootstrap + feature diversity) with the same recipe;
+4. evaluate each on the training, validation and unseen test cabinets (episodes end at success);
+5. write the table: success per split as mean ± standard error, and the ensemble-minus-single
+   difference with a 95% interval from a hierarchical bootstrap (training seeds resampled, then
+   episodes within each seed's evaluation).
+
+The recipe (``Recipe`` below) was chosen on the validation cabinets (see the README's diagnostics
+table); test cabinets are only ever evaluated, never used to choose anything. Finished stages are
+reused on a re-run (so the study may be spread over sittings); each stage's wall time is printed
+and appended to OUT/timings.jsonl.
+
+    python benchmarks/cabinet_study.py [--tasks drawer door] [--out cabinet-study] [--seeds 0 1 2] ...
+(or ``make cabinets``). Writes OUT/table.md and OUT/study.json.
 """
 
 from __future__ import annotations
@@ -18,97 +28,172 @@ import argparse
 import json
 import os
 import time
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-TASKS = ["BagbcOpenDrawer-v1", "BagbcOpenDoor-v1"]
+import numpy as np
+
+TASKS = {"drawer": "BagbcOpenDrawer-v1", "door": "BagbcOpenDoor-v1"}
+SPLITS = ("train", "val", "test")
 
 
-def main() -> None:
+@dataclass
+class Recipe:
+    """How every learner of the study is trained (one recipe for single learners and ensembles)."""
+
+    demos: int = 100
+    """Expert demonstrations per task, on training cabinets."""
+    action_noise: float = 0.0
+    """Std of the Gaussian noise added to the executed arm actions during collection (0: none)."""
+    points: int = 512
+    """Point budget per frame."""
+    preset: str = "cpu-small"
+    """Training preset (bagbc train --preset)."""
+    steps: int = 4000
+    """Gradient steps."""
+    batch_size: int = 128
+    """Samples per step per member."""
+    lr: float = 2e-3
+    """OneCycle's max_lr (AdamW)."""
+    members: int = 3
+    """Members of the bagged ensemble."""
+    extra: dict = field(default_factory=dict)
+    """Further TrainConfig fields."""
+
+
+def hierarchical_bootstrap(runs_a: list[np.ndarray], runs_b: list[np.ndarray] | None = None, n: int = 10000,
+                           seed: int = 0) -> tuple[float, float, float]:
+    """Mean success over training seeds (each seed's episodes given as a 0/1 array) and a 95%
+    interval: resample the seeds with replacement, then the episodes within each resampled seed.
+    With ``runs_b``, the same for mean(a) - mean(b), a and b resampled independently."""
+    rng = np.random.default_rng(seed)
+
+    def draw(runs):
+        pick = rng.integers(0, len(runs), size=(n, len(runs)))
+        out = np.zeros(n)
+        for j in range(len(runs)):
+            for i, r in enumerate(runs):
+                rows = pick[:, j] == i
+                k = int(rows.sum())
+                if k:
+                    out[rows] += rng.binomial(len(r), r.mean(), size=k) / len(r)
+        return out / len(runs)
+
+    point = float(np.mean([r.mean() for r in runs_a]))
+    boot = draw(runs_a)
+    if runs_b is not None:
+        point -= float(np.mean([r.mean() for r in runs_b]))
+        boot = boot - draw(runs_b)
+    lo, hi = np.percentile(boot, [2.5, 97.5])
+    return point, float(lo), float(hi)
+
+
+def seed_se(runs: list[np.ndarray]) -> float:
+    """Standard error of the mean success over training seeds: across seeds when there are
+    several, else the binomial one of the single evaluation."""
+    means = np.array([r.mean() for r in runs])
+    if len(runs) > 1:
+        return float(means.std(ddof=1) / np.sqrt(len(runs)))
+    r = runs[0]
+    return float(np.sqrt(r.mean() * (1 - r.mean()) / len(r)))
+
+
+def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--tasks", nargs="+", choices=list(TASKS), default=["drawer"])
     ap.add_argument("--out", type=Path, default=Path("cabinet-study"))
-    ap.add_argument("--demos", type=int, default=80)
-    ap.add_argument("--points", type=int, default=512)
-    ap.add_argument("--steps", type=int, default=2000)
-    ap.add_argument("--long-steps", type=int, default=10000,
-                    help="steps of the longer AdamW + OneCycle learner per task (0: leave it out)")
-    ap.add_argument("--members", type=int, default=3)
-    ap.add_argument("--episodes", type=int, default=10, help="per split and evaluation seed")
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
-    args = ap.parse_args()
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="training seeds")
+    ap.add_argument("--episodes", type=int, default=40, help="evaluation episodes per split per seed")
+    ap.add_argument("--max-steps", type=int, default=None, help="episode limit (default: fit to the demonstrations)")
+    for f in Recipe.__dataclass_fields__.values():
+        if f.name != "extra":
+            ap.add_argument(f"--{f.name.replace('_', '-')}", type=type(f.default), default=None, help=f"recipe: {f.name}")
+    ap.add_argument("--tiny", action="store_true", help="a tiny model (for the test suite)")
+    args = ap.parse_args(argv)
     os.environ.setdefault("BAGBC_PROGRESS", "0")
 
     from bagbc.collect.collect import CollectConfig, collect
     from bagbc.convert.convert import ConvertConfig, convert
     from bagbc.evaluate.evaluate import EvalConfig
-    from bagbc.report.report import ReportConfig, report
     from bagbc.sim.observe import ObsConfig
     from bagbc.stages import evaluate_unless_done, train_unless_done
     from bagbc.train.config import ModelOverrides, TrainConfig
 
+    recipe = Recipe(**{k: getattr(args, k) for k in Recipe.__dataclass_fields__ if getattr(args, k, None) is not None})
+    if args.tiny:
+        recipe.extra = dict(model=ModelOverrides(pn_hidden=16, embed_dim=16, heads=1, head_dim=16, mlp_dim=32,
+                                                 blocks=1, head_hidden=16))
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     log = out / "timings.jsonl"
 
-    def timed(name, fn):
+    def timed(name: str, done: bool, fn) -> None:
+        if done:
+            print(f"[study] {name}: reusing the finished stage", flush=True)
+            return
+        print(f"[study] {name} ...", flush=True)
         t0 = time.time()
         fn()
+        dt = time.time() - t0
+        print(f"[study] {name}: {dt / 60:.1f} min", flush=True)
         with open(log, "a") as f:
-            f.write(json.dumps({"stage": name, "seconds": time.time() - t0}) + "\n")
+            f.write(json.dumps({"stage": name, "seconds": dt}) + "\n")
 
-    def runner(name, done, fn):
-        if not done:
-            timed(name, fn)
-
-    data = {}
-    for task in TASKS:
+    study: dict = {"recipe": asdict(recipe) | {"extra": {k: str(v) for k, v in recipe.extra.items()}},
+                   "seeds": args.seeds, "episodes": args.episodes, "tasks": {}}
+    rows = ["| task | learner | seeds | success, train | success, val | success, test (unseen) | score |",
+            "|---|---|---|---|---|---|---|"]
+    for short in args.tasks:
+        task = TASKS[short]
         raw = out / "demos" / task / f"{task}.h5"
-        if not raw.exists():
-            timed(f"collect {task}", lambda: collect(CollectConfig(env=task, episodes=args.demos, out=raw.parent,
-                                                                   split="train")))
-        ds = out / "data" / task
-        if not (ds / "manifest.json").exists():
-            timed(f"convert {task}", lambda: convert(ConvertConfig(raw=raw, out=ds, control_mode="pd_joint_delta_pos",
-                                                                   obs=ObsConfig(points=args.points), overwrite=True)))
-        data[task] = ds
-
-    base = dict(preset="cpu-small", steps=args.steps, log_every=100, checkpoint_every=args.steps, overwrite=True)
-    recipes = {
-        "baseline": dict(optimizer="adam", schedule="constant", lr=3e-4, weight_decay=5e-6, batch_size=64,
-                         model=ModelOverrides(head_dropout=0.0)),
-        "robust": dict(optimizer="adam", schedule="constant", lr=3e-4, weight_decay=5e-6, batch_size=128,
-                       model=ModelOverrides(head_dropout=0.15)),
-        f"ensemble{args.members}": dict(optimizer="adam", schedule="constant", lr=3e-4, weight_decay=5e-6,
-                                        batch_size=128, members=args.members, model=ModelOverrides(head_dropout=0.15)),
-    }
-    runs = []
-    for task in TASKS:
-        short = "drawer" if "Drawer" in task else "door"
-        for name, kw in recipes.items():
-            runs.append((out / "runs" / f"{short}-{name}", [data[task]], kw, [task]))
-        if args.long_steps:  # seed 001 §2's schedule, run longer: cpu-small's AdamW + OneCycle at max_lr 2e-3
-            runs.append((out / "runs" / f"{short}-onecycle-{args.long_steps // 1000}k", [data[task]],
-                         dict(steps=args.long_steps, batch_size=128, log_every=50, checkpoint_every=500,
-                              model=ModelOverrides(head_dropout=0.15)), [task]))
-    runs.append((out / "runs" / "multitask", [data[t] for t in TASKS],
-                 dict(optimizer="adam", schedule="constant", lr=3e-4, weight_decay=5e-6, batch_size=128,
-                      augment=True, model=ModelOverrides(head_dropout=0.15)), TASKS))
-    for run, ds, kw, tasks in runs:
-        train_unless_done(TrainConfig(data=ds, out=run, **{**base, **kw}), f"train {run.name}", runner)
-        for task in tasks:
-            evaluate_unless_done(EvalConfig(model=run, env=task, split="all", episodes=args.episodes, seeds=args.seeds),
-                                 f"eval {run.name} {task}", runner)
-    report(ReportConfig(runs=[r for r, *_ in runs], out=out / "report", title="bagbc: unseen procedural cabinets"))
-    rows = ["| learner | task | success, train cabinets | success, unseen cabinets | score | mean return, train / unseen |",
-            "|---|---|---|---|---|---|"]
-    for run, _, _, tasks in runs:
-        for task in tasks:
-            s = json.loads((run / "eval" / f"{task}-all" / "results.json").read_text())["summary"]
-            tr, te = s["splits"]["train"], s["splits"]["test"]
-            rows.append(f"| {run.name} | {task} | {tr['success_mean']:.2f} ± {tr['success_std']:.2f} | "
-                        f"{te['success_mean']:.2f} ± {te['success_std']:.2f} | {s['challenge_score']:.2f} | "
-                        f"{tr['return']:.0f} / {te['return']:.0f} |")
-    (out / "table.md").write_text("\n".join(rows) + "\n")
-    print("\n".join(rows))
+        timed(f"collect {task}", raw.exists(), lambda: collect(CollectConfig(
+            env=task, episodes=recipe.demos, out=raw.parent, split="train", action_noise=recipe.action_noise)))
+        data = out / "data" / task
+        timed(f"convert {task}", (data / "manifest.json").exists(), lambda: convert(ConvertConfig(
+            raw=raw, out=data, obs=ObsConfig(points=recipe.points), overwrite=True)))
+        kinds = {"single": 1, f"ensemble{recipe.members}": recipe.members}
+        results: dict[str, dict[str, list[np.ndarray]]] = {k: {s: [] for s in SPLITS} for k in kinds}
+        for seed in args.seeds:
+            for kind, members in kinds.items():
+                run = out / "runs" / short / f"{kind}-s{seed}"
+                cfg = TrainConfig(data=[data], out=run, preset=recipe.preset, steps=recipe.steps,
+                                  batch_size=recipe.batch_size, lr=recipe.lr, members=members, seed=seed,
+                                  log_every=100, checkpoint_every=max(500, recipe.steps // 4), overwrite=True,
+                                  **recipe.extra)
+                train_unless_done(cfg, runner=lambda name, done, fn, r=run: timed(f"train {short} {r.name}", done, fn))
+                for split in SPLITS:
+                    ecfg = EvalConfig(model=run, env=task, split=split, episodes=args.episodes, seeds=[0],
+                                      max_steps=args.max_steps)
+                    res = evaluate_unless_done(ecfg, runner=lambda name, done, fn, r=run, s=split: timed(
+                        f"eval {short} {r.name} {s}", done, fn))
+                    results[kind][split].append(np.array([e["success_once"] for e in res["episodes"]], dtype=float))
+        task_out: dict = {}
+        for kind in kinds:
+            cells, task_out[kind] = [], {}
+            for split in SPLITS:
+                runs = results[kind][split]
+                m, lo, hi = hierarchical_bootstrap(runs)
+                se = seed_se(runs)
+                task_out[kind][split] = {"mean": m, "se": se, "ci95": [lo, hi],
+                                         "per_seed": [float(r.mean()) for r in runs]}
+                cells.append(f"{m:.2f} ± {se:.2f}")
+            score = (task_out[kind]["train"]["mean"] + task_out[kind]["test"]["mean"]) / 2
+            rows.append(f"| {task} | {kind} | {len(args.seeds)} | " + " | ".join(cells) + f" | {score:.2f} |")
+        ens = f"ensemble{recipe.members}"
+        diff_cells, task_out["difference"] = [], {}
+        for split in SPLITS:
+            d, lo, hi = hierarchical_bootstrap(results[ens][split], results["single"][split], seed=1)
+            task_out["difference"][split] = {"mean": d, "ci95": [lo, hi]}
+            diff_cells.append(f"{d:+.2f} [{lo:+.2f}, {hi:+.2f}]")
+        rows.append(f"| {task} | ensemble − single (95% CI) | | " + " | ".join(diff_cells) + " | |")
+        study["tasks"][task] = task_out
+    footer = (f"\nSuccess: mean over {len(args.seeds)} training seed(s) of each run's success on {args.episodes} "
+              "episodes per split (episodes end at success) ± the standard error across seeds. "
+              "Difference: 95% interval of a hierarchical bootstrap (seeds resampled, then episodes within each).\n")
+    (out / "table.md").write_text("\n".join(rows) + "\n" + footer)
+    (out / "study.json").write_text(json.dumps(study, indent=1))
+    print("\n".join(rows) + "\n" + footer)
+    return study
 
 
 if __name__ == "__main__":

@@ -78,8 +78,8 @@ def test_output_exists(pick_raw, pick_dataset):
 def test_collect_split_that_the_task_does_not_have(tmp_path):
     r = run_cli("collect", "--env", "PickCube-v1", "--split", "test", "--out", str(tmp_path / "a"))
     _assert_clean_failure(r, tmp_path / "a", "has no object splits")
-    r = run_cli("collect", "--env", "BagbcOpenDrawer-v1", "--split", "val", "--out", str(tmp_path / "b"))
-    _assert_clean_failure(r, tmp_path / "b", "--split must be one of train, test")
+    r = run_cli("collect", "--env", "BagbcOpenDrawer-v1", "--split", "holdout", "--out", str(tmp_path / "b"))
+    _assert_clean_failure(r, tmp_path / "b", "--split must be one of train, val, test")
     r = run_cli("collect", "--env", "BagbcOpenDrawer-v1", "--split", "test", "--env-kwargs", '{"split": "train"}',
                 "--out", str(tmp_path / "c"))
     _assert_clean_failure(r, tmp_path / "c", "contradicts")
