@@ -120,3 +120,24 @@ def test_cabinet_dataset_has_the_challenge_masks(tmp_path):
     assert (g == 0).any(1).mean() > 0.9  # the target handle is seen in nearly every frame
     assert (g == 1).any(1).all() and (g == 3).any(1).all()  # target link; body as background
     assert ds.manifest["objects"][0].startswith("drawer-")
+
+
+def test_action_noise_records_the_expert_and_executes_the_perturbed(tmp_path):
+    import h5py
+
+    from bagbc.collect.collect import CollectConfig, collect
+
+    clean = collect(CollectConfig(env="BagbcOpenDrawer-v1", episodes=1, out=tmp_path / "clean", max_attempts=2))
+    noisy = collect(CollectConfig(env="BagbcOpenDrawer-v1", episodes=1, out=tmp_path / "noisy", max_attempts=2,
+                                  action_noise=0.1))
+    assert json.loads(noisy.with_suffix(".json").read_text())["bagbc_collect"]["action_noise"] == 0.1
+    with h5py.File(clean) as a, h5py.File(noisy) as b:
+        ka, kb = sorted(a)[0], sorted(b)[0]
+        # same seed, same first state: the expert's first action is the same; the executed one was not,
+        # so the next recorded state differs
+        np.testing.assert_allclose(a[ka]["actions"][0], b[kb]["actions"][0], atol=1e-6)
+        qa, qb = a[ka]["env_states"]["articulations"], b[kb]["env_states"]["articulations"]
+        robot = [k for k in qa if "panda" in k][0]
+        assert np.abs(qa[robot][3] - qb[robot][3]).max() > 1e-4
+    r = run_cli("convert", str(noisy), "--out", str(tmp_path / "ds"), "--control-mode", "pd_joint_delta_pos")
+    assert r.returncode == 2 and "action noise" in r.stderr and not (tmp_path / "ds").exists()

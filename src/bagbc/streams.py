@@ -21,6 +21,8 @@ DIVERSITY_BASIS_SALT = 0xD1CE
 AUGMENTATION_SALT = 0xA06
 #: Salt of a procedural cabinet's geometry (cabinet id, kind).
 CABINET_SALT = 0xCAB
+#: Salt of the executed-action noise of one collected episode (episode seed).
+ACTION_NOISE_SALT = 0xDA27
 #: Evaluation's point sampling: the episode seed plus this offset (apart from the env's own seed).
 EVAL_SAMPLING_OFFSET = 7919
 #: Initialisation: member j of run seed s draws from torch seed ``s * stride + j``.
@@ -82,6 +84,13 @@ def conversion_sampling_generator(seed: int, episode_id: int):
 def evaluation_sampling_seed(episode_seed: int) -> int:
     """Seed of evaluation's random point downsampling in the episode of this env seed."""
     return int(episode_seed) + EVAL_SAMPLING_OFFSET
+
+
+def action_noise_rng(episode_seed: int):
+    """The noise added to the executed actions of the collected episode with this seed."""
+    import numpy as np
+
+    return np.random.default_rng([int(episode_seed), ACTION_NOISE_SALT])
 
 
 def cabinet_rng(cabinet_id: int, kind: str):

@@ -45,6 +45,10 @@ class CollectConfig:
     """Object split for tasks that have one (bagbc's cabinets: train or test; default: the task's own, train)."""
     env_kwargs: str = "{}"
     """Extra gym.make keyword arguments as JSON, e.g. '{"cabinet_ids": [0, 1]}' for bagbc's cabinets."""
+    action_noise: float = 0.0
+    """Std of Gaussian noise added to the executed actions (not to the recorded ones; the gripper's
+    dimension is left alone): the data then shows how the expert recovers from small errors (DART).
+    Only for experts whose action depends on the current state (bagbc's cabinet expert)."""
     overwrite: bool = False
     """Replace an existing OUT/<env>.h5."""
     list: bool = False
@@ -83,6 +87,10 @@ def _worker(args: dict, queue) -> None:
             env_kwargs=args["env_kwargs"],
             render_mode="rgb_array",
         )
+        if args["action_noise"] > 0:
+            from bagbc.collect.noise import ActionNoise
+
+            env = ActionNoise(env, args["action_noise"])
         part = Path(args["part"])
         env = RecordEpisode(
             env,
@@ -127,15 +135,17 @@ def collect(cfg: CollectConfig) -> Path:
         raise UserError("--procs must be at least 1")
     check_env_id(cfg.env)
     quiet_maniskill()
-    task = get_task(cfg.env)
-    if task.expert is None:
+    spec = get_task(cfg.env)
+    if spec.expert is None:
         raise UserError(f"no expert for '{cfg.env}'; experts exist for: {', '.join(expert_env_ids())}")
     env_kwargs = _parse_env_kwargs(cfg.env_kwargs)
+    if not 0 <= cfg.action_noise < 1:
+        raise UserError(f"--action-noise must be in [0, 1) (a std in action units), not {cfg.action_noise}")
     if cfg.split is not None:
-        if not task.splits:
+        if not spec.splits:
             raise UserError(f"'{cfg.env}' has no object splits; --split applies to: {', '.join(split_env_ids())}")
-        if cfg.split not in task.splits:
-            raise UserError(f"--split must be one of {', '.join(task.splits)} for {cfg.env}, not '{cfg.split}'")
+        if cfg.split not in spec.splits:
+            raise UserError(f"--split must be one of {', '.join(spec.splits)} for {cfg.env}, not '{cfg.split}'")
         if env_kwargs.get("split", cfg.split) != cfg.split:
             raise UserError(f"--split {cfg.split} contradicts --env-kwargs split '{env_kwargs['split']}'")
         env_kwargs["split"] = cfg.split
@@ -164,6 +174,7 @@ def collect(cfg: CollectConfig) -> Path:
                 part=str(tmp / f"part{i}.h5"),
                 max_episode_steps=cfg.max_episode_steps,
                 env_kwargs=env_kwargs,
+                action_noise=cfg.action_noise,
             )
         )
     t0 = time.time()
@@ -216,6 +227,9 @@ def collect(cfg: CollectConfig) -> Path:
             from mani_skill.trajectory.merge_trajectory import merge_trajectories
 
             merge_trajectories(str(merged), parts)
+        index = json.loads(merged.with_suffix(".json").read_text())
+        index["bagbc_collect"] = {"action_noise": cfg.action_noise, "expert_control_mode": spec.expert_control_mode}
+        merged.with_suffix(".json").write_text(json.dumps(index, indent=2))
         # complete: move into place (json first; the .h5 appearing marks completion)
         if final_h5.exists():
             final_h5.unlink()

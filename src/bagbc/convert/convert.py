@@ -165,6 +165,10 @@ def convert(cfg: ConvertConfig) -> Path:
     if target is None:
         raise UserError(f"the episodes use several control modes ({', '.join(sorted(modes))}); pass --control-mode")
     spec = get_task(raw.env_id).groups
+    noise = float((raw.meta.get("bagbc_collect") or {}).get("action_noise", 0.0))
+    if noise > 0 and any(m != target for m in raw.control_modes()):
+        raise UserError(f"{cfg.raw} was collected with action noise {noise} (recorded actions are the expert's, not "
+                        f"the executed ones), so it cannot be replayed into {target}: convert it in its own control mode")
 
     t0 = time.time()
     main = EpisodeRenderer(str(cfg.raw), target, cfg.obs, spec.to_dict(), cfg.seed)
@@ -215,6 +219,7 @@ def convert(cfg: ConvertConfig) -> Path:
             "task": raw.env_id,
             "control_mode": target,
             "source_control_modes": sorted(raw.control_modes()),
+            "collection_action_noise": noise,
             "sources": [{"path": str(Path(cfg.raw).resolve()), "sha256": raw_sha, "episodes": len(episodes)}],
             "env_kwargs": main.env_kwargs,
             "max_episode_steps": raw.max_episode_steps,
