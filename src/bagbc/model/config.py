@@ -31,13 +31,27 @@ class ModelConfig:
     blocks: int = 6
     """Transformer blocks (post-norm)."""
     dropout: float = 0.1
-    """Dropout in attention and after each block's MLP."""
+    """Dropout at each Transformer block's three sites, as ManiSkill-Learn's baseline: the attention
+    probabilities, the attention output, and after the block's MLP."""
+    attn_prob_dropout: float | None = None
+    """Dropout on the attention probabilities only (unset: ``dropout``)."""
+    attn_out_dropout: float | None = None
+    """Dropout on the attention output only (unset: ``dropout``)."""
     head_hidden: int = 256
     """Hidden width of the action head (embed_dim -> head_hidden -> action)."""
     head_dropout: float = 0.0
     """Dropout before each of the head's two linear layers (the ensemble paper's robust learner: 0.15)."""
     xyz_scale: float = 1.0
     """Point coordinates are multiplied by this before the PointNets (metres -> decimetres at 10)."""
+    state_input: str = "standardised"
+    """What the network sees of the agent state: ``raw`` (ManiSkill-Learn: the state goes into the
+    PointNets and the state MLP as it is, mani_skill_learn/networks/backbones/pointnet.py) or
+    ``standardised`` (minus the training data's mean, over its std: bagbc's choice)."""
+    loss: str = "standardised"
+    """Units the network predicts actions in, and so the MSE's: ``raw`` (ManiSkill-Learn's BC:
+    tanh scaled to the env's action range, MSE on the actions as recorded,
+    mani_skill_learn/methods/brl/bc.py) or ``standardised`` (per-dimension standardised actions:
+    bagbc's choice). Saved with the model, so evaluation acts the same way."""
     feature_diversity: bool = False
     """Project each member's global feature by its own fixed random orthogonal basis (the ensemble paper §2.4)."""
     members: int = 1
@@ -74,11 +88,17 @@ PRESETS: dict[str, dict] = {
     "baseline": {},
     # the ensemble paper §2.3: dropout p = 0.15 before the head's last two linear layers.
     "robust": dict(head_dropout=0.15),
-    # the super-convergence paper A.2.1 (Multi-task++): 8 heads, every free width doubled.
-    "large": dict(pn_hidden=512, embed_dim=512, heads=8, head_dim=32, mlp_dim=1024, head_hidden=512, head_dropout=0.15),
+    # the super-convergence paper A.2.1 (Multi-task++): "from 4 to 8 attention heads, and double the
+    # size of all the non-constrained layers". bagbc's reading: PointNet, token (embedding) and head
+    # widths doubled; the Transformer MLP kept at 1024 and heads at 32 wide (8 x 32 = 256 per
+    # attention, as the baseline's 4 x 32 = 128 doubled). No head dropout: that is the ensemble
+    # paper's, and the super-convergence paper does not mention it. 14,461,197 parameters at
+    # state 38, action 13, C = 3 against the paper's 15,115,303 (see `bagbc info --preset large`).
+    "large": dict(pn_hidden=512, embed_dim=512, heads=8, head_dim=32, mlp_dim=1024, head_hidden=512),
     # Sized for CPU runs on a 2-core machine.
     "small": dict(pn_hidden=64, embed_dim=64, heads=2, head_dim=32, mlp_dim=128, blocks=2, head_hidden=128,
                   head_dropout=0.15, xyz_scale=10.0),
+    # (state_input and loss are training choices: the training presets set them; see train/config.py)
 }
 
 

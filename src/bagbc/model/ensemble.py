@@ -4,8 +4,9 @@ Inputs carry a leading member axis (M, B, ...): with bootstrap each member sees 
 Inputs without it (B, ...) are shared by all members (inference on one observation).
 
 Normalisation lives in the module (buffers), so a checkpoint is self-contained: states are
-standardised with the dataset's statistics, the network predicts standardised actions through a
-tanh scaled to the action range, and :meth:`act` returns actions in the env's units.
+standardised with the dataset's statistics (or fed raw, ``state_input="raw"``), the network
+predicts standardised actions (or raw ones, ``loss="raw"``) through a tanh scaled to the action
+range, and :meth:`act` returns actions in the env's units.
 """
 
 from __future__ import annotations
@@ -50,7 +51,8 @@ class Ensemble(nn.Module):
         self.state2 = StackedLinear(E, E, gens)
         self.task_token = nn.Parameter(xavier_normal((1, E), E, E, gens))
         self.blocks = nn.ModuleList(
-            [StackedBlock(E, cfg.heads, cfg.head_dim, cfg.mlp_dim, cfg.dropout, gens, self.dropout_rng)
+            [StackedBlock(E, cfg.heads, cfg.head_dim, cfg.mlp_dim, cfg.dropout, gens, self.dropout_rng,
+                          p_attn=cfg.attn_prob_dropout, p_attn_out=cfg.attn_out_dropout)
              for _ in range(cfg.blocks)]
         )
         self.pool = StackedAttentionPooling(E, cfg.heads, cfg.head_dim, gens)
@@ -87,10 +89,16 @@ class Ensemble(nn.Module):
             std = t(std)
             return torch.where(std < 1e-6, torch.ones_like(std), std.clamp(min=min_std))
 
-        s_std = safe(state_std)
-        a_std = safe(action_std)
-        a_mean = t(action_mean)
-        self.state_mean.copy_(t(state_mean))
+        s_mean, s_std = t(state_mean), safe(state_std)
+        a_mean, a_std = t(action_mean), safe(action_std)
+        for name, value in (("state_input", self.cfg.state_input), ("loss", self.cfg.loss)):
+            if value not in ("raw", "standardised"):
+                raise ValueError(f"{name} must be 'raw' or 'standardised', not {value!r}")
+        if self.cfg.state_input == "raw":
+            s_mean, s_std = torch.zeros_like(s_mean), torch.ones_like(s_std)
+        if self.cfg.loss == "raw":
+            a_mean, a_std = torch.zeros_like(a_mean), torch.ones_like(a_std)
+        self.state_mean.copy_(s_mean)
         self.state_std.copy_(s_std)
         self.action_mean.copy_(a_mean)
         self.action_std.copy_(a_std)

@@ -45,6 +45,33 @@ def flops_per_sample(model, points: int, form: str = "efficient") -> int:
     return counter.get_total_flops() // M
 
 
+#: The super-convergence paper's Table 4 (state 38, action 13, C = 3): parameter counts as
+#: ManiSkill-Learn counts them (every nn.Parameter, the frozen ones too).
+PAPER_TABLE4 = {"baseline": 5_234_855, "multitask": 5_238_439, "multitask++": 15_115_303}
+
+
+def paper_count(n: int, cfg) -> dict:
+    """``n`` (bagbc's trainable parameters of ``cfg``) counted as ManiSkill-Learn counts, and the
+    reading of the one-hot that gives the paper's multi-task delta.
+
+    ManiSkill-Learn's DeterministicHead keeps the action scale and offset as ``nn.Parameter``s with
+    requires_grad=False (mani_skill_learn/networks/dense_heads/deterministic.py), and the paper's
+    counts include them: 2 x action_dim more (baseline: 5,234,829 + 26 = 5,234,855).
+
+    The one-hot appended to the agent state (the super-convergence paper §3.1) reaches every layer
+    the state reaches: the first layer of each of the C + 2 PointNets (the state is concatenated to
+    every point) and of the state MLP, T x (C + 3) x width inputs more (T = 2: +3,072). Table 4's
+    +3,584 is T x 256 more: one more 256-wide layer sees the one-hot. The reading that gives it
+    exactly: the one-hot also enters the action head's first layer (the global feature and the
+    one-hot concatenated), T x head_hidden more.
+    """
+    frozen = 2 * cfg.action_dim
+    out = {"frozen": frozen, "paper_way": n + frozen}
+    if cfg.num_tasks > 1:
+        out["onehot_in_head"] = n + frozen + cfg.num_tasks * cfg.head_hidden
+    return out
+
+
 def info(cfg: InfoConfig) -> None:
     from bagbc.errors import UserError
     from bagbc.model import Ensemble, preset
@@ -62,7 +89,20 @@ def info(cfg: InfoConfig) -> None:
     print(f"  parameters per learner  {n:,}" + (f"  (x{cfg.members} members = {n * cfg.members:,})" if cfg.members > 1 else ""))
     print(f"  FLOPs per sample        {eff / 1e9:.3f} G (efficient form; the masked all-points form: "
           f"{masked / 1e9:.3f} G, {masked / eff:.2f}x)")
-    arch = ", ".join(f"{k}={v}" for k, v in mcfg.to_dict().items() if k not in ("state_dim", "action_dim", "num_groups", "num_tasks", "members", "seed"))
+    pc = paper_count(n, mcfg)
+    print(f"  the papers' way         {pc['paper_way']:,}  (ManiSkill-Learn also counts the {pc['frozen']} frozen action "
+          f"scale/offset values of its DeterministicHead)")
+    if "onehot_in_head" in pc:
+        print(f"    with the task one-hot also into the head's first layer: {pc['onehot_in_head']:,}  (the reading "
+              f"that gives the super-convergence paper's multi-task delta, +{mcfg.num_tasks} x {mcfg.head_hidden})")
+    if (cfg.state_dim, cfg.action_dim, cfg.groups) == (38, 13, 3) and cfg.preset in ("baseline", "large"):
+        key = "multitask++" if cfg.preset == "large" else ("multitask" if cfg.tasks > 1 else "baseline")
+        ref = PAPER_TABLE4[key]
+        ours = pc.get("onehot_in_head", pc["paper_way"])
+        note = ("" if cfg.preset != "large" or cfg.tasks > 1 else
+                "; Multi-task++ is a 2-task model: add --tasks 2")
+        print(f"  the super-convergence paper Table 4 ({key}): {ref:,}; gap {ours - ref:+,}{note}")
+    arch = ", ".join(f"{k}={v}" for k, v in mcfg.to_dict().items() if k not in ("state_dim", "action_dim", "num_groups", "num_tasks", "members", "seed", "state_input", "loss"))
     print(f"  {arch}")
 
 

@@ -102,23 +102,29 @@ def _attend(q, k, v, key_mask, dropout: nn.Module):
 
 
 class StackedSelfAttention(nn.Module):
-    """Multi-head self-attention without biases (per head: E -> L for q, k, v; L -> E out)."""
+    """Multi-head self-attention without biases (per head: E -> L for q, k, v; L -> E out).
 
-    def __init__(self, embed_dim: int, heads: int, head_dim: int, p_drop: float, gens, rng: DropoutRng):
+    Two dropout sites, as ManiSkill-Learn's ``MultiHeadSelfAttention``
+    (mani_skill_learn/networks/modules/attention.py): on the attention probabilities and on the
+    attention's output (after the output projection). ``p_out`` defaults to ``p_drop``."""
+
+    def __init__(self, embed_dim: int, heads: int, head_dim: int, p_drop: float, gens, rng: DropoutRng,
+                 p_out: float | None = None):
         super().__init__()
         fi, fo = embed_dim * head_dim, heads * head_dim  # torch's fans for an (H, E, L) tensor
         self.w_q = nn.Parameter(xavier_normal((heads, embed_dim, head_dim), fi, fo, gens))
         self.w_k = nn.Parameter(xavier_normal((heads, embed_dim, head_dim), fi, fo, gens))
         self.w_v = nn.Parameter(xavier_normal((heads, embed_dim, head_dim), fi, fo, gens))
         self.w_o = nn.Parameter(xavier_normal((heads, head_dim, embed_dim), head_dim * embed_dim, heads * embed_dim, gens))
-        self.dropout = dropout(p_drop, rng)
+        self.dropout = dropout(p_drop, rng)  # attention probabilities
+        self.out_dropout = dropout(p_drop if p_out is None else p_out, rng)  # attention output
 
     def forward(self, x: torch.Tensor, key_mask: torch.Tensor) -> torch.Tensor:
         q = torch.einsum("mbte,mhel->mbhtl", x, self.w_q)
         k = torch.einsum("mbte,mhel->mbhtl", x, self.w_k)
         v = torch.einsum("mbte,mhel->mbhtl", x, self.w_v)
         out = _attend(q, k, v, key_mask, self.dropout)
-        return torch.einsum("mbhtl,mhle->mbte", out, self.w_o)
+        return self.out_dropout(torch.einsum("mbhtl,mhle->mbte", out, self.w_o))
 
 
 class StackedAttentionPooling(nn.Module):
@@ -145,13 +151,15 @@ class StackedBlock(nn.Module):
     """Post-norm block as in the baseline: one LayerNorm after the attention and after the MLP."""
 
     def __init__(self, embed_dim: int, heads: int, head_dim: int, mlp_dim: int, p_drop: float, gens,
-                 rng: DropoutRng):
+                 rng: DropoutRng, p_attn: float | None = None, p_attn_out: float | None = None):
         super().__init__()
-        self.attn = StackedSelfAttention(embed_dim, heads, head_dim, p_drop, gens, rng)
+        p_attn = p_drop if p_attn is None else p_attn
+        self.attn = StackedSelfAttention(embed_dim, heads, head_dim, p_attn, gens, rng,
+                                         p_attn if p_attn_out is None else p_attn_out)
         self.fc1 = StackedLinear(embed_dim, mlp_dim, gens)
         self.fc2 = StackedLinear(mlp_dim, embed_dim, gens)
         self.ln = StackedLayerNorm(embed_dim, len(gens))
-        self.dropout = dropout(p_drop, rng)
+        self.dropout = dropout(p_drop, rng)  # after the MLP
 
     def forward(self, x: torch.Tensor, key_mask: torch.Tensor) -> torch.Tensor:
         x = self.ln(x + self.attn(x, key_mask))

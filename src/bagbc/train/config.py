@@ -12,29 +12,46 @@ import tyro
 from bagbc.errors import UserError
 from bagbc.train.augment import AugmentConfig
 
-#: Training presets: the model preset and the optimisation of each paper setting.
+#: What every paper preset takes from ManiSkill-Learn's BC (haosulab/ManiSkill-Learn), where the
+#: papers say nothing else: the MSE on raw actions (mani_skill_learn/methods/brl/bc.py: the loss is
+#: F.mse_loss of the policy's tanh-scaled action against the recorded action) and the raw agent
+#: state (mani_skill_learn/networks/backbones/pointnet.py: PointNetWithInstanceInfoV0 feeds the
+#: state to its state MLP and into every PointNet as it is; no observation normalisation in the
+#: BC configs), all the data trained on (neither paper holds any out), and several datasets pooled
+#: into one replay buffer sampled uniformly (mani_skill_learn/env/replay_buffer.py).
+PAPER_DATA = dict(loss="raw", state_input="raw", val_fraction=0.0, task_sampling="pooled")
+
+#: Training presets: the model preset and the optimisation of each paper setting. Where each
+#: setting comes from (paper, ManiSkill-Learn, bagbc): the README's table "Where each setting
+#: comes from".
 TRAIN_PRESETS: dict[str, dict] = {
     # ManiSkill-Learn's challenge baseline: Adam lr 3e-4 (wd 5e-6), batch 128, 150k steps.
     "baseline": dict(model="baseline", optimizer="adam", schedule="constant", lr=3e-4, weight_decay=5e-6,
-                     batch_size=128, steps=150_000),
+                     batch_size=128, steps=150_000, **PAPER_DATA),
     # the ensemble paper §2.3: batch 1024 and head dropout 0.15.
     "robust": dict(model="robust", optimizer="adam", schedule="constant", lr=3e-4, weight_decay=5e-6,
-                   batch_size=1024, steps=150_000),
+                   batch_size=1024, steps=150_000, **PAPER_DATA),
     # the ensemble paper §2.4: 20 robust learners, bootstrap resamples, feature-diversity bases.
     "ensemble": dict(model="robust", optimizer="adam", schedule="constant", lr=3e-4, weight_decay=5e-6,
-                     batch_size=1024, steps=150_000, members=20, bootstrap=True, feature_diversity=True),
-    # the super-convergence paper §2: AdamW + OneCycle, 75k steps.
+                     batch_size=1024, steps=150_000, members=20, bootstrap=True, feature_diversity=True,
+                     **PAPER_DATA),
+    # the super-convergence paper §2: AdamW + OneCycle, 75k steps. The paper names neither max_lr
+    # nor weight decay: 1e-3 and 1e-2 are bagbc's choices (1e-2 is AdamW's PyTorch default).
     "onecycle": dict(model="baseline", optimizer="adamw", schedule="onecycle", lr=1e-3, weight_decay=1e-2,
-                     batch_size=128, steps=75_000),
+                     batch_size=128, steps=75_000, **PAPER_DATA),
     # the super-convergence paper §3: multi-task with a task one-hot, OneCycle, on-the-fly augmentation.
     "multitask": dict(model="baseline", optimizer="adamw", schedule="onecycle", lr=1e-3, weight_decay=1e-2,
-                      batch_size=128, steps=75_000, augment=True),
+                      batch_size=128, steps=75_000, augment=True, **PAPER_DATA),
     # the super-convergence paper §3.4 (Multi-task++): the large model.
     "multitask-large": dict(model="large", optimizer="adamw", schedule="onecycle", lr=1e-3, weight_decay=1e-2,
-                            batch_size=128, steps=75_000, augment=True),
-    # A useful policy in minutes on a 2-core CPU.
+                            batch_size=128, steps=75_000, augment=True, **PAPER_DATA),
+    # A useful policy in minutes on a 2-core CPU: bagbc's own settings throughout, none a paper's:
+    # standardised state and actions (the loss on standardised actions), 10% of the episodes held
+    # out for a validation loss (announced when the run starts and saved in run.json), tasks in
+    # equal shares of each batch.
     "cpu-small": dict(model="small", optimizer="adamw", schedule="onecycle", lr=2e-3, weight_decay=1e-2,
-                      batch_size=64, steps=3000),
+                      batch_size=64, steps=3000, loss="standardised", state_input="standardised",
+                      val_fraction=0.1, task_sampling="balanced"),
 }
 
 
@@ -49,6 +66,8 @@ class ModelOverrides:
     mlp_dim: int | None = None
     blocks: int | None = None
     dropout: float | None = None
+    attn_prob_dropout: float | None = None
+    attn_out_dropout: float | None = None
     head_hidden: int | None = None
     head_dropout: float | None = None
     xyz_scale: float | None = None
@@ -94,8 +113,23 @@ class TrainConfig:
     """Individual augmentations (override --augment)."""
     model: ModelOverrides = field(default_factory=ModelOverrides)
     """Architecture overrides."""
-    val_fraction: float = 0.1
-    """Share of episodes held out for the validation loss."""
+    loss: Literal["raw", "standardised"] | None = None
+    """MSE on raw actions (ManiSkill-Learn's BC; the paper presets) or on per-dimension standardised
+    actions (bagbc's; cpu-small). Preset default; saved with the model."""
+    state_input: Literal["raw", "standardised"] | None = None
+    """Agent state into the network raw (ManiSkill-Learn; the paper presets) or standardised with
+    the training data's statistics (bagbc's; cpu-small). Preset default; saved with the model."""
+    val_fraction: float | None = None
+    """Share of each dataset's episodes held out of training for the validation loss (preset
+    default: 0 for the paper presets, which train on everything, as the papers do; 0.1 for cpu-small)."""
+    val_data: Annotated[list[Path], tyro.conf.UseAppendAction] = field(default_factory=list)
+    """Validation dataset(s), apart from the training data (repeat for several tasks; each must be
+    of a task trained on). With it, no episode of the training data is held out."""
+    task_sampling: Literal["balanced", "pooled"] | None = None
+    """Multi-task batches: 'balanced' gives every task an equal share of each batch (bagbc's
+    choice; cpu-small); 'pooled' shares each batch in proportion to the tasks' training frames, as
+    uniform sampling from all datasets pooled (ManiSkill-Learn's single replay buffer; the paper
+    presets). Neither paper says how tasks are mixed."""
     log_every: int = 50
     """Steps between logged metrics (loss, lr, validation loss)."""
     checkpoint_every: int = 500
@@ -140,6 +174,10 @@ class EffectiveSettings:
     lr: float
     weight_decay: float
     augment: AugmentConfig
+    loss: str = "standardised"
+    state_input: str = "standardised"
+    val_fraction: float = 0.0
+    task_sampling: str = "balanced"
 
 
 def effective_settings(cfg: TrainConfig) -> EffectiveSettings:
@@ -160,12 +198,18 @@ def effective_settings(cfg: TrainConfig) -> EffectiveSettings:
         model_preset=preset_values["model"], steps=setting("steps"), batch_size=setting("batch_size"), members=members,
         bootstrap=setting("bootstrap", members > 1), feature_diversity=setting("feature_diversity", members > 1),
         optimizer=setting("optimizer"), schedule=setting("schedule"), lr=setting("lr"),
-        weight_decay=setting("weight_decay"), augment=aug,
+        weight_decay=setting("weight_decay"), augment=aug, loss=setting("loss", "standardised"),
+        state_input=setting("state_input", "standardised"),
+        val_fraction=0.0 if cfg.val_data and cfg.val_fraction is None else setting("val_fraction", 0.0),
+        task_sampling=setting("task_sampling", "balanced"),
     )
     if settings.steps < 1 or settings.batch_size < 1 or settings.members < 1:
         raise UserError("--steps, --batch-size and --members must be at least 1")
-    if not 0 <= cfg.val_fraction < 1:
+    if not 0 <= settings.val_fraction < 1:
         raise UserError("--val-fraction must be in [0, 1)")
+    if cfg.val_data and settings.val_fraction > 0:
+        raise UserError("give either --val-data or --val-fraction, not both: validation comes from a "
+                        "separate dataset or from held-out training episodes")
     return settings
 
 
@@ -190,6 +234,7 @@ def config_from_dict(d: dict, strict: bool = False, **fields) -> TrainConfig:
     names = {f.name for f in dataclasses.fields(TrainConfig)}
     try:
         d["data"] = [Path(p) for p in d.get("data", [])]
+        d["val_data"] = [Path(p) for p in d.get("val_data", [])]
         d["out"] = Path(d.get("out", TrainConfig.out))
         d["resume"] = Path(d["resume"]) if d.get("resume") else None
         d["aug"] = d["aug"] if isinstance(d.get("aug"), AugmentConfig) else AugmentConfig(**d.get("aug", {}))

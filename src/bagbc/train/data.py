@@ -2,9 +2,17 @@
 needs to know of them, and the batches drawn from one or several datasets (multi-task), per
 ensemble member.
 
-Each task keeps its own bootstrap sampler; a member's batch takes an equal share from every task
-(balanced sampling, the super-convergence paper §3), so a small task is not drowned by a large one. Batch k of
-member m is a pure function of (seed, m, k): resuming draws exactly the same batches.
+Each task keeps its own bootstrap sampler; a member's batch takes a fixed share from every task.
+How the shares are set is ``task_sampling`` (neither paper says how its tasks are mixed):
+
+- ``balanced``: equal shares, so a small task is not drowned by a large one (bagbc's choice);
+- ``pooled``: shares in proportion to each task's training frames, the expected make-up of a
+  batch drawn uniformly from all the datasets pooled, as ManiSkill-Learn's single replay buffer
+  does (stratified: every batch has that make-up, without the batch-to-batch variation).
+
+Batch k of member m is a pure function of (seed, m, k): resuming draws exactly the same batches.
+Validation frames come from held-out episodes (``val_fraction``) or from separate validation
+datasets (``val_datasets``), never both.
 """
 
 from __future__ import annotations
@@ -85,9 +93,14 @@ def model_meta(datasets) -> dict:
 
 class TaskStreams:
     def __init__(self, datasets: list[Dataset], members: int, seed: int, bootstrap: bool, val_fraction: float,
-                 member_offset: int = 0):
+                 member_offset: int = 0, task_sampling: str = "balanced", val_datasets: list[Dataset] | None = None):
+        if task_sampling not in ("balanced", "pooled"):
+            raise UserError(f"--task-sampling must be balanced or pooled, not {task_sampling!r}")
+        if val_datasets and val_fraction > 0:
+            raise UserError("validation from --val-data or from held-out episodes (--val-fraction), not both")
         self.datasets = datasets
         self.members = members
+        self.task_sampling = task_sampling
         self.train_frames, self.val_frames, self.samplers = [], [], []
         for t, ds in enumerate(datasets):
             train, val = ds.split(val_fraction, seed=seed)
@@ -97,15 +110,35 @@ class TaskStreams:
             self.val_frames.append(val)
             self.samplers.append(BootstrapSampler(train, members, seed=seed * 1000 + t, bootstrap=bootstrap,
                                                   member_offset=member_offset))
+        # separate validation datasets: (task index, dataset, all its frames)
+        self.val_sets = []
+        tasks = [ds.task for ds in datasets]
+        for vd in val_datasets or []:
+            if vd.task not in tasks:
+                raise UserError(f"--val-data {vd.path} is of task {vd.task}, not one trained on ({', '.join(tasks)})")
+            first = datasets[tasks.index(vd.task)]
+            if (vd.action_dim, vd.state_dim, vd.group_names, vd.points) != (first.action_dim, first.state_dim,
+                                                                            first.group_names, first.points):
+                raise UserError(f"--val-data {vd.path} does not match the training data of {vd.task} "
+                                "(actions, state, groups or points differ)")
+            self.val_sets.append((tasks.index(vd.task), vd, np.arange(vd.num_frames)))
 
     @property
     def num_tasks(self) -> int:
         return len(self.datasets)
 
     def task_batch_sizes(self, batch_size: int) -> list[int]:
-        """How many of a member's ``batch_size`` samples each task gives (as equal as can be)."""
+        """How many of a member's ``batch_size`` samples each task gives: as equal as can be
+        (balanced), or in proportion to the tasks' training frames, largest remainders first (pooled)."""
         T = self.num_tasks
-        return [batch_size // T + (t < batch_size % T) for t in range(T)]
+        if self.task_sampling == "balanced" or T == 1:
+            return [batch_size // T + (t < batch_size % T) for t in range(T)]
+        frames = np.array([len(f) for f in self.train_frames], dtype=np.float64)
+        exact = batch_size * frames / frames.sum()
+        sizes = np.floor(exact).astype(int)
+        for t in np.argsort(-(exact - sizes), kind="stable")[: batch_size - sizes.sum()]:
+            sizes[t] += 1
+        return sizes.tolist()
 
     def step_indices(self, step: int, batch_size: int) -> list[np.ndarray]:
         """Per task: (members, that task's batch size) frame indices for this step."""
@@ -133,6 +166,17 @@ class TaskStreams:
     def val_batch(self, limit: int = 512, seed: int = 0) -> dict[str, np.ndarray] | None:
         """A fixed validation set (the same frames for every member), or None without one."""
         rng = np.random.default_rng(seed)
+        if self.val_sets:
+            total = sum(len(f) for _, _, f in self.val_sets)
+            parts = []
+            for t, vd, frames in self.val_sets:
+                n = min(len(frames), max(1, limit * len(frames) // total))
+                idx = np.sort(rng.choice(frames, n, replace=False))
+                fr = vd.read(idx)
+                fr = {k: fr[k][None] for k in ("xyz", "rgb", "group", "state", "action")}
+                fr["task"] = np.full((1, n), t, dtype=np.int64)
+                parts.append(fr)
+            return {k: np.concatenate([p[k] for p in parts], axis=1) for k in parts[0]}
         per_task = []
         total = sum(len(v) for v in self.val_frames)
         if total == 0:

@@ -1,7 +1,8 @@
 """The learner: what one training step does to a batch (robomimic's ``train_on_batch``).
 
 A :class:`Learner` holds the model, its optimiser and learning-rate schedule, and computes the
-loss: per-member MSE on standardised actions, with augmentation and dropout drawn from each
+loss: per-member MSE on actions (raw, as ManiSkill-Learn's BC, or standardised: ``--loss``; the
+model holds the choice, see :meth:`bagbc.model.ensemble.Ensemble.set_normalization`), with augmentation and dropout drawn from each
 member's own streams (:mod:`bagbc.streams`), so a member trains alike alone or stacked with
 others. It knows nothing of run folders, logs or Ray: :mod:`bagbc.train.run` drives it.
 """
@@ -25,7 +26,8 @@ def build_model(cfg: TrainConfig, settings: EffectiveSettings, datasets):
     ov = {k: v for k, v in dataclasses.asdict(cfg.model).items() if v is not None}
     mcfg = preset(settings.model_preset, state_dim=datasets[0].state_dim, action_dim=datasets[0].action_dim,
                   num_groups=datasets[0].num_groups, num_tasks=T if T > 1 else 0, members=settings.members,
-                  feature_diversity=settings.feature_diversity, seed=cfg.seed, member_offset=cfg.first_member, **ov)
+                  feature_diversity=settings.feature_diversity, seed=cfg.seed, member_offset=cfg.first_member,
+                  loss=settings.loss, state_input=settings.state_input, **ov)
     if mcfg.embed_dim % 2 or mcfg.pn_hidden % 2:
         raise UserError("pn_hidden and embed_dim must be even (max/mean pooling splits them in halves)")
     model = Ensemble(mcfg)
@@ -51,7 +53,8 @@ def make_optimizer(model, settings: EffectiveSettings, cfg: TrainConfig):
 
 
 def batch_loss(model, batch: dict, cfg_aug, seed: int, step: int, autocast: bool):
-    """Per-member MSE (M,) on standardised actions; augmentation and dropout draw from per-member
+    """Per-member MSE (M,) in the model's action units (``model.cfg.loss``: raw or standardised);
+    augmentation and dropout draw from per-member
     streams of (seed, member, step), so a member trains alike alone or stacked with others."""
     from bagbc.train.augment import augment
 

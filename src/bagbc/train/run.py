@@ -136,8 +136,14 @@ def train_here(cfg: TrainConfig) -> Path:
         "datasets": meta["datasets"],
     }, indent=1))
 
-    streams = TaskStreams(datasets, settings.members, cfg.seed, settings.bootstrap, cfg.val_fraction,
-                          member_offset=cfg.first_member)
+    val_datasets = open_datasets(cfg.val_data) if cfg.val_data else None
+    streams = TaskStreams(datasets, settings.members, cfg.seed, settings.bootstrap, settings.val_fraction,
+                          member_offset=cfg.first_member, task_sampling=settings.task_sampling,
+                          val_datasets=val_datasets)
+    if settings.val_fraction > 0:
+        held = sum(len(v) for v in streams.val_frames)
+        console.print(f"validation: {held} frames of held-out episodes ({settings.val_fraction:.0%} of each dataset's "
+                      "episodes), not trained on; --val-fraction 0 trains on all, --val-data validates apart")
     val = streams.val_batch()
     val = to_torch(val, device) if val is not None else None
     log = _MetricsLog(run, purge_step=start if resuming else None)
