@@ -10,7 +10,14 @@ A grid file (YAML)::
     grid:                     # every combination of these; dotted names reach nested fields
       batch_size: [128, 256, 512, 1024]
       model.head_dropout: [0.0, 0.15]
+    exclude:                  # optional: combinations left out (each a partial cell)
+      - {batch_size: 128, model.head_dropout: 0.15}
     eval: {episodes: 50, seeds: [0, 1], split: all}
+
+Instead of ``grid``, ``cells`` lists the cells one by one (a paper's rows), each a mapping of
+fields (dotted names too) set over ``base``; ``label`` names a cell (default: its fields). The
+eval mapping's ``episodes`` counts episodes per seed and split; ``episodes_per_object`` instead
+counts per training object of the task (the super-convergence paper's "10 trials per environment").
 
 Ready-made grids (``bagbc sweep ensemble-table2`` etc.) live in bagbc/scale/grids. Cells whose
 model and results exist are skipped, so a re-run finishes what is missing. Each cell is a run folder
@@ -52,7 +59,14 @@ class SweepConfig:
     steps: int | None = None
     """Replace the grid's base steps (cells that set their own steps keep them)."""
     episodes: int | None = None
-    """Override the evaluation episodes per seed."""
+    """Override the evaluation episodes per seed (and per split). The ready-made grids default to
+    their paper's count: ensemble-table2/-table3 200 episodes per cell on the training objects (the
+    ensemble paper §3.3), superconvergence-table1 10 per training object (the super-convergence
+    paper Table 1). On this project's 2-core CPU, at the README's measured ~58 evaluation env
+    steps/s (small policy, one env), an episode that runs to a cabinet's 400-step limit takes ~7 s:
+    200 episodes up to ~23 min per cell, so a ready-made grid's evaluations alone take up to ~3 h
+    (table2, table3; more for the 20-member cells) and ~3 h (superconvergence-table1: 4 cells x 400
+    episodes of the 40 training cabinets), before training. Pass --episodes for a smaller look."""
     dry_run: bool = False
     """Print the cells and exit."""
 
@@ -76,8 +90,9 @@ def load_grid(name: str) -> dict:
         grid = yaml.safe_load(path.read_text())
     except yaml.YAMLError as e:
         raise UserError(f"{path} is not valid YAML: {e}") from None
-    if not isinstance(grid, dict) or "grid" not in grid:
-        raise UserError(f"{path}: a grid file needs a 'grid' mapping (and optionally 'base', 'eval', 'name')")
+    if not isinstance(grid, dict) or ("grid" in grid) == ("cells" in grid):
+        raise UserError(f"{path}: a grid file needs a 'grid' mapping or a 'cells' list, one of them "
+                        "(and optionally 'base', 'exclude', 'eval', 'name')")
     grid.setdefault("name", path.stem)
     return grid
 
@@ -89,11 +104,36 @@ def _set(d: dict, dotted: str, value) -> None:
     d[keys[-1]] = value
 
 
+def _listed_cells(grid: dict) -> list[tuple[str, dict]]:
+    """A grid's explicit ``cells`` list: each a mapping of fields over ``base``."""
+    out = []
+    for i, cell in enumerate(grid["cells"]):
+        if not isinstance(cell, dict):
+            raise UserError(f"grid cell {i + 1} is not a mapping of fields: {cell!r}")
+        cell = dict(cell)
+        label = cell.pop("label", None)
+        cfg = json.loads(json.dumps(grid.get("base", {})))
+        for k, v in cell.items():
+            _set(cfg, k, v)
+        label = label or "-".join(f"{k.split('.')[-1]}={v}" for k, v in cell.items()) or "base"
+        out.append((str(label).replace("/", "_"), cfg))
+    return out
+
+
+def _excluded(combo: dict, exclude: list[dict]) -> bool:
+    return any(all(combo.get(k) == v for k, v in ex.items()) for ex in exclude)
+
+
 def cells(grid: dict) -> list[tuple[str, dict]]:
+    if "cells" in grid:
+        return _listed_cells(grid)
+    exclude = grid.get("exclude") or []
     names = list(grid["grid"])
     values = [v if isinstance(v, list) else [v] for v in grid["grid"].values()]
     out = []
     for combo in itertools.product(*values):
+        if _excluded(dict(zip(names, combo)), exclude):
+            continue
         cfg = json.loads(json.dumps(grid.get("base", {})))
         parts = []
         for k, v in zip(names, combo):
@@ -129,8 +169,11 @@ def run_cell(label: str, cfg_dict: dict, eval_cfg: dict, cell_dir: str) -> dict:
         _, meta = load_model(run)
         results = {}
         for task in meta["tasks"]:
+            episodes = int(eval_cfg.get("episodes", 20))
+            if eval_cfg.get("episodes_per_object"):
+                episodes = int(eval_cfg["episodes_per_object"]) * max(1, len(meta.get("objects", {}).get(task) or []))
             res = evaluate_unless_done(EvalConfig(model=run, env=task, split=eval_cfg.get("split", "all"),
-                                                  episodes=int(eval_cfg.get("episodes", 20)),
+                                                  episodes=episodes,
                                                   seeds=list(eval_cfg.get("seeds", [0])),
                                                   max_steps=eval_cfg.get("max_steps")))
             results[task] = res["summary"]
@@ -149,6 +192,7 @@ def sweep(cfg: SweepConfig) -> Path:
     eval_cfg = dict(grid.get("eval", {}))
     if cfg.episodes is not None:
         eval_cfg["episodes"] = cfg.episodes
+        eval_cfg.pop("episodes_per_object", None)
     todo = cells(grid)
     if cfg.dry_run:
         for label, c in todo:
