@@ -138,3 +138,21 @@ def test_readme_does_not_credit_the_super_convergence_paper_with_unsourced_numbe
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
     assert "max lr 2e-3, weight decay 0.01: the super-convergence paper's" not in readme
     assert "#### Where each setting comes from" in readme
+
+
+def test_train_with_raw_loss_pooled_tasks_and_separate_validation(pick_small, pull_small, tmp_path):
+    import json
+
+    from conftest import TINY_MODEL, run_cli
+
+    run = tmp_path / "run"
+    r = run_cli("train", "--data", str(pick_small), "--data", str(pull_small), "--val-data", str(pull_small),
+                "--out", str(run), "--preset", "cpu-small", "--batch-size", "8", "--steps", "4", "--log-every", "2",
+                "--loss", "raw", "--state-input", "raw", "--task-sampling", "pooled", *TINY_MODEL)
+    assert r.returncode == 0, r.stderr
+    saved = json.loads((run / "model" / "model.json").read_text())
+    assert (saved["model_config"]["loss"], saved["model_config"]["state_input"]) == ("raw", "raw")
+    resolved = json.loads((run / "run.json").read_text())["resolved"]
+    assert resolved["val_fraction"] == 0.0 and resolved["task_sampling"] == "pooled"
+    rows = [json.loads(l) for l in (run / "metrics.jsonl").read_text().splitlines()]
+    assert "val_loss" in rows[-1]
