@@ -29,7 +29,7 @@ def test_rollout_writes_well_formed_results(runs):
     run = runs["ensemble"]
     r = run_cli("eval", str(run), "--episodes", "2", "--max-steps", "12")
     assert r.returncode == 0, r.stderr
-    res = json.loads((run / "eval" / "PickCube-v1-all" / "results.json").read_text())
+    res = json.loads((run / "eval" / "PickCube-v1-all-2ep-seeds0-12-steps-once" / "results.json").read_text())
     assert res["env_id"] == "PickCube-v1" and res["max_steps"] == 12 and res["members"] == 2
     eps = res["episodes"]
     assert len(eps) == 2
@@ -42,6 +42,32 @@ def test_rollout_writes_well_formed_results(runs):
     assert s["episodes"] == 2 and 0 <= s["success_once"] <= 1
     assert res["timing"]["env_steps"] == 24 and res["timing"]["steps_per_s"] > 0
     assert "success" in r.stderr + r.stdout
+    assert "results -> " in r.stdout + r.stderr
+
+
+def test_earlier_results_are_kept_and_reused(runs, tmp_path):
+    """Each evaluation keeps its folder; the same settings reuse it unless --overwrite (issue 12.1)."""
+    run = tmp_path / "run"
+    shutil.copytree(runs["single"], run)
+    shutil.rmtree(run / "eval", ignore_errors=True)
+    args = ["eval", str(run), "--max-steps", "3"]
+    assert run_cli(*args, "--episodes", "2").returncode == 0
+    first = run / "eval" / "PickCube-v1-all-2ep-seeds0-3-steps-once" / "results.json"
+    before = first.read_text()
+    r = run_cli(*args, "--episodes", "1")
+    assert r.returncode == 0, r.stderr
+    assert first.read_text() == before  # not replaced
+    assert (run / "eval" / "PickCube-v1-all-1ep-seeds0-3-steps-once" / "results.json").exists()
+    r = run_cli(*args, "--episodes", "2")
+    assert r.returncode == 0 and "reusing" in r.stdout + r.stderr and first.read_text() == before
+    r = run_cli(*args, "--episodes", "2", "--overwrite")
+    assert r.returncode == 0 and "reusing" not in r.stdout + r.stderr
+    assert json.loads(first.read_text())["wall_seconds"] != json.loads(before)["wall_seconds"]
+    # --out holding results of other settings: refused unless --overwrite
+    out = first.parent
+    r = run_cli(*args, "--episodes", "1", "--out", str(out))
+    assert r.returncode == 2 and "other settings" in r.stderr and "episodes_per_round" in r.stderr
+    assert json.loads(first.read_text())["episodes_per_round"] == 2
 
 
 def test_parallel_envs_give_the_same_episodes(runs, tmp_path):
@@ -91,6 +117,9 @@ def test_bad_eval_input(runs, tmp_path):
     fails([run, "--env", "PushCube-v1"], "trained on")  # a checkpoint for another env
     fails([run, "--env", "PickCub-v1"], "unknown env id")
     fails([run, "--episodes", "0"], "at least 1")
+    fails([run, "--seeds", "5", "5"], "repeats 5")
+    fails([run, "--max-steps", "0"], "--max-steps must be at least 1")
+    fails([run, "--num-envs", "0"], "--num-envs must be at least 1")
     blocker = tmp_path / "file"
     blocker.write_text("")
     fails([run, "--episodes", "1", "--out", blocker / "sub"], "cannot write")
@@ -98,6 +127,7 @@ def test_bad_eval_input(runs, tmp_path):
     fails([layout, "--episodes", "1", "--max-steps", "3"], "observation layout")
     mode = _edited(run, tmp_path, "mode", lambda m: m.update(control_mode="pd_joint_pos"))
     fails([mode, "--episodes", "1", "--max-steps", "3"], "control mode")
+    assert not (layout / "eval").exists() and not (mode / "eval").exists()  # no empty folders left
     fails([tmp_path, "--episodes", "1"], "no bagbc model")
 
 

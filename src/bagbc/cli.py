@@ -36,6 +36,18 @@ def _commands() -> dict[str, tuple[type, Callable]]:
     return cmds
 
 
+def one_line(message: str, limit: int = 400) -> str:
+    """A message on one line: a multi-line one (a library's report) keeps its first lines, joined,
+    and says how many more there were."""
+    lines = [l.strip() for l in message.splitlines() if l.strip()]
+    if len(lines) <= 1:
+        return lines[0] if lines else message
+    text = " ".join(lines[:2])
+    if len(text) > limit:
+        text = text[:limit] + "..."
+    return text + (f" (and {len(lines) - 2} more lines)" if len(lines) > 2 else "")
+
+
 def main(argv: list[str] | None = None) -> int:
     import tyro
 
@@ -53,13 +65,16 @@ def main(argv: list[str] | None = None) -> int:
             prog="bagbc",
             description=__doc__,
         )
+        from bagbc.given import mark_given
+
+        mark_given(cfg, argv[1:])  # which options were typed (resume refuses a typed value that differs)
         for cls, fn in cmds.values():
             if type(cfg) is cls:
                 fn(cfg)
                 return 0
         raise AssertionError("unreachable: no handler for the parsed config")
     except UserError as e:
-        print(f"bagbc: error: {e}", file=sys.stderr)
+        print(f"bagbc: error: {one_line(str(e))}", file=sys.stderr)
         return e.exit_code
     except KeyboardInterrupt:
         print("bagbc: interrupted", file=sys.stderr)

@@ -1,7 +1,8 @@
 """Train unless done, evaluate unless done: the stages the demo, the sweep and the studies reuse.
 
 A run is done when its final model exists (``RUN/model/model.safetensors``); an evaluation when
-its ``results.json`` does. ``runner(name, done, fn)`` decides how a stage runs (the demo prints
+the ``results.json`` of the same settings does (its folder is named by them, see
+:func:`bagbc.evaluate.evaluate.eval_name`). ``runner(name, done, fn)`` decides how a stage runs (the demo prints
 and times it; the default just calls ``fn`` unless ``done``).
 """
 
@@ -35,10 +36,10 @@ def train_unless_done(cfg, name: str = "train", runner: Runner = _run_unless_don
 
 def evaluate_unless_done(cfg, name: str = "evaluate", runner: Runner = _run_unless_done) -> dict:
     """Evaluate ``cfg`` (an EvalConfig, with its env given) unless its results exist; returns the results."""
-    from bagbc.evaluate.evaluate import evaluate, results_folder
+    from bagbc.evaluate.evaluate import evaluate, results_folder, reusable_results
 
     if cfg.env is None:
         raise ValueError("evaluate_unless_done needs the EvalConfig's env")
     results = results_folder(cfg, cfg.env) / "results.json"
-    runner(name, results.exists(), lambda: evaluate(cfg))
+    runner(name, reusable_results(cfg, cfg.env) is not None, lambda: evaluate(cfg))
     return json.loads(results.read_text())

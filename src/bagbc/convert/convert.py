@@ -10,6 +10,7 @@ mode is asked for, the actions are first converted at the state level (see
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -149,8 +150,7 @@ def convert(cfg: ConvertConfig) -> Path:
     if cfg.procs < 1:
         raise UserError("--procs must be at least 1")
     out = Path(cfg.out)
-    if out.exists() and not cfg.overwrite:
-        raise UserError(f"{out} exists; choose another --out or pass --overwrite")
+    check_output(out, Path(cfg.raw), cfg.overwrite)  # before any work
     raw = RawTrajectory(cfg.raw)
     check_env_id(raw.env_id)
     episodes = raw.successful()
@@ -173,10 +173,6 @@ def convert(cfg: ConvertConfig) -> Path:
     for source in raw.control_modes():
         check_convertible(source, target, supported_control_modes(main.env))
     raw_sha = file_sha256(cfg.raw)
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise UserError(f"cannot create {out.parent}: {e.strerror}") from None
 
     procs = min(cfg.procs, len(episodes))
     objects: list[str] = []
@@ -242,6 +238,29 @@ def convert(cfg: ConvertConfig) -> Path:
         + (f"; skipped {len(skipped)}" if skipped else "")
     )
     return path
+
+
+def check_output(out: Path, raw: Path, overwrite: bool) -> None:
+    """Refuse an output that would destroy an input or something that is not a dataset, or that
+    cannot be written, before the conversion runs; remove what killed conversions to ``out`` left."""
+    from bagbc.safety import refuse_overlap, remove_stale
+
+    refuse_overlap(out, [raw, raw.with_suffix(".json")])
+    if out.exists():
+        if not out.is_dir():
+            raise UserError(f"--out {out} is a file, not a dataset folder; choose another --out")
+        if not overwrite:
+            raise UserError(f"{out} exists; choose another --out or pass --overwrite")
+        if any(out.iterdir()) and not (out / "manifest.json").exists():
+            raise UserError(f"--out {out} is not a bagbc dataset; --overwrite replaces only datasets: "
+                            "choose another --out")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UserError(f"cannot create {out.parent}: {e.strerror}") from None
+    if not os.access(out.parent, os.W_OK):
+        raise UserError(f"cannot write to {out.parent}")
+    remove_stale(out.parent, out.name + ".partial-")
 
 
 def _interleave(main: EpisodeRenderer, pool, episodes: list[dict], procs: int):

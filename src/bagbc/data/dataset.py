@@ -11,6 +11,25 @@ import numpy as np
 from bagbc.errors import UserError
 
 
+def _first_line(e: BaseException) -> str:
+    text = str(e).strip()
+    return text.splitlines()[0] if text else type(e).__name__
+
+
+def _cache_dir() -> Path:
+    """Where verifications are remembered: $XDG_CACHE_HOME/bagbc/verified (~/.cache/bagbc/verified)."""
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "bagbc" / "verified"
+
+
+def _cache_key(data: Path, content_hash: str) -> str:
+    import hashlib
+
+    st = data.stat()
+    ident = f"{data.resolve()}|{st.st_size}|{st.st_mtime_ns}|{content_hash}"
+    return hashlib.sha256(ident.encode()).hexdigest()[:32]
+
+
 class Dataset:
     """A converted point-cloud dataset (see :mod:`bagbc.data.format` for the layout).
 
@@ -19,7 +38,7 @@ class Dataset:
     memory-mapped, and each frame's points decompress on their own.
     """
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, verify: bool = True):
         from bagbc.data.format import FORMAT
 
         self.path = Path(path)
@@ -38,12 +57,86 @@ class Dataset:
         self._pid = None
         self._f = None
         self._mm: dict[str, np.ndarray] = {}
-        f = self._file()
-        ep = f["episodes"]
-        self.episode_start = ep["start"][()]
-        self.episode_length = ep["length"][()]
-        self.episode_seed = ep["seed"][()]
-        self.episode_object = ep["object"][()]
+        try:
+            f = self._file()
+            ep = f["episodes"]
+            self.episode_start = ep["start"][()]
+            self.episode_length = ep["length"][()]
+            self.episode_seed = ep["seed"][()]
+            self.episode_object = ep["object"][()]
+        except (OSError, KeyError, ValueError) as e:
+            raise UserError(f"{self.path / 'data.h5'} is unreadable (truncated or corrupt?): {_first_line(e)}") from None
+        self._check_shapes()
+        if verify:
+            self.verify()
+
+    def _check_shapes(self) -> None:
+        """Every per-frame array has one row per frame, every episode lies inside them."""
+        frames = self._f["frames"]
+        for k in ("xyz", "rgb", "group", "state", "action", "episode", "t", "object"):
+            if k not in frames:
+                raise UserError(f"{self.path}: data.h5 lacks frames/{k}; the dataset is damaged, convert it again")
+            if frames[k].shape[0] != self.num_frames:
+                raise UserError(f"{self.path}: frames/{k} has {frames[k].shape[0]} rows but the manifest says "
+                                f"{self.num_frames} frames; the dataset is damaged, convert it again")
+        n_ep = len(self.episode_start)
+        if n_ep != self.num_episodes or (n_ep and (self.episode_start + self.episode_length).max() > self.num_frames):
+            raise UserError(f"{self.path}: its episode table does not match its {self.num_frames} frames; "
+                            "the dataset is damaged, convert it again")
+
+    def verify(self, force: bool = False, quiet: bool = False) -> float:
+        """Check the manifest's content hash against the arrays (once per version of data.h5: a
+        verification is remembered by path, size and mtime in the user's cache folder); ``force``
+        ignores that memory. Returns the seconds it took (0 when remembered)."""
+        import time
+
+        from bagbc.data.format import content_hash
+
+        want = self.manifest.get("content_hash")
+        if not want:
+            return 0.0
+        key = _cache_key(self.path / "data.h5", want)
+        mark = _cache_dir() / key
+        if not force and mark.exists():
+            return 0.0
+        size = (self.path / "data.h5").stat().st_size
+        if not quiet and size > 50e6:
+            import sys
+
+            print(f"bagbc: verifying {self.path} ({size / 1e6:.0f} MB, once per version of the file)", file=sys.stderr)
+        t0 = time.perf_counter()
+        try:
+            got = content_hash(self.path)
+        except (OSError, KeyError, ValueError) as e:
+            raise UserError(f"{self.path / 'data.h5'} is corrupt (reading it failed: {_first_line(e)}); "
+                            "convert the dataset again") from None
+        if got != want:
+            raise UserError(f"{self.path}: its arrays do not match the manifest's content hash (changed or corrupt "
+                            "after conversion); convert it again")
+        try:
+            mark.parent.mkdir(parents=True, exist_ok=True)
+            tmp = mark.with_name(f".{key}.{os.getpid()}")
+            tmp.write_text(f"{(self.path / 'data.h5').resolve()}\n")
+            os.replace(tmp, mark)
+        except OSError:
+            pass  # no cache folder to write: verify again next time
+        return time.perf_counter() - t0
+
+    def action_bounds_warning(self) -> str | None:
+        """A warning when recorded actions leave the env's action bounds (the policy's tanh head
+        cannot reach them: a corrupt or foreign dataset)."""
+        lo, hi = self.manifest.get("action_low"), self.manifest.get("action_high")
+        a = self.stats.get("action", {})
+        if not lo or not hi or "min" not in a:
+            return None
+        lo, hi, amin, amax = map(np.asarray, (lo, hi, a["min"], a["max"]))
+        tol = 1e-4 * np.maximum(1.0, hi - lo)
+        bad = np.nonzero((amin < lo - tol) | (amax > hi + tol))[0]
+        if not len(bad):
+            return None
+        d = int(bad[0])
+        return (f"{self.path}: actions leave the env's action bounds in {len(bad)} dimension(s), e.g. a[{d}] spans "
+                f"[{amin[d]:g}, {amax[d]:g}] outside [{lo[d]:g}, {hi[d]:g}]")
 
     # -- metadata -----------------------------------------------------------------------------
     @property
@@ -119,7 +212,11 @@ class Dataset:
             ds = f["frames"][k]
             buf = np.empty((len(uniq), *ds.shape[1:]), dtype=ds.dtype)
             for j, i in enumerate(uniq):
-                ds.read_direct(buf, np.s_[i], np.s_[j])
+                try:
+                    ds.read_direct(buf, np.s_[i], np.s_[j])
+                except OSError as e:
+                    raise UserError(f"{self.path / 'data.h5'} is corrupt (frame {i} of frames/{k} cannot be read: "
+                                    f"{_first_line(e)}); convert the dataset again") from None
             out[k] = buf[inverse]
         return out
 

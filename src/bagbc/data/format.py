@@ -56,6 +56,27 @@ def file_sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+def content_hash(path: Path, on_bytes=None) -> str:
+    """Recompute a dataset's content hash (what the writer put in manifest.json): SHA-256 over,
+    episode by episode, its xyz, rgb, group, state and action arrays. Raises OSError or KeyError
+    when the file cannot be read (corrupt chunks, missing arrays)."""
+    import h5py
+
+    h = hashlib.sha256()
+    with h5py.File(Path(path) / "data.h5", "r") as f:
+        fr, ep = f["frames"], f["episodes"]
+        starts, lengths = ep["start"][()], ep["length"][()]
+        small = {k: fr[k][()] for k in ("state", "action")}
+        for a, n in zip(starts, lengths):
+            for k in ("xyz", "rgb", "group", "state", "action"):
+                arr = small[k][a:a + n] if k in small else fr[k][a:a + n]
+                b = np.ascontiguousarray(arr).tobytes()
+                h.update(b)
+                if on_bytes is not None:
+                    on_bytes(len(b))
+    return h.hexdigest()
+
+
 class _Moments:
     def __init__(self, dim: int):
         self.n = 0

@@ -23,6 +23,9 @@ class InspectConfig:
     """Which frame to render."""
     png: Path | None = None
     """Where to write the picture (default: DATASET/frame_<frame>.png)."""
+    verify: bool = False
+    """Check the content hash now, even if this version of the file was verified before (that
+    check runs anyway the first time a dataset is opened, and is remembered in ~/.cache/bagbc)."""
 
 
 GROUP_COLOURS = ["#e41a1c", "#377eb8", "#4daf4a", "#984ea3", "#ff7f00", "#a65628", "#f781bf"]
@@ -34,7 +37,8 @@ def render_frame(ds, i: int, path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fr = ds[i]
+    fr = ds[i]  # a read error is the dataset's (a UserError that says so), not the picture's
+    path = Path(path)
     xyz, group = fr["xyz"], fr["group"].astype(int)
     names = ds.group_names + ["background"]
     fig, axes = plt.subplots(1, 2, figsize=(11, 5))
@@ -87,13 +91,23 @@ def summary(ds) -> str:
 def inspect(cfg: InspectConfig) -> None:
     from bagbc.data.dataset import Dataset
 
-    ds = Dataset(cfg.dataset)
+    ds = Dataset(cfg.dataset, verify=not cfg.verify)
+    if cfg.verify:
+        mb = (ds.path / "data.h5").stat().st_size / 1e6
+        dt = ds.verify(force=True, quiet=True)
+        print(f"content hash verified: {mb:.1f} MB in {dt:.2f} s ({mb / max(dt, 1e-9):.0f} MB/s)")
     if not 0 <= cfg.frame < ds.num_frames:
         raise UserError(f"--frame must be in [0, {ds.num_frames})")
     print(summary(ds))
-    path = cfg.png or ds.path / f"frame_{cfg.frame}.png"
+    warning = ds.action_bounds_warning()
+    if warning:
+        import sys
+
+        print(f"bagbc: warning: {warning}", file=sys.stderr)
+    path = Path(cfg.png or ds.path / f"frame_{cfg.frame}.png")
+    ds[cfg.frame]  # read before drawing: a corrupt frame is reported as such
     try:
-        render_frame(ds, cfg.frame, Path(path))
+        render_frame(ds, cfg.frame, path)
     except OSError as e:
-        raise UserError(f"cannot write {path}: {e.strerror}") from None
+        raise UserError(f"cannot write {path}: {e.strerror or e}") from None
     print(f"frame {cfg.frame} rendered to {path}")

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import shutil
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -43,7 +45,10 @@ class EvalConfig:
     video: int = 0
     """Save mp4 videos of the first K episodes."""
     out: Path | None = None
-    """Output folder (default: MODEL/eval/<env>-<split>)."""
+    """Output folder (default: MODEL/eval/<name of the settings>, see :func:`eval_name`)."""
+    overwrite: bool = False
+    """Re-run an evaluation whose results exist with the same settings (without it they are reused),
+    or replace results made with other settings in --out."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
     """Where the policy runs."""
     allow_seed_overlap: bool = False
@@ -59,6 +64,59 @@ def episode_seeds(rounds: list[int], episodes: int) -> dict[int, list[int]]:
 def check_episodes(episodes: int) -> None:
     if episodes < 1:
         raise UserError("--episodes must be at least 1")
+
+
+def check_args(cfg: "EvalConfig") -> None:
+    """The arguments that are wrong whatever the model: refused before anything loads."""
+    check_episodes(cfg.episodes)
+    if not cfg.seeds:
+        raise UserError("--seeds needs at least one seed")
+    dup = sorted({s for s in cfg.seeds if list(cfg.seeds).count(s) > 1})
+    if dup:
+        raise UserError(f"--seeds repeats {', '.join(map(str, dup))}: a seed's episodes would be run and counted twice")
+    if any(s < 0 for s in cfg.seeds):
+        raise UserError("--seeds must be 0 or more")
+    if cfg.max_steps is not None and cfg.max_steps < 1:
+        raise UserError("--max-steps must be at least 1 (leave it out for the default)")
+    if cfg.num_envs < 1:
+        raise UserError("--num-envs must be at least 1")
+    if cfg.video < 0:
+        raise UserError("--video must be 0 or more")
+
+
+#: The settings that make an evaluation's results what they are (its folder name and identity).
+RESULT_SETTINGS = ("env_id", "split", "rounds", "episodes_per_round", "max_steps", "until_success")
+
+
+def _seed_text(seeds: list[int]) -> str:
+    s = list(seeds)
+    if len(s) > 2 and s == list(range(s[0], s[0] + len(s))):
+        return f"{s[0]}-{s[-1]}"
+    return "_".join(map(str, s))
+
+
+def eval_name(env_id: str, split: str, episodes: int, seeds: list[int], max_steps: int | None,
+              until_success: bool) -> str:
+    """An evaluation's folder name, made of its settings, e.g.
+    ``PickCube-v1-all-50ep-seeds0-auto-steps-once`` (``auto``: the model's default step limit;
+    ``once``: episodes end at their first success, ``full``: they run to the limit)."""
+    steps = "auto" if max_steps is None else str(max_steps)
+    return (f"{env_id}-{split}-{episodes}ep-seeds{_seed_text(seeds)}-{steps}-steps-"
+            f"{'once' if until_success else 'full'}")
+
+
+def result_settings(res: dict) -> dict:
+    """The identifying settings of a results.json (as requested: an unset step limit stays None)."""
+    cfg = res.get("config", {})
+    return {"env_id": res.get("env_id"), "split": res.get("split"), "rounds": list(res.get("rounds", [])),
+            "episodes_per_round": res.get("episodes_per_round"),
+            "max_steps": cfg.get("max_steps", res.get("max_steps")),
+            "until_success": res.get("until_success", True)}
+
+
+def requested_settings(cfg: "EvalConfig", env_id: str) -> dict:
+    return {"env_id": env_id, "split": cfg.split, "rounds": list(cfg.seeds), "episodes_per_round": cfg.episodes,
+            "max_steps": cfg.max_steps, "until_success": cfg.until_success}
 
 
 def default_max_steps(meta: dict, task: str) -> int:
@@ -181,9 +239,8 @@ def evaluate_model(model, meta: dict, env_id: str, split: str, episodes: int, ro
     task = env_id if env_id in tasks else None
     if task is None:
         raise UserError(f"the model was trained on {', '.join(tasks)}, not {env_id}")
-    check_episodes(episodes)
-    if num_envs < 1:
-        raise UserError("--num-envs must be at least 1")
+    check_args(EvalConfig(model=Path("."), episodes=episodes, seeds=list(rounds), max_steps=max_steps,
+                          num_envs=num_envs, video=video))
     splits_avail = get_task(env_id).splits
     if not splits_avail:
         if split != "all":
@@ -247,8 +304,38 @@ def _save_video(frames: list, path: Path) -> None:
 
 
 def results_folder(cfg: EvalConfig, env_id: str) -> Path:
-    """Where ``bagbc eval`` writes results.json (and videos): --out, else MODEL/eval/<env>-<split>."""
-    return Path(cfg.out or Path(cfg.model) / "eval" / f"{env_id}-{cfg.split}")
+    """Where ``bagbc eval`` writes results.json (and videos): --out, else
+    MODEL/eval/<:func:`eval_name` of the settings>, so that each evaluation keeps its own results."""
+    return Path(cfg.out or Path(cfg.model) / "eval" / eval_name(env_id, cfg.split, cfg.episodes, list(cfg.seeds),
+                                                                 cfg.max_steps, cfg.until_success))
+
+
+def reusable_results(cfg: EvalConfig, env_id: str) -> dict | None:
+    """The existing results of an evaluation with these settings (None: there are none, or
+    --overwrite); results of other settings where these would go are refused."""
+    path = results_folder(cfg, env_id) / "results.json"
+    if not path.exists():
+        return None
+    try:
+        res = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        res = None
+    if cfg.overwrite:
+        return None
+    if res is None:
+        raise UserError(f"{path} is unreadable; pass --overwrite to evaluate again")
+    want, have = requested_settings(cfg, env_id), result_settings(res)
+    if want != have:
+        diff = "; ".join(f"{k}: there {have[k]!r}, asked {want[k]!r}" for k in want if want[k] != have[k])
+        raise UserError(f"{path} holds an evaluation with other settings ({diff}); choose another --out "
+                        "or pass --overwrite to replace it")
+    return res
+
+
+def _write_json_atomic(path: Path, obj) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(json.dumps(obj, indent=1))
+    os.replace(tmp, path)
 
 
 def evaluate(cfg: EvalConfig) -> dict:
@@ -256,9 +343,7 @@ def evaluate(cfg: EvalConfig) -> dict:
     from bagbc.model.io import find_model_folder, load_model
     from bagbc.progress import console
 
-    check_episodes(cfg.episodes)  # before loading the model
-    if not cfg.seeds:
-        raise UserError("--seeds needs at least one seed")
+    check_args(cfg)  # before loading the model
     device = select_device(cfg.device)
     folder = find_model_folder(cfg.model)
     model, meta = load_model(folder, device)
@@ -267,15 +352,29 @@ def evaluate(cfg: EvalConfig) -> dict:
         if len(meta["tasks"]) > 1:
             raise UserError(f"a multi-task model: choose --env from {', '.join(meta['tasks'])}")
         env_id = meta["tasks"][0]
-    out = _prepare_out(results_folder(cfg, env_id))
+    out = results_folder(cfg, env_id)
+    title = (f"{env_id}: {model.cfg.members}-member policy, {cfg.episodes} episodes x {len(cfg.seeds)} seed(s), "
+             "limit {} steps")
+    old = reusable_results(cfg, env_id)
+    if old is not None:
+        print_table(old["summary"], title.format(old["max_steps"]))
+        console.print(f"reusing the evaluation with these settings (pass --overwrite to run it again); "
+                      f"results -> {out / 'results.json'}")
+        return old
+    created = next((p for p in reversed([out, *out.parents]) if not p.exists()), None)
+    _prepare_out(out)
     t0 = time.time()
-    res = evaluate_model(model, meta, env_id, cfg.split, cfg.episodes, list(cfg.seeds), cfg.max_steps,
-                         cfg.num_envs, device, cfg.video, out / "videos", cfg.allow_seed_overlap,
-                         ray_address=cfg.ray, until_success=cfg.until_success)
+    try:
+        res = evaluate_model(model, meta, env_id, cfg.split, cfg.episodes, list(cfg.seeds), cfg.max_steps,
+                             cfg.num_envs, device, cfg.video, out / "videos", cfg.allow_seed_overlap,
+                             ray_address=cfg.ray, until_success=cfg.until_success)
+    except BaseException:
+        if created is not None:  # leave no empty folder behind
+            shutil.rmtree(created, ignore_errors=True)
+        raise
     res.update(model=str(folder.resolve()), config={k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()},
                wall_seconds=time.time() - t0)
-    (out / "results.json").write_text(json.dumps(res, indent=1))
-    print_table(res["summary"], f"{env_id}: {model.cfg.members}-member policy, {cfg.episodes} episodes x {len(cfg.seeds)} seed(s), "
-                                f"limit {res['max_steps']} steps")
+    _write_json_atomic(out / "results.json", res)
+    print_table(res["summary"], title.format(res["max_steps"]))
     console.print(f"{res['timing']['steps_per_s']:.1f} env steps/s; results -> {out / 'results.json'}")
     return res

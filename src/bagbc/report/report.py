@@ -3,6 +3,11 @@
 Runs that differ in a few settings are laid out as the papers' ablation tables: one row per
 setting, the varied knobs as columns (the ensemble paper Tables 2-3: batch B, dropout D, members M,
 feature diversity F; the super-convergence paper Table 1: schedule and steps), then success per task and split.
+Runs that differ only by their training seed share one row: the mean over seeds ± its standard error.
+
+A run may hold several evaluations (``RUN/eval/<settings>/results.json``). For each run, task and
+split the report uses the one with the most episodes of that split (ties: the newest), or only
+those whose folder name matches ``--eval``; it names the folder and episode count of every figure.
 """
 
 from __future__ import annotations
@@ -28,6 +33,9 @@ class ReportConfig:
     """Report folder (report.md and PNG plots)."""
     title: str = "bagbc report"
     """Report title."""
+    eval: str | None = None
+    """Use only the evaluations whose folder name (made of their settings) matches this glob,
+    e.g. '*-50ep-*' or 'PickCube-v1-test-*'; default: all, the most episodes win."""
 
 
 #: Knobs shown as table columns when they vary between runs: (label, getter).
@@ -57,8 +65,59 @@ def load_run(path: Path) -> dict:
     run["metrics"] = [json.loads(l) for l in mf.read_text().splitlines() if l.strip()] if mf.exists() else []
     run["evals"] = []
     for res in sorted(path.glob("eval/*/results.json")):
-        run["evals"].append(json.loads(res.read_text()))
+        try:
+            ev = json.loads(res.read_text())
+        except (OSError, json.JSONDecodeError):
+            raise UserError(f"{res} is unreadable (not JSON); remove it or evaluate again with --overwrite") from None
+        ev["source"] = res.parent.name
+        ev["mtime"] = res.stat().st_mtime
+        run["evals"].append(ev)
     return run
+
+
+#: Fields of a run's config that do not change what is learned (besides the seed, for pooling).
+_NOT_IDENTITY = {"out", "resume", "overwrite", "log_every", "checkpoint_every", "eval_every", "eval_episodes",
+                 "device", "ray", "ray_workers"}
+
+
+def choose_evals(run: dict, pattern: str | None = None) -> dict[tuple[str, str], dict]:
+    """The evaluation each (env, split) figure of ``run`` comes from: the one with the most
+    episodes of that split (ties: the newest results.json), among those matching ``pattern``."""
+    import fnmatch
+
+    chosen: dict[tuple[str, str], dict] = {}
+    for ev in run["evals"]:
+        if pattern is not None and not fnmatch.fnmatch(ev["source"], pattern):
+            continue
+        for split, s in ev["summary"]["splits"].items():
+            key = (ev["env_id"], split)
+            cur = chosen.get(key)
+            rank = (s["episodes"], ev["mtime"])
+            if cur is None or rank > (cur["summary"]["splits"][split]["episodes"], cur["mtime"]):
+                chosen[key] = ev
+    return chosen
+
+
+def success_stats(s: dict) -> tuple[float, float, tuple[float, float], int]:
+    """(rate, binomial s.e., Wilson 95% interval, episodes) of a summary entry; older results.json
+    files without ``success_se``/``success_ci95`` get them from successes and episodes."""
+    from bagbc.evaluate.evaluate import binomial_se, wilson_interval
+
+    n = int(s["episodes"])
+    k = int(s.get("successes", round(s["success_once"] * n)))
+    se = s.get("success_se")
+    ci = s.get("success_ci95")
+    return (s["success_once"], binomial_se(k, n) if se is None else se,
+            tuple(wilson_interval(k, n)) if ci is None else tuple(ci), n)
+
+
+def seed_groups(runs: list[dict]) -> list[list[dict]]:
+    """Runs grouped by their config without the seed (run.json), in first-seen order."""
+    groups: dict[str, list[dict]] = {}
+    for r in runs:
+        cfg = {k: v for k, v in r.get("config", {}).items() if k not in _NOT_IDENTITY | {"seed"}}
+        groups.setdefault(json.dumps(cfg, sort_keys=True, default=str), []).append(r)
+    return list(groups.values())
 
 
 def _plot_curves(runs: list[dict], out: Path) -> list[str]:
@@ -104,14 +163,13 @@ def _plot_success(runs: list[dict], out: Path) -> list[str]:
 
     rows = []  # (run, env, split, object, success, n)
     for r in runs:
-        for ev in r["evals"]:
-            for split, s in ev["summary"]["splits"].items():
-                for obj, o in s["objects"].items():
-                    rows.append((r["name"], ev["env_id"], split, obj, o["success_once"], o["episodes"]))
+        for (env, split), ev in r["chosen"].items():
+            for obj, o in ev["summary"]["splits"][split]["objects"].items():
+                rows.append((r["name"], env, split, obj, o["success_once"], o["episodes"]))
     if not rows:
         return []
     labels = sorted({(env, split, obj) for _, env, split, obj, _, _ in rows})
-    names = [r["name"] for r in runs if r["evals"]]
+    names = [r["name"] for r in runs if r["chosen"]]
     fig, ax = plt.subplots(figsize=(max(6, 1.2 * len(labels) * max(1, len(names)) / 2 + 3), 4.5))
     width = 0.8 / max(1, len(names))
     x = np.arange(len(labels))
@@ -138,38 +196,67 @@ def _plot_success(runs: list[dict], out: Path) -> list[str]:
 
 
 def _fmt(s: dict) -> str:
-    if len(s.get("success_by_round", [])) > 1:
-        return f"{s['success_mean']:.3f} ± {s['success_std']:.3f}"
-    return f"{s['success_once']:.3f} ({s['episodes']} ep.)"
+    """A success rate with its binomial standard error, Wilson 95% interval and episode count."""
+    p, se, (lo, hi), n = success_stats(s)
+    return f"{p:.3f} ± {se:.3f} [{lo:.2f}, {hi:.2f}] ({n} ep.)"
 
 
 def comparison_table(runs: list[dict]) -> str:
+    """One row per run, or per group of runs that differ only by their seed (mean ± s.e. over seeds)."""
     varying = [(label, get) for label, get in KNOBS if len({str(get(r)) for r in runs}) > 1] or KNOBS[:3]
-    cols = sorted({(ev["env_id"], split) for r in runs for ev in r["evals"] for split in ev["summary"]["splits"]})
+    cols = sorted({key for r in runs for key in r["chosen"]})
     head = ["#", "run"] + [l for l, _ in varying] + [f"{env} {split}".replace(" all", "") for env, split in cols]
-    has_score = any("challenge_score" in ev["summary"] for r in runs for ev in r["evals"])
+    has_score = any("challenge_score" in ev["summary"] for r in runs for ev in r["chosen"].values())
     if has_score:
         head.append("score")
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for i, r in enumerate(runs, 1):
-        cells = [str(i), r["name"]] + [str(get(r)) for _, get in varying]
-        for env, split in cols:
-            val = "–"
-            for ev in r["evals"]:
-                if ev["env_id"] == env and split in ev["summary"]["splits"]:
-                    val = _fmt(ev["summary"]["splits"][split])
-            cells.append(val)
+    for i, group in enumerate(seed_groups(runs), 1):
+        r = group[0]
+        name = r["name"] if len(group) == 1 else " + ".join(g["name"] for g in group)
+        cells = [str(i), name] + [str(get(r)) for _, get in varying]
+        for key in cols:
+            vals = [g["chosen"][key]["summary"]["splits"][key[1]] for g in group if key in g["chosen"]]
+            if not vals:
+                cells.append("–")
+            elif len(group) == 1:
+                cells.append(_fmt(vals[0]))
+            else:
+                rates = np.array([v["success_once"] for v in vals])
+                se = rates.std(ddof=1) / np.sqrt(len(rates)) if len(rates) > 1 else float("nan")
+                cells.append(f"{rates.mean():.3f} ± {se:.3f} ({len(rates)} seeds)")
         if has_score:
-            sc = [ev["summary"]["challenge_score"] for ev in r["evals"] if "challenge_score" in ev["summary"]]
-            cells.append(f"{np.mean(sc):.3f}" if sc else "–")
+            sc = [np.mean([ev["summary"]["challenge_score"] for ev in g["chosen"].values()
+                           if "challenge_score" in ev["summary"]]) for g in group
+                  if any("challenge_score" in ev["summary"] for ev in g["chosen"].values())]
+            if not sc:
+                cells.append("–")
+            elif len(sc) == 1:
+                cells.append(f"{sc[0]:.3f}")
+            else:
+                cells.append(f"{np.mean(sc):.3f} ± {np.std(sc, ddof=1) / np.sqrt(len(sc)):.3f} ({len(sc)} seeds)")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def sources(runs: list[dict]) -> list[str]:
+    """Which evaluation folder each figure comes from, with its episodes."""
+    out = []
+    for r in runs:
+        for (env, split), ev in sorted(r["chosen"].items()):
+            s = ev["summary"]["splits"][split]
+            out.append(f"- {r['name']}, {env} {split}: `eval/{ev['source']}` ({s['episodes']} episodes = "
+                       f"{ev['episodes_per_round']} x {len(ev['rounds'])} seed(s), {ev['max_steps']}-step limit)")
+    return out
 
 
 def report(cfg: ReportConfig) -> Path:
     if not cfg.runs:
         raise UserError("give at least one run folder")
     runs = [load_run(p) for p in cfg.runs]
+    for r in runs:
+        r["chosen"] = choose_evals(r, cfg.eval)
+    if cfg.eval is not None and not any(r["chosen"] for r in runs):
+        raise UserError(f"no evaluation folder matches --eval {cfg.eval!r}")
     out = Path(cfg.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -178,21 +265,30 @@ def report(cfg: ReportConfig) -> Path:
     plots = _plot_curves(runs, out) + _plot_success(runs, out)
     md = [f"# {cfg.title}", ""]
     md += ["## Runs compared", "", comparison_table(runs), "",
-           "Success is the share of evaluation episodes in which the task was solved at least once "
-           "(mean ± std over evaluation seeds where there were several, else the episode count). "
-           "Evaluation seeds never appear in the training data (checked by `bagbc eval`).", ""]
+           "Success is the share of evaluation episodes in which the task was solved at least once, "
+           "± its binomial standard error, [the Wilson 95% interval], over all of the evaluation's episodes. "
+           "Runs that differ only by their training seed share a row: mean ± standard error over the seeds. "
+           "Evaluation seeds never appear in the training data (checked by `bagbc eval`).", "",
+           "Each figure comes from the run's evaluation with the most episodes of that split (ties: the newest)"
+           + (f", among those matching `{cfg.eval}`" if cfg.eval else "") + ":", "", *sources(runs), ""]
     md += ["## Per object", ""]
     for r in runs:
-        for ev in r["evals"]:
-            md.append(f"**{r['name']}** on {ev['env_id']} ({ev['max_steps']}-step limit, {ev['members']} member(s), "
-                      f"{ev['timing']['steps_per_s']:.1f} env steps/s):")
+        seen = []
+        for (env, split), ev in sorted(r["chosen"].items()):
+            if any(ev is e for e in seen):
+                continue
+            seen.append(ev)
+            splits = [sp for (e2, sp), ev2 in sorted(r["chosen"].items()) if ev2 is ev]
+            md.append(f"**{r['name']}** on {ev['env_id']} (`eval/{ev['source']}`: {ev['max_steps']}-step limit, "
+                      f"{ev['members']} member(s), {ev['timing']['steps_per_s']:.1f} env steps/s):")
             md.append("")
-            md.append("| split | object | episodes | success once | success at end | return | ensemble disagreement |")
+            md.append("| split | object | episodes | success once ± s.e. [95% CI] | success at end | return | ensemble disagreement |")
             md.append("|---|---|---|---|---|---|---|")
-            for split, s in ev["summary"]["splits"].items():
-                for obj, o in s["objects"].items():
-                    md.append(f"| {split} | {obj} | {o['episodes']} | {o['success_once']:.3f} | {o['success_at_end']:.3f} | "
-                              f"{o['return']:.1f} | {o['disagreement']:.4f} |")
+            for split in splits:
+                for obj, o in ev["summary"]["splits"][split]["objects"].items():
+                    p, se, (lo, hi), n = success_stats(o)
+                    md.append(f"| {split} | {obj} | {n} | {p:.3f} ± {se:.3f} [{lo:.2f}, {hi:.2f}] | "
+                              f"{o['success_at_end']:.3f} | {o['return']:.1f} | {o['disagreement']:.4f} |")
             md.append("")
     md += ["## Training", ""]
     for r in runs:
@@ -210,6 +306,8 @@ def report(cfg: ReportConfig) -> Path:
     (out / "report.md").write_text("\n".join(md))
     from bagbc.progress import console
 
+    print(comparison_table(runs))
+    print("\n".join(sources(runs)))
     console.print(f"report -> {out / 'report.md'}")
     return out / "report.md"
 

@@ -169,6 +169,28 @@ def effective_settings(cfg: TrainConfig) -> EffectiveSettings:
     return settings
 
 
+def check_arguments(cfg: TrainConfig) -> None:
+    """Values no run can use, refused before anything is read or written."""
+    if cfg.log_every < 1 or cfg.checkpoint_every < 1:
+        raise UserError("--log-every and --checkpoint-every must be at least 1")
+    if cfg.eval_every < 0:
+        raise UserError("--eval-every must be 0 (none) or more")
+    if cfg.eval_episodes < 1:
+        raise UserError("--eval-episodes must be at least 1")
+    if cfg.lr is not None and not cfg.lr > 0:
+        raise UserError(f"--lr must be positive, not {cfg.lr}")
+    if cfg.weight_decay is not None and not cfg.weight_decay >= 0:
+        raise UserError(f"--weight-decay must be 0 or more, not {cfg.weight_decay}")
+    if not 0 < cfg.pct_start < 1:
+        raise UserError("--pct-start must be in (0, 1)")
+    if not (cfg.div_factor > 0 and cfg.final_div_factor > 0):
+        raise UserError("--div-factor and --final-div-factor must be positive")
+    if cfg.first_member < 0:
+        raise UserError("--first-member must be 0 or more")
+    if cfg.ray_workers is not None and cfg.ray_workers < 1:
+        raise UserError("--ray-workers must be at least 1")
+
+
 def config_dict(cfg: TrainConfig) -> dict:
     def conv(v):
         if isinstance(v, Path):

@@ -24,6 +24,12 @@ def open_datasets(paths: list[Path]):
     if not paths:
         raise UserError("give at least one dataset with --data")
     datasets = [Dataset(p) for p in paths]
+    for ds in datasets:
+        warning = ds.action_bounds_warning()
+        if warning:
+            import sys
+
+            print(f"bagbc: warning: {warning}", file=sys.stderr)
     first = datasets[0]
     for ds in datasets[1:]:
         if ds.action_dim != first.action_dim or ds.manifest["control_mode"] != first.manifest["control_mode"]:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import shutil
 import time
 from pathlib import Path
@@ -19,16 +20,31 @@ import torch
 
 from bagbc.device import select_device
 from bagbc.errors import UserError
-from bagbc.train.config import RESUME_FREE, TrainConfig, config_dict, config_from_dict, effective_settings
+from bagbc.given import given_fields
+from bagbc.train.config import (RESUME_FREE, TrainConfig, check_arguments, config_dict, config_from_dict,
+                                effective_settings)
+
+
+#: What a run folder holds (one of them marks a folder that --overwrite may replace).
+RUN_MARKERS = ("run.json", "metrics.jsonl", "checkpoints", "model", "tb")
 
 
 def prepare_run(cfg: TrainConfig) -> tuple[TrainConfig, Path, bool]:
     """Returns (effective config, run folder, resuming)."""
+    from bagbc.safety import refuse_overlap
+
+    check_arguments(cfg)
     if cfg.resume is None:
         run = Path(cfg.out)
+        refuse_overlap(run, list(cfg.data))
+        if run.exists() and not run.is_dir():
+            raise UserError(f"--out {run} is a file, not a run folder; choose another --out")
         if run.exists() and any(run.iterdir()):
             if not cfg.overwrite:
                 raise UserError(f"{run} exists; choose another --out, pass --overwrite, or --resume {run}")
+            if not any((run / n).exists() for n in RUN_MARKERS):
+                raise UserError(f"--out {run} is not a bagbc run folder; --overwrite replaces only runs: "
+                                "choose another --out")
             shutil.rmtree(run)
         try:
             run.mkdir(parents=True, exist_ok=True)
@@ -39,26 +55,51 @@ def prepare_run(cfg: TrainConfig) -> tuple[TrainConfig, Path, bool]:
     saved_path = run / "run.json"
     if not saved_path.exists():
         raise UserError(f"{run} is not a bagbc run folder (no run.json)")
-    saved = json.loads(saved_path.read_text())["config"]
+    try:
+        saved = json.loads(saved_path.read_text())["config"]
+    except (OSError, json.JSONDecodeError, KeyError) as e:
+        raise UserError(f"{saved_path} is unreadable ({type(e).__name__}); the run cannot be resumed") from None
     given = config_dict(cfg)
     default = config_dict(TrainConfig())
+    typed = given_fields(cfg)  # None: a config made in code; then a non-default value counts as given
+
+    def was_given(path: str) -> bool:
+        if typed is not None:
+            return path in typed or any(p.startswith(path + ".") for p in typed)
+        return _at(given, path) != _at(default, path)
+
     diffs = []
-    for k, v in given.items():
-        if k in RESUME_FREE or k not in saved:
+    for k in given:
+        if k in RESUME_FREE or k not in saved or not was_given(k):
             continue
-        if k == "data" and v:
-            v = [str(Path(p).resolve()) for p in v]
-        if v != default.get(k) and v != saved[k]:
-            diffs.append(f"{k}: run has {saved[k]!r}, given {v!r}")
+        paths = [k] if not isinstance(given[k], dict) else [f"{k}.{kk}" for kk in given[k]]
+        for path in paths:
+            if not was_given(path):
+                continue
+            v, have = _at(given, path), _at(saved, path)
+            if k == "data" and v:
+                v = [str(Path(p).resolve()) for p in v]
+            if v != have:
+                diffs.append(f"{path}: run has {have!r}, given {v!r}")
     if diffs:
         raise UserError(f"{run} was trained with another config; differing: " + "; ".join(diffs))
     merged = config_from_dict(saved)
     for k in RESUME_FREE:
         if k in ("resume", "out"):
             continue
-        setattr(merged, k, getattr(cfg, k))
+        if was_given(k) or k not in saved:  # else the run's own value (its --log-every, ...)
+            setattr(merged, k, getattr(cfg, k))
     merged.resume, merged.out = run, run
+    check_arguments(merged)
     return merged, run, True
+
+
+def _at(d: dict, path: str):
+    for k in path.split("."):
+        if not isinstance(d, dict) or k not in d:
+            return None
+        d = d[k]
+    return d
 
 
 def _resume(learner, run: Path, meta: dict, device) -> int:
@@ -83,6 +124,19 @@ def _resume(learner, run: Path, meta: dict, device) -> int:
     return start
 
 
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _row_step(line: str) -> float:
+    try:
+        return json.loads(line)["step"]
+    except (json.JSONDecodeError, KeyError, TypeError):
+        return float("inf")  # a torn last line: dropped
+
+
 class _MetricsLog:
     """metrics.jsonl and, where installed, TensorBoard."""
 
@@ -94,7 +148,14 @@ class _MetricsLog:
             self.writer = SummaryWriter(str(run / "tb"), purge_step=purge_step)
         except ImportError:
             pass
-        self.file = open(run / "metrics.jsonl", "a")
+        path = run / "metrics.jsonl"
+        if purge_step is not None and path.exists():
+            # resuming from step ``purge_step``: the rows logged after it are logged again
+            keep = [l for l in path.read_text().splitlines() if l.strip() and _row_step(l) <= purge_step]
+            tmp = path.with_name(path.name + ".tmp")
+            tmp.write_text("".join(l + "\n" for l in keep))
+            os.replace(tmp, path)
+        self.file = open(path, "a")
 
     def write(self, row: dict) -> None:
         self.file.write(json.dumps(row) + "\n")
@@ -111,14 +172,29 @@ class _MetricsLog:
 
 
 def train_here(cfg: TrainConfig) -> Path:
-    """Train in this process (one learner or a stacked ensemble); returns the run folder."""
+    """Train in this process (one learner or a stacked ensemble); returns the run folder. A fresh
+    run that fails before its first checkpoint is removed (a retry starts clean); one that has a
+    checkpoint stays, for --resume."""
+
+    from bagbc.train.checkpoint import latest_checkpoint
+
+    cfg, run, resuming = prepare_run(cfg)
+    try:
+        return _train_in(cfg, run, resuming)
+    except BaseException:
+        # a fresh run that failed before its first checkpoint leaves nothing that blocks a retry
+        if not resuming and latest_checkpoint(run) is None:
+            shutil.rmtree(run, ignore_errors=True)
+        raise
+
+
+def _train_in(cfg: TrainConfig, run: Path, resuming: bool) -> Path:
     from bagbc.model.io import save_model
     from bagbc.progress import console, progress
     from bagbc.train.checkpoint import save_checkpoint
     from bagbc.train.data import Prefetcher, TaskStreams, model_meta, open_datasets, to_torch
     from bagbc.train.learner import Learner
 
-    cfg, run, resuming = prepare_run(cfg)
     datasets = open_datasets(cfg.data)
     settings = effective_settings(cfg)
     device = select_device(cfg.device)
@@ -127,7 +203,7 @@ def train_here(cfg: TrainConfig) -> Path:
     model = learner.model
     meta = model_meta(datasets)
     start = _resume(learner, run, meta, device) if resuming else 0
-    (run / "run.json").write_text(json.dumps({
+    _write_atomic(run / "run.json", json.dumps({
         "config": {**config_dict(cfg), "data": [str(Path(p).resolve()) for p in cfg.data]},
         "resolved": dataclasses.asdict(settings),
         "model_config": model.cfg.to_dict(),

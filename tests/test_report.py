@@ -1,0 +1,73 @@
+"""``bagbc report`` on hand-made run folders (no training): which evaluation each figure comes
+from, standard errors beside every rate, and seeds pooled into one row (issues 11 and 12)."""
+
+from __future__ import annotations
+
+import json
+import os
+
+from conftest import run_cli
+
+from bagbc.evaluate.evaluate import binomial_se, eval_name, summarize, wilson_interval
+
+
+def _run(path, seed, evals, members=1):
+    """A run folder with run.json and one results.json per (episodes, seeds, successes, split, mtime)."""
+    path.mkdir(parents=True)
+    cfg = {"data": ["/d"], "preset": "cpu-small", "steps": 10, "members": members, "seed": seed, "out": str(path)}
+    (path / "run.json").write_text(json.dumps({
+        "config": cfg, "resolved": {"batch_size": 16, "members": members, "feature_diversity": members > 1,
+                                    "bootstrap": members > 1, "optimizer": "adamw", "schedule": "onecycle",
+                                    "steps": 10, "model_preset": "small", "augment": {"rgb_permute": False}},
+        "model_config": {"head_dropout": 0.0}, "datasets": [{"task": "PickCube-v1"}],
+        "parameters_per_member": 1000, "device": "cpu"}))
+    for i, (episodes, rounds, successes, split, mtime, old) in enumerate(evals):
+        eps = [dict(split=split, round=rounds[0], object="PickCube-v1", success_once=j < successes,
+                    success_at_end=False, length=5, disagreement=0.0, **{"return": 1.0})
+               for j in range(episodes * len(rounds))]
+        summary = summarize(eps)
+        if old:  # a results.json from before success_se / success_ci95 existed
+            for s in [summary["splits"][split], *summary["splits"][split]["objects"].values()]:
+                for k in ("successes", "success_se", "success_ci95"):
+                    s.pop(k)
+        folder = path / "eval" / eval_name("PickCube-v1", split, episodes, rounds, 12, True)
+        folder.mkdir(parents=True)
+        res = {"env_id": "PickCube-v1", "split": split, "rounds": rounds, "episodes_per_round": episodes,
+               "max_steps": 12, "until_success": True, "members": members, "summary": summary,
+               "timing": {"steps_per_s": 1.0}, "episodes": eps, "config": {"max_steps": 12}}
+        (folder / "results.json").write_text(json.dumps(res))
+        os.utime(folder / "results.json", (mtime, mtime))
+    return path
+
+
+def test_report_names_the_evaluation_of_every_figure(tmp_path):
+    # 50 episodes (old, without s.e. fields) and a newer 2-episode one: the 50 win, and say so
+    run = _run(tmp_path / "a", 0, [(50, [0], 20, "all", 1000, True), (2, [0], 2, "all", 2000, False)])
+    r = run_cli("report", str(run), "--out", str(tmp_path / "rep"))
+    assert r.returncode == 0, r.stderr
+    md = (tmp_path / "rep" / "report.md").read_text()
+    lo, hi = wilson_interval(20, 50)
+    assert f"0.400 ± {binomial_se(20, 50):.3f} [{lo:.2f}, {hi:.2f}] (50 ep.)" in md
+    assert "eval/PickCube-v1-all-50ep-seeds0-12-steps-once` (50 episodes" in md
+    assert "most episodes" in md and "2-episode" not in md and "1.000" not in md.split("## Per object")[0]
+    # asking for the other one by its settings
+    r = run_cli("report", str(run), "--out", str(tmp_path / "rep2"), "--eval", "*-2ep-*")
+    assert r.returncode == 0, r.stderr
+    assert "1.000 ± 0.000" in (tmp_path / "rep2" / "report.md").read_text()
+    r = run_cli("report", str(run), "--out", str(tmp_path / "rep3"), "--eval", "*-7ep-*")
+    assert r.returncode == 2 and "no evaluation folder matches" in r.stderr
+
+
+def test_runs_differing_only_by_seed_share_a_row(tmp_path):
+    import numpy as np
+
+    runs = [_run(tmp_path / f"s{seed}", seed, [(10, [0], k, "all", 1000, False)]) for seed, k in ((0, 2), (1, 4), (2, 9))]
+    other = _run(tmp_path / "ens", 0, [(10, [0], 5, "all", 1000, False)], members=2)
+    r = run_cli("report", *map(str, runs), str(other), "--out", str(tmp_path / "rep"))
+    assert r.returncode == 0, r.stderr
+    table = (tmp_path / "rep" / "report.md").read_text().split("## Per object")[0]
+    rates = np.array([0.2, 0.4, 0.9])
+    row = [l for l in table.splitlines() if "s0 + s1 + s2" in l]
+    assert len(row) == 1 and f"{rates.mean():.3f} ± {rates.std(ddof=1) / 3 ** 0.5:.3f} (3 seeds)" in row[0]
+    assert sum(1 for l in table.splitlines() if l.startswith("| ") and "ens" in l) == 1
+    assert "0.500 ± 0.158" in table  # the ensemble: binomial s.e. of 5/10
