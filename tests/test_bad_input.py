@@ -117,3 +117,200 @@ def test_trajectory_without_env_states_is_replayed(pick_raw, tmp_path):
     assert r.returncode == 0, r.stderr
     ds = Dataset(out)
     assert ds.num_episodes == 1 and ds.num_frames == json.loads(h5.with_suffix(".json").read_text())["episodes"][0]["elapsed_steps"]
+
+
+# -- issue 12: guarded overwrites, strict arguments, verified data, no tracebacks, no leftovers ---
+
+from conftest import TINY_MODEL  # noqa: E402
+
+
+def _train(data, out, *extra):
+    return run_cli("train", "--data", str(data), "--out", str(out), "--batch-size", "8", "--steps", "4",
+                   *TINY_MODEL, *extra)
+
+
+def _copy_ds(src, dst):
+    shutil.copytree(src, dst)
+    return dst
+
+
+def _rehash(ds):
+    """Make the manifest's content hash match the (edited) arrays, as if converted that way."""
+    from bagbc.data.format import content_hash
+
+    m = json.loads((ds / "manifest.json").read_text())
+    m["content_hash"] = content_hash(ds)
+    (ds / "manifest.json").write_text(json.dumps(m))
+
+
+def test_overwrite_never_deletes_an_input(pick_small, pick_raw, tmp_path):
+    ds = _copy_ds(pick_small, tmp_path / "ds")
+    before = sorted(p.name for p in ds.iterdir())
+    for out in (ds, ds / "run"):
+        _assert_clean_failure(_train(ds, out, "--overwrite"), None, "the input")
+        assert sorted(p.name for p in ds.iterdir()) == before
+    h5 = _copy_raw(pick_raw, tmp_path / "rawdir")
+    r = run_cli("convert", str(h5), "--out", str(h5.parent), "--overwrite")
+    _assert_clean_failure(r, None, "contains the input")
+    assert h5.exists() and h5.with_suffix(".json").exists()
+    # an output that is a file is refused before the work, not after it
+    blocker = tmp_path / "file"
+    blocker.write_text("keep")
+    _assert_clean_failure(run_cli("convert", str(h5), "--out", str(blocker), "--overwrite"), None, "is a file")
+    assert blocker.read_text() == "keep"
+    # --overwrite replaces only what bagbc made
+    other = tmp_path / "mine"
+    other.mkdir()
+    (other / "notes.txt").write_text("keep")
+    _assert_clean_failure(_train(pick_small, other, "--overwrite"), None, "not a bagbc run folder")
+    _assert_clean_failure(run_cli("convert", str(h5), "--out", str(other), "--overwrite"), None, "not a bagbc dataset")
+    assert (other / "notes.txt").read_text() == "keep"
+
+
+def test_bad_training_numbers_give_one_line_and_no_run_folder(pick_small, tmp_path):
+    for args, needle in [(("--log-every", "0"), "--log-every"), (("--checkpoint-every", "0"), "--checkpoint-every"),
+                         (("--lr", "-0.001"), "--lr must be positive")]:
+        out = tmp_path / "run"
+        _assert_clean_failure(_train(pick_small, out, *args), out, needle)
+
+
+def test_damaged_datasets_are_refused_in_one_line(pick_small, tmp_path):
+    import h5py
+    import numpy as np
+
+    # a per-frame array of the wrong length
+    short = _copy_ds(pick_small, tmp_path / "short")
+    with h5py.File(short / "data.h5", "r+") as f:
+        a = f["frames/action"][()]
+        del f["frames/action"]
+        f["frames/action"] = a[:-3]
+    out = tmp_path / "run-short"
+    _assert_clean_failure(_train(short, out), out, "frames/action has")
+    # actions corrupted after conversion: the content hash says so, and the failed run leaves nothing
+    big = _copy_ds(pick_small, tmp_path / "big")
+    with h5py.File(big / "data.h5", "r+") as f:
+        f["frames/action"][:5] = 1e6
+    out = tmp_path / "run-big"
+    _assert_clean_failure(_train(big, out), out, "content hash")
+    # a corrupt compressed chunk
+    bad = _copy_ds(pick_small, tmp_path / "chunk")
+    with h5py.File(bad / "data.h5", "r") as f:
+        info = f["frames/xyz"].id.get_chunk_info(1)
+    with open(bad / "data.h5", "r+b") as fh:
+        fh.seek(info.byte_offset)
+        fh.write(np.random.default_rng(0).bytes(info.size))
+    _assert_clean_failure(run_cli("inspect", str(bad)), None, "corrupt")
+    out = tmp_path / "run-chunk"
+    _assert_clean_failure(_train(bad, out), out, "corrupt")
+
+
+def test_verification_is_remembered_and_forced(pick_small, tmp_path):
+    import os
+
+    cache = tmp_path / "cache"
+    env = dict(os.environ, XDG_CACHE_HOME=str(cache))
+    from bagbc.data import Dataset
+
+    old = os.environ.get("XDG_CACHE_HOME")
+    os.environ["XDG_CACHE_HOME"] = str(cache)
+    try:
+        assert Dataset(pick_small).verify() == 0.0  # opening verified it; the second call remembers
+        assert len(list((cache / "bagbc" / "verified").iterdir())) == 1
+    finally:
+        if old is None:
+            del os.environ["XDG_CACHE_HOME"]
+        else:
+            os.environ["XDG_CACHE_HOME"] = old
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "bagbc.cli", "inspect", str(pick_small), "--verify", "--png",
+                        str(tmp_path / "f.png")], capture_output=True, text=True, env=env)
+    assert r.returncode == 0 and "content hash verified" in r.stdout and "MB/s" in r.stdout, r.stderr
+
+
+def test_actions_outside_the_bounds_warn(pick_small, tmp_path):
+    ds = _copy_ds(pick_small, tmp_path / "ds")
+    s = json.loads((ds / "stats.json").read_text())
+    s["action"]["max"][0] = 1e6
+    (ds / "stats.json").write_text(json.dumps(s))
+    r = run_cli("inspect", str(ds), "--png", str(tmp_path / "f.png"))
+    assert r.returncode == 0 and "bagbc: warning:" in r.stderr and "action bounds" in r.stderr
+
+
+def test_resume_refuses_typed_values_keeps_log_every_and_logs_once(pick_small, tmp_path):
+    run = tmp_path / "run"
+    r = run_cli("train", "--data", str(pick_small), "--out", str(run), "--batch-size", "8", "--steps", "10",
+                "--checkpoint-every", "5", "--log-every", "2", "--seed", "7", *TINY_MODEL)
+    assert r.returncode == 0, r.stderr
+    _assert_clean_failure(run_cli("train", "--resume", str(run), "--seed", "0"), None, "seed: run has 7, given 0")
+    (run / "checkpoints" / "latest").write_text("step_0000005")  # as if killed after step 5's checkpoint
+    r = run_cli("train", "--resume", str(run))
+    assert r.returncode == 0, r.stderr
+    steps = [json.loads(l)["step"] for l in (run / "metrics.jsonl").read_text().splitlines()]
+    assert steps == [2, 4, 6, 8, 10]  # the run's --log-every, each row once
+
+
+def test_collect_strict_counts_and_stale_leftovers(tmp_path):
+    out = tmp_path / "c"
+    _assert_clean_failure(run_cli("collect", "--env", "PickCube-v1", "--max-attempts", "0", "--out", str(out)), out,
+                          "--max-attempts must be at least 1")
+    _assert_clean_failure(run_cli("collect", "--env", "PickCube-v1", "--episodes", "2", "--max-attempts", "1",
+                                  "--out", str(out)), out, "--allow-fewer")
+    out.mkdir()
+    stale = out / ".bagbc-collect-PickCube-v1-999999999-1"  # a killed collection's (no such pid)
+    stale.mkdir()
+    r = run_cli("collect", "--env", "PickCube-v1", "--episodes", "2", "--max-attempts", "1", "--allow-fewer",
+                "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    assert (out / "PickCube-v1.h5").exists() and not stale.exists()
+    assert [p.name for p in out.iterdir() if p.name.startswith(".")] == []
+
+
+def test_collect_with_fewer_demonstrations_fails_and_writes_nothing(tmp_path, monkeypatch):
+    import dataclasses
+
+    import pytest
+
+    import bagbc.tasks
+    from bagbc.collect.collect import CollectConfig, collect
+    from bagbc.errors import UserError
+
+    real = bagbc.tasks.get_task
+
+    def flaky(env_id):
+        task = real(env_id)
+        return dataclasses.replace(task, expert=lambda env, seed: task.expert(env, seed=seed) if seed == 0 else -1)
+
+    monkeypatch.setattr(bagbc.tasks, "get_task", flaky)
+    out = tmp_path / "c"
+    with pytest.raises(UserError, match="only 1 of 2"):
+        collect(CollectConfig(env="PickCube-v1", episodes=2, max_attempts=2, out=out))
+    assert not out.exists()
+
+
+def test_convert_removes_stale_partials(pick_raw, tmp_path):
+    out = tmp_path / "ds"
+    stale = tmp_path / "ds.partial-999999999-1"
+    stale.mkdir()
+    r = run_cli("convert", str(pick_raw), "--out", str(out), "--control-mode", "pd_joint_pos_vel")
+    _assert_clean_failure(r, out, "cannot convert")
+    assert not stale.exists()
+
+
+def test_bad_sweep_grids_name_file_and_cell(tmp_path):
+    g = tmp_path / "g.yaml"
+    g.write_text("base: {steps: 10\ngrid: [\n")
+    r = run_cli("sweep", str(g), "--dry-run")
+    _assert_clean_failure(r, None, str(g))
+    assert len(r.stderr.strip().splitlines()) == 1 and "line" in r.stderr
+    for grid, needle in [({"grid": {"members": [1, 2]}, "base": {"stepz": 3}}, "cell members=1"),
+                         ({"grid": {"log_every": [5, 0]}}, "cell log_every=0: --log-every"),
+                         ({"grid": {"preset": ["cpu-small", "nope"]}}, "cell preset=nope: unknown training preset"),
+                         ({"grid": {"members": [1]}, "eval": {"episode": 3}}, "eval has unknown key"),
+                         ({"grid": {"members": [1]}, "eval": {"seeds": [1, 1]}}, "repeats 1")]:
+        g.write_text(json.dumps(grid))
+        _assert_clean_failure(run_cli("sweep", str(g), "--dry-run"), None, needle)
+    g.write_text(json.dumps({"grid": {"members": [1, 2]}}))
+    r = run_cli("sweep", str(g), "--dry-run")
+    assert r.returncode == 0 and "2 cells valid" in r.stdout, r.stderr

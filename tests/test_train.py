@@ -164,6 +164,11 @@ def test_bad_training_input(pick_small, pull_small, pick_dataset, tmp_path):
     shutil.copytree(pick_small, bad)
     with h5py.File(bad / "data.h5", "r+") as f:
         f["frames/state"][:, 0] = np.nan
+    from bagbc.data.format import content_hash
+
+    m = json.loads((bad / "manifest.json").read_text())
+    m["content_hash"] = content_hash(bad)  # as if converted so: the NaN check, not the hash, must catch it
+    (bad / "manifest.json").write_text(json.dumps(m))
     r = run_cli(*_train_args([bad], tmp_path / "c", "--steps", "5"))
     assert r.returncode == 2 and "NaN" in r.stderr
 

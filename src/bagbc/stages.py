@@ -26,11 +26,29 @@ def is_trained(run: Path) -> bool:
     return (Path(run) / "model" / WEIGHTS).exists()
 
 
+def trained_with(run: Path, cfg) -> bool:
+    """Whether ``run`` holds a final model trained with ``cfg``'s settings (run.json's config; the
+    fields that do not change what is learned, such as --log-every or --device, aside)."""
+    from bagbc.train.config import RESUME_FREE, config_dict
+
+    if not is_trained(run):
+        return False
+    try:
+        saved = json.loads((Path(run) / "run.json").read_text())["config"]
+    except (OSError, json.JSONDecodeError, KeyError):
+        return False
+    want = {**config_dict(cfg), "data": [str(Path(p).resolve()) for p in cfg.data]}
+    skip = RESUME_FREE | {"checkpoint_every"}
+    return all(saved.get(k) == v for k, v in want.items() if k not in skip)
+
+
 def train_unless_done(cfg, name: str = "train", runner: Runner = _run_unless_done) -> Path:
-    """Train ``cfg`` (a TrainConfig) unless its run folder holds a final model; returns the run folder."""
+    """Train ``cfg`` (a TrainConfig) unless its run folder holds a final model trained with the
+    same settings (a run of other settings is replaced when ``cfg.overwrite``, else refused by
+    ``train``); returns the run folder."""
     from bagbc.train.cli import train
 
-    runner(name, is_trained(cfg.out), lambda: train(cfg))
+    runner(name, trained_with(cfg.out, cfg), lambda: train(cfg))
     return Path(cfg.out)
 
 

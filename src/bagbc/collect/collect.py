@@ -47,6 +47,9 @@ class CollectConfig:
     """Extra gym.make keyword arguments as JSON, e.g. '{"cabinet_ids": [0, 1]}' for bagbc's cabinets."""
     overwrite: bool = False
     """Replace an existing OUT/<env>.h5."""
+    allow_fewer: bool = False
+    """Keep (and exit 0 with) fewer demonstrations than --episodes when the expert fails too often;
+    without it that is an error and nothing is written."""
     list: bool = False
     """Print the env ids that have an expert and exit."""
 
@@ -115,6 +118,16 @@ def _worker(args: dict, queue) -> None:
         queue.put(("error", None, f"{type(e).__name__}: {e}\n{traceback.format_exc()}"))
 
 
+def _remove_if_empty_tree(top: Path, tmp: Path) -> None:
+    """Remove ``top`` (a folder this collection created) when it holds nothing but ``tmp``."""
+    shutil.rmtree(tmp, ignore_errors=True)
+    for p in sorted([top, *top.rglob("*")], key=lambda p: len(p.parts), reverse=True):
+        try:
+            p.rmdir()
+        except OSError:
+            pass
+
+
 def collect(cfg: CollectConfig) -> Path:
     from bagbc.progress import console, progress
     from bagbc.sim.make import check_env_id
@@ -125,6 +138,13 @@ def collect(cfg: CollectConfig) -> Path:
         raise UserError("--episodes must be at least 1")
     if cfg.procs < 1:
         raise UserError("--procs must be at least 1")
+    if cfg.max_attempts is not None and cfg.max_attempts < 1:
+        raise UserError("--max-attempts must be at least 1 (leave it out for the default, 3 x episodes + 10)")
+    if cfg.max_attempts is not None and cfg.max_attempts < cfg.episodes and not cfg.allow_fewer:
+        raise UserError(f"--max-attempts {cfg.max_attempts} cannot give {cfg.episodes} demonstrations; "
+                        "raise it, or pass --allow-fewer")
+    if cfg.max_episode_steps < 1:
+        raise UserError("--max-episode-steps must be at least 1")
     check_env_id(cfg.env)
     quiet_maniskill()
     task = get_task(cfg.env)
@@ -143,11 +163,17 @@ def collect(cfg: CollectConfig) -> Path:
     final_h5 = out_dir / f"{cfg.env}.h5"
     if final_h5.exists() and not cfg.overwrite:
         raise UserError(f"{final_h5} exists; choose another --out or pass --overwrite")
+    if out_dir.exists() and not out_dir.is_dir():
+        raise UserError(f"--out {out_dir} is a file, not a folder; choose another --out")
+    created = next((p for p in reversed([out_dir, *out_dir.parents]) if not p.exists()), None)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise UserError(f"cannot create output folder {out_dir}: {e.strerror}") from None
-    tmp = out_dir / f".bagbc-collect-{cfg.env}-{int(time.time() * 1000)}"
+    from bagbc.safety import remove_stale
+
+    remove_stale(out_dir, f".bagbc-collect-{cfg.env}-")  # what killed collections left
+    tmp = out_dir / f".bagbc-collect-{cfg.env}-{os.getpid()}-{int(time.time() * 1000)}"
     tmp.mkdir()
     procs = min(cfg.procs, cfg.episodes)
     attempts_total = cfg.max_attempts or 3 * cfg.episodes + 10
@@ -210,6 +236,9 @@ def collect(cfg: CollectConfig) -> Path:
             w.join()
         if ok == 0:
             raise UserError(f"no successful demonstrations for {cfg.env} in {fail} attempts; nothing written")
+        if ok < cfg.episodes and not cfg.allow_fewer:
+            raise UserError(f"only {ok} of {cfg.episodes} demonstrations succeeded ({ok + fail} seeds tried); nothing "
+                            "written: raise --max-attempts, or pass --allow-fewer to keep them")
         parts = [j["part"] for j in jobs if Path(j["part"]).exists()]
         merged = tmp / "merged.h5"
         with contextlib.redirect_stdout(io.StringIO()):
@@ -221,6 +250,10 @@ def collect(cfg: CollectConfig) -> Path:
             final_h5.unlink()
         shutil.move(str(merged.with_suffix(".json")), str(final_h5.with_suffix(".json")))
         shutil.move(str(merged), str(final_h5))
+    except BaseException:
+        if created is not None and not final_h5.exists():  # leave no empty folder behind
+            _remove_if_empty_tree(created, tmp)
+        raise
     finally:
         for w in workers:
             if w.is_alive() and hasattr(w, "terminate"):
@@ -232,6 +265,6 @@ def collect(cfg: CollectConfig) -> Path:
         f"in {dt:.1f} s -> {final_h5}"
     )
     if ok < cfg.episodes:
-        console.print(f"[yellow]only {ok} of {cfg.episodes} asked for: the expert failed too often "
+        console.print(f"[yellow]only {ok} of {cfg.episodes} asked for (--allow-fewer): the expert failed too often "
                       f"(raise --max-attempts)[/yellow]")
     return final_h5

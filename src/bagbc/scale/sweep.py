@@ -12,8 +12,11 @@ A grid file (YAML)::
       model.head_dropout: [0.0, 0.15]
     eval: {episodes: 50, seeds: [0, 1], split: all}
 
-Ready-made grids (``bagbc sweep ensemble-table2`` etc.) live in bagbc/scale/grids. Cells whose
-model and results exist are skipped, so a re-run finishes what is missing. Each cell is a run folder
+Ready-made grids (``bagbc sweep ensemble-table2`` etc.) live in bagbc/scale/grids. A cell is
+identified by all of its settings: one whose run (same settings, per its run.json) and results
+(same evaluation settings) exist is skipped, so a re-run finishes what is missing; one whose
+settings changed (``--steps 30`` after 20) is retrained. ``--dry-run`` checks every cell as the
+real run does. Each cell is a run folder
 OUT/<cell>, its log OUT/<cell>.log.
 """
 
@@ -75,9 +78,20 @@ def load_grid(name: str) -> dict:
     try:
         grid = yaml.safe_load(path.read_text())
     except yaml.YAMLError as e:
-        raise UserError(f"{path} is not valid YAML: {e}") from None
-    if not isinstance(grid, dict) or "grid" not in grid:
+        mark = getattr(e, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        problem = getattr(e, "problem", None) or str(e).splitlines()[0]
+        raise UserError(f"{path} is not valid YAML: {problem}{where}") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise UserError(f"cannot read grid file {path}: {e}") from None
+    if not isinstance(grid, dict) or not isinstance(grid.get("grid"), dict):
         raise UserError(f"{path}: a grid file needs a 'grid' mapping (and optionally 'base', 'eval', 'name')")
+    unknown = sorted(set(grid) - {"name", "base", "grid", "eval"})
+    if unknown:
+        raise UserError(f"{path}: unknown top-level key(s) {', '.join(unknown)}; a grid file has name, base, grid, eval")
+    for key in ("base", "eval"):
+        if not isinstance(grid.get(key, {}), dict):
+            raise UserError(f"{path}: '{key}' must be a mapping")
     grid.setdefault("name", path.stem)
     return grid
 
@@ -115,26 +129,69 @@ def cell_config(d: dict, out: Path):
     return config_from_dict(d, strict=True, out=out, overwrite=True)
 
 
+EVAL_KEYS = {"episodes", "seeds", "split", "max_steps", "until_success"}
+
+
+def eval_config(eval_cfg: dict, run: Path, task: str | None):
+    """The EvalConfig of a grid's ``eval`` mapping (unknown keys and invalid values are UserErrors)."""
+    from bagbc.evaluate.evaluate import EvalConfig, check_args
+
+    unknown = sorted(set(eval_cfg) - EVAL_KEYS)
+    if unknown:
+        raise UserError(f"eval has unknown key(s) {', '.join(unknown)}; known: {', '.join(sorted(EVAL_KEYS))}")
+    split = eval_cfg.get("split", "all")
+    if split not in ("train", "val", "test", "all"):
+        raise UserError(f"eval split must be train, val, test or all, not {split!r}")
+    try:
+        seeds = eval_cfg.get("seeds", [0])
+        cfg = EvalConfig(model=run, env=task, split=split, episodes=int(eval_cfg.get("episodes", 20)),
+                         seeds=[int(x) for x in (seeds if isinstance(seeds, list) else [seeds])],
+                         max_steps=None if eval_cfg.get("max_steps") is None else int(eval_cfg["max_steps"]),
+                         until_success=bool(eval_cfg.get("until_success", True)))
+    except (TypeError, ValueError) as e:
+        raise UserError(f"eval has an invalid value ({e})") from None
+    check_args(cfg)
+    return cfg
+
+
+def check_cell(label: str, cfg_dict: dict, eval_cfg: dict, out: Path) -> None:
+    """Everything about a cell that the real run would reject, without training it: its fields,
+    their values and the preset, and the evaluation settings; the error names the cell."""
+    from bagbc.train.config import check_arguments, effective_settings
+
+    try:
+        cfg = cell_config(cfg_dict, out / label)
+        check_arguments(cfg)
+        effective_settings(cfg)
+        for name in ("pn_hidden", "embed_dim"):
+            v = getattr(cfg.model, name)
+            if v is not None and (v < 2 or v % 2):
+                raise UserError(f"model.{name} must be even and at least 2, not {v}")
+        eval_config(eval_cfg, out / label, None)
+    except UserError as e:
+        raise UserError(f"cell {label}: {e}") from None
+
+
 def run_cell(label: str, cfg_dict: dict, eval_cfg: dict, cell_dir: str) -> dict:
-    """Train (unless done) and evaluate (unless done) one cell; runs in a Ray task or inline."""
-    from bagbc.evaluate.evaluate import EvalConfig
+    """Train (unless a run with exactly these settings is done) and evaluate (unless done) one cell;
+    runs in a Ray task or inline. A cell whose folder holds a run of other settings is retrained."""
     from bagbc.logs import output_to_log
     from bagbc.model.io import load_model
     from bagbc.stages import evaluate_unless_done, train_unless_done
 
     run = Path(cell_dir)  # the cell's run folder; its log sits beside it (a fresh run replaces the folder)
     run.parent.mkdir(parents=True, exist_ok=True)
-    with output_to_log(run.with_name(run.name + ".log")):
-        train_unless_done(cell_config(cfg_dict, run))
-        _, meta = load_model(run)
-        results = {}
-        for task in meta["tasks"]:
-            res = evaluate_unless_done(EvalConfig(model=run, env=task, split=eval_cfg.get("split", "all"),
-                                                  episodes=int(eval_cfg.get("episodes", 20)),
-                                                  seeds=list(eval_cfg.get("seeds", [0])),
-                                                  max_steps=eval_cfg.get("max_steps")))
-            results[task] = res["summary"]
-        return {"label": label, "run": str(run), "summary": results}
+    try:
+        with output_to_log(run.with_name(run.name + ".log")):
+            train_unless_done(cell_config(cfg_dict, run))
+            _, meta = load_model(run)
+            results = {}
+            for task in meta["tasks"]:
+                res = evaluate_unless_done(eval_config(eval_cfg, run, task))
+                results[task] = res["summary"]
+            return {"label": label, "run": str(run), "summary": results}
+    except UserError as e:
+        raise UserError(f"cell {label}: {e}") from None
 
 
 def sweep(cfg: SweepConfig) -> Path:
@@ -150,18 +207,23 @@ def sweep(cfg: SweepConfig) -> Path:
     if cfg.episodes is not None:
         eval_cfg["episodes"] = cfg.episodes
     todo = cells(grid)
+    labels = [label for label, _ in todo]
+    dup = sorted({x for x in labels if labels.count(x) > 1})
+    if dup:
+        raise UserError(f"two grid cells have the same name {dup[0]!r}; give their values distinct names")
+    out = Path(cfg.out or Path("sweeps") / grid["name"])
+    for label, c in todo:  # every cell, as the real run would check it (the dry run too)
+        check_cell(label, c, eval_cfg, out)
     if cfg.dry_run:
         for label, c in todo:
             print(label, json.dumps(c))
+        print(f"{len(todo)} cells valid")
         return Path(".")
     if not grid.get("base", {}).get("data"):
         raise UserError("the grid has no datasets: give --data (or base.data in the grid file)")
     from bagbc.train.data import open_datasets
 
     open_datasets([Path(p) for p in grid["base"]["data"]])  # fail early on bad datasets
-    for label, c in todo:
-        cell_config(c, Path("unused"))  # and on unknown fields
-    out = Path(cfg.out or Path("sweeps") / grid["name"])
     out.mkdir(parents=True, exist_ok=True)
     (out / "grid.json").write_text(json.dumps(grid, indent=1))
     t0 = time.time()
