@@ -129,6 +129,12 @@ def test_bad_eval_input(runs, tmp_path):
     fails([mode, "--episodes", "1", "--max-steps", "3"], "control mode")
     assert not (layout / "eval").exists() and not (mode / "eval").exists()  # no empty folders left
     fails([tmp_path, "--episodes", "1"], "no bagbc model")
+    # an ensemble's weights in a single learner's folder: one line, not the library's forty
+    mixed = tmp_path / "mixed"
+    shutil.copytree(run, mixed)
+    shutil.copy(runs["ensemble"] / "model" / "model.safetensors", mixed / "model" / "model.safetensors")
+    r = run_cli("eval", str(mixed), "--episodes", "1", "--max-steps", "2")
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "cannot be loaded" in r.stderr, r.stderr
 
 
 def test_report_renders_from_two_runs(runs, tmp_path):

@@ -113,6 +113,12 @@ def test_a_two_cell_sweep_completes_and_reports(pick_small, tmp_path):
     r = run_cli("sweep", str(grid), "--data", str(pick_small), "--out", str(out))  # a re-run skips done cells
     assert r.returncode == 0, r.stderr
     assert (out / "members=2" / "model" / "model.safetensors").stat().st_mtime == before
+    # changed settings: every cell is retrained, never silently reused (issue 12.3)
+    r = run_cli("sweep", str(grid), "--data", str(pick_small), "--out", str(out), "--steps", "25")
+    assert r.returncode == 0, r.stderr
+    for cell in ("members=1", "members=2"):
+        assert json.loads((out / cell / "run.json").read_text())["resolved"]["steps"] == 25
+        assert json.loads((out / cell / "metrics.jsonl").read_text().splitlines()[-1])["step"] == 25
     r = run_cli("sweep", "no-such-grid")
     assert r.returncode == 2 and "ready-made grids" in r.stderr
 
