@@ -290,12 +290,18 @@ def test_collect_with_fewer_demonstrations_fails_and_writes_nothing(tmp_path, mo
 
 
 def test_convert_removes_stale_partials(pick_raw, tmp_path):
-    out = tmp_path / "ds"
-    stale = tmp_path / "ds.partial-999999999-1"
-    stale.mkdir()
-    r = run_cli("convert", str(pick_raw), "--out", str(out), "--control-mode", "pd_joint_pos_vel")
-    _assert_clean_failure(r, out, "cannot convert")
-    assert not stale.exists()
+    """The check convert makes before its work removes what killed conversions to the same output left."""
+    import os
+
+    from bagbc.convert.convert import check_output
+
+    stale = tmp_path / "ds.partial-999999999-1"  # no such pid
+    live = tmp_path / f"ds.partial-{os.getpid()}-1"  # a conversion still running
+    other = tmp_path / "other.partial-999999999-1"  # another output's
+    for p in (stale, live, other):
+        p.mkdir()
+    check_output(tmp_path / "ds", pick_raw, overwrite=False)
+    assert not stale.exists() and live.exists() and other.exists()
 
 
 def test_bad_sweep_grids_name_file_and_cell(tmp_path):
@@ -304,13 +310,21 @@ def test_bad_sweep_grids_name_file_and_cell(tmp_path):
     r = run_cli("sweep", str(g), "--dry-run")
     _assert_clean_failure(r, None, str(g))
     assert len(r.stderr.strip().splitlines()) == 1 and "line" in r.stderr
-    for grid, needle in [({"grid": {"members": [1, 2]}, "base": {"stepz": 3}}, "cell members=1"),
-                         ({"grid": {"log_every": [5, 0]}}, "cell log_every=0: --log-every"),
+    g.write_text(json.dumps({"grid": {"members": [1, 2]}, "base": {"stepz": 3}}))
+    _assert_clean_failure(run_cli("sweep", str(g), "--dry-run"), None, "cell members=1")
+    import pytest
+
+    from bagbc.errors import UserError
+    from bagbc.scale.sweep import SweepConfig, sweep
+
+    for grid, needle in [({"grid": {"log_every": [5, 0]}}, "cell log_every=0: --log-every"),
                          ({"grid": {"preset": ["cpu-small", "nope"]}}, "cell preset=nope: unknown training preset"),
                          ({"grid": {"members": [1]}, "eval": {"episode": 3}}, "eval has unknown key"),
-                         ({"grid": {"members": [1]}, "eval": {"seeds": [1, 1]}}, "repeats 1")]:
+                         ({"grid": {"members": [1]}, "eval": {"seeds": [1, 1]}}, "repeats 1"),
+                         ({"grid": {"members": [1]}, "bse": {}}, "unknown top-level key")]:
         g.write_text(json.dumps(grid))
-        _assert_clean_failure(run_cli("sweep", str(g), "--dry-run"), None, needle)
+        with pytest.raises(UserError, match=needle):
+            sweep(SweepConfig(grid=str(g), dry_run=True))
     g.write_text(json.dumps({"grid": {"members": [1, 2]}}))
     r = run_cli("sweep", str(g), "--dry-run")
     assert r.returncode == 0 and "2 cells valid" in r.stdout, r.stderr
