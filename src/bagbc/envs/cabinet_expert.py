@@ -145,10 +145,11 @@ def expert_action(s: dict) -> np.ndarray:
         limit = MAX_PULL
     elif np.linalg.norm(err) < GRASP_TOL:
         target, gripper = handle, -1.0
-    elif np.linalg.norm(perp) < ALIGN_TOL and np.linalg.norm(rot_err) < ROT_TOL and along > -0.01:
-        target = handle
     else:
-        target = handle - approach * STANDOFF
+        # from the pre-grasp point onto the grip as the tool lines up: a continuous function of the
+        # alignment (a sharp switch between the two would be hard to clone)
+        misalign = max(float(np.linalg.norm(perp)) / ALIGN_TOL, float(np.linalg.norm(rot_err)) / ROT_TOL)
+        target = handle - approach * STANDOFF * float(np.clip(misalign - 0.5, 0.0, 1.0))
     # the controller's one-iteration IK drifts when a large turn and a large move are asked at once
     # (measured: the tool rose and backed off while turning 1.7 rad): move slowly while turning
     dp = _clip(POS_GAIN * (target - tcp), limit * float(np.clip(1.0 - np.linalg.norm(rot_err), 0.15, 1.0)))

@@ -227,7 +227,8 @@ class _CabinetEnv(BaseEnv):
     def _get_obs_extra(self, info: dict):
         obs = dict(tcp_pose=self.agent.tcp.pose.raw_pose)
         if "state" in self.obs_mode:  # privileged state, for state-based baselines only
-            obs.update(handle_pos=self.handle_position(), open_fraction=info["open_fraction"].unsqueeze(1))
+            obs.update(handle_pos=self.handle_position(), target_pose=self.target_link.pose.raw_pose,
+                       open_fraction=info["open_fraction"].unsqueeze(1))
         return obs
 
     def compute_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):
