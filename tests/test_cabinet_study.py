@@ -1,0 +1,53 @@
+"""The cabinet study (benchmarks/cabinet_study.py) end to end at a tiny size, and its statistics."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "cabinet_study.py"
+
+
+def _study():
+    spec = importlib.util.spec_from_file_location("cabinet_study", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # its dataclass needs its module registered
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_hierarchical_bootstrap_brackets_the_truth():
+    study = _study()
+    rng = np.random.default_rng(0)
+    a = [rng.random(200) < 0.6 for _ in range(3)]
+    b = [rng.random(200) < 0.3 for _ in range(3)]
+    m, lo, hi = study.hierarchical_bootstrap([x.astype(float) for x in a])
+    assert lo < m < hi and lo < 0.6 < hi and hi - lo < 0.2
+    d, lo, hi = study.hierarchical_bootstrap([x.astype(float) for x in a], [x.astype(float) for x in b])
+    assert lo < d < hi and lo > 0  # a clear difference excludes zero
+    d, lo, hi = study.hierarchical_bootstrap([x.astype(float) for x in a], [x.astype(float) for x in a])
+    assert d == 0 and lo < 0 < hi
+
+
+def test_study_runs_end_to_end_and_reuses_finished_stages(tmp_path):
+    study = _study()
+    args = ["--tasks", "drawer", "--out", str(tmp_path), "--seeds", "0", "--episodes", "1", "--demos", "1",
+            "--points", "64", "--steps", "3", "--batch-size", "4", "--members", "2", "--max-steps", "4", "--tiny"]
+    out = study.main(args)
+    res = out["tasks"]["BagbcOpenDrawer-v1"]
+    for kind in ("single", "ensemble2"):
+        for split in ("train", "val", "test"):
+            assert len(res[kind][split]["per_seed"]) == 1 and 0 <= res[kind][split]["mean"] <= 1
+    assert set(res["difference"]) == {"train", "val", "test"}
+    table = (tmp_path / "table.md").read_text()
+    assert "| BagbcOpenDrawer-v1 | single |" in table and "ensemble − single" in table
+    stages = [json.loads(line)["stage"] for line in (tmp_path / "timings.jsonl").read_text().splitlines()]
+    assert stages[0] == "collect BagbcOpenDrawer-v1" and sum(s.startswith("eval ") for s in stages) == 6
+    study.main(args)  # every stage is finished: nothing runs again
+    again = (tmp_path / "timings.jsonl").read_text().splitlines()
+    assert len(again) == len(stages)
