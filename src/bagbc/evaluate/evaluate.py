@@ -171,6 +171,8 @@ def summarize(episodes: list[dict]) -> dict:
             "disagreement": float(np.mean([e["disagreement"] for e in eps])) if eps else float("nan"),
         }
 
+    from bagbc.evaluate.warning import failure_warning
+
     out: dict = {"splits": {}}
     for split in sorted({e["split"] for e in episodes}):
         eps = [e for e in episodes if e["split"] == split]
@@ -182,14 +184,17 @@ def summarize(episodes: list[dict]) -> dict:
             "success_mean": float(np.mean(per_round)),
             "success_std": float(np.std(per_round)),
             "objects": {o: agg([e for e in eps if e["object"] == o]) for o in sorted({e["object"] for e in eps})},
+            "warning": failure_warning(eps),
         }
+    # disagreement as a warning: the members' spread (per episode: max, mean) vs failure, as AUROCs
+    out["warning"] = failure_warning(episodes)
     s = out["splits"]
     if "train" in s and "test" in s:  # the challenge's score: training and unseen objects alike
         out["challenge_score"] = (s["train"]["success_mean"] + s["test"]["success_mean"]) / 2
     return out
 
 
-def print_table(summary: dict, title: str) -> None:
+def print_table(summary: dict, title: str, members: int = 1) -> None:
     from rich.table import Table
 
     from bagbc.progress import console
@@ -207,6 +212,10 @@ def print_table(summary: dict, title: str) -> None:
                   f"[bold]{s['success_once']:.2f} ± {s['success_se']:.2f} [{lo:.2f}, {hi:.2f}]",
                   f"{s['success_at_end']:.2f}", f"{s['return']:.1f}", f"{s['length']:.0f}", f"{s['disagreement']:.3f}")
     console.print(t)
+    if members > 1:
+        from bagbc.evaluate.warning import warning_line
+
+        console.print(warning_line(summary.get("warning")))
     if "challenge_score" in summary:
         console.print(f"challenge score (mean of train and test success): {summary['challenge_score']:.3f}")
     console.print("s.e.: binomial standard error over all episodes; CI: Wilson 95% interval")
@@ -357,7 +366,7 @@ def evaluate(cfg: EvalConfig) -> dict:
              "limit {} steps")
     old = reusable_results(cfg, env_id)
     if old is not None:
-        print_table(old["summary"], title.format(old["max_steps"]))
+        print_table(old["summary"], title.format(old["max_steps"]), model.cfg.members)
         console.print(f"reusing the evaluation with these settings (pass --overwrite to run it again); "
                       f"results -> {out / 'results.json'}")
         return old
@@ -375,6 +384,6 @@ def evaluate(cfg: EvalConfig) -> dict:
     res.update(model=str(folder.resolve()), config={k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()},
                wall_seconds=time.time() - t0)
     _write_json_atomic(out / "results.json", res)
-    print_table(res["summary"], title.format(res["max_steps"]))
+    print_table(res["summary"], title.format(res["max_steps"]), model.cfg.members)
     console.print(f"{res['timing']['steps_per_s']:.1f} env steps/s; results -> {out / 'results.json'}")
     return res

@@ -93,7 +93,8 @@ def run_episodes(
                 if ep["video"] is not None and "image" in r:
                     ep["video"].append(r["image"])
                 if ep["length"] >= spec.max_steps or (until_success and r["success"]):
-                    ep["disagreement"] = float(np.mean(ep.pop("spread")))
+                    ep["disagreement"] = float(np.mean(ep["spread"]))
+                    ep["spread"] = [float(f"{v:.4g}") for v in ep["spread"]]  # per step, 4 digits (results.json)
                     results[ep["index"]] = ep
                     if on_episode is not None:
                         on_episode(ep)

@@ -195,6 +195,70 @@ def _plot_success(runs: list[dict], out: Path) -> list[str]:
     return ["success.png"]
 
 
+def _spread_episodes(run: dict) -> list[dict]:
+    """The episodes with a per-step spread of the run's chosen evaluations of more than one member."""
+    seen, eps = [], []
+    for ev in run["chosen"].values():
+        if any(ev is e for e in seen) or ev.get("members", 1) < 2:
+            continue
+        seen.append(ev)
+        eps += [e for e in ev.get("episodes", []) if isinstance(e.get("spread"), list) and e["spread"]]
+    return eps
+
+
+def _plot_spread(runs: list[dict], out: Path) -> list[str]:
+    """Per run of more than one member: the members' spread over each episode's steps, successful
+    episodes against failed ones (thin: each episode; thick: their mean at each step)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    files = []
+    for r in runs:
+        eps = _spread_episodes(r)
+        if not eps:
+            continue
+        fig, ax = plt.subplots(figsize=(7, 4.5))
+        for ok, colour, label in ((True, "tab:green", "successful"), (False, "tab:red", "failed")):
+            group = [e["spread"] for e in eps if bool(e["success_once"]) == ok]
+            if not group:
+                continue
+            for sp in group:
+                ax.plot(range(1, len(sp) + 1), sp, color=colour, alpha=max(0.05, min(0.4, 8 / len(group))), lw=0.8)
+            longest = max(map(len, group))
+            mean = [np.mean([sp[t] for sp in group if len(sp) > t]) for t in range(longest)]
+            ax.plot(range(1, longest + 1), mean, color=colour, lw=2.5, label=f"{label} ({len(group)} ep., mean)")
+        ax.set_xlabel("step of the episode")
+        ax.set_ylabel("members' spread (norm of the action std, env units)")
+        ax.set_title(f"{r['name']}: disagreement over time, successful vs failed episodes")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        name = f"spread-{r['name']}.png"
+        fig.savefig(out / name, dpi=110)
+        plt.close(fig)
+        files.append(name)
+    return files
+
+
+def warning_lines(runs: list[dict]) -> list[str]:
+    """Markdown: per run of more than one member, how well its spread predicts failure (AUROC)."""
+    from bagbc.evaluate.warning import failure_warning
+
+    lines = []
+    for r in runs:
+        eps = _spread_episodes(r)
+        if not eps:
+            continue
+        w = failure_warning(eps)
+        fmt = lambda v: "undefined" if v is None else f"{v:.3f}"  # noqa: E731
+        lines.append(f"- **{r['name']}** ({w['failures']} failed of {w['episodes']} episodes): AUROC for failure of "
+                     f"the episode's max spread {fmt(w['auroc_max_spread'])}, of its mean spread "
+                     f"{fmt(w['auroc_mean_spread'])}; plot `spread-{r['name']}.png`.")
+    return lines
+
+
 def _fmt(s: dict) -> str:
     """A success rate with its binomial standard error, Wilson 95% interval and episode count."""
     p, se, (lo, hi), n = success_stats(s)
@@ -262,7 +326,7 @@ def report(cfg: ReportConfig) -> Path:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise UserError(f"cannot create {out}: {e.strerror}") from None
-    plots = _plot_curves(runs, out) + _plot_success(runs, out)
+    plots = _plot_curves(runs, out) + _plot_success(runs, out) + _plot_spread(runs, out)
     md = [f"# {cfg.title}", ""]
     md += ["## Runs compared", "", comparison_table(runs), "",
            "Success is the share of evaluation episodes in which the task was solved at least once, "
@@ -290,6 +354,12 @@ def report(cfg: ReportConfig) -> Path:
                     md.append(f"| {split} | {obj} | {n} | {p:.3f} ± {se:.3f} [{lo:.2f}, {hi:.2f}] | "
                               f"{o['success_at_end']:.3f} | {o['return']:.1f} | {o['disagreement']:.4f} |")
             md.append("")
+    warn = warning_lines(runs)
+    if warn:
+        md += ["## Disagreement as a warning", "",
+               "How well the members' spread predicts that an episode fails: the AUROC of each episode's "
+               "maximum and mean spread (1: every failed episode spread more than every successful one; "
+               "0.5: no signal; ties count one half).", "", *warn, ""]
     md += ["## Training", ""]
     for r in runs:
         m = r["metrics"]

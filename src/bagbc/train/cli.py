@@ -18,4 +18,6 @@ def train(cfg: TrainConfig) -> Path:
     return train_here(cfg)
 
 
-COMMANDS = {"train": (TrainConfig, train)}
+from bagbc.train.distill import COMMANDS as _DISTILL  # noqa: E402
+
+COMMANDS = {"train": (TrainConfig, train), **_DISTILL}

@@ -111,6 +111,8 @@ class TrainConfig:
     """All three augmentations at the super-convergence paper's sizes (preset default); the fields below refine it."""
     aug: AugmentConfig = field(default_factory=AugmentConfig)
     """Individual augmentations (override --augment)."""
+    augment_share: float = 1.0
+    """Share of each batch that is augmented (its last samples); the rest is trained on as recorded."""
     model: ModelOverrides = field(default_factory=ModelOverrides)
     """Architecture overrides."""
     loss: Literal["raw", "standardised"] | None = None
@@ -152,6 +154,9 @@ class TrainConfig:
     """Ray workers to spread the members over (default: one per GPU, else per CPU, at most M)."""
     first_member: int = 0
     """Index of this run's first member within a larger ensemble (set for each Ray worker's share)."""
+    teacher: tyro.conf.Suppress[Path | None] = None
+    """Distillation (set by ``bagbc distill``, kept in run.json for --resume): the targets are this
+    model's mean action on each (augmented) frame instead of the recorded action."""
 
 
 #: Fields that may differ between a run and its resumption.
@@ -233,6 +238,10 @@ def check_arguments(cfg: TrainConfig) -> None:
         raise UserError("--first-member must be 0 or more")
     if cfg.ray_workers is not None and cfg.ray_workers < 1:
         raise UserError("--ray-workers must be at least 1")
+    if not 0 < cfg.augment_share <= 1:
+        raise UserError(f"--augment-share must be in (0, 1], not {cfg.augment_share}")
+    if cfg.teacher is not None and cfg.ray is not None:
+        raise UserError("distillation trains in this process; it does not run on Ray")
 
 
 def config_dict(cfg: TrainConfig) -> dict:
@@ -259,6 +268,7 @@ def config_from_dict(d: dict, strict: bool = False, **fields) -> TrainConfig:
         d["val_data"] = [Path(p) for p in d.get("val_data", [])]
         d["out"] = Path(d.get("out", TrainConfig.out))
         d["resume"] = Path(d["resume"]) if d.get("resume") else None
+        d["teacher"] = Path(d["teacher"]) if d.get("teacher") else None
         d["aug"] = d["aug"] if isinstance(d.get("aug"), AugmentConfig) else AugmentConfig(**d.get("aug", {}))
         d["model"] = d["model"] if isinstance(d.get("model"), ModelOverrides) else ModelOverrides(**d.get("model", {}))
         if strict:

@@ -5,6 +5,14 @@ loss: per-member MSE on actions (raw, as ManiSkill-Learn's BC, or standardised: 
 model holds the choice, see :meth:`bagbc.model.ensemble.Ensemble.set_normalization`), with augmentation and dropout drawn from each
 member's own streams (:mod:`bagbc.streams`), so a member trains alike alone or stacked with
 others. It knows nothing of run folders, logs or Ray: :mod:`bagbc.train.run` drives it.
+
+The target of the loss is the recorded (expert) action of each frame, or, given a ``target``
+function, what that function says of the frame as the model sees it (after augmentation):
+distillation (:mod:`bagbc.train.distill`) is this learner with the teacher ensemble's mean action
+as its target, not another training loop. A target function takes one member's inputs
+``(xyz (B,P,3), rgb (B,P,3) float in [0,1], group (B,P), state (B,S), task (B,) or None)`` and
+returns actions (B, A) in the env's units; the loss compares them in the learner's own units
+(``model.normalize_action``), as it does the recorded actions.
 """
 
 from __future__ import annotations
@@ -52,10 +60,15 @@ def make_optimizer(model, settings: EffectiveSettings, cfg: TrainConfig):
     return opt, sched
 
 
-def batch_loss(model, batch: dict, cfg_aug, seed: int, step: int, autocast: bool):
+def batch_loss(model, batch: dict, cfg_aug, seed: int, step: int, autocast: bool, target=None,
+               augment_share: float = 1.0):
     """Per-member MSE (M,) in the model's action units (``model.cfg.loss``: raw or standardised);
     augmentation and dropout draw from per-member
-    streams of (seed, member, step), so a member trains alike alone or stacked with others."""
+    streams of (seed, member, step), so a member trains alike alone or stacked with others.
+
+    ``target``: None (the batch's recorded actions) or a target function (see the module's
+    docstring), called on each member's inputs as augmented. ``augment_share``: the share of each
+    member's batch that is augmented (its last samples); the first stay as recorded."""
     from bagbc.train.augment import augment
 
     rgb = batch["rgb"].float() / 255.0
@@ -64,19 +77,32 @@ def batch_loss(model, batch: dict, cfg_aug, seed: int, step: int, autocast: bool
         first = model.cfg.member_offset
         pairs = [augment(xyz[m], rgb[m], batch["group"][m], cfg_aug, augmentation_generator(seed, step, first + m))
                  for m in range(xyz.shape[0])]
-        xyz = torch.stack([p[0] for p in pairs])
-        rgb = torch.stack([p[1] for p in pairs])
+        xa = torch.stack([p[0] for p in pairs])
+        ra = torch.stack([p[1] for p in pairs])
+        if augment_share < 1.0:
+            B = xyz.shape[1]
+            clean = (torch.arange(B, device=xyz.device) < B - round(augment_share * B)).view(1, B, 1, 1)
+            xa, ra = torch.where(clean, xyz, xa), torch.where(clean, rgb, ra)
+        xyz, rgb = xa, ra
     model.set_step(step)
     task = batch["task"] if model.cfg.num_tasks > 1 else None
     with torch.autocast(device_type="cuda", dtype=torch.bfloat16, enabled=autocast):
         pred = model(xyz, rgb, batch["group"], batch["state"], task)
-    target = model.normalize_action(batch["action"].float())
-    per_member = ((pred.float() - target) ** 2).mean(dim=(1, 2))  # (M,)
+    if target is None:
+        actions = batch["action"].float()
+    else:  # labelled on the input the model sees, member by member (each has its own augmentation)
+        actions = torch.stack([target(xyz[m], rgb[m], batch["group"][m], batch["state"][m],
+                                      None if task is None else task[m]).float() for m in range(xyz.shape[0])])
+    goal = model.normalize_action(actions)  # in the learner's units, whatever gave the actions
+    per_member = ((pred.float() - goal) ** 2).mean(dim=(1, 2))  # (M,)
     return per_member
 
 
 @torch.no_grad()
-def validation_loss(model, val: dict | None) -> dict:
+def validation_loss(model, val: dict | None, target_actions: torch.Tensor | None = None) -> dict:
+    """The loss on the validation frames: against their recorded actions, or against
+    ``target_actions`` (B, A, env units: a teacher's), when given; then ``val_loss_expert`` is
+    the loss against the recorded actions."""
     if val is None:
         return {}
     was = model.training
@@ -84,19 +110,26 @@ def validation_loss(model, val: dict | None) -> dict:
     b = {k: v[0] for k, v in val.items()}  # one copy of the frames, shared by all members
     task = b["task"] if model.cfg.num_tasks > 1 else None
     pred = model(b["xyz"], b["rgb"], b["group"], b["state"], task).float()
-    target = model.normalize_action(b["action"].float())
+    expert = model.normalize_action(b["action"].float())
+    target = expert if target_actions is None else model.normalize_action(target_actions.float())
     member = ((pred - target) ** 2).mean(dim=(1, 2))
     ens = ((pred.mean(0) - target) ** 2).mean()
     model.train(was)
-    return {"val_loss": float(member.mean()), "val_loss_ensemble": float(ens)}
+    out = {"val_loss": float(member.mean()), "val_loss_ensemble": float(ens)}
+    if target_actions is not None:
+        out["val_loss_expert"] = float(((pred - expert) ** 2).mean())
+    return out
 
 
 class Learner:
     """The model, its optimiser and schedule, and one training step on a batch."""
 
-    def __init__(self, cfg: TrainConfig, settings: EffectiveSettings, datasets, device):
+    def __init__(self, cfg: TrainConfig, settings: EffectiveSettings, datasets, device, target=None):
         self.seed = cfg.seed
         self.augment = settings.augment
+        self.augment_share = cfg.augment_share
+        self.target = target  # None: the recorded actions; else a target function (module docstring)
+        self._val_target = None  # the target function's actions on the (fixed) validation frames
         self.autocast = torch.device(device).type == "cuda"
         self.model = build_model(cfg, settings, datasets).to(device)
         self.optimizer, self.scheduler = make_optimizer(self.model, settings, cfg)
@@ -104,7 +137,8 @@ class Learner:
     def train_on_batch(self, batch: dict, step: int) -> dict:
         """One optimiser step on ``batch`` (arrays shaped (M, B, ...)) as training step ``step``.
         Returns the members' mean loss and the learning rate the step used."""
-        per_member = batch_loss(self.model, batch, self.augment, self.seed, step, self.autocast)
+        per_member = batch_loss(self.model, batch, self.augment, self.seed, step, self.autocast, self.target,
+                                self.augment_share)
         loss = per_member.sum()
         opt = self.optimizer
         if not torch.isfinite(loss):
@@ -119,7 +153,14 @@ class Learner:
         return {"loss": float(per_member.detach().mean()), "lr": lr}
 
     def validation_loss(self, val: dict | None) -> dict:
-        return validation_loss(self.model, val)
+        if val is None or self.target is None:
+            return validation_loss(self.model, val)
+        if self._val_target is None:  # the validation frames never change: label them once
+            b = {k: v[0] for k, v in val.items()}
+            rgb = b["rgb"].float() / 255.0
+            task = b["task"] if self.model.cfg.num_tasks > 1 else None
+            self._val_target = self.target(b["xyz"], rgb, b["group"], b["state"], task)
+        return validation_loss(self.model, val, self._val_target)
 
     def load_trainer_state(self, model_state: dict, trainer_state: dict) -> None:
         """Restore weights, optimiser and schedule from a checkpoint (see bagbc.train.checkpoint)."""

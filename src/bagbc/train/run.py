@@ -36,7 +36,7 @@ def prepare_run(cfg: TrainConfig) -> tuple[TrainConfig, Path, bool]:
     check_arguments(cfg)
     if cfg.resume is None:
         run = Path(cfg.out)
-        refuse_overlap(run, list(cfg.data))
+        refuse_overlap(run, list(cfg.data) + ([cfg.teacher] if cfg.teacher is not None else []))
         if run.exists() and not run.is_dir():
             raise UserError(f"--out {run} is a file, not a run folder; choose another --out")
         if run.exists() and any(run.iterdir()):
@@ -198,11 +198,18 @@ def _train_in(cfg: TrainConfig, run: Path, resuming: bool) -> Path:
     datasets = open_datasets(cfg.data)
     settings = effective_settings(cfg)
     device = select_device(cfg.device)
-    torch.manual_seed(cfg.seed)
-    learner = Learner(cfg, settings, datasets, device)
-    model = learner.model
     meta = model_meta(datasets)
+    target = None
+    if cfg.teacher is not None:  # distillation: the same learner, the teacher's actions as its target
+        from bagbc.train.distill import load_teacher
+
+        target = load_teacher(cfg.teacher, meta, device)
+        meta = {**meta, "distilled_from": target.info}
+    torch.manual_seed(cfg.seed)
+    learner = Learner(cfg, settings, datasets, device, target=target)
+    model = learner.model
     start = _resume(learner, run, meta, device) if resuming else 0
+    extra = {"distilled_from": meta["distilled_from"]} if "distilled_from" in meta else {}
     _write_atomic(run / "run.json", json.dumps({
         "config": {**config_dict(cfg), "data": [str(Path(p).resolve()) for p in cfg.data]},
         "resolved": dataclasses.asdict(settings),
@@ -210,6 +217,7 @@ def _train_in(cfg: TrainConfig, run: Path, resuming: bool) -> Path:
         "parameters_per_member": model.num_parameters(),
         "device": str(device),
         "datasets": meta["datasets"],
+        **extra,
     }, indent=1))
 
     val_datasets = open_datasets(cfg.val_data) if cfg.val_data else None
@@ -261,5 +269,6 @@ def _train_in(cfg: TrainConfig, run: Path, resuming: bool) -> Path:
         prefetch.close()
         log.close()
     save_model(model, run / "model", {**meta, "step": settings.steps})
-    console.print(f"trained {settings.members} member(s) x {settings.steps} steps -> {run / 'model'}")
+    what = f"distilled {meta['distilled_from']['path']} into" if target is not None else "trained"
+    console.print(f"{what} {settings.members} member(s) x {settings.steps} steps -> {run / 'model'}")
     return run
