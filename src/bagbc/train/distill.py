@@ -164,7 +164,10 @@ def student_config(cfg: DistillConfig) -> TrainConfig:
         raise UserError("give the teacher: bagbc distill RUN --out STUDENT (or --resume STUDENT)")
     if cfg.members < 1:
         raise UserError("--members must be at least 1")
+    from bagbc.safety import refuse_overlap
+
     folder = find_model_folder(cfg.teacher)
+    refuse_overlap(cfg.out, [cfg.teacher, folder])  # --overwrite must never touch the teacher
     run = _teacher_run(cfg.teacher)
     if run is not None and "config" in run:
         base = config_from_dict(run["config"])

@@ -1,0 +1,137 @@
+"""Distillation of an ensemble into one learner, and the members' disagreement as a failure warning (issue 17)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+from conftest import TINY_MODEL, run_cli
+
+from bagbc.evaluate.warning import auroc, failure_warning
+
+
+def test_auroc_on_constructed_inputs():
+    fail = [1, 1, 1, 0, 0, 0]
+    assert auroc([0.9, 0.8, 0.7, 0.3, 0.2, 0.1], fail) == 1.0  # every failure spreads more
+    assert auroc([0.1, 0.2, 0.3, 0.7, 0.8, 0.9], fail) == 0.0  # inverted
+    assert auroc([0.5] * 6, fail) == 0.5  # all tied: no signal
+    assert auroc([0.2, 0.8, 0.2, 0.8], [1, 1, 0, 0]) == 0.5  # same scores in both classes
+    assert auroc([0.5, 0.3, 0.5, 0.1], [True, True, False, False]) == (0.5 + 1.0 + 0.0 + 1.0) / 4  # pairs (0.5,0.5) (0.5,0.1) (0.3,0.5) (0.3,0.1)
+    assert auroc([0.1, 0.2], [0, 0]) is None  # one class only: undefined
+    rng = np.random.default_rng(0)  # against the pairwise definition, with many ties
+    s, y = rng.integers(0, 4, 40).astype(float), rng.integers(0, 2, 40)
+    pairs = [(a > b) + 0.5 * (a == b) for a in s[y == 1] for b in s[y == 0]]
+    assert auroc(s, y) == pytest.approx(np.mean(pairs))
+    w = failure_warning([{"success_once": False, "spread": [0.1, 0.9]}, {"success_once": True, "spread": [0.2, 0.3]},
+                         {"success_once": True, "disagreement": 0.0}])  # an old episode without spread: left out
+    assert w == {"episodes": 2, "failures": 1, "auroc_max_spread": 1.0, "auroc_mean_spread": 1.0}
+
+
+def test_report_plots_spread_of_successful_and_failed_episodes(tmp_path):
+    from bagbc.evaluate.evaluate import eval_name, summarize
+
+    run = tmp_path / "ens"
+    run.mkdir()
+    (run / "run.json").write_text(json.dumps({
+        "config": {"data": ["/d"], "members": 2, "seed": 0}, "resolved": {
+            "batch_size": 16, "members": 2, "feature_diversity": True, "bootstrap": True, "optimizer": "adamw",
+            "schedule": "onecycle", "steps": 10, "model_preset": "small", "augment": {"rgb_permute": False}},
+        "model_config": {"head_dropout": 0.0}, "datasets": [{"task": "PickCube-v1"}],
+        "parameters_per_member": 1000, "device": "cpu"}))
+    eps = [dict(split="all", round=0, object="PickCube-v1", success_once=j % 2 == 0, success_at_end=False,
+                length=5, disagreement=0.1, spread=[0.1 * (1 + j % 2)] * (5 + j), seed=j, **{"return": 1.0})
+           for j in range(4)]
+    folder = run / "eval" / eval_name("PickCube-v1", "all", 4, [0], 12, True)
+    folder.mkdir(parents=True)
+    summary = summarize(eps)
+    assert summary["warning"]["auroc_max_spread"] == 1.0
+    (folder / "results.json").write_text(json.dumps({
+        "env_id": "PickCube-v1", "split": "all", "rounds": [0], "episodes_per_round": 4, "max_steps": 12,
+        "until_success": True, "members": 2, "summary": summary, "timing": {"steps_per_s": 1.0},
+        "episodes": eps, "config": {"max_steps": 12}}))
+    r = run_cli("report", str(run), "--out", str(tmp_path / "rep"))
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "rep" / "spread-ens.png").stat().st_size > 1000
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert "## Disagreement as a warning" in md and "max spread 1.000" in md and "spread-ens.png" in md
+
+
+def _student_error(student, teacher, val) -> float:
+    """Mean squared error of ``student``'s action to the teacher ensemble's, in the student's units."""
+    b = {k: torch.from_numpy(np.ascontiguousarray(v[0])) for k, v in val.items()}
+    want = teacher.act(b["xyz"], b["rgb"], b["group"], b["state"])["action"]
+    got = student.act(b["xyz"], b["rgb"], b["group"], b["state"])["action"]
+    return float(((student.normalize_action(got) - student.normalize_action(want)) ** 2).mean())
+
+
+@pytest.fixture(scope="module")
+def teacher(pick_small, tmp_path_factory):
+    run = tmp_path_factory.mktemp("distill") / "teacher"
+    r = run_cli("train", "--data", str(pick_small), "--out", str(run), "--preset", "cpu-small", "--batch-size", "16",
+                "--steps", "30", "--members", "2", "--val-fraction", "0.34", *TINY_MODEL)
+    assert r.returncode == 0, r.stderr
+    return run
+
+
+def test_distillation_lowers_the_error_to_the_ensemble(teacher, pick_small, tmp_path):
+    from bagbc.data import Dataset
+    from bagbc.model import Ensemble
+    from bagbc.model.io import load_model
+    from bagbc.train.data import TaskStreams
+
+    student = tmp_path / "student"
+    common = ["--steps", "60", "--lr", "3e-3", "--checkpoint-every", "30", "--log-every", "10"]
+    r = run_cli("distill", str(teacher), "--out", str(student), *common)
+    assert r.returncode == 0, r.stderr
+    t_model, _ = load_model(teacher)
+    s_model, meta = load_model(student)
+    assert s_model.cfg.members == 1 and s_model.cfg.embed_dim == t_model.cfg.embed_dim == 32  # the teacher's architecture
+    assert meta["distilled_from"]["members"] == 2 and meta["distilled_from"]["path"] == str((teacher / "model").resolve())
+    assert json.loads((student / "run.json").read_text())["distilled_from"] == meta["distilled_from"]
+    # held-out frames: the validation episodes of the teacher's run (same seed and split), unseen by both
+    streams = TaskStreams([Dataset(pick_small)], members=1, seed=0, bootstrap=False, val_fraction=0.34)
+    val = streams.val_batch()
+    assert val is not None and val["xyz"].shape[1] > 0
+    before = Ensemble(s_model.cfg)  # the student as initialised (initialisation depends only on the config)
+    before.load_state_dict({k: v for k, v in s_model.state_dict().items() if k in dict(before.named_buffers())},
+                           strict=False)
+    before.eval()
+    err0, err1 = _student_error(before, t_model, val), _student_error(s_model, t_model, val)
+    assert err1 < 0.5 * err0, (err0, err1)
+    rows = [json.loads(l) for l in (student / "metrics.jsonl").read_text().splitlines()]
+    assert rows[-1]["val_loss"] < rows[0]["val_loss"] and "val_loss_expert" in rows[-1]
+
+    # resumed from its middle checkpoint, the run ends bit for bit where the uninterrupted one did
+    again = tmp_path / "again"
+    shutil.copytree(student, again)
+    shutil.rmtree(again / "model")
+    shutil.rmtree(again / "checkpoints" / "step_0000060")
+    (again / "checkpoints" / "latest").write_text("step_0000030")
+    r = run_cli("distill", "--resume", str(again))
+    assert r.returncode == 0, r.stderr
+    assert "resuming" in r.stderr + r.stdout
+    a, b = load_model(student)[0].state_dict(), load_model(again)[0].state_dict()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    r = run_cli("distill", "--resume", str(again), "--steps", "5")
+    assert r.returncode == 2 and "--resume continues" in r.stderr
+
+    # the student evaluates like any other model; its rollout keeps the per-step spread
+    r = run_cli("eval", str(student), "--episodes", "1", "--max-steps", "4")
+    assert r.returncode == 0, r.stderr
+    res = json.loads((student / "eval" / "PickCube-v1-all-1ep-seeds0-4-steps-once" / "results.json").read_text())
+    assert res["members"] == 1 and len(res["episodes"]) == 1
+    assert res["episodes"][0]["spread"] == [0.0] * res["episodes"][0]["length"]
+    assert res["summary"]["warning"]["episodes"] == 1
+
+
+def test_distill_bad_input(teacher, tmp_path):
+    r = run_cli("distill", "--out", str(tmp_path / "s"))
+    assert r.returncode == 2 and "give the teacher" in r.stderr
+    r = run_cli("distill", str(teacher), "--out", str(teacher / "student"))
+    assert r.returncode == 2 and "the input" in r.stderr and "Traceback" not in r.stderr
+    r = run_cli("distill", str(tmp_path / "nothing"), "--out", str(tmp_path / "s"))
+    assert r.returncode == 2 and "no bagbc model" in r.stderr
