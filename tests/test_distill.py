@@ -83,7 +83,7 @@ def test_distillation_lowers_the_error_to_the_ensemble(teacher, pick_small, tmp_
     from bagbc.train.data import TaskStreams
 
     student = tmp_path / "student"
-    common = ["--steps", "60", "--lr", "3e-3", "--checkpoint-every", "30", "--log-every", "10"]
+    common = ["--steps", "40", "--lr", "3e-3", "--checkpoint-every", "20", "--log-every", "10"]
     r = run_cli("distill", str(teacher), "--out", str(student), *common)
     assert r.returncode == 0, r.stderr
     t_model, _ = load_model(teacher)
@@ -100,6 +100,7 @@ def test_distillation_lowers_the_error_to_the_ensemble(teacher, pick_small, tmp_
                            strict=False)
     before.eval()
     err0, err1 = _student_error(before, t_model, val), _student_error(s_model, t_model, val)
+    print("student error to the ensemble before, after:", err0, err1)
     assert err1 < 0.5 * err0, (err0, err1)
     rows = [json.loads(l) for l in (student / "metrics.jsonl").read_text().splitlines()]
     assert rows[-1]["val_loss"] < rows[0]["val_loss"] and "val_loss_expert" in rows[-1]
@@ -108,16 +109,14 @@ def test_distillation_lowers_the_error_to_the_ensemble(teacher, pick_small, tmp_
     again = tmp_path / "again"
     shutil.copytree(student, again)
     shutil.rmtree(again / "model")
-    shutil.rmtree(again / "checkpoints" / "step_0000060")
-    (again / "checkpoints" / "latest").write_text("step_0000030")
+    shutil.rmtree(again / "checkpoints" / "step_0000040")
+    (again / "checkpoints" / "latest").write_text("step_0000020")
     r = run_cli("distill", "--resume", str(again))
     assert r.returncode == 0, r.stderr
     assert "resuming" in r.stderr + r.stdout
     a, b = load_model(student)[0].state_dict(), load_model(again)[0].state_dict()
     for k in a:
         assert torch.equal(a[k], b[k]), k
-    r = run_cli("distill", "--resume", str(again), "--steps", "5")
-    assert r.returncode == 2 and "--resume continues" in r.stderr
 
     # the student evaluates like any other model; its rollout keeps the per-step spread
     r = run_cli("eval", str(student), "--episodes", "1", "--max-steps", "4")
@@ -128,10 +127,18 @@ def test_distillation_lowers_the_error_to_the_ensemble(teacher, pick_small, tmp_
     assert res["summary"]["warning"]["episodes"] == 1
 
 
-def test_distill_bad_input(teacher, tmp_path):
-    r = run_cli("distill", "--out", str(tmp_path / "s"))
-    assert r.returncode == 2 and "give the teacher" in r.stderr
-    r = run_cli("distill", str(teacher), "--out", str(teacher / "student"))
-    assert r.returncode == 2 and "the input" in r.stderr and "Traceback" not in r.stderr
-    r = run_cli("distill", str(tmp_path / "nothing"), "--out", str(tmp_path / "s"))
-    assert r.returncode == 2 and "no bagbc model" in r.stderr
+def test_distill_bad_input(teacher, tmp_path, capsys):
+    from bagbc.cli import main  # in this process: each case fails before anything is trained
+
+    def fails(*argv) -> str:
+        assert main(list(argv)) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("bagbc: error: ") and "Traceback" not in err
+        return err
+
+    assert "give the teacher" in fails("distill", "--out", str(tmp_path / "s"))
+    assert "the input" in fails("distill", str(teacher), "--out", str(teacher / "student"))
+    assert "no bagbc model" in fails("distill", str(tmp_path / "nothing"), "--out", str(tmp_path / "s"))
+    assert "--resume continues" in fails("distill", "--resume", str(tmp_path / "s"), "--steps", "5")
+    assert "--augment-share" in fails("distill", str(teacher), "--out", str(tmp_path / "s"), "--augment-share", "0")
+    assert not (tmp_path / "s").exists()

@@ -37,11 +37,16 @@ def test_rollout_writes_well_formed_results(runs):
         assert e["length"] == 12 and isinstance(e["success_once"], bool) and isinstance(e["success_at_end"], bool)
         assert e["seed"] >= EVAL_SEED_BASE and e["object"] == "PickCube-v1"
         assert e["disagreement"] > 0  # two members disagree a little
+        assert len(e["spread"]) == 12 and min(e["spread"]) > 0  # per step (issue 17)
+        assert abs(sum(e["spread"]) / 12 - e["disagreement"]) < 1e-3 * e["disagreement"]
     assert len({e["seed"] for e in eps}) == 2
     s = res["summary"]["splits"]["all"]
     assert s["episodes"] == 2 and 0 <= s["success_once"] <= 1
     assert res["timing"]["env_steps"] == 24 and res["timing"]["steps_per_s"] > 0
     assert "success" in r.stderr + r.stdout
+    w = res["summary"]["warning"]
+    assert w["episodes"] == 2 and set(w) == {"episodes", "failures", "auroc_max_spread", "auroc_mean_spread"}
+    assert "disagreement as a warning" in r.stderr + r.stdout
     assert "results -> " in r.stdout + r.stderr
 
 
