@@ -142,3 +142,23 @@ def test_distill_bad_input(teacher, tmp_path, capsys):
     assert "--resume continues" in fails("distill", "--resume", str(tmp_path / "s"), "--steps", "5")
     assert "--augment-share" in fails("distill", str(teacher), "--out", str(tmp_path / "s"), "--augment-share", "0")
     assert not (tmp_path / "s").exists()
+
+
+def test_runs_from_before_the_new_fields_count_as_trained_with_their_defaults(tmp_path):
+    """A finished run whose run.json predates ``augment_share`` and ``teacher`` is not retrained
+    by the sweep, demo or studies (stages.trained_with), and shares a report row with a new one."""
+    from pathlib import Path
+
+    from bagbc.report.report import seed_groups
+    from bagbc.stages import trained_with
+    from bagbc.train.config import TrainConfig, config_dict
+
+    cfg = TrainConfig(data=[tmp_path / "d"], out=tmp_path / "run", steps=7)
+    old = {k: v for k, v in {**config_dict(cfg), "data": [str((tmp_path / "d").resolve())]}.items()
+           if k not in ("augment_share", "teacher")}
+    (tmp_path / "run" / "model").mkdir(parents=True)
+    (tmp_path / "run" / "model" / "model.safetensors").write_bytes(b"")
+    (tmp_path / "run" / "run.json").write_text(json.dumps({"config": old}))
+    assert trained_with(Path(cfg.out), cfg)
+    assert not trained_with(Path(cfg.out), TrainConfig(data=cfg.data, out=cfg.out, steps=7, augment_share=0.5))
+    assert len(seed_groups([{"config": old}, {"config": {**config_dict(cfg), "data": old["data"], "seed": 1}}])) == 1

@@ -29,7 +29,7 @@ def is_trained(run: Path) -> bool:
 def trained_with(run: Path, cfg) -> bool:
     """Whether ``run`` holds a final model trained with ``cfg``'s settings (run.json's config; the
     fields that do not change what is learned, such as --log-every or --device, aside)."""
-    from bagbc.train.config import RESUME_FREE, config_dict
+    from bagbc.train.config import RESUME_FREE, TrainConfig, config_dict
 
     if not is_trained(run):
         return False
@@ -39,7 +39,8 @@ def trained_with(run: Path, cfg) -> bool:
         return False
     want = {**config_dict(cfg), "data": [str(Path(p).resolve()) for p in cfg.data]}
     skip = RESUME_FREE | {"checkpoint_every"}
-    return all(saved.get(k) == v for k, v in want.items() if k not in skip)
+    default = config_dict(TrainConfig())  # a field newer than the run: it trained with its default
+    return all(saved.get(k, default.get(k)) == v for k, v in want.items() if k not in skip)
 
 
 def train_unless_done(cfg, name: str = "train", runner: Runner = _run_unless_done) -> Path:
