@@ -201,7 +201,7 @@ def _train_in(cfg: TrainConfig, run: Path, resuming: bool) -> Path:
     meta = model_meta(datasets)
     target = None
     if cfg.teacher is not None:  # distillation: the same learner, the teacher's actions as its target
-        from bagbc.train.distill import load_teacher
+        from bagbc.train.teacher import load_teacher
 
         target = load_teacher(cfg.teacher, meta, device)
         meta = {**meta, "distilled_from": target.info}
