@@ -162,3 +162,62 @@ def test_runs_from_before_the_new_fields_count_as_trained_with_their_defaults(tm
     assert trained_with(Path(cfg.out), cfg)
     assert not trained_with(Path(cfg.out), TrainConfig(data=cfg.data, out=cfg.out, steps=7, augment_share=0.5))
     assert len(seed_groups([{"config": old}, {"config": {**config_dict(cfg), "data": old["data"], "seed": 1}}])) == 1
+
+
+def test_student_settings_come_from_the_teacher_run(tmp_path):
+    from bagbc.train.distill import DistillConfig, student_config
+
+    data = tmp_path / "data"
+    data.mkdir()
+    run = tmp_path / "teacher"
+    (run / "model").mkdir(parents=True)
+    (run / "model" / "model.safetensors").write_bytes(b"")
+    (run / "model" / "model.json").write_text(json.dumps({"datasets": [{"path": str(data), "task": "PickCube-v1"}]}))
+    (run / "run.json").write_text(json.dumps({
+        "config": {"data": [str(data)], "preset": "cpu-small", "steps": 30, "batch_size": 16, "members": 2,
+                   "bootstrap": True, "model": {"embed_dim": 32}, "seed": 3},
+        "resolved": {"val_fraction": 0.1}}))
+    tc = student_config(DistillConfig(teacher=run, out=tmp_path / "s"))
+    assert (tc.members, tc.bootstrap, tc.feature_diversity, tc.steps, tc.batch_size, tc.model.embed_dim, tc.seed) == \
+        (1, None, None, 30, 16, 32, 3)  # the teacher's architecture and optimisation, one member
+    assert tc.teacher == (run / "model").resolve() and tc.data == [data] and tc.augment and tc.augment_share == 0.5
+    tc = student_config(DistillConfig(teacher=run, out=tmp_path / "s", preset="baseline", steps=9))
+    assert (tc.preset, tc.steps, tc.batch_size, tc.model.embed_dim, tc.seed, tc.val_fraction) == \
+        ("baseline", 9, None, None, 3, 0.1)  # the preset's settings; the teacher's validation episodes held out
+
+
+def test_dagger_rounds_add_frames_labelled_by_the_teacher_and_resume_exactly(teacher, tmp_path):
+    from bagbc.model.io import load_model
+    from bagbc.train.dagger import DAGGER_SEED_BASE, dagger_seeds
+
+    assert dagger_seeds(1, 3) == [DAGGER_SEED_BASE + 3, DAGGER_SEED_BASE + 4, DAGGER_SEED_BASE + 5]
+    student = tmp_path / "student"
+    args = ["--steps", "6", "--checkpoint-every", "3", "--log-every", "3", "--dagger-episodes", "1",
+            "--dagger-rounds", "2", "--dagger-max-steps", "3"]
+    r = run_cli("distill", str(teacher), "--out", str(student), *args)
+    assert r.returncode == 0, r.stderr
+    out = r.stdout + r.stderr
+    assert "dagger round 0" in out and "by the teacher" in out and "dagger round 1" in out and "by the student" in out
+    t_model, _ = load_model(teacher)
+    for j in (0, 1):
+        z = np.load(student / "dagger" / f"round_{j}.npz")
+        n = len(z["0/state"])
+        assert 1 <= n <= 3 and z["0/xyz"].shape[1:] == (256, 3) and z["0/action"].shape == (n, 4)
+    z = np.load(student / "dagger" / "round_0.npz")  # labelled by the teacher: its mean action on the frame
+    want = t_model.act(*(torch.from_numpy(z[f"0/{k}"]) for k in ("xyz", "rgb", "group", "state")))["action"]
+    assert torch.allclose(torch.from_numpy(z["0/action"]), want, atol=1e-5)
+    meta = load_model(student)[1]["distilled_from"]
+    assert meta["dagger_episodes"] == 1 and meta["dagger_rounds"] == 2
+    # resumed at the step where round 1 starts, its frames gone: rolled out again by the same student
+    again = tmp_path / "again"
+    shutil.copytree(student, again)
+    shutil.rmtree(again / "model")
+    shutil.rmtree(again / "checkpoints" / "step_0000006")
+    (again / "checkpoints" / "latest").write_text("step_0000003")
+    (again / "dagger" / "round_1.npz").unlink()
+    r = run_cli("distill", "--resume", str(again))
+    assert r.returncode == 0, r.stderr
+    assert np.array_equal(np.load(again / "dagger" / "round_1.npz")["0/xyz"], np.load(student / "dagger" / "round_1.npz")["0/xyz"])
+    a, b = load_model(student)[0].state_dict(), load_model(again)[0].state_dict()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k

@@ -157,6 +157,12 @@ class TrainConfig:
     teacher: tyro.conf.Suppress[Path | None] = None
     """Distillation (set by ``bagbc distill``, kept in run.json for --resume): the targets are this
     model's mean action on each (augmented) frame instead of the recorded action."""
+    dagger_episodes: tyro.conf.Suppress[int] = 0
+    """Distillation: episodes per task and DAgger round (0: none; see bagbc.train.dagger)."""
+    dagger_rounds: tyro.conf.Suppress[int] = 1
+    """Distillation: DAgger rounds (round 0 rolls the teacher out, later ones the student)."""
+    dagger_max_steps: tyro.conf.Suppress[int | None] = None
+    """Distillation: step limit of a DAgger episode (default: evaluation's, 1.2 x the longest demonstration)."""
 
 
 #: Fields that may differ between a run and its resumption.
@@ -242,6 +248,12 @@ def check_arguments(cfg: TrainConfig) -> None:
         raise UserError(f"--augment-share must be in (0, 1], not {cfg.augment_share}")
     if cfg.teacher is not None and cfg.ray is not None:
         raise UserError("distillation trains in this process; it does not run on Ray")
+    if cfg.dagger_episodes:
+        from bagbc.train.dagger import check_dagger
+
+        if cfg.teacher is None:
+            raise UserError("DAgger needs a teacher: it is part of bagbc distill")
+        check_dagger(cfg.dagger_episodes, cfg.dagger_rounds, cfg.dagger_max_steps)
 
 
 def config_dict(cfg: TrainConfig) -> dict:

@@ -23,8 +23,9 @@ teacher on the validation frames, ``val_loss_expert`` its error to the recorded 
 
 The student is a normal model (``bagbc eval``/``report`` take it); its model.json and run.json
 record ``distilled_from`` (the teacher's model folder, members, step). The teacher as a target
-function: :mod:`bagbc.train.teacher`. Not done yet: DAgger with
-the teacher (frames visited by rolling the teacher out, labelled by it).
+function: :mod:`bagbc.train.teacher`. Optionally, DAgger with the teacher
+(``--dagger-episodes K --dagger-rounds R``): frames visited in the simulator, labelled by the
+teacher, join the training frames (:mod:`bagbc.train.dagger`: rounds, seeds and mixing).
 """
 
 from __future__ import annotations
@@ -67,6 +68,14 @@ class DistillConfig:
     """Individual augmentations (override --augment)."""
     augment_share: float = 0.5
     """Share of each batch that is perturbed; the rest are the training frames as recorded."""
+    dagger_episodes: int = 0
+    """DAgger with the teacher: episodes per task and round rolled out in the simulator, every
+    visited frame labelled by the teacher and added to the training frames (0: none)."""
+    dagger_rounds: int = 1
+    """DAgger rounds: the steps are split into this many segments; before each, its episodes are
+    rolled out (round 0 by the teacher, later rounds by the student trained so far)."""
+    dagger_max_steps: int | None = None
+    """Step limit of a DAgger episode (default: evaluation's, 1.2 x the longest demonstration)."""
     model: ModelOverrides = field(default_factory=ModelOverrides)
     """Architecture overrides of the student."""
     seed: int | None = None
@@ -138,8 +147,11 @@ def student_config(cfg: DistillConfig) -> TrainConfig:
     missing = [str(p) for p in data if not p.exists()]
     if missing:
         raise UserError(f"the teacher's training data is gone: {', '.join(missing)}")
-    if cfg.preset is not None:  # another student: the preset's settings, not the teacher run's
-        base = TrainConfig(val_fraction=base.val_fraction, val_data=base.val_data, task_sampling=base.task_sampling,
+    if cfg.preset is not None:  # another student: the preset's settings, not the teacher run's, but the
+        # teacher's validation episodes held out alike (its resolved share, whatever the new preset's)
+        resolved = (run or {}).get("resolved", {})
+        val_fraction = base.val_fraction if base.val_data else resolved.get("val_fraction", base.val_fraction)
+        base = TrainConfig(val_fraction=val_fraction, val_data=base.val_data, task_sampling=base.task_sampling,
                            seed=base.seed, preset=cfg.preset)
     aug_given = cfg.aug != AugmentConfig()
     return dataclasses.replace(
@@ -153,6 +165,7 @@ def student_config(cfg: DistillConfig) -> TrainConfig:
         log_every=cfg.log_every, checkpoint_every=cfg.checkpoint_every, eval_every=cfg.eval_every,
         eval_episodes=cfg.eval_episodes, device=cfg.device, resume=None, overwrite=cfg.overwrite, ray=None,
         ray_workers=None, first_member=0, teacher=folder.resolve(),
+        dagger_episodes=cfg.dagger_episodes, dagger_rounds=cfg.dagger_rounds, dagger_max_steps=cfg.dagger_max_steps,
     )
 
 

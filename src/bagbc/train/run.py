@@ -204,7 +204,9 @@ def _train_in(cfg: TrainConfig, run: Path, resuming: bool) -> Path:
         from bagbc.train.teacher import load_teacher
 
         target = load_teacher(cfg.teacher, meta, device)
-        meta = {**meta, "distilled_from": target.info}
+        dagger = ({"dagger_episodes": cfg.dagger_episodes, "dagger_rounds": cfg.dagger_rounds}
+                  if cfg.dagger_episodes else {})
+        meta = {**meta, "distilled_from": {**target.info, **dagger}}
     torch.manual_seed(cfg.seed)
     learner = Learner(cfg, settings, datasets, device, target=target)
     model = learner.model
@@ -237,15 +239,48 @@ def _train_in(cfg: TrainConfig, run: Path, resuming: bool) -> Path:
 
         evaluator = PeriodicEval(meta, cfg.eval_episodes, device, seed=cfg.seed)
 
+    # DAgger (distillation only): from each round's first step on, that round's frames join the pool
+    rounds = cfg.dagger_rounds if target is not None and cfg.dagger_episodes > 0 else 0
+    if rounds:
+        from bagbc.train.dagger import round_starts
+
+        bounds = round_starts(settings.steps, rounds) + [settings.steps]
+    else:
+        bounds = [0, settings.steps]
+
+    def segment(k: int):
+        """The batches of the segment of training steps holding step ``k`` (up to its end)."""
+        r = max(j for j in range(len(bounds) - 1) if bounds[j] <= k)
+        cur = streams
+        if rounds:
+            from bagbc.train.dagger import FramePool, collect_round
+
+            got = []
+            for j in range(r + 1):
+                path = run / "dagger" / f"round_{j}.npz"
+                if not path.exists() and k != bounds[j]:
+                    raise UserError(f"{path} is missing: the run cannot resume exactly; start it again")
+                got.append(collect_round(path, target.teacher if j == 0 else model, target, meta, j,
+                                         cfg.dagger_episodes, cfg.dagger_max_steps, device))
+            pools = [FramePool(ds, [g[t] for g in got]) for t, ds in enumerate(datasets)]
+            cur = TaskStreams(pools, settings.members, cfg.seed, settings.bootstrap, settings.val_fraction,
+                              member_offset=cfg.first_member, task_sampling=settings.task_sampling,
+                              val_datasets=val_datasets)
+        return Prefetcher(cur, settings.batch_size, k, bounds[r + 1]), bounds[r + 1]
+
     model.train()
-    prefetch = Prefetcher(streams, settings.batch_size, start, settings.steps)
     samples_per_step = settings.members * settings.batch_size
     t_last, k_last = time.perf_counter(), start
     loss_acc, n_acc = 0.0, 0
+    prefetch = None
     try:
+        prefetch, stop = segment(start)
         with progress() as bar:
             task_bar = bar.add_task(f"train {run.name}", total=settings.steps, completed=start, info="")
             for k in range(start, settings.steps):
+                if k == stop:  # the next DAgger round
+                    prefetch.close()
+                    prefetch, stop = segment(k)
                 out = learner.train_on_batch(to_torch(prefetch.get(k), device), k)
                 loss_acc += out["loss"]
                 n_acc += 1
@@ -266,7 +301,8 @@ def _train_in(cfg: TrainConfig, run: Path, resuming: bool) -> Path:
                 if step % cfg.checkpoint_every == 0 or step == settings.steps:
                     save_checkpoint(run, step, model, learner.optimizer, learner.scheduler, meta)
     finally:
-        prefetch.close()
+        if prefetch is not None:
+            prefetch.close()
         log.close()
     save_model(model, run / "model", {**meta, "step": settings.steps})
     what = f"distilled {meta['distilled_from']['path']} into" if target is not None else "trained"

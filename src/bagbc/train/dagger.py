@@ -1,0 +1,140 @@
+"""DAgger with the ensemble as the teacher: frames visited in the simulator, labelled by the teacher.
+
+``bagbc distill --dagger-episodes K --dagger-rounds R`` splits the student's steps into R equal
+segments. Before segment r, K episodes per task are rolled out in the simulator (training objects
+only, for tasks with object splits; episode seeds ``DAGGER_SEED_BASE + r * K + i``, apart from the
+demonstrations' and from evaluation's): round 0 by the teacher, round r >= 1 by the student as
+trained so far, so that later rounds visit the states the student's own mistakes lead to. Every
+visited frame (the policy's input at each step) joins the training frames for the rest of the run
+and is labelled by the teacher (its mean action; the student's loss labels it again on the
+perturbed input, as every frame). Mixing: the pool (demonstration frames plus every round's frames
+so far) is sampled uniformly, each frame as likely as any other.
+
+Each round's frames are kept in ``RUN/dagger/round_R.npz`` (written atomically), so a resumed run
+trains on exactly the frames the interrupted one did.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from bagbc.errors import UserError
+
+#: DAgger episode seeds: round r, episode i is ``DAGGER_SEED_BASE + r * K + i`` (below evaluation's 1,000,000).
+DAGGER_SEED_BASE = 500_000
+_KEYS = ("xyz", "rgb", "group", "state", "action")
+
+
+def dagger_seeds(round_: int, episodes: int) -> list[int]:
+    return [DAGGER_SEED_BASE + round_ * episodes + i for i in range(episodes)]
+
+
+def check_dagger(episodes: int, rounds: int, max_steps: int | None) -> None:
+    if episodes < 0 or rounds < 1:
+        raise UserError("--dagger-episodes must be 0 or more and --dagger-rounds at least 1")
+    if episodes * rounds >= 400_000:
+        raise UserError("--dagger-episodes x --dagger-rounds must stay below 400000 (their seeds would meet evaluation's)")
+    if max_steps is not None and max_steps < 1:
+        raise UserError("--dagger-max-steps must be at least 1")
+
+
+def round_starts(steps: int, rounds: int) -> list[int]:
+    """The training step at which each round's frames join (round 0: step 0)."""
+    return [r * steps // rounds for r in range(rounds)]
+
+
+class _Recorder:
+    """A policy for :func:`run_episodes` that keeps every input it acts on and the teacher's label."""
+
+    def __init__(self, policy, label):
+        self.policy, self.label, self.cfg = policy, label, policy.cfg
+        self.frames: list[dict] = []
+
+    @torch.no_grad()
+    def act(self, xyz, rgb, group, state, task=None):
+        out = self.policy.act(xyz, rgb, group, state, task)
+        frgb = rgb.float() / 255.0 if rgb.dtype == torch.uint8 else rgb
+        action = self.label(xyz, frgb, group, state, task)
+        self.frames.append({"xyz": xyz.cpu().numpy(), "rgb": rgb.cpu().numpy(), "group": group.cpu().numpy(),
+                            "state": state.cpu().numpy(), "action": action.float().cpu().numpy()})
+        return out
+
+
+def collect_round(path: Path, policy, label, meta: dict, round_: int, episodes: int, max_steps: int | None,
+                  device) -> list[dict[str, np.ndarray]]:
+    """Round ``round_``'s frames per task: read from ``path`` if it was collected, else rolled out
+    by ``policy`` (labelled by ``label``, the teacher target) and written there."""
+    from bagbc.evaluate.envs import EnvSpec
+    from bagbc.evaluate.evaluate import default_max_steps
+    from bagbc.evaluate.rollout import run_episodes
+    from bagbc.progress import console
+    from bagbc.tasks import get_task
+
+    tasks = meta["tasks"]
+    if path.exists():
+        with np.load(path) as z:
+            return [{k: z[f"{t}/{k}"] for k in _KEYS} for t in range(len(tasks))]
+    was = policy.training
+    policy.eval()
+    out = []
+    try:
+        for t, task in enumerate(tasks):
+            kw = dict(meta.get("env_kwargs", {}).get(task, {}))
+            if get_task(task).splits:
+                kw["split"] = "train"  # never the validation or test objects
+            spec = EnvSpec(env_id=task, control_mode=meta["control_mode"], obs=meta["obs"],
+                           group_spec=meta["group_spec"], max_steps=max_steps or default_max_steps(meta, task),
+                           env_kwargs=kw)
+            rec = _Recorder(policy, label)
+            eps, _ = run_episodes(rec, meta, spec, dagger_seeds(round_, episodes), t, 1, device)
+            frames = {k: np.concatenate([f[k] for f in rec.frames]) for k in _KEYS}
+            ok = sum(bool(e["success_once"]) for e in eps)
+            console.print(f"dagger round {round_}: {len(eps)} episode(s) of {task} by the "
+                          f"{'teacher' if round_ == 0 else 'student'} ({ok} successful), "
+                          f"{len(frames['state'])} frames labelled by the teacher")
+            out.append(frames)
+    finally:
+        policy.train(was)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp.npz")
+    np.savez_compressed(tmp, **{f"{t}/{k}": v for t, f in enumerate(out) for k, v in f.items()})
+    os.replace(tmp, path)
+    return out
+
+
+class FramePool:
+    """A dataset plus frames visited by DAgger, for :class:`~bagbc.train.data.TaskStreams`: the
+    extra frames are training frames (indices after the dataset's), never validation ones."""
+
+    def __init__(self, dataset, extra: list[dict[str, np.ndarray]]):
+        self.dataset = dataset
+        like = dataset.read([0])
+        self.extra = {k: np.concatenate([e[k] for e in extra]).astype(like[k].dtype, copy=False) for k in _KEYS}
+        self.base = dataset.num_frames
+
+    def __getattr__(self, name):
+        return getattr(self.dataset, name)
+
+    @property
+    def num_frames(self) -> int:
+        return self.base + len(self.extra["state"])
+
+    def split(self, val_fraction: float = 0.1, seed: int = 0):
+        train, val = self.dataset.split(val_fraction, seed=seed)
+        return np.concatenate([train, np.arange(self.base, self.num_frames)]), val
+
+    def read(self, indices) -> dict[str, np.ndarray]:
+        idx = np.asarray(indices, dtype=np.int64).reshape(-1)
+        mine = idx >= self.base
+        own = self.dataset.read(idx[~mine])
+        out = {}
+        for k in _KEYS:
+            a = np.empty((len(idx), *self.extra[k].shape[1:]), dtype=self.extra[k].dtype)
+            a[~mine] = own[k]
+            a[mine] = self.extra[k][idx[mine] - self.base]
+            out[k] = a
+        return out
