@@ -184,19 +184,74 @@ def test_success_intervals_are_binomial_and_wilson():
 
 
 def test_until_success_ends_an_episode_at_its_first_success(runs, tmp_path):
-    from bagbc.evaluate.envs import EnvSpec
     from bagbc.evaluate.rollout import run_episodes
-    from bagbc.model.io import find_model_folder, load_model
+    from bagbc.policy import Policy
 
-    model, meta = load_model(find_model_folder(runs["single"]), "cpu")
-    spec = EnvSpec(env_id="PickCube-v1", control_mode=meta["control_mode"], obs=meta["obs"],
-                   group_spec=meta["group_spec"], max_steps=6, env_kwargs={})
+    policy = Policy.load(runs["single"], device="cpu")
+    spec = policy.env_spec(max_steps=6)
     # PickCube counts as a success once the cube is at the goal; a constant policy never gets there,
     # so the episode runs to the limit either way; the flag must not cut a failing episode short
-    eps, _ = run_episodes(model, meta, spec, [EVAL_SEED_BASE], 0, until_success=True)
+    eps, _ = run_episodes(policy, spec, [EVAL_SEED_BASE], until_success=True)
     assert eps[0]["length"] == 6 and not eps[0]["success_once"]
 
 
 def test_split_on_a_task_without_splits_is_refused(runs):
     r = run_cli("eval", str(runs["single"]), "--episodes", "1", "--max-steps", "2", "--split", "val")
     assert r.returncode == 2 and "no object splits" in r.stderr and "Traceback" not in r.stderr
+
+
+def readme_snippet(marker: str) -> str:
+    """The Python block between ``<!-- marker -->`` and ``<!-- /marker -->`` in README.md."""
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    block = text.split(f"<!-- {marker} -->", 1)[1].split(f"<!-- /{marker} -->", 1)[0]
+    return block.split("```python\n", 1)[1].split("```", 1)[0]
+
+
+def test_readme_python_loop_gives_the_episodes_of_bagbc_eval(runs, tmp_path, capsys):
+    """Issue 14: the README's "Use from Python" loop, run as written (at a tiny size), gives the
+    same episodes (success, return) as ``bagbc eval`` for the same seeds."""
+    run = runs["ensemble"]
+    code = readme_snippet("use-from-python")
+    for old, new in (('"runs/pick5"', repr(str(run))), ("policy.make_env()", "policy.make_env(max_steps=8)"),
+                     ("range(1_000_000, 1_000_010)", "range(1_000_000, 1_000_002)")):
+        assert old in code, f"the README snippet no longer has {old}"
+        code = code.replace(old, new)
+    exec(compile(code, "README.md", "exec"), {})
+    lines = [l.split() for l in capsys.readouterr().out.splitlines() if l.strip()]
+    got = [(int(s), ok == "True", float(r)) for s, ok, r in lines]
+    r = run_cli("eval", str(run), "--episodes", "2", "--max-steps", "8", "--out", str(tmp_path / "e"))
+    assert r.returncode == 0, r.stderr
+    eps = json.loads((tmp_path / "e" / "results.json").read_text())["episodes"]
+    assert got == [(e["seed"], e["success_once"], e["return"]) for e in eps]
+
+
+def test_policy_act_needs_reset_and_returns_members(runs):
+    from bagbc.errors import UserError
+    from bagbc.policy import Policy
+
+    policy = Policy.load(runs["ensemble"], device="cpu")
+    assert policy.task == "PickCube-v1" and policy.tasks == ["PickCube-v1"]
+    with pytest.raises(UserError, match="make_env"):
+        policy.reset({})
+    env = policy.make_env(max_steps=3)
+    try:
+        obs, _ = env.reset(seed=EVAL_SEED_BASE)
+        with pytest.raises(UserError, match="reset"):
+            policy.act(obs)
+        policy.reset(obs, seed=EVAL_SEED_BASE)
+        action, members, spread = policy.act(obs, return_members=True)
+        assert action.shape == (1, 4) and members.shape == (2, 1, 4) and spread.shape == (1, 4)
+        assert torch_allclose(members.mean(0), action) and float(spread.abs().sum()) > 0
+        env.step(action)
+    finally:
+        env.close()
+    with pytest.raises(UserError, match="trained on PickCube-v1"):
+        policy.set_task("PullCube-v1")
+
+
+def torch_allclose(a, b) -> bool:
+    import torch
+
+    return bool(torch.allclose(a, b, atol=1e-6))

@@ -1,6 +1,7 @@
 """Point-cloud envs for evaluation, observed exactly as at conversion time.
 
-``LocalEnv``: one CPU simulator and its observer in this process. ``ProcessEnvs``: N of them, in
+``LocalEnv``: one CPU simulator and the Policy's observation step (:class:`bagbc.policy.PolicyObserver`)
+in this process. ``ProcessEnvs``: N of them, in
 worker processes when N > 1 (each renders its own cameras); the policy runs once per step in the
 main process on the batch of observations. Frames come back as dicts of numpy arrays.
 """
@@ -10,46 +11,11 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import traceback
-from dataclasses import dataclass
-
 import numpy as np
 
-from bagbc.streams import evaluation_sampling_seed
+from bagbc.policy import EnvSpec, open_env
 
-
-@dataclass
-class EnvSpec:
-    """Everything needed to build the env the way the model's data was made."""
-
-    env_id: str
-    control_mode: str
-    obs: dict
-    group_spec: dict
-    max_steps: int
-    env_kwargs: dict
-    video_size: int = 256
-
-
-def _make(spec: EnvSpec, num_envs: int = 1, sim_backend: str = "cpu", render: bool = False):
-    from bagbc.sim.groups import GroupSpec
-    from bagbc.sim.observe import ObsConfig
-    from bagbc.sim.quiet import quiet_maniskill
-    from bagbc.sim.scene import make_pointcloud_env
-
-    quiet_maniskill()
-    obs = dict(spec.obs)
-    if obs.get("camera") is not None:
-        obs["camera"] = tuple(obs["camera"])
-    if obs.get("state_keys") is not None:
-        obs["state_keys"] = tuple(obs["state_keys"])
-    kw = dict(spec.env_kwargs)
-    if render:
-        kw["human_render_camera_configs"] = dict(width=spec.video_size, height=spec.video_size)
-    return make_pointcloud_env(
-        spec.env_id, ObsConfig(**obs), GroupSpec.from_dict(spec.group_spec), control_mode=spec.control_mode,
-        num_envs=num_envs, sim_backend=sim_backend, max_episode_steps=spec.max_steps, env_kwargs=kw,
-        render_mode="rgb_array" if render else None,
-    )
+__all__ = ["EnvSpec", "LocalEnv", "ProcessEnvs"]
 
 
 def _info_value(info: dict, key: str) -> float:
@@ -67,20 +33,16 @@ class LocalEnv:
     """One CPU env with its observer, inside a worker (or the main process)."""
 
     def __init__(self, spec: EnvSpec, render: bool):
-        import torch
-
         from bagbc.tasks import get_task
 
-        self.env, self.observer = _make(spec, render=render)
+        self.env, self.observer = open_env(spec, render=render)
         self.task = get_task(spec.env_id)
-        self.gen = torch.Generator()
         self.render_on = render
 
     def reset(self, seed: int) -> dict:
         obs, _ = self.env.reset(seed=int(seed))
-        self.observer.reset(obs)
-        self.gen.manual_seed(evaluation_sampling_seed(seed))
-        frame = _frame_numpy(self.observer.process(obs, self.gen))
+        self.observer.reset(obs, seed)
+        frame = _frame_numpy(self.observer(obs))
         base = self.env.unwrapped
         return {"frame": frame, "object": self.task.episode_object(self.env), "layout": self.observer.layout,
                 "action_dim": int(np.prod(base.single_action_space.shape)), "control_mode": base.control_mode}
@@ -88,7 +50,7 @@ class LocalEnv:
     def step(self, action: np.ndarray) -> dict:
         obs, reward, terminated, truncated, info = self.env.step(action.reshape(1, -1))
         out = {
-            "frame": _frame_numpy(self.observer.process(obs, self.gen)),
+            "frame": _frame_numpy(self.observer(obs)),
             "reward": float(reward.float().mean()) if hasattr(reward, "float") else float(reward),
             "success": _info_value(info, "success") > 0.5,
         }

@@ -15,6 +15,7 @@ import numpy as np
 import tyro
 
 from bagbc.errors import UserError
+from bagbc.policy import default_max_steps  # noqa: F401  (evaluation's default step limit)
 
 #: Evaluation episode seeds live far from collection's (which start at 0): round r, episode i.
 EVAL_SEED_BASE = 1_000_000
@@ -119,13 +120,6 @@ def requested_settings(cfg: "EvalConfig", env_id: str) -> dict:
             "max_steps": cfg.max_steps, "until_success": cfg.until_success}
 
 
-def default_max_steps(meta: dict, task: str) -> int:
-    demo = (meta.get("demo_length") or {}).get(task, {}).get("max")
-    if not demo:
-        return 100
-    return int(math.ceil(1.2 * demo / 10.0) * 10)
-
-
 def check_seeds(meta: dict, task: str, seeds: dict[int, list[int]], allow: bool) -> None:
     train = set(meta.get("train_seeds", {}).get(task, []))
     overlap = sorted(train & {s for v in seeds.values() for s in v})
@@ -223,22 +217,21 @@ def _prepare_out(out: Path) -> Path:
     return out
 
 
-def evaluate_model(model, meta: dict, env_id: str, split: str, episodes: int, rounds: list[int],
-                   max_steps: int | None = None, num_envs: int = 1, device="cpu", video: int = 0,
+def evaluate_model(policy, env_id: str, split: str, episodes: int, rounds: list[int],
+                   max_steps: int | None = None, num_envs: int = 1, video: int = 0,
                    video_dir: Path | None = None, allow_seed_overlap: bool = False,
                    label: str = "eval", ray_address: str | None = None, until_success: bool = True) -> dict:
-    """The whole evaluation; returns the results dict (also what results.json holds)."""
-    from bagbc.evaluate.envs import EnvSpec
+    """The whole evaluation of a :class:`bagbc.policy.Policy` on ``env_id`` (one of its tasks, which
+    it is set to); returns the results dict (also what results.json holds)."""
     from bagbc.evaluate.rollout import run_episodes
     from bagbc.progress import progress
     from bagbc.sim.make import check_env_id
     from bagbc.tasks import get_task, split_env_ids
 
     check_env_id(env_id)
-    tasks = meta["tasks"]
-    task = env_id if env_id in tasks else None
-    if task is None:
-        raise UserError(f"the model was trained on {', '.join(tasks)}, not {env_id}")
+    meta, model = policy.meta, policy.model
+    policy.set_task(env_id)
+    task = env_id
     check_args(EvalConfig(model=Path("."), episodes=episodes, seeds=list(rounds), max_steps=max_steps,
                           num_envs=num_envs, video=video))
     splits_avail = get_task(env_id).splits
@@ -266,19 +259,15 @@ def evaluate_model(model, meta: dict, env_id: str, split: str, episodes: int, ro
             bar.update(t, advance=1, info=f"success {done['ok']}/{done['n']}")
 
         for sp in splits:
-            kw = dict(meta.get("env_kwargs", {}).get(task, {}))
-            if sp != "all":
-                kw["split"] = sp
-            spec = EnvSpec(env_id=env_id, control_mode=meta["control_mode"], obs=meta["obs"],
-                           group_spec=meta["group_spec"], max_steps=steps, env_kwargs=kw)
+            spec = policy.env_spec(steps, split=None if sp == "all" else sp)
             for r in rounds:
                 if ray_address is not None:
                     from bagbc.scale.ray_eval import run_episodes_on_ray
 
-                    eps, tm = run_episodes_on_ray(ray_address, model, meta, spec, seeds[r], tasks.index(task),
+                    eps, tm = run_episodes_on_ray(ray_address, policy, spec, seeds[r],
                                                   on_episode=on_episode, until_success=until_success)
                 else:
-                    eps, tm = run_episodes(model, meta, spec, seeds[r], tasks.index(task), num_envs, device,
+                    eps, tm = run_episodes(policy, spec, seeds[r], num_envs,
                                            video_first=video if r == rounds[0] else 0, on_episode=on_episode,
                                            until_success=until_success)
                 for e in eps:
@@ -339,14 +328,14 @@ def _write_json_atomic(path: Path, obj) -> None:
 
 
 def evaluate(cfg: EvalConfig) -> dict:
-    from bagbc.device import select_device
-    from bagbc.model.io import find_model_folder, load_model
+    from bagbc.model.io import find_model_folder
+    from bagbc.policy import Policy
     from bagbc.progress import console
 
     check_args(cfg)  # before loading the model
-    device = select_device(cfg.device)
     folder = find_model_folder(cfg.model)
-    model, meta = load_model(folder, device)
+    policy = Policy.load(folder, cfg.device)
+    model, meta = policy.model, policy.meta
     env_id = cfg.env
     if env_id is None:
         if len(meta["tasks"]) > 1:
@@ -365,8 +354,8 @@ def evaluate(cfg: EvalConfig) -> dict:
     _prepare_out(out)
     t0 = time.time()
     try:
-        res = evaluate_model(model, meta, env_id, cfg.split, cfg.episodes, list(cfg.seeds), cfg.max_steps,
-                             cfg.num_envs, device, cfg.video, out / "videos", cfg.allow_seed_overlap,
+        res = evaluate_model(policy, env_id, cfg.split, cfg.episodes, list(cfg.seeds), cfg.max_steps,
+                             cfg.num_envs, cfg.video, out / "videos", cfg.allow_seed_overlap,
                              ray_address=cfg.ray, until_success=cfg.until_success)
     except BaseException:
         if created is not None:  # leave no empty folder behind

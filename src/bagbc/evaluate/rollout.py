@@ -1,4 +1,8 @@
-"""Rolling a policy out: N envs, a queue of episode seeds, one batched policy call per step."""
+"""Rolling a policy out: N envs, a queue of episode seeds, one batched policy call per step.
+
+The envs make frames with the Policy's observation step where they live (worker processes), and
+the Policy acts on the batch here (:meth:`bagbc.policy.Policy.act_frames`): the path a user's own
+loop takes through :meth:`~bagbc.policy.Policy.act`."""
 
 from __future__ import annotations
 
@@ -8,37 +12,15 @@ from typing import Callable
 import numpy as np
 import torch
 
-from bagbc.evaluate.envs import EnvSpec, ProcessEnvs
-
-
-def check_env(out: dict, model, meta: dict, env_id: str) -> None:
-    """The env must act and observe as the model's training data did."""
-    from bagbc.errors import UserError
-
-    if out["action_dim"] != model.cfg.action_dim:
-        raise UserError(f"{env_id} in control mode {out['control_mode']} takes {out['action_dim']} actions, the model "
-                        f"gives {model.cfg.action_dim}: the checkpoint was trained for another control mode")
-    check_layout(out["layout"], meta, env_id)
-
-
-def check_layout(layout, meta: dict, env_id: str) -> None:
-    from bagbc.errors import UserError
-
-    got = [list(x) for x in layout]
-    want = [list(x) for x in meta["state_layout"]]
-    if got != want:
-        raise UserError(f"{env_id}'s observation layout {got} differs from the model's {want}: "
-                        "the checkpoint was trained for another env or observation set-up")
+from bagbc.evaluate.envs import ProcessEnvs
+from bagbc.policy import EnvSpec, Policy
 
 
 def run_episodes(
-    model,
-    meta: dict,
+    policy: Policy,
     spec: EnvSpec,
     seeds: list[int],
-    task_index: int,
     num_envs: int = 1,
-    device: str | torch.device = "cpu",
     video_first: int = 0,
     on_episode: Callable[[dict], None] | None = None,
     until_success: bool = False,
@@ -59,7 +41,7 @@ def run_episodes(
     def start(i: int) -> None:
         k, seed = pending.pop(0)
         out = envs.reset(i, seed)
-        check_env(out, model, meta, spec.env_id)
+        policy.check(out["action_dim"], out["layout"], out["control_mode"])
         frames[i] = out["frame"]
         active[i] = {"index": k, "seed": int(seed), "object": out["object"], "return": 0.0, "length": 0,
                      "success_once": False, "success_at_end": False, "spread": [],
@@ -71,12 +53,10 @@ def run_episodes(
                 start(i)
         while active:
             ids = sorted(active)
-            batch = {key: torch.from_numpy(np.concatenate([frames[i][key] for i in ids])).to(device)
+            batch = {key: torch.from_numpy(np.concatenate([frames[i][key] for i in ids]))
                      for key in ("xyz", "rgb", "group", "state")}
-            task = torch.full((len(ids),), task_index, dtype=torch.long, device=device)
             tp = time.perf_counter()
-            out = model.act(batch["xyz"], batch["rgb"], batch["group"], batch["state"],
-                            task if model.cfg.num_tasks > 1 else None)
+            out = policy.act_frames(batch)
             t_policy += time.perf_counter() - tp
             actions = out["action"].float().cpu().numpy()
             spread = out["spread"].float().norm(dim=-1).cpu().numpy()

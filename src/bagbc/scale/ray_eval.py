@@ -5,30 +5,31 @@ from __future__ import annotations
 import numpy as np
 
 
-def _episodes(state: dict, cfg_dict: dict, meta: dict, spec, seeds: list[int], task_index: int, threads: int,
+def _episodes(state: dict, cfg_dict: dict, meta: dict, task: str, spec, seeds: list[int], threads: int,
               until_success: bool = False):
     import torch
 
     from bagbc.evaluate.rollout import run_episodes
     from bagbc.model import Ensemble, ModelConfig
+    from bagbc.policy import Policy
 
     torch.set_num_threads(threads)
     model = Ensemble(ModelConfig.from_dict(cfg_dict))
     model.load_state_dict(state)
-    model.eval()
-    return run_episodes(model, meta, spec, seeds, task_index, num_envs=1, until_success=until_success)
+    return run_episodes(Policy(model, meta, task, "cpu"), spec, seeds, num_envs=1, until_success=until_success)
 
 
-def run_episodes_on_ray(address: str, model, meta: dict, spec, seeds: list[int], task_index: int, on_episode=None,
-                        until_success: bool = False):
+def run_episodes_on_ray(address: str, policy, spec, seeds: list[int], on_episode=None, until_success: bool = False):
     from bagbc.scale.cluster import ray_init
 
     ray = ray_init(address)
     workers = max(1, min(len(seeds), int(ray.cluster_resources().get("CPU", 1))))
     chunks = [list(c) for c in np.array_split(np.asarray(seeds), workers) if len(c)]
+    model = policy.model
     state = ray.put({k: v.cpu() for k, v in model.state_dict().items()})
     remote = ray.remote(num_cpus=1, max_retries=2)(_episodes)
-    refs = [remote.remote(state, model.cfg.to_dict(), meta, spec, [int(s) for s in c], task_index, 1, until_success)
+    refs = [remote.remote(state, model.cfg.to_dict(), policy.meta, policy.task, spec, [int(s) for s in c], 1,
+                          until_success)
             for c in chunks]
     episodes, timing = [], {"env_steps": 0, "seconds": 0.0, "policy_seconds": 0.0}
     for ref in refs:
