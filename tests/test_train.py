@@ -13,6 +13,7 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+import pytest
 import torch
 from conftest import TINY_MODEL, run_cli
 
@@ -184,3 +185,40 @@ def test_bad_training_input(pick_small, pull_small, pick_dataset, tmp_path):
     # an existing run folder
     r = run_cli(*_train_args([pick_small], run, "--steps", "5"))
     assert r.returncode == 2 and "exists" in r.stderr
+
+
+def test_best_checkpoint_keep_and_progress_lines_in_a_log(pick_small, pull_small, tmp_path):
+    """Issue 14: periodic evaluation of every task keeps RUN/best/ by the mean success over tasks;
+    --keep N checkpoints; with stderr a pipe (a log file), progress is a plain line every ~10%."""
+    import os
+    import subprocess
+    import sys
+
+    from bagbc.evaluate.periodic import periodic_split
+
+    assert periodic_split("BagbcOpenDrawer-v1") == "val" and periodic_split("PickCube-v1") == "all"
+    run = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "bagbc.cli", "train", "--data", str(pick_small), "--data", str(pull_small),
+                        "--out", str(run), "--preset", "cpu-small", "--batch-size", "8", "--steps", "20",
+                        "--log-every", "2", "--eval-every", "10", "--eval-episodes", "1", "--checkpoint-every", "5",
+                        "--keep", "3", *TINY_MODEL],
+                       capture_output=True, text=True, timeout=900, env=dict(os.environ, BAGBC_PROGRESS="1"))
+    assert r.returncode == 0, r.stderr
+    lines = [l for l in r.stderr.splitlines() if l.startswith("train run: ")]
+    assert [l.split()[2] for l in lines] == [f"{s}/20" for s in range(2, 21, 2)], r.stderr
+    assert all(" eta " in l and " loss " in l and "samples/s" in l for l in lines)
+    assert any(l.startswith("periodic eval PullCube-v1: 1/1 (100%)") and ("success 0/1" in l or "success 1/1" in l)
+               for l in r.stderr.splitlines()), r.stderr
+    assert "━" not in r.stderr  # no collapsed bar
+    assert sorted(p.name for p in (run / "checkpoints").iterdir() if p.name.startswith("step_")) == [
+        "step_0000010", "step_0000015", "step_0000020"]
+    rows = [json.loads(l) for l in (run / "metrics.jsonl").read_text().splitlines()]
+    evals = [row for row in rows if "eval_success" in row]
+    assert [row["step"] for row in evals] == [10, 20]
+    for row in evals:
+        per_task = [row["eval_success/PickCube-v1"], row["eval_success/PullCube-v1"]]
+        assert row["eval_success"] == pytest.approx(sum(per_task) / 2)
+    best = json.loads((run / "best" / "model.json").read_text())["best"]
+    top = max(row["eval_success"] for row in evals)
+    assert best["step"] == next(row["step"] for row in evals if row["eval_success"] == top)
+    assert best["eval_success"] == top and (run / "best" / "model.safetensors").exists()

@@ -134,8 +134,12 @@ class TrainConfig:
     """Steps between logged metrics (loss, lr, validation loss)."""
     checkpoint_every: int = 500
     """Steps between checkpoints (also written at the end)."""
+    keep: int = 2
+    """Checkpoints kept: the newest N (``RUN/best/``, the best by periodic evaluation, is kept apart)."""
     eval_every: int = 0
-    """Steps between rollouts in the simulator during training (0: none)."""
+    """Steps between rollouts in the simulator during training (0: none): every task, on its
+    validation objects where it has object splits; the checkpoint with the best mean success over
+    tasks is kept in RUN/best/ (a model folder: bagbc eval RUN/best)."""
     eval_episodes: int = 10
     """Episodes per periodic evaluation."""
     seed: int = 0
@@ -156,7 +160,7 @@ class TrainConfig:
 
 #: Fields that may differ between a run and its resumption.
 RESUME_FREE = {"resume", "overwrite", "out", "log_every", "eval_every", "eval_episodes", "device", "ray",
-               "ray_workers"}
+               "ray_workers", "keep"}
 
 
 @dataclass
@@ -217,6 +221,8 @@ def check_arguments(cfg: TrainConfig) -> None:
     """Values no run can use, refused before anything is read or written."""
     if cfg.log_every < 1 or cfg.checkpoint_every < 1:
         raise UserError("--log-every and --checkpoint-every must be at least 1")
+    if cfg.keep < 1:
+        raise UserError("--keep must be at least 1 (checkpoints kept)")
     if cfg.eval_every < 0:
         raise UserError("--eval-every must be 0 (none) or more")
     if cfg.eval_episodes < 1:

@@ -171,6 +171,31 @@ class _MetricsLog:
             self.writer.close()
 
 
+#: The best checkpoint by periodic evaluation (a model folder), as ManiSkill3's baselines'
+#: ``save_on_best_metrics``: the mean success over the run's tasks, on validation objects where a
+#: task has them; a tie keeps the earlier checkpoint.
+BEST = "best"
+
+
+def _best_success(run: Path) -> float | None:
+    try:
+        return float(json.loads((run / BEST / "model.json").read_text())["best"]["eval_success"])
+    except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError):
+        return None
+
+
+def _keep_best(run: Path, model, meta: dict, row: dict, best: float | None) -> float | None:
+    """Save the model to RUN/best/ (atomically) when this evaluation beats the best so far."""
+    from bagbc.model.io import save_model
+
+    score = row.get("eval_success")
+    if score is None or (best is not None and not score > best):
+        return best
+    evals = {k: v for k, v in row.items() if k.startswith("eval_")}
+    save_model(model, run / BEST, {**meta, "step": row["step"], "best": {"step": row["step"], **evals}})
+    return float(score)
+
+
 def train_here(cfg: TrainConfig) -> Path:
     """Train in this process (one learner or a stacked ensemble); returns the run folder. A fresh
     run that fails before its first checkpoint is removed (a retry starts clean); one that has a
@@ -229,6 +254,7 @@ def _train_in(cfg: TrainConfig, run: Path, resuming: bool) -> Path:
 
         evaluator = PeriodicEval(meta, cfg.eval_episodes, device, seed=cfg.seed)
 
+    best = _best_success(run) if resuming else None
     model.train()
     prefetch = Prefetcher(streams, settings.batch_size, start, settings.steps)
     samples_per_step = settings.members * settings.batch_size
@@ -242,7 +268,6 @@ def _train_in(cfg: TrainConfig, run: Path, resuming: bool) -> Path:
                 loss_acc += out["loss"]
                 n_acc += 1
                 step = k + 1
-                bar.advance(task_bar)
                 if step % cfg.log_every == 0 or step == settings.steps:
                     now = time.perf_counter()
                     sps = (step - k_last) * samples_per_step / max(now - t_last, 1e-9)
@@ -250,13 +275,15 @@ def _train_in(cfg: TrainConfig, run: Path, resuming: bool) -> Path:
                     row.update(learner.validation_loss(val))
                     if evaluator is not None and (step % cfg.eval_every == 0 or step == settings.steps):
                         row.update(evaluator(model))
+                        best = _keep_best(run, model, meta, row, best)
                     row["time"] = time.time()
                     log.write(row)
                     info = f"loss {row['loss']:.4f}" + (f" val {row['val_loss']:.4f}" if "val_loss" in row else "")
                     bar.update(task_bar, info=f"{info} lr {out['lr']:.2e} {sps:.0f} samples/s")
                     t_last, k_last, loss_acc, n_acc = now, step, 0.0, 0
+                bar.advance(task_bar)  # after the step's metrics: a log file's line carries them
                 if step % cfg.checkpoint_every == 0 or step == settings.steps:
-                    save_checkpoint(run, step, model, learner.optimizer, learner.scheduler, meta)
+                    save_checkpoint(run, step, model, learner.optimizer, learner.scheduler, meta, keep=cfg.keep)
     finally:
         prefetch.close()
         log.close()
