@@ -1,9 +1,11 @@
 """Issue 5: evaluation env steps/s (1, 2, 4 parallel envs; single vs 20-member ensemble) and the
-env's own point-cloud steps/s against ManiSkill3's default set-up."""
+env's own point-cloud steps/s against ManiSkill3's default set-up. Issue 14: ``Policy.act``
+latency for one raw observation (``python benchmarks/bench_eval.py policy_latency`` runs it alone)."""
 
 from __future__ import annotations
 
 import os
+import sys
 import time
 
 
@@ -22,6 +24,50 @@ def _raw_env_steps(env, n=60) -> float:
     return n / (time.perf_counter() - t0)
 
 
+def policy_latency(points: int = 512, repeats: int = 30) -> None:
+    """``Policy.act`` on one raw PushCube observation (observation -> frame -> ensemble mean), the
+    small preset, 1 and 3 members; the best of 3 means over ``repeats`` calls."""
+    import torch
+
+    from bagbc.model import Ensemble, preset
+    from bagbc.policy import Policy
+    from bagbc.tasks import get_task
+
+    dev = "cuda" if torch.cuda.is_available() else "cpu"
+    meta = {"tasks": [ENV], "control_mode": "pd_ee_delta_pos", "env_kwargs": {}, "demo_length": {},
+            "obs": {"points": points, "per_group": 50, "masked_total": None, "camera": None, "render": "fast",
+                    "decimate_keep": 0.1, "state_keys": None},
+            "group_spec": get_task(ENV).groups.to_dict(),
+            "state_layout": [["agent/qpos", 9], ["agent/qvel", 9], ["extra/tcp_pose", 7]]}
+    for members in (1, 3):
+        model = Ensemble(preset("small", state_dim=25, action_dim=4, num_groups=3, members=members)).to(dev)
+        policy = Policy(model, meta, device=dev)
+        env = policy.make_env(max_steps=50)
+        obs, _ = env.reset(seed=0)
+        policy.reset(obs, seed=0)
+
+        def timed(f) -> float:
+            for _ in range(3):
+                f()
+            best = float("inf")
+            for _ in range(3):
+                if dev == "cuda":
+                    torch.cuda.synchronize()
+                t0 = time.perf_counter()
+                for _ in range(repeats):
+                    f()
+                if dev == "cuda":
+                    torch.cuda.synchronize()
+                best = min(best, (time.perf_counter() - t0) / repeats)
+            return best
+
+        act = timed(lambda: policy.act(obs))
+        observe = timed(lambda: policy.observe(obs))
+        env.close()
+        report(f"policy_act_latency small members={members} points={points} device={dev}", act_ms=1e3 * act,
+               observe_ms=1e3 * observe, model_ms=1e3 * (act - observe))
+
+
 def main() -> None:
     os.environ["BAGBC_PROGRESS"] = "0"
     import gymnasium as gym
@@ -29,6 +75,7 @@ def main() -> None:
     from bagbc.evaluate.envs import EnvSpec
     from bagbc.evaluate.rollout import run_episodes
     from bagbc.model import Ensemble, preset
+    from bagbc.policy import Policy
     from bagbc.tasks import get_task
     from bagbc.sim.observe import ObsConfig
     from bagbc.sim.quiet import quiet_maniskill
@@ -58,22 +105,27 @@ def main() -> None:
     spec = EnvSpec(env_id=ENV, control_mode="pd_ee_delta_pos", obs=meta_obs, group_spec=get_task(ENV).groups.to_dict(),
                    max_steps=40, env_kwargs={})
     layout = [["agent/qpos", 9], ["agent/qvel", 9], ["extra/tcp_pose", 7]]
-    meta = {"state_layout": layout}
+    meta = {"state_layout": layout, "tasks": [ENV], "control_mode": "pd_ee_delta_pos"}
     single = Ensemble(preset("small", state_dim=25, action_dim=4, num_groups=3)).eval()
     ens = Ensemble(preset("small", state_dim=25, action_dim=4, num_groups=3, members=20, feature_diversity=True)).eval()
     seeds = list(range(10_000, 10_000 + 6))
     for n_envs in (1, 2, 4):
-        _, t = run_episodes(single, meta, spec, seeds, 0, num_envs=n_envs)
+        _, t = run_episodes(Policy(single, meta), spec, seeds, num_envs=n_envs)
         report(f"eval_steps single envs={n_envs}", steps_per_s=t["steps_per_s"],
                policy_ms_per_step=1e3 * t["policy_seconds"] / t["env_steps"] * n_envs)
     best = {"single": 0.0, "ensemble20": 0.0}
     for _ in range(2):  # interleaved, best of two: machine noise hits both alike
         for name, m in (("single", single), ("ensemble20", ens)):
-            _, t = run_episodes(m, meta, spec, seeds, 0, num_envs=1)
+            _, t = run_episodes(Policy(m, meta), spec, seeds, num_envs=1)
             best[name] = max(best[name], t["steps_per_s"])
     report("eval_steps ensemble20_vs_single envs=1", single_steps_per_s=best["single"],
            ensemble20_steps_per_s=best["ensemble20"], ratio=best["ensemble20"] / best["single"])
+    policy_latency()
 
 
 if __name__ == "__main__":
-    main()
+    if sys.argv[1:] == ["policy_latency"]:
+        os.environ["BAGBC_PROGRESS"] = "0"
+        policy_latency()
+    else:
+        main()

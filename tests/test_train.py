@@ -222,3 +222,25 @@ def test_best_checkpoint_keep_and_progress_lines_in_a_log(pick_small, pull_small
     top = max(row["eval_success"] for row in evals)
     assert best["step"] == next(row["step"] for row in evals if row["eval_success"] == top)
     assert best["eval_success"] == top and (run / "best" / "model.safetensors").exists()
+
+
+def test_train_from_a_saved_config_reruns_and_overrides(pick_small, tmp_path):
+    """Issue 14: ``bagbc train --config RUN/run.json`` reruns a saved run (the same losses) and
+    takes options on top of it."""
+    a = tmp_path / "a"
+    r = run_cli("train", "--data", str(pick_small), "--out", str(a), "--preset", "cpu-small", "--batch-size", "8",
+                "--steps", "4", "--log-every", "2", "--seed", "3", *TINY_MODEL)
+    assert r.returncode == 0, r.stderr
+    r = run_cli("train", "--config", str(a / "run.json"), "--out", str(tmp_path / "b"))
+    assert r.returncode == 0, r.stderr
+    losses = lambda run: [row["loss"] for row in map(json.loads, (run / "metrics.jsonl").read_text().splitlines())]  # noqa: E731
+    assert losses(tmp_path / "b") == losses(a)
+    r = run_cli("train", "--config", str(a), "--out", str(tmp_path / "c"), "--steps", "2", "--model.mlp-dim", "32")
+    assert r.returncode == 0, r.stderr
+    saved, c = (json.loads((p / "run.json").read_text())["config"] for p in (a, tmp_path / "c"))
+    assert c["steps"] == 2 and c["model"]["mlp_dim"] == 32 and c["seed"] == 3 and c["batch_size"] == 8
+    assert c["model"]["embed_dim"] == saved["model"]["embed_dim"] == 32 and c["data"] == saved["data"]
+    r = run_cli("train", "--config", str(a / "run.json"))  # its own --out: the saved run, not replaced
+    assert r.returncode == 2 and "exists" in r.stderr
+    r = run_cli("train", "--config", str(tmp_path / "nowhere"))
+    assert r.returncode == 2 and "no run.json" in r.stderr

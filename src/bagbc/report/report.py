@@ -77,7 +77,7 @@ def load_run(path: Path) -> dict:
 
 #: Fields of a run's config that do not change what is learned (besides the seed, for pooling).
 _NOT_IDENTITY = {"out", "resume", "overwrite", "log_every", "checkpoint_every", "eval_every", "eval_episodes",
-                 "device", "ray", "ray_workers", "keep"}
+                 "device", "ray", "ray_workers", "keep", "config"}
 
 
 def choose_evals(run: dict, pattern: str | None = None) -> dict[tuple[str, str], dict]:

@@ -9,6 +9,10 @@ from bagbc.train.config import TrainConfig
 
 def train(cfg: TrainConfig) -> Path:
     """Train ``cfg``'s run here, or its members on Ray workers with ``--ray``; returns the run folder."""
+    if cfg.config is not None:
+        from bagbc.train.config import apply_saved_config
+
+        cfg = apply_saved_config(cfg)
     if cfg.ray is not None:
         from bagbc.scale.ray_train import train_on_ray
 

@@ -156,11 +156,14 @@ class TrainConfig:
     """Ray workers to spread the members over (default: one per GPU, else per CPU, at most M)."""
     first_member: int = 0
     """Index of this run's first member within a larger ensemble (set for each Ray worker's share)."""
+    config: Path | None = None
+    """Start from a saved run's config (RUN/run.json or RUN): rerun it, or change it with the options
+    given here, which override the saved ones (e.g. --config runs/a/run.json --out runs/b --seed 1)."""
 
 
 #: Fields that may differ between a run and its resumption.
 RESUME_FREE = {"resume", "overwrite", "out", "log_every", "eval_every", "eval_episodes", "device", "ray",
-               "ray_workers", "keep"}
+               "ray_workers", "keep", "config"}
 
 
 @dataclass
@@ -274,3 +277,46 @@ def config_from_dict(d: dict, strict: bool = False, **fields) -> TrainConfig:
             raise
         raise UserError(f"a grid cell has a field TrainConfig does not know: {e}") from None
     return TrainConfig(**{k: v for k, v in d.items() if k in names})
+
+
+def apply_saved_config(cfg: TrainConfig) -> TrainConfig:
+    """``--config RUN/run.json``: the saved run's config, with the options given on this command
+    line on top (a config made in code: its fields that differ from the defaults)."""
+    import json
+
+    from bagbc.given import given_fields
+
+    path = Path(cfg.config)
+    if path.is_dir():
+        path = path / "run.json"
+    try:
+        saved = json.loads(path.read_text())["config"]
+        if not isinstance(saved, dict):
+            raise TypeError
+    except FileNotFoundError:
+        raise UserError(f"--config {cfg.config}: no run.json there (a run folder or its run.json)") from None
+    except (OSError, json.JSONDecodeError, KeyError, TypeError) as e:
+        raise UserError(f"--config {path} is not a bagbc run.json ({type(e).__name__})") from None
+    if cfg.resume is not None:
+        raise UserError("--config with --resume: --resume alone continues a run with its own config")
+    mine, default = config_dict(cfg), config_dict(TrainConfig())
+    typed = given_fields(cfg)
+
+    def given(name: str) -> bool:
+        if typed is not None:
+            return name in typed or any(p.startswith(name + ".") for p in typed)
+        top, _, sub = name.partition(".")
+        return (mine[top] if not sub else mine[top][sub]) != (default[top] if not sub else default[top][sub])
+
+    merged = {k: (dict(v) if isinstance(v, dict) else v) for k, v in saved.items()}
+    for k, v in mine.items():
+        if isinstance(v, dict):
+            for kk, vv in v.items():
+                if given(f"{k}.{kk}"):
+                    merged.setdefault(k, {})[kk] = vv
+        elif given(k):
+            merged[k] = v
+    merged.update(resume=None, overwrite=cfg.overwrite, config=str(path))
+    out = config_from_dict(merged)
+    check_arguments(out)
+    return out
