@@ -26,7 +26,9 @@ def _raw_env_steps(env, n=60) -> float:
 
 def policy_latency(points: int = 512, repeats: int = 30) -> None:
     """``Policy.act`` on one raw PushCube observation (observation -> frame -> ensemble mean), the
-    small preset, 1 and 3 members; the best of 3 means over ``repeats`` calls."""
+    small preset, 1 and 3 members; the best of 3 means over ``repeats`` calls. Measured on the 2-core
+CPU box while another job loaded it (load ~5): 59 ms (1 member) and 57 ms (3 members; the members
+are stacked, one forward), of which observation -> frame 11-16 ms."""
     import torch
 
     from bagbc.model import Ensemble, preset
