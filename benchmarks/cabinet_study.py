@@ -49,7 +49,7 @@ class Recipe:
     """Point budget per frame."""
     preset: str = "cpu-small"
     """Training preset (bagbc train --preset)."""
-    steps: int = 4000
+    steps: int = 5000
     """Gradient steps."""
     batch_size: int = 128
     """Samples per step per member."""
