@@ -1,0 +1,101 @@
+"""The cheap gauge of whether cabinet demonstrations can be cloned at all: a privileged-state learner.
+
+ManiSkill3's own state-based BC recipe (an MLP 256-256, Adam 3e-4, batch 1024, MSE on the raw
+actions, 10k iterations) given the privileged state (agent qpos/qvel, tool pose, the handle's
+position, the target part's pose and its open fraction: what a point cloud can only show), trained
+on expert demonstrations of the training cabinets and rolled out on training and validation
+cabinets. If this learner cannot clone the expert, a point-cloud learner will not either.
+
+    python benchmarks/cabinet_state_gauge.py [--task drawer] [--demos 80] [--iters 10000] [--noise 0]
+                                             [--standardise] [--episodes 20] [--splits train val]
+
+Evaluation episode seeds 1000000.. (none in the demonstrations, which use 0..). Prints the
+successes per split and how the failures failed: never within 3 cm of the handle (far), there but
+never closed the gripper (noclose), closed but opened the part < 30% (nopull), or more (partial).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections import Counter
+
+import numpy as np
+import torch
+
+TASKS = {"drawer": "BagbcOpenDrawer-v1", "door": "BagbcOpenDoor-v1"}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--task", choices=list(TASKS), default="drawer")
+    ap.add_argument("--demos", type=int, default=80)
+    ap.add_argument("--iters", type=int, default=10000)
+    ap.add_argument("--noise", type=float, default=0.0, help="std of the executed-action noise (DART)")
+    ap.add_argument("--standardise", action="store_true", help="standardise the state (default: raw)")
+    ap.add_argument("--episodes", type=int, default=20)
+    ap.add_argument("--splits", nargs="+", default=["train", "val"])
+    args = ap.parse_args()
+
+    from bagbc.envs.cabinet_expert import CONTROL_MODE, CabinetScene, expert_action
+    from bagbc.sim.make import make_env
+    from bagbc.streams import action_noise_rng
+
+    task = TASKS[args.task]
+    torch.manual_seed(0)
+    env = make_env(task, obs_mode="state", control_mode=CONTROL_MODE, env_kwargs={"split": "train"})
+    states, actions, kept, seed, t0 = [], [], 0, 0, time.time()
+    while kept < args.demos:
+        obs, _ = env.reset(seed=seed)
+        rng, scene, so, ac = action_noise_rng(seed), CabinetScene(env), [], []
+        for _ in range(env.spec.max_episode_steps):
+            a = expert_action(scene.read())
+            so.append(obs[0].numpy())
+            ac.append(a)
+            done = a.copy()
+            if args.noise:
+                done[:-1] += rng.normal(0.0, args.noise, len(a) - 1).astype(np.float32)
+            obs, _, _, _, info = env.step(torch.as_tensor(np.clip(done, -1, 1)[None]))
+            if info["success"].item():
+                break
+        if info["success"].item():
+            states += so
+            actions += ac
+            kept += 1
+        seed += 1
+    S, A = torch.tensor(np.array(states)), torch.tensor(np.array(actions))
+    print(f"{kept} demonstrations from {seed} seeds, {len(S)} frames, {time.time() - t0:.0f} s", flush=True)
+    mu, sd = (S.mean(0), S.std(0).clamp(min=1e-3)) if args.standardise else (torch.zeros(S.shape[1]), torch.ones(S.shape[1]))
+    net = torch.nn.Sequential(torch.nn.Linear(S.shape[1], 256), torch.nn.ReLU(), torch.nn.Linear(256, 256),
+                              torch.nn.ReLU(), torch.nn.Linear(256, A.shape[1]))
+    opt = torch.optim.Adam(net.parameters(), lr=3e-4)
+    for _ in range(args.iters):
+        idx = torch.randint(0, len(S), (1024,))
+        loss = ((net((S[idx] - mu) / sd) - A[idx]) ** 2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    print(f"final training loss {loss.item():.5f}, {time.time() - t0:.0f} s", flush=True)
+    for split in args.splits:
+        ev = make_env(task, obs_mode="state", control_mode=CONTROL_MODE, env_kwargs={"split": split})
+        ok, modes = 0, []
+        for i in range(args.episodes):
+            obs, _ = ev.reset(seed=1_000_000 + i)
+            u, dmin, fmax, closed = ev.unwrapped, 9.0, 0.0, False
+            for _ in range(ev.spec.max_episode_steps):
+                with torch.no_grad():
+                    obs, _, _, _, info = ev.step(net((obs - mu) / sd))
+                dmin = min(dmin, float(torch.linalg.norm(u.agent.tcp.pose.p - u.handle_position(), axis=1)[0]))
+                fmax = max(fmax, float(info["open_fraction"][0]))
+                closed |= float(u.agent.robot.get_qpos()[0, -2:].mean()) < 0.035
+                if info["success"].item():
+                    break
+            success = bool(info["success"].item())
+            ok += success
+            modes.append("ok" if success else "far" if dmin > 0.03 else "noclose" if not closed
+                         else "nopull" if fmax < 0.3 else "partial")
+        print(f"{task} {split}: {ok}/{args.episodes} ({dict(Counter(modes))})", flush=True)
+
+
+if __name__ == "__main__":
+    main()
