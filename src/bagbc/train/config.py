@@ -136,8 +136,12 @@ class TrainConfig:
     """Steps between logged metrics (loss, lr, validation loss)."""
     checkpoint_every: int = 500
     """Steps between checkpoints (also written at the end)."""
+    keep: int = 2
+    """Checkpoints kept: the newest N (``RUN/best/``, the best by periodic evaluation, is kept apart)."""
     eval_every: int = 0
-    """Steps between rollouts in the simulator during training (0: none)."""
+    """Steps between rollouts in the simulator during training (0: none): every task, on its
+    validation objects where it has object splits; the checkpoint with the best mean success over
+    tasks is kept in RUN/best/ (a model folder: bagbc eval RUN/best)."""
     eval_episodes: int = 10
     """Episodes per periodic evaluation."""
     seed: int = 0
@@ -163,11 +167,14 @@ class TrainConfig:
     """Distillation: DAgger rounds (round 0 rolls the teacher out, later ones the student)."""
     dagger_max_steps: tyro.conf.Suppress[int | None] = None
     """Distillation: step limit of a DAgger episode (default: evaluation's, 1.2 x the longest demonstration)."""
+    config: Path | None = None
+    """Start from a saved run's config (RUN/run.json or RUN): rerun it, or change it with the options
+    given here, which override the saved ones (e.g. --config runs/a/run.json --out runs/b --seed 1)."""
 
 
 #: Fields that may differ between a run and its resumption.
 RESUME_FREE = {"resume", "overwrite", "out", "log_every", "eval_every", "eval_episodes", "device", "ray",
-               "ray_workers"}
+               "ray_workers", "keep", "config"}
 
 
 @dataclass
@@ -228,6 +235,8 @@ def check_arguments(cfg: TrainConfig) -> None:
     """Values no run can use, refused before anything is read or written."""
     if cfg.log_every < 1 or cfg.checkpoint_every < 1:
         raise UserError("--log-every and --checkpoint-every must be at least 1")
+    if cfg.keep < 1:
+        raise UserError("--keep must be at least 1 (checkpoints kept)")
     if cfg.eval_every < 0:
         raise UserError("--eval-every must be 0 (none) or more")
     if cfg.eval_episodes < 1:
@@ -290,3 +299,46 @@ def config_from_dict(d: dict, strict: bool = False, **fields) -> TrainConfig:
             raise
         raise UserError(f"a grid cell has a field TrainConfig does not know: {e}") from None
     return TrainConfig(**{k: v for k, v in d.items() if k in names})
+
+
+def apply_saved_config(cfg: TrainConfig) -> TrainConfig:
+    """``--config RUN/run.json``: the saved run's config, with the options given on this command
+    line on top (a config made in code: its fields that differ from the defaults)."""
+    import json
+
+    from bagbc.given import given_fields
+
+    path = Path(cfg.config)
+    if path.is_dir():
+        path = path / "run.json"
+    try:
+        saved = json.loads(path.read_text())["config"]
+        if not isinstance(saved, dict):
+            raise TypeError
+    except FileNotFoundError:
+        raise UserError(f"--config {cfg.config}: no run.json there (a run folder or its run.json)") from None
+    except (OSError, json.JSONDecodeError, KeyError, TypeError) as e:
+        raise UserError(f"--config {path} is not a bagbc run.json ({type(e).__name__})") from None
+    if cfg.resume is not None:
+        raise UserError("--config with --resume: --resume alone continues a run with its own config")
+    mine, default = config_dict(cfg), config_dict(TrainConfig())
+    typed = given_fields(cfg)
+
+    def given(name: str) -> bool:
+        if typed is not None:
+            return name in typed or any(p.startswith(name + ".") for p in typed)
+        top, _, sub = name.partition(".")
+        return (mine[top] if not sub else mine[top][sub]) != (default[top] if not sub else default[top][sub])
+
+    merged = {k: (dict(v) if isinstance(v, dict) else v) for k, v in saved.items()}
+    for k, v in mine.items():
+        if isinstance(v, dict):
+            for kk, vv in v.items():
+                if given(f"{k}.{kk}"):
+                    merged.setdefault(k, {})[kk] = vv
+        elif given(k):
+            merged[k] = v
+    merged.update(resume=None, overwrite=cfg.overwrite, config=str(path))
+    out = config_from_dict(merged)
+    check_arguments(out)
+    return out

@@ -47,29 +47,38 @@ def round_starts(steps: int, rounds: int) -> list[int]:
     return [r * steps // rounds for r in range(rounds)]
 
 
-class _Recorder:
-    """A policy for :func:`run_episodes` that keeps every input it acts on and the teacher's label."""
+def _recorder(model, meta: dict, task: str, device, label):
+    """A :class:`~bagbc.policy.Policy` of ``model`` for :func:`~bagbc.evaluate.rollout.run_episodes`
+    that keeps every frame it acts on, with the teacher's label (``label``) of it."""
+    from bagbc.policy import Policy
 
-    def __init__(self, policy, label):
-        self.policy, self.label, self.cfg = policy, label, policy.cfg
-        self.frames: list[dict] = []
+    class _Recorder(Policy):
+        def __init__(self):
+            super().__init__(model, meta, task=task, device=device)
+            self.frames: list[dict] = []
 
-    @torch.no_grad()
-    def act(self, xyz, rgb, group, state, task=None):
-        out = self.policy.act(xyz, rgb, group, state, task)
-        frgb = rgb.float() / 255.0 if rgb.dtype == torch.uint8 else rgb
-        action = self.label(xyz, frgb, group, state, task)
-        self.frames.append({"xyz": xyz.cpu().numpy(), "rgb": rgb.cpu().numpy(), "group": group.cpu().numpy(),
-                            "state": state.cpu().numpy(), "action": action.float().cpu().numpy()})
-        return out
+        @torch.no_grad()
+        def act_frames(self, frames: dict) -> dict[str, torch.Tensor]:
+            out = super().act_frames(frames)
+            x = {k: torch.as_tensor(frames[k]).to(self.device) for k in ("xyz", "rgb", "group", "state")}
+            rgb = x["rgb"].float() / 255.0 if x["rgb"].dtype == torch.uint8 else x["rgb"]
+            t = None
+            if self.model.cfg.num_tasks > 1:
+                t = torch.full((x["xyz"].shape[0],), self.task_index, dtype=torch.long, device=self.device)
+            action = label(x["xyz"], rgb, x["group"], x["state"], t)
+            self.frames.append({"xyz": x["xyz"].cpu().numpy(), "rgb": x["rgb"].cpu().numpy(),
+                                "group": x["group"].cpu().numpy(), "state": x["state"].cpu().numpy(),
+                                "action": action.float().cpu().numpy()})
+            return out
+
+    return _Recorder()
 
 
 def collect_round(path: Path, policy, label, meta: dict, round_: int, episodes: int, max_steps: int | None,
                   device) -> list[dict[str, np.ndarray]]:
     """Round ``round_``'s frames per task: read from ``path`` if it was collected, else rolled out
-    by ``policy`` (labelled by ``label``, the teacher target) and written there."""
-    from bagbc.evaluate.envs import EnvSpec
-    from bagbc.evaluate.evaluate import default_max_steps
+    by ``policy`` (a model: the teacher's or the student's; labelled by ``label``, the teacher
+    target) and written there."""
     from bagbc.evaluate.rollout import run_episodes
     from bagbc.progress import console
     from bagbc.tasks import get_task
@@ -79,18 +88,13 @@ def collect_round(path: Path, policy, label, meta: dict, round_: int, episodes: 
         with np.load(path) as z:
             return [{k: z[f"{t}/{k}"] for k in _KEYS} for t in range(len(tasks))]
     was = policy.training
-    policy.eval()
     out = []
     try:
-        for t, task in enumerate(tasks):
-            kw = dict(meta.get("env_kwargs", {}).get(task, {}))
-            if get_task(task).splits:
-                kw["split"] = "train"  # never the validation or test objects
-            spec = EnvSpec(env_id=task, control_mode=meta["control_mode"], obs=meta["obs"],
-                           group_spec=meta["group_spec"], max_steps=max_steps or default_max_steps(meta, task),
-                           env_kwargs=kw)
-            rec = _Recorder(policy, label)
-            eps, _ = run_episodes(rec, meta, spec, dagger_seeds(round_, episodes), t, 1, device)
+        for task in tasks:
+            rec = _recorder(policy, meta, task, device, label)  # puts the model in eval mode
+            # never the validation or test objects
+            spec = rec.env_spec(max_steps or rec.max_steps, split="train" if get_task(task).splits else None)
+            eps, _ = run_episodes(rec, spec, dagger_seeds(round_, episodes), 1)
             frames = {k: np.concatenate([f[k] for f in rec.frames]) for k in _KEYS}
             ok = sum(bool(e["success_once"]) for e in eps)
             console.print(f"dagger round {round_}: {len(eps)} episode(s) of {task} by the "
