@@ -113,9 +113,9 @@ def test_cabinet_dataset_has_the_challenge_masks(tmp_path):
     from bagbc.sim.observe import ObsConfig
 
     raw = collect(CollectConfig(env="BagbcOpenDrawer-v1", episodes=1, out=tmp_path / "raw"))
-    ds = Dataset(convert(ConvertConfig(raw=raw, out=tmp_path / "ds", control_mode="pd_joint_delta_pos",
-                                       obs=ObsConfig(points=256))))
+    ds = Dataset(convert(ConvertConfig(raw=raw, out=tmp_path / "ds", obs=ObsConfig(points=256))))
     assert ds.group_names == ["handle", "target", "robot"]
+    assert ds.manifest["control_mode"] == "pd_ee_delta_pose"  # the expert's own, no replay needed
     g = ds.read(np.arange(ds.num_frames))["group"]
     assert (g == 0).any(1).mean() > 0.9  # the target handle is seen in nearly every frame
     assert (g == 1).any(1).all() and (g == 3).any(1).all()  # target link; body as background
