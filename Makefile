@@ -29,4 +29,4 @@ clean:
 
 cabinets: setup
 	scripts/system-deps.sh
-	$(BIN)/python benchmarks/cabinet_study.py
+	$(BIN)/python benchmarks/cabinet_study.py --tasks drawer door
