@@ -60,9 +60,37 @@ TINY_MODEL = ["--model.pn-hidden", "32", "--model.embed-dim", "32", "--model.hea
               "--model.mlp-dim", "64", "--model.blocks", "1", "--model.head-hidden", "32"]
 
 
-def run_cli(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
-    """Run the real ``bagbc`` command line."""
-    env = dict(os.environ, BAGBC_PROGRESS="0")
-    return subprocess.run(
-        [sys.executable, "-m", "bagbc.cli", *args], capture_output=True, text=True, timeout=timeout, env=env
-    )
+def run_cli(*args: str, timeout: float = 600, isolated: bool = False) -> subprocess.CompletedProcess:
+    """Run the real ``bagbc`` command line: ``bagbc.cli.main`` in this process with its output
+    captured (an interpreter start, ~3 s with torch and ManiSkill3, saved ~90 times a suite), or a
+    fresh ``python -m bagbc.cli`` with ``isolated=True`` or ``--ray`` (Ray's state is per process).
+    An exception that escapes ``main`` is written as Python would (a traceback, exit status 1), so
+    tests that refuse tracebacks see them either way."""
+    if isolated or "--ray" in args:  # Ray's state (ray.init, its workers) belongs to one process
+        env = dict(os.environ, BAGBC_PROGRESS="0")
+        return subprocess.run([sys.executable, "-m", "bagbc.cli", *args], capture_output=True, text=True,
+                              timeout=timeout, env=env)
+    import contextlib
+    import io
+    import traceback
+
+    from bagbc.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    old = os.environ.get("BAGBC_PROGRESS")
+    os.environ["BAGBC_PROGRESS"] = "0"
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = main(list(args))
+            except SystemExit as e:  # argparse/tyro usage errors, --help
+                code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+            except Exception:  # noqa: BLE001 - shown as the interpreter would show it
+                traceback.print_exc()
+                code = 1
+    finally:
+        if old is None:
+            os.environ.pop("BAGBC_PROGRESS", None)
+        else:
+            os.environ["BAGBC_PROGRESS"] = old
+    return subprocess.CompletedProcess(["bagbc", *args], code, out.getvalue(), err.getvalue())

@@ -38,7 +38,8 @@ def test_truncated_h5(pick_raw, tmp_path):
     data = h5.read_bytes()
     h5.write_bytes(data[: len(data) // 2])
     out = tmp_path / "ds"
-    _assert_clean_failure(run_cli("convert", str(h5), "--out", str(out)), out, "corrupt")
+    # through the real entry point (a fresh interpreter): the exit status and stderr a shell sees
+    _assert_clean_failure(run_cli("convert", str(h5), "--out", str(out), isolated=True), out, "corrupt")
 
 
 def test_json_that_does_not_match(pick_raw, tmp_path):

@@ -200,6 +200,38 @@ def test_until_success_ends_an_episode_at_its_first_success(runs, tmp_path):
     assert eps[0]["length"] == 6 and not eps[0]["success_once"]
 
 
+def test_until_success_ends_a_successful_episode_at_its_first_success(runs, pick_small):
+    """A policy that replays a real demonstration's converted actions on that demonstration's
+    seed succeeds before the demonstration ends; with ``until_success`` the episode stops at the
+    first success, without it the episode runs to the limit (and still counts once)."""
+    import h5py
+    import numpy as np
+    import torch
+
+    from bagbc.evaluate.rollout import run_episodes
+    from bagbc.policy import Policy
+
+    with h5py.File(pick_small / "data.h5", "r") as f:
+        start, length = int(f["episodes/start"][0]), int(f["episodes/length"][0])
+        seed = int(f["episodes/seed"][0])
+        actions = np.asarray(f["frames/action"][start:start + length])
+
+    class Replay(Policy):
+        def act_frames(self, batch):
+            a = torch.from_numpy(actions[min(self.t, length - 1)])[None]
+            self.t += 1
+            return {"action": a, "spread": torch.zeros_like(a)}
+
+    replay = Replay.load(runs["single"], device="cpu")
+    limit = length + 10
+    replay.t = 0
+    early, _ = run_episodes(replay, replay.env_spec(max_steps=limit), [seed], until_success=True)
+    replay.t = 0
+    full, _ = run_episodes(replay, replay.env_spec(max_steps=limit), [seed], until_success=False)
+    assert early[0]["success_once"] and full[0]["success_once"]
+    assert early[0]["length"] <= length < full[0]["length"] == limit
+
+
 def test_split_on_a_task_without_splits_is_refused(runs):
     r = run_cli("eval", str(runs["single"]), "--episodes", "1", "--max-steps", "2", "--split", "val")
     assert r.returncode == 2 and "no object splits" in r.stderr and "Traceback" not in r.stderr
@@ -219,7 +251,7 @@ def test_readme_python_loop_gives_the_episodes_of_bagbc_eval(runs, tmp_path, cap
     same episodes (success, return) as ``bagbc eval`` for the same seeds."""
     run = runs["ensemble"]
     code = readme_snippet("use-from-python")
-    for old, new in (('"runs/pick5"', repr(str(run))), ("policy.make_env()", "policy.make_env(max_steps=8)"),
+    for old, new in (('"runs/push3"', repr(str(run))), ("policy.make_env()", "policy.make_env(max_steps=8)"),
                      ("range(1_000_000, 1_000_010)", "range(1_000_000, 1_000_002)")):
         assert old in code, f"the README snippet no longer has {old}"
         code = code.replace(old, new)
@@ -260,3 +292,38 @@ def torch_allclose(a, b) -> bool:
     import torch
 
     return bool(torch.allclose(a, b, atol=1e-6))
+
+
+def test_offline_action_error_on_demonstrations(runs, pick_small, pick_dataset):
+    """``bagbc eval --offline``: per-episode action error on a dataset's frames, no simulation."""
+    import numpy as np
+    import torch
+
+    from bagbc.data.dataset import Dataset
+    from bagbc.policy import Policy
+
+    run = runs["ensemble"]
+    r = run_cli("eval", str(run), "--offline", str(pick_small))
+    assert r.returncode == 0, r.stderr
+    text = " ".join((r.stdout + r.stderr).split())  # the console wraps long lines
+    assert "offline action error on 3 demonstrations" in text and "members alone" in text
+    (folder,) = (run / "eval").glob("offline-ds-small-*")
+    res = json.loads((folder / "results.json").read_text())
+    ds = Dataset(pick_small)
+    assert res["episodes"] == ds.num_episodes and res["frames"] == ds.num_frames and res["members"] == 2
+    # the mean's squared error never exceeds the members' average (Jensen), and here it is below it
+    assert res["action_mse"] < res["member_action_mse"]
+    # episode 0 recomputed by hand through the policy
+    policy = Policy.load(run, device="cpu")
+    idx = ds.episode_frames([0])
+    b = ds.read(idx)
+    with torch.no_grad():
+        a = policy.act_frames(b)["action"].float().numpy()
+    want = float(((a - b["action"]) ** 2).mean(-1).mean())
+    assert np.isclose(res["per_episode"][0]["action_mse"], want, rtol=1e-5)
+    # a re-run reuses the results; a dataset in another control mode is refused in one line
+    mtime = (folder / "results.json").stat().st_mtime_ns
+    assert run_cli("eval", str(run), "--offline", str(pick_small)).returncode == 0
+    assert (folder / "results.json").stat().st_mtime_ns == mtime
+    bad = run_cli("eval", str(run), "--offline", str(pick_dataset))
+    assert bad.returncode == 2 and "control mode" in bad.stderr and "Traceback" not in bad.stderr

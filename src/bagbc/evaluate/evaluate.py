@@ -56,6 +56,11 @@ class EvalConfig:
     """Evaluate even if an episode seed appears in the training data (not an honest test)."""
     ray: str | None = None
     """Spread the episodes over Ray workers: 'local' or a cluster address."""
+    offline: Path | None = None
+    """No simulation: the policy's action error on every frame of this converted dataset (e.g.
+    held-out demonstrations of validation or test objects: ``bagbc collect --split val``, then
+    ``bagbc convert`` as the training data was). Seconds instead of minutes, but open-loop: it is
+    reported beside success rates, never instead of them. Results: MODEL/eval/offline-<dataset>-<hash>/."""
 
 
 def episode_seeds(rounds: list[int], episodes: int) -> dict[int, list[int]]:
@@ -343,6 +348,8 @@ def evaluate(cfg: EvalConfig) -> dict:
 
     check_args(cfg)  # before loading the model
     folder = find_model_folder(cfg.model)
+    if cfg.offline is not None:
+        return evaluate_offline(cfg, folder)
     policy = Policy.load(folder, cfg.device)
     model, meta = policy.model, policy.meta
     env_id = cfg.env
@@ -375,4 +382,34 @@ def evaluate(cfg: EvalConfig) -> dict:
     _write_json_atomic(out / "results.json", res)
     print_table(res["summary"], title.format(res["max_steps"]), model.cfg.members)
     console.print(f"{res['timing']['steps_per_s']:.1f} env steps/s; results -> {out / 'results.json'}")
+    return res
+
+
+def evaluate_offline(cfg: EvalConfig, folder: Path) -> dict:
+    """``bagbc eval MODEL --offline DATASET`` (see :mod:`bagbc.evaluate.offline`)."""
+    from bagbc.data.dataset import Dataset
+    from bagbc.evaluate.offline import offline_error, offline_name, summary_lines
+    from bagbc.policy import Policy
+    from bagbc.progress import console
+
+    ds = Dataset(cfg.offline)
+    policy = Policy.load(folder, cfg.device)
+    meta = policy.meta
+    if ds.task not in meta["tasks"]:
+        raise UserError(f"{cfg.offline} holds {ds.task} demonstrations; the model acts on {', '.join(meta['tasks'])}")
+    out = Path(cfg.out or Path(cfg.model) / "eval" / offline_name(cfg.offline, ds.manifest.get("content_hash")))
+    path = out / "results.json"
+    if path.exists() and not cfg.overwrite:
+        res = json.loads(path.read_text())
+        console.print("\n".join(summary_lines(res)))
+        console.print(f"reusing the offline evaluation of this dataset (pass --overwrite to run it again); results -> {path}")
+        return res
+    policy = Policy(policy.model, meta, task=ds.task, device=policy.device)
+    t0 = time.time()
+    res = offline_error(policy, ds)
+    res.update(model=str(folder.resolve()), offline=True, wall_seconds=time.time() - t0)
+    out.mkdir(parents=True, exist_ok=True)
+    _write_json_atomic(path, res)
+    console.print("\n".join(summary_lines(res)))
+    console.print(f"{res['frames'] / max(res['wall_seconds'], 1e-9):.0f} frames/s; results -> {path}")
     return res
