@@ -167,6 +167,11 @@ class Policy:
         return default_max_steps(self.meta, self._task)
 
     # -- the env ----------------------------------------------------------------------------------
+    @property
+    def group_spec(self) -> dict:
+        """The mask groups this task's data was converted with (its patterns: built-in or the user's)."""
+        return (self.meta.get("group_specs") or {}).get(self._task, self.meta["group_spec"])
+
     def env_spec(self, max_steps: int | None = None, split: str | None = None, **env_kwargs) -> EnvSpec:
         """The :class:`EnvSpec` of this task's env as the data saw it; ``split`` picks the object
         split of a task that has them, ``env_kwargs`` go to ``gym.make`` on top of the data's."""
@@ -181,7 +186,7 @@ class Policy:
             kw["split"] = split
         kw.update(env_kwargs)
         return EnvSpec(env_id=self._task, control_mode=self.meta["control_mode"], obs=self.meta["obs"],
-                       group_spec=self.meta["group_spec"], max_steps=max_steps or self.max_steps, env_kwargs=kw)
+                       group_spec=self.group_spec, max_steps=max_steps or self.max_steps, env_kwargs=kw)
 
     def make_env(self, num_envs: int = 1, sim_backend: str = "cpu", max_steps: int | None = None,
                  split: str | None = None, render_mode: str | None = None, **env_kwargs):

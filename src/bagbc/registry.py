@@ -11,11 +11,15 @@ A declaration says everything bagbc's stages need to know of a task:
 bagbc's own tasks declare theirs beside their env class (``@register_task(...)`` above
 ``@register_env(...)``, see :mod:`bagbc.envs.open_cabinet`); ManiSkill3's tasks get theirs from one
 table in :mod:`bagbc.envs.maniskill`. Stages look tasks up with :func:`bagbc.tasks.get_task`.
+
+A user's masks (``--groups`` / ``--groups-file``, see :mod:`bagbc.sim.usergroups`) take the place of
+the declared ones while :func:`user_groups` is in force: the lookup answers with them, for any env id.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from contextlib import contextmanager
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 from bagbc.sim.groups import ROBOT, GroupSpec
@@ -70,3 +74,28 @@ def declared_task(env_id: str) -> TaskSpec | None:
 
 def declared_tasks() -> list[TaskSpec]:
     return list(_TASKS.values())
+
+
+_USER_GROUPS: dict[str, GroupSpec] = {}
+
+
+@contextmanager
+def user_groups(env_id: str, groups: GroupSpec | None):
+    """While inside, the task lookup gives ``env_id`` the user's ``groups`` over its declared ones
+    (None: no change). ``bagbc convert`` converts inside it; the dataset then records the groups."""
+    before = _USER_GROUPS.get(env_id)
+    if groups is not None:
+        _USER_GROUPS[env_id] = groups
+    try:
+        yield
+    finally:
+        if before is None:
+            _USER_GROUPS.pop(env_id, None)
+        else:
+            _USER_GROUPS[env_id] = before
+
+
+def with_user_groups(task: TaskSpec) -> TaskSpec:
+    """``task`` with the user's groups for its env id, where :func:`user_groups` is in force."""
+    groups = _USER_GROUPS.get(task.env_id)
+    return task if groups is None else replace(task, groups=groups)

@@ -34,6 +34,16 @@ class ConvertConfig:
     """Output dataset folder (must not exist unless --overwrite)."""
     control_mode: str | None = None
     """Control mode of the stored actions; default: the recorded one (e.g. pd_ee_delta_pos)."""
+    groups: tuple[str, ...] = ()
+    """The point cloud's masks instead of the task's built-in ones (which `bagbc inspect --env ENV`
+    shows): NAME=PATTERN[,PATTERN...] per mask, in mask order, e.g. cube=cube robot=@robot,camera_link.
+    A PATTERN is a glob over actor/link names ('link_*handle*'), @robot (the agent's links) or
+    @attr:NAME (the actor(s)/link(s) in env.unwrapped.NAME); an entity stays in the first mask that
+    names it, '*' takes every non-robot entity no other mask took, the rest is background. The task's
+    dropped entities (ground, table) stay dropped. Every mask must match something in the scene."""
+    groups_file: Path | None = None
+    """The masks from a YAML file instead: 'groups: {NAME: PATTERN or [PATTERN, ...]}' (in mask order),
+    optionally 'drop: [PATTERN, ...]' (removed from the cloud), 'ground_z: METRES' and 'env: ENV_ID'."""
     obs: ObsConfig = field(default_factory=ObsConfig)
     """How point clouds are rendered and reduced."""
     max_episodes: int | None = None
@@ -81,8 +91,17 @@ class EpisodeRenderer:
             )
         return self.converters[source]
 
+    def matches(self, ep_meta: dict) -> dict:
+        """What each mask takes in the scene of episode ``ep_meta`` (see bagbc.sim.usergroups.group_matches)."""
+        from bagbc.sim.usergroups import group_matches
+
+        self.env.reset(**self.raw.load(ep_meta).reset_kwargs)
+        return group_matches(self.env, self.spec)
+
     def episode(self, ep_meta: dict) -> dict:
         from mani_skill.trajectory.utils import dict_to_list_of_dicts
+
+        from bagbc.sim.usergroups import group_matches
 
         ep = self.raw.load(ep_meta)
         actions, states = ep.actions, ep.env_states
@@ -100,6 +119,7 @@ class EpisodeRenderer:
             obs = base.get_obs()
             if t == 0:
                 self.observer.reset(obs)
+                matches = group_matches(self.env, self.spec)
             f = self.observer.process(obs, gen)
             for k in frames:
                 frames[k].append(f[k][0].numpy())
@@ -108,6 +128,7 @@ class EpisodeRenderer:
         out["seed"] = ep.seed
         out["source_id"] = ep.episode_id
         out["object"] = self.task.episode_object(self.env)
+        out["matches"] = matches
         return out
 
     def describe(self) -> dict:
@@ -141,8 +162,10 @@ def convert(cfg: ConvertConfig) -> Path:
     from bagbc.convert.raw import RawTrajectory
     from bagbc.data.format import DatasetWriter, file_sha256
     from bagbc.progress import console, progress
+    from bagbc.registry import user_groups
     from bagbc.sim.make import check_env_id
     from bagbc.sim.quiet import quiet_maniskill
+    from bagbc.sim.usergroups import check_nonempty, merge_matches, user_group_spec
     from bagbc.tasks import get_task
 
     quiet_maniskill()
@@ -164,7 +187,9 @@ def convert(cfg: ConvertConfig) -> Path:
     target = cfg.control_mode or (modes.pop() if len(modes) == 1 else None)
     if target is None:
         raise UserError(f"the episodes use several control modes ({', '.join(sorted(modes))}); pass --control-mode")
-    spec = get_task(raw.env_id).groups
+    user, group_source = user_group_spec(cfg.groups, cfg.groups_file, get_task(raw.env_id).groups, raw.env_id)
+    with user_groups(raw.env_id, user):
+        spec = get_task(raw.env_id).groups
     noise = float((raw.meta.get("bagbc_collect") or {}).get("action_noise", 0.0))
     if noise > 0 and any(m != target for m in raw.control_modes()):
         raise UserError(f"{cfg.raw} was collected with action noise {noise} (recorded actions are the expert's, not "
@@ -176,6 +201,8 @@ def convert(cfg: ConvertConfig) -> Path:
 
     for source in raw.control_modes():
         check_convertible(source, target, supported_control_modes(main.env))
+    if user is not None:
+        check_nonempty(main.matches(episodes[0]), spec, raw.env_id)
     raw_sha = file_sha256(cfg.raw)
 
     procs = min(cfg.procs, len(episodes))
@@ -183,6 +210,7 @@ def convert(cfg: ConvertConfig) -> Path:
     writer = None
     skipped: list[str] = []
     n_frames = 0
+    matches = None
     pool = None
     try:
         if procs > 1:
@@ -202,6 +230,7 @@ def convert(cfg: ConvertConfig) -> Path:
                     continue
                 if writer is None:
                     writer = DatasetWriter(out, cfg.obs.points, res["state"].shape[1], res["action"].shape[1], spec.num_groups)
+                matches = merge_matches(matches, res["matches"])
                 if res["object"] not in objects:
                     objects.append(res["object"])
                 writer.add_episode(res, res["seed"], res["source_id"], objects.index(res["object"]))
@@ -222,6 +251,8 @@ def convert(cfg: ConvertConfig) -> Path:
             "obs": asdict(cfg.obs),
             "group_spec": spec.to_dict(),
             "group_names": list(spec.names),
+            "group_source": group_source,
+            "group_matches": matches,
             "objects": objects,
             "seed": cfg.seed,
             "skipped": skipped,

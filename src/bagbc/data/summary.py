@@ -1,4 +1,5 @@
-"""``bagbc inspect``: what is in a dataset, and a picture of one frame coloured by group."""
+"""``bagbc inspect``: what is in a dataset, and a picture of one frame coloured by group; or, with
+``--env``, an env's masks: each group's patterns and what it matches in the scene."""
 
 from __future__ import annotations
 
@@ -9,16 +10,28 @@ from typing import Annotated
 import tyro
 
 from bagbc.errors import UserError
-from bagbc.sim.groups import PAD
+from bagbc.sim.groups import PAD, GroupSpec
 from bagbc.sim.observe import masked_points
+from bagbc.sim.usergroups import groups_table
 
 
 @dataclass
 class InspectConfig:
-    """Summarise a dataset and render one frame to a PNG coloured by group."""
+    """Summarise a dataset and render one frame to a PNG coloured by group; or, with --env, show an
+    env's masks: each group's patterns and the actors/links it matches."""
 
-    dataset: Annotated[Path, tyro.conf.Positional]
-    """The dataset folder."""
+    dataset: Annotated[Path | None, tyro.conf.Positional] = None
+    """The dataset folder (or --env instead)."""
+    env: str | None = None
+    """Instead of a dataset: an env id; prints its mask groups (built-in, or --groups / --groups-file),
+    the actors and links each matches in the scene of episode seed --seed, the background and the dropped."""
+    groups: tuple[str, ...] = ()
+    """With --env: masks to try, as `bagbc convert --groups` takes them: NAME=PATTERN[,PATTERN...] per
+    mask, a PATTERN a glob over actor/link names, @robot or @attr:NAME."""
+    groups_file: Path | None = None
+    """With --env: masks to try from a YAML file, as `bagbc convert --groups-file` takes it."""
+    seed: int = 0
+    """With --env: the episode seed whose scene is shown."""
     frame: int = 0
     """Which frame to render."""
     png: Path | None = None
@@ -77,6 +90,8 @@ def summary(ds) -> str:
         f"cameras {m.get('cameras')}   render {m['obs']['render']}",
         f"state        {ds.state_dim} = " + " + ".join(f"{k}[{w}]" for k, w in m["state_layout"]),
         f"content hash {m['content_hash'][:16]}",
+        f"groups       {m.get('group_source', 'as converted')}: patterns and the actors/links matched",
+        *groups_table(GroupSpec.from_dict(m["group_spec"]), m.get("group_matches")),
         "points per frame by group (mean [min, max], share of frames where empty):",
     ]
     for name, g in s["group_points"].items():
@@ -88,9 +103,42 @@ def summary(ds) -> str:
     return "\n".join(lines)
 
 
+def inspect_env(cfg: InspectConfig) -> None:
+    """``bagbc inspect --env ENV``: the masks and what they match in the env's scene."""
+    from bagbc.registry import user_groups
+    from bagbc.sim.make import make_env
+    from bagbc.sim.quiet import quiet_maniskill
+    from bagbc.sim.usergroups import check_nonempty, group_matches, user_group_spec
+    from bagbc.tasks import get_task
+
+    quiet_maniskill()
+    user, source = user_group_spec(cfg.groups, cfg.groups_file, get_task(cfg.env).groups, cfg.env)
+    with user_groups(cfg.env, user):
+        spec = get_task(cfg.env).groups
+    env = make_env(cfg.env)
+    try:
+        env.reset(seed=cfg.seed)
+        matches = group_matches(env, spec)
+    finally:
+        env.close()
+    print(f"env          {cfg.env} (the scene of seed {cfg.seed})")
+    print(f"groups       {source}: patterns and the actors/links matched")
+    print("\n".join(groups_table(spec, matches, limit=None)))
+    if user is not None:
+        check_nonempty(matches, spec, cfg.env)
+
+
 def inspect(cfg: InspectConfig) -> None:
     from bagbc.data.dataset import Dataset
 
+    if cfg.env is not None:
+        if cfg.dataset is not None:
+            raise UserError("give a DATASET or --env ENV_ID, not both")
+        return inspect_env(cfg)
+    if cfg.dataset is None:
+        raise UserError("give a DATASET folder, or --env ENV_ID to see an env's masks")
+    if cfg.groups or cfg.groups_file is not None:
+        raise UserError("--groups and --groups-file go with --env: a dataset's masks are fixed when it is converted")
     ds = Dataset(cfg.dataset, verify=not cfg.verify)
     if cfg.verify:
         mb = (ds.path / "data.h5").stat().st_size / 1e6

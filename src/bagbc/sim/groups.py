@@ -11,6 +11,8 @@ Patterns match entity names with ``fnmatch``. Two special forms resolve against 
 - ``@attr:NAME``: the actor(s) or link(s) held in ``env.unwrapped.NAME`` (a task that picks its
   target per episode, such as a cabinet's target handle, exposes it this way).
 
+A user may give a task other masks in the same language (``--groups``, see bagbc.sim.usergroups).
+
 Group codes in the dataset: ``0..C-1`` the masks in spec order, ``C`` background, ``255`` no point
 (padding).
 """
@@ -81,17 +83,22 @@ def _entity_ids(obj) -> list[int]:
     return list(ids) if isinstance(ids, (list, tuple)) else [int(ids)]
 
 
-def build_lut(env, spec: GroupSpec) -> np.ndarray:
-    """Map every segmentation id of ``env`` to a group code (mask index, background, or DROP).
+def check_pattern(pattern: str) -> None:
+    """A pattern that starts with ``@`` must be one of the special forms."""
+    if pattern.startswith("@") and pattern != "@robot" and not (pattern.startswith("@attr:") and pattern[6:]):
+        raise UserError(f"group pattern '{pattern}': the special patterns are @robot and @attr:NAME")
+
+
+def assign_codes(env, spec: GroupSpec, matched: dict[int, set[int]] | None = None) -> dict[int, int]:
+    """The group code (mask index, background, or DROP) of every segmentation id of ``env``.
 
     Later patterns never override earlier groups; explicit patterns win over the ``*`` wildcard;
-    dropped entities are dropped whatever else matches them.
+    dropped entities are dropped whatever else matches them. ``matched``, when given, receives
+    each mask's ids that its patterns match, whether or not the mask keeps them.
     """
     base = env.unwrapped
     id_map = base.segmentation_id_map
-    size = max(id_map.keys(), default=0) + 1
-    lut = np.full(size, spec.background, dtype=np.uint8)
-    lut[0] = DROP  # id 0: no entity (sky); its points have no depth either.
+    codes = {i: spec.background for i in id_map}
     robot_ids = set()
     agent = getattr(base, "agent", None)
     if agent is not None:
@@ -105,12 +112,16 @@ def build_lut(env, spec: GroupSpec) -> np.ndarray:
         objs = obj if isinstance(obj, (list, tuple)) else [obj]
         out = set()
         for o in objs:
+            if getattr(o, "per_scene_id", None) is None:
+                raise UserError(f"group pattern '@attr:{name}': env.unwrapped.{name} is a {type(o).__name__}, "
+                                "not an actor or link")
             out.update(_entity_ids(o))
         return out
 
     wildcard = []
     for g, patterns in enumerate(spec.patterns):
         for pat in patterns:
+            check_pattern(pat)
             if pat == "*":
                 wildcard.append(g)
                 continue
@@ -120,14 +131,51 @@ def build_lut(env, spec: GroupSpec) -> np.ndarray:
                 ids = resolve_attr(pat[len("@attr:"):])
             else:
                 ids = {i for i, o in id_map.items() if fnmatch.fnmatch(o.name, pat)}
+            if matched is not None:
+                matched.setdefault(g, set()).update(i for i in ids if i in codes)
             for i in ids:
-                if i < size and lut[i] == spec.background:
-                    lut[i] = g
+                if codes.get(i) == spec.background:
+                    codes[i] = g
     for g in wildcard:
         for i in id_map:
-            if lut[i] == spec.background and i not in robot_ids:
-                lut[i] = g
+            if codes[i] == spec.background and i not in robot_ids:
+                codes[i] = g
+                if matched is not None:
+                    matched.setdefault(g, set()).add(i)
     for i, o in id_map.items():
         if any(fnmatch.fnmatch(o.name, pat) for pat in spec.drop):
-            lut[i] = DROP
+            codes[i] = DROP
+    return codes
+
+
+def build_lut(env, spec: GroupSpec) -> np.ndarray:
+    """Map every segmentation id of ``env`` to a group code (see :func:`assign_codes`); id 0, no
+    entity (the sky, whose points have no depth either), is dropped."""
+    codes = assign_codes(env, spec)
+    lut = np.full(max(codes, default=0) + 1, spec.background, dtype=np.uint8)
+    lut[0] = DROP
+    for i, c in codes.items():
+        if i > 0:
+            lut[i] = c
     return lut
+
+
+def entity_kind(obj) -> str:
+    """'link' for a link of an articulation (a robot's, a cabinet's), else 'actor'."""
+    return "link" if type(obj).__name__ == "Link" else "actor"
+
+
+def grouped_entities(env, spec: GroupSpec) -> tuple[dict[int, list[tuple[str, str]]], dict[int, list[str]]]:
+    """``(code -> [(entity name, 'actor' | 'link'), ...], mask -> [entity name, ...])`` in ``env``'s
+    scene now: the entities of each code in use (each mask's, the background's ``spec.background``,
+    the dropped ``DROP``), and for each mask what its patterns match that an earlier mask or the
+    drop list took."""
+    id_map = env.unwrapped.segmentation_id_map
+    matched: dict[int, set[int]] = {}
+    codes = assign_codes(env, spec, matched)
+    out: dict[int, list[tuple[str, str]]] = {}
+    for i, c in sorted(codes.items()):
+        if i > 0:
+            out.setdefault(c, []).append((id_map[i].name, entity_kind(id_map[i])))
+    taken = {g: [id_map[i].name for i in sorted(ids) if i > 0 and codes[i] != g] for g, ids in matched.items()}
+    return out, taken

@@ -83,6 +83,7 @@ def model_meta(datasets) -> dict:
         "control_mode": first["control_mode"],
         "obs": first["obs"],
         "group_spec": first["group_spec"],
+        "group_specs": {ds.task: ds.manifest["group_spec"] for ds in datasets},  # each task's own patterns
         "group_names": first["group_names"],
         "state_layout": first["state_layout"],
         "cameras": first.get("cameras"),
