@@ -60,6 +60,10 @@ def test_multitask_one_hot_and_balanced_sampling(pick_small, pull_small, tmp_pat
     model, meta = load_model(run)
     assert model.cfg.num_tasks == 2 and model.cfg.state_in == model.cfg.state_dim + 2
     assert meta["tasks"] == ["PickCube-v1", "PullCube-v1"]
+    from bagbc.policy import Policy
+
+    pull = Policy.load(run, device="cpu", task="PullCube-v1")  # observed with its own masks, not PickCube's
+    assert pull.env_spec().group_spec["patterns"][1] == ["goal_region"] and meta["group_spec"]["patterns"][1] == ["goal_site"]
     streams = TaskStreams([Dataset(pick_small), Dataset(pull_small)], members=2, seed=0, bootstrap=True, val_fraction=0)
     batch = streams.load(streams.step_indices(0, 16))
     assert batch["xyz"].shape == (2, 16, 256, 3)
