@@ -82,7 +82,7 @@ _USER_GROUPS: dict[str, GroupSpec] = {}
 @contextmanager
 def user_groups(env_id: str, groups: GroupSpec | None):
     """While inside, the task lookup gives ``env_id`` the user's ``groups`` over its declared ones
-    (None: no change). ``bagbc convert`` converts inside it; the dataset then records the groups."""
+    (None: no change). ``bagbc convert`` looks its groups up inside it; the dataset records them."""
     before = _USER_GROUPS.get(env_id)
     if groups is not None:
         _USER_GROUPS[env_id] = groups
