@@ -2,7 +2,7 @@
 VENV    ?= .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.bagbc-installed
-EXTRAS  ?= ray
+EXTRAS  ?= ray,wandb
 
 .PHONY: setup test demo bench clean cabinets
 

@@ -55,6 +55,20 @@ def pull_small(workdir) -> Path:
                                  obs=ObsConfig(points=256, camera=(64, 64))))
 
 
+@pytest.fixture
+def wandb_offline(tmp_path, monkeypatch) -> Path:
+    """W&B in offline mode, every file it writes (its settings too) under tmp_path/wandb-dir."""
+    pytest.importorskip("wandb", reason="the bagbc[wandb] extra is not installed (make test installs it)")
+    d = tmp_path / "wandb-dir"
+    d.mkdir()
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    monkeypatch.setenv("WANDB_DIR", str(d))
+    for var in ("WANDB_CONFIG_DIR", "WANDB_CACHE_DIR", "WANDB_DATA_DIR", "WANDB_ARTIFACT_DIR"):
+        monkeypatch.setenv(var, str(d / var.lower()))
+    monkeypatch.delenv("WANDB_API_KEY", raising=False)
+    return d
+
+
 #: A model small enough to train in seconds in tests.
 TINY_MODEL = ["--model.pn-hidden", "32", "--model.embed-dim", "32", "--model.heads", "2", "--model.head-dim", "16",
               "--model.mlp-dim", "64", "--model.blocks", "1", "--model.head-hidden", "32"]
@@ -66,3 +80,49 @@ def run_cli(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "bagbc.cli", *args], capture_output=True, text=True, timeout=timeout, env=env
     )
+
+
+def wandb_offline_runs(wandb_dir: Path, run_id: str) -> list[dict]:
+    """The offline W&B runs of id ``run_id`` under ``wandb_dir``, oldest first, each read back
+    from the transaction log W&B writes (``run-ID.wandb``: a 7-byte ``:W&B`` header, then the
+    LevelDB log format, 32 KiB blocks of checksummed chunks, each record a ``wandb_internal``
+    protobuf ``Record``): {"name", "config": {key: value}, "history": [{"_step": s, key: value}]}."""
+    import json
+
+    from wandb.proto.wandb_internal_pb2 import Record
+
+    def records(path: Path):
+        data, block, pos, part = path.read_bytes(), 32768, 7, b""
+        assert data[:4] == b":W&B", path
+        while pos + 7 <= len(data):
+            if block - pos % block < 7:  # a block's tail too short for a chunk header: padding
+                pos += block - pos % block
+                continue
+            length, kind = int.from_bytes(data[pos + 4:pos + 6], "little"), data[pos + 6]
+            chunk, pos = data[pos + 7:pos + 7 + length], pos + 7 + length
+            if kind == 0:  # zeros up to the block's end
+                pos += (block - pos % block) % block
+                continue
+            part = chunk if kind in (1, 2) else part + chunk  # full, first; middle, last
+            if kind in (1, 4):
+                rec = Record()
+                rec.ParseFromString(part)
+                yield rec
+
+    def items(its) -> dict:
+        return {(it.key or "/".join(it.nested_key)): json.loads(it.value_json) for it in its}
+
+    out = []
+    for path in sorted(Path(wandb_dir).glob(f"wandb/offline-run-*-{run_id}/run-{run_id}.wandb")):
+        run = {"name": None, "config": {}, "history": []}
+        for rec in records(path):
+            kind = rec.WhichOneof("record_type")
+            if kind == "run":
+                run["name"] = rec.run.display_name
+                run["config"].update(items(rec.run.config.update))
+            elif kind == "config":
+                run["config"].update(items(rec.config.update))
+            elif kind == "history":
+                run["history"].append(items(rec.history.item))
+        out.append(run)
+    return out

@@ -175,9 +175,10 @@ def test_student_settings_come_from_the_teacher_run(tmp_path):
     (run / "model" / "model.json").write_text(json.dumps({"datasets": [{"path": str(data), "task": "PickCube-v1"}]}))
     (run / "run.json").write_text(json.dumps({
         "config": {"data": [str(data)], "preset": "cpu-small", "steps": 30, "batch_size": 16, "members": 2,
-                   "bootstrap": True, "model": {"embed_dim": 32}, "seed": 3},
+                   "bootstrap": True, "model": {"embed_dim": 32}, "seed": 3, "wandb": "teacher-project"},
         "resolved": {"val_fraction": 0.1}}))
     tc = student_config(DistillConfig(teacher=run, out=tmp_path / "s"))
+    assert tc.wandb is None  # the teacher's W&B project is not the student's
     assert (tc.members, tc.bootstrap, tc.feature_diversity, tc.steps, tc.batch_size, tc.model.embed_dim, tc.seed) == \
         (1, None, None, 30, 16, 32, 3)  # the teacher's architecture and optimisation, one member
     assert tc.teacher == (run / "model").resolve() and tc.data == [data] and tc.augment and tc.augment_share == 0.5

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from conftest import TINY_MODEL, run_cli
+from conftest import TINY_MODEL, run_cli, wandb_offline_runs
 
 ray = pytest.importorskip("ray")
 
@@ -56,6 +56,22 @@ def test_two_workers_give_the_single_process_weights(pick_small, tmp_path):
     # the assembled model evaluates like any other
     r = run_cli("eval", str(run), "--episodes", "1", "--max-steps", "3")
     assert r.returncode == 0, r.stderr
+
+
+def test_wandb_logs_from_the_driver_only(pick_small, tmp_path, wandb_offline):
+    """Issue 14: with --ray, one W&B run (the driver's) gets the merged metrics; the workers log none."""
+    run = tmp_path / "ray"
+    r = run_cli(*_args(pick_small, run, "--steps", "10", "--checkpoint-every", "10", "--log-every", "5",
+                       "--ray", "local", "--ray-workers", "2", "--wandb", "bagbc-test"))
+    assert r.returncode == 0, r.stderr
+    run_id = json.loads((run / "wandb-run.json").read_text())["id"]
+    assert len(list((wandb_offline / "wandb").glob("offline-run-*"))) == 1
+    assert not list((run / "members").glob("*/wandb-run.json"))
+    [logged] = wandb_offline_runs(wandb_offline, run_id)
+    rows = [json.loads(l) for l in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [h["_step"] for h in logged["history"]] == [row["step"] for row in rows] == [5, 10]
+    assert [h["loss"] for h in logged["history"]] == pytest.approx([row["loss"] for row in rows])
+    assert logged["config"]["ray"] == "local" and logged["config"]["resolved"]["members"] == 2
 
 
 @pytest.fixture(scope="module")

@@ -15,7 +15,7 @@ import h5py
 import numpy as np
 import pytest
 import torch
-from conftest import TINY_MODEL, run_cli
+from conftest import TINY_MODEL, run_cli, wandb_offline_runs
 
 from bagbc.train.augment import AugmentConfig, augment
 
@@ -244,3 +244,68 @@ def test_train_from_a_saved_config_reruns_and_overrides(pick_small, tmp_path):
     assert r.returncode == 2 and "exists" in r.stderr
     r = run_cli("train", "--config", str(tmp_path / "nowhere"))
     assert r.returncode == 2 and "no run.json" in r.stderr
+
+
+def test_wandb_logs_config_and_metrics_and_resume_continues_the_run(pick_small, tmp_path, wandb_offline):
+    """Issue 14: --wandb logs the run's config and the rows of metrics.jsonl at their steps to a
+    W&B run (offline here) whose id, kept in the run folder, a --resume continues."""
+    run = tmp_path / "run"
+    r = run_cli(*_train_args([pick_small], run, "--steps", "20", "--log-every", "5", "--checkpoint-every", "10",
+                             "--wandb", "bagbc-test", "--wandb-name", "tiny"))
+    assert r.returncode == 0, r.stderr
+    run_id = json.loads((run / "wandb-run.json").read_text())["id"]
+    rows = _metrics(run)
+    [first] = wandb_offline_runs(wandb_offline, run_id)
+    assert first["name"] == "tiny"
+    saved = json.loads((run / "run.json").read_text())
+    for k, v in saved["config"].items():  # the saved TrainConfig, as run.json has it
+        assert first["config"][k] == v, k
+    assert first["config"]["resolved"] == saved["resolved"] and first["config"]["wandb"] == "bagbc-test"
+    assert [h["_step"] for h in first["history"]] == [row["step"] for row in rows] == [5, 10, 15, 20]
+    for h, row in zip(first["history"], rows):  # the scalars of TensorBoard and metrics.jsonl
+        assert {k for k in h if not k.startswith("_")} == set(row) - {"step", "time"}
+        assert all(h[k] == pytest.approx(row[k]) for k in row if k not in ("step", "time"))
+    assert {"loss", "lr", "samples_per_s"} <= set(rows[0])
+
+    # as if killed after step 20's rows but before the step-20 checkpoint: back to step 10
+    shutil.rmtree(run / "model")
+    shutil.rmtree(run / "checkpoints" / "step_0000020")
+    (run / "checkpoints" / "latest").write_text("step_0000010")
+    r = run_cli("train", "--resume", str(run))
+    assert r.returncode == 0, r.stderr
+    assert json.loads((run / "wandb-run.json").read_text())["id"] == run_id
+    runs = wandb_offline_runs(wandb_offline, run_id)
+    assert len(runs) == 2  # offline, W&B keeps a resumption as a second local run of the same id
+    again = runs[1]
+    assert [h["_step"] for h in again["history"]] == [15, 20]
+    assert [h["loss"] for h in again["history"]] == pytest.approx([row["loss"] for row in rows[2:]])
+    assert again["config"]["steps"] == 20 and again["config"]["wandb"] == "bagbc-test"
+
+
+def test_wandb_mistakes_are_one_line(pick_small, tmp_path, monkeypatch, capsys):
+    """--wandb without the package (or its options without --wandb) is a one-line error before
+    anything is written; an online W&B that cannot start is one line too, and leaves no run."""
+    import importlib.util
+
+    from bagbc.cli import main
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "wandb" else real(name, *a))
+    out = tmp_path / "a"
+    assert main(_train_args([pick_small], out, "--steps", "2", "--wandb", "p")) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("bagbc: error: --wandb needs the wandb package") and "bagbc[wandb]" in err
+    assert "\n" not in err and not out.exists()
+    monkeypatch.setattr(importlib.util, "find_spec", real)
+    assert main(_train_args([pick_small], out, "--steps", "2", "--wandb-name", "x")) == 2
+    assert "without --wandb PROJECT" in capsys.readouterr().err and not out.exists()
+
+
+def test_wandb_that_cannot_start_is_one_line(pick_small, tmp_path, wandb_offline, monkeypatch):
+    monkeypatch.setenv("WANDB_MODE", "online")
+    monkeypatch.setenv("HOME", str(tmp_path))  # no ~/.netrc: no API key anywhere
+    out = tmp_path / "run"
+    r = run_cli(*_train_args([pick_small], out, "--steps", "2", "--wandb", "p"))
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert "bagbc: error: W&B did not start" in r.stderr and "--wandb-mode offline" in r.stderr
+    assert not out.exists()  # a fresh run that failed before its first checkpoint leaves nothing

@@ -4,6 +4,8 @@ Worker w trains members [a, b) as its own small run in RUN/members/a-b (its log 
 RUN/members/a-b.log), with the same member streams (initialisation, bootstrap, dropout, augmentation) they would
 have in one process, so the assembled ensemble in RUN/model equals a single-process run's. A worker
 that dies is retried by Ray and resumes from its last checkpoint; the others go on undisturbed.
+With ``--wandb`` only the driver logs to W&B: the merged metrics, at their steps, when the workers
+are done (the workers start no W&B run).
 """
 
 from __future__ import annotations
@@ -43,7 +45,8 @@ def train_share(cfg_dict: dict, a: int, b: int, sub: str, threads: int) -> str:
     with output_to_log(sub_path.with_suffix(".log")):
         torch.set_num_threads(threads)
         cfg = config_from_dict(cfg_dict, members=b - a, first_member=a, out=sub_path, ray=None, ray_workers=None,
-                               overwrite=True, resume=None)
+                               overwrite=True, resume=None, wandb=None, wandb_entity=None, wandb_name=None,
+                               wandb_mode=None)  # W&B: the driver's
         finished = (sub_path / "model" / WEIGHTS).exists()
         if finished:
             return sub  # already done (a re-run of a finished share)
@@ -84,17 +87,40 @@ def _merge_metrics(subs: list[Path], weights: list[int], out: Path) -> None:
 
 
 def train_on_ray(cfg) -> Path:
+    from bagbc.train.config import effective_settings
+    from bagbc.train.data import open_datasets
+    from bagbc.train.run import prepare_run
+
+    cfg, run, resuming = prepare_run(dataclasses.replace(cfg))
+    open_datasets(cfg.data)  # fail early, here, on bad datasets
+    settings = effective_settings(cfg)
+    wandb = None
+    if cfg.wandb is not None:  # started before the workers: a W&B problem shows before the training
+        from bagbc.train.config import config_dict
+        from bagbc.train.wandb_log import WandbLog
+
+        cdict = {**config_dict(cfg), "data": [str(Path(p).resolve()) for p in cfg.data]}
+        wandb = WandbLog(cfg, run, {**cdict, "resolved": dataclasses.asdict(settings)}, resuming)
+    try:
+        _train_shares(cfg, run, settings)
+    except BaseException:
+        if wandb is not None:
+            wandb.finish(False)
+        raise
+    if wandb is not None:  # the merged metrics, row by row at their steps
+        for line in (run / "metrics.jsonl").read_text().splitlines():
+            wandb.write(json.loads(line))
+        wandb.finish(True)
+    return run
+
+
+def _train_shares(cfg, run: Path, settings) -> None:
     from bagbc.model import Ensemble
     from bagbc.model.io import load_model, save_model
     from bagbc.progress import console, progress
     from bagbc.scale.cluster import default_workers, ray_init, wait_all, worker_resources
-    from bagbc.train.config import config_dict, effective_settings
-    from bagbc.train.data import open_datasets
-    from bagbc.train.run import prepare_run
+    from bagbc.train.config import config_dict
 
-    cfg, run, _ = prepare_run(dataclasses.replace(cfg))
-    open_datasets(cfg.data)  # fail early, here, on bad datasets
-    settings = effective_settings(cfg)
     ray = ray_init(cfg.ray)
     workers = min(settings.members, cfg.ray_workers or default_workers(ray, settings.members))
     res = worker_resources(ray, workers)
@@ -137,4 +163,3 @@ def train_on_ray(cfg) -> Path:
         "shares": [list(s) for s in shares],
     }, indent=1))
     console.print(f"trained {settings.members} member(s) on {workers} Ray worker(s) in {time.time() - t0:.0f} s -> {run / 'model'}")
-    return run

@@ -156,6 +156,17 @@ class TrainConfig:
     """Train the members on Ray workers: 'local' starts a local Ray instance, else a cluster address."""
     ray_workers: int | None = None
     """Ray workers to spread the members over (default: one per GPU, else per CPU, at most M)."""
+    wandb: str | None = None
+    """Also log to Weights & Biases, in this project: the run's config and the scalars TensorBoard
+    gets, at the same steps (needs the extra: pip install 'bagbc[wandb]'). The W&B run's id is kept
+    in RUN/wandb-run.json, so --resume continues it; with --ray the driver logs the merged metrics
+    when the workers are done."""
+    wandb_entity: str | None = None
+    """W&B entity (user or team) of the project (default: your W&B default entity)."""
+    wandb_name: str | None = None
+    """W&B run name (default: the run folder's name)."""
+    wandb_mode: Literal["online", "offline"] | None = None
+    """W&B mode: offline keeps the run in RUN/wandb/ for wandb sync (default: $WANDB_MODE, else online)."""
     first_member: int = 0
     """Index of this run's first member within a larger ensemble (set for each Ray worker's share)."""
     teacher: tyro.conf.Suppress[Path | None] = None
@@ -174,7 +185,7 @@ class TrainConfig:
 
 #: Fields that may differ between a run and its resumption.
 RESUME_FREE = {"resume", "overwrite", "out", "log_every", "eval_every", "eval_episodes", "device", "ray",
-               "ray_workers", "keep", "config"}
+               "ray_workers", "keep", "config", "wandb", "wandb_entity", "wandb_name", "wandb_mode"}
 
 
 @dataclass
@@ -255,6 +266,9 @@ def check_arguments(cfg: TrainConfig) -> None:
         raise UserError("--ray-workers must be at least 1")
     if not 0 < cfg.augment_share <= 1:
         raise UserError(f"--augment-share must be in (0, 1], not {cfg.augment_share}")
+    from bagbc.train.wandb_log import check_wandb
+
+    check_wandb(cfg)
     if cfg.teacher is not None and cfg.ray is not None:
         raise UserError("distillation trains in this process; it does not run on Ray")
     if cfg.dagger_episodes:

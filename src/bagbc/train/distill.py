@@ -165,6 +165,7 @@ def student_config(cfg: DistillConfig) -> TrainConfig:
         log_every=cfg.log_every, checkpoint_every=cfg.checkpoint_every, eval_every=cfg.eval_every,
         eval_episodes=cfg.eval_episodes, device=cfg.device, resume=None, overwrite=cfg.overwrite, ray=None,
         ray_workers=None, first_member=0, teacher=folder.resolve(),
+        wandb=None, wandb_entity=None, wandb_name=None, wandb_mode=None,  # not the teacher's W&B project
         dagger_episodes=cfg.dagger_episodes, dagger_rounds=cfg.dagger_rounds, dagger_max_steps=cfg.dagger_max_steps,
     )
 

@@ -2,7 +2,8 @@
 
 The run drives a :class:`~bagbc.train.learner.Learner` through the steps: it prepares (or checks,
 when resuming) the run folder, restores the last checkpoint, writes ``run.json``, feeds the
-learner prefetched batches, and logs metrics (``metrics.jsonl``, TensorBoard), the validation loss
+learner prefetched batches, and logs metrics (``metrics.jsonl``, TensorBoard and, with ``--wandb``,
+Weights & Biases: :mod:`bagbc.train.wandb_log`), the validation loss
 and, every ``eval_every`` steps, rollouts in the simulator. A Ray worker runs the same function for
 its members (:mod:`bagbc.scale.ray_train`).
 """
@@ -138,9 +139,10 @@ def _row_step(line: str) -> float:
 
 
 class _MetricsLog:
-    """metrics.jsonl and, where installed, TensorBoard."""
+    """metrics.jsonl, TensorBoard where installed, and W&B where asked for (``wandb``)."""
 
-    def __init__(self, run: Path, purge_step: int | None):
+    def __init__(self, run: Path, purge_step: int | None, wandb=None):
+        self.wandb = wandb
         self.writer = None
         try:
             from torch.utils.tensorboard import SummaryWriter
@@ -164,11 +166,16 @@ class _MetricsLog:
             for key, v in row.items():
                 if key not in ("step", "time"):
                     self.writer.add_scalar(key, v, row["step"])
+        if self.wandb is not None:
+            self.wandb.write(row)
 
-    def close(self) -> None:
+    def close(self, ok: bool = True) -> None:
+        """``ok``: the run got to its end (else W&B marks its run failed)."""
         self.file.close()
         if self.writer is not None:
             self.writer.close()
+        if self.wandb is not None:
+            self.wandb.finish(ok)
 
 
 #: The best checkpoint by periodic evaluation (a model folder), as ManiSkill3's baselines'
@@ -237,8 +244,9 @@ def _train_in(cfg: TrainConfig, run: Path, resuming: bool) -> Path:
     model = learner.model
     start = _resume(learner, run, meta, device) if resuming else 0
     extra = {"distilled_from": meta["distilled_from"]} if "distilled_from" in meta else {}
+    saved_config = {**config_dict(cfg), "data": [str(Path(p).resolve()) for p in cfg.data]}
     _write_atomic(run / "run.json", json.dumps({
-        "config": {**config_dict(cfg), "data": [str(Path(p).resolve()) for p in cfg.data]},
+        "config": saved_config,
         "resolved": dataclasses.asdict(settings),
         "model_config": model.cfg.to_dict(),
         "parameters_per_member": model.num_parameters(),
@@ -257,7 +265,12 @@ def _train_in(cfg: TrainConfig, run: Path, resuming: bool) -> Path:
                       "episodes), not trained on; --val-fraction 0 trains on all, --val-data validates apart")
     val = streams.val_batch()
     val = to_torch(val, device) if val is not None else None
-    log = _MetricsLog(run, purge_step=start if resuming else None)
+    wandb = None
+    if cfg.wandb is not None:
+        from bagbc.train.wandb_log import WandbLog
+
+        wandb = WandbLog(cfg, run, {**saved_config, "resolved": dataclasses.asdict(settings)}, resuming)
+    log = _MetricsLog(run, purge_step=start if resuming else None, wandb=wandb)
     evaluator = None
     if cfg.eval_every > 0:
         from bagbc.evaluate.periodic import PeriodicEval
@@ -299,6 +312,7 @@ def _train_in(cfg: TrainConfig, run: Path, resuming: bool) -> Path:
     t_last, k_last = time.perf_counter(), start
     loss_acc, n_acc = 0.0, 0
     prefetch = None
+    finished = False
     try:
         prefetch, stop = segment(start)
         with progress() as bar:
@@ -327,10 +341,11 @@ def _train_in(cfg: TrainConfig, run: Path, resuming: bool) -> Path:
                 bar.advance(task_bar)  # after the step's metrics: a log file's line carries them
                 if step % cfg.checkpoint_every == 0 or step == settings.steps:
                     save_checkpoint(run, step, model, learner.optimizer, learner.scheduler, meta, keep=cfg.keep)
+        finished = True
     finally:
         if prefetch is not None:
             prefetch.close()
-        log.close()
+        log.close(ok=finished)
     save_model(model, run / "model", {**meta, "step": settings.steps})
     what = f"distilled {meta['distilled_from']['path']} into" if target is not None else "trained"
     console.print(f"{what} {settings.members} member(s) x {settings.steps} steps -> {run / 'model'}")
