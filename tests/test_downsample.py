@@ -1,9 +1,10 @@
 """The baseline's seg-aware downsampling quotas, on synthetic clouds whose answer is known."""
 
+import pytest
 import torch
 
 from bagbc.sim.groups import DROP
-from bagbc.sim.observe import downsample
+from bagbc.sim.observe import downsample, downsample_fps
 
 
 def _cloud(counts: dict[int, int]) -> torch.Tensor:
@@ -59,3 +60,29 @@ def test_batched_rows_are_independent_and_seeded():
     assert torch.equal(a[0], b[0])
     chosen1 = code[1][a[0][1][a[1][1]]]
     assert int((chosen1 == 1).sum()) == 10 and int(a[1][1].sum()) == 256
+
+
+@pytest.mark.parametrize("counts, args", [
+    ({0: 20, 1: 3000, 3: 5000, DROP: 4000}, (3, 1200, 50, 800)),  # masks topped up, background fills
+    ({0: 700, 1: 200, 3: 100}, (3, 1200, 50, 800)),  # short background: masked fill in, then padding
+    ({0: 100, 1: 100, 2: 100, 3: 500}, (3, 64, 50, 40)),  # quotas beyond the budget
+    ({0: 5, 1: 7}, (1, 64, 50, 40)),  # fewer points than the budget
+    ({0: 90, 1: 10}, (1, 80, 50, 60)),  # 70 of the mask's 90 points, only 46 positions among them
+])
+def test_fps_takes_the_random_choices_counts(counts, args):
+    """Issue 14: FPS fills the tiers with as many points as the random choice, every mask its
+    quota, never a point twice, even where half the cloud sits at one position."""
+    code = _cloud(counts)
+    xyz = torch.rand(1, code.shape[1], 3, generator=torch.Generator().manual_seed(4))
+    xyz[0, ::2] = xyz[0, 0]
+    masks, points, per_group, _ = args
+    r_idx, r_valid = downsample(code, *args, torch.Generator().manual_seed(1))
+    f_idx, f_valid = downsample_fps(code, xyz, *args, torch.Generator().manual_seed(1))
+    (kept_r, n_r), (kept_f, n_f) = _kept(code, r_idx, r_valid), _kept(code, f_idx, f_valid)
+    assert n_f == n_r and len(set(f_idx[0][f_valid[0]].tolist())) == n_f
+    assert sum(kept_f.get(c, 0) for c in range(masks)) == sum(kept_r.get(c, 0) for c in range(masks))
+    assert kept_f.get(masks, 0) == kept_r.get(masks, 0)  # background
+    if sum(min(n, per_group) for c, n in counts.items() if c < masks) <= points:
+        for c, n in counts.items():
+            if c < masks:
+                assert kept_f.get(c, 0) >= min(n, per_group)

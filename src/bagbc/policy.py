@@ -46,22 +46,18 @@ def open_env(spec: EnvSpec, num_envs: int = 1, sim_backend: str = "cpu", render:
     """``(env, PolicyObserver)`` for ``spec``: cameras, lighter rendering, control mode and groups as
     the data had them. ``render``: also an ``rgb_array`` camera of ``spec.video_size`` for videos."""
     from bagbc.sim.groups import GroupSpec
-    from bagbc.sim.observe import ObsConfig
+    from bagbc.sim.observe import obs_config
     from bagbc.sim.quiet import quiet_maniskill
     from bagbc.sim.scene import make_pointcloud_env
 
     quiet_maniskill()
-    obs = dict(spec.obs)
-    if obs.get("camera") is not None:
-        obs["camera"] = tuple(obs["camera"])
-    if obs.get("state_keys") is not None:
-        obs["state_keys"] = tuple(obs["state_keys"])
+    obs = obs_config(spec.obs)  # the data's point budget, quotas and sampling (random or fps), camera, ...
     kw = dict(spec.env_kwargs)
     if render:
         kw["human_render_camera_configs"] = dict(width=spec.video_size, height=spec.video_size)
         render_mode = render_mode or "rgb_array"
     env, observer = make_pointcloud_env(
-        spec.env_id, ObsConfig(**obs), GroupSpec.from_dict(spec.group_spec), control_mode=spec.control_mode,
+        spec.env_id, obs, GroupSpec.from_dict(spec.group_spec), control_mode=spec.control_mode,
         num_envs=num_envs, sim_backend=sim_backend, max_episode_steps=spec.max_steps, env_kwargs=kw,
         render_mode=render_mode,
     )

@@ -160,6 +160,14 @@ class Dataset:
         return int(self.manifest["obs"]["points"])
 
     @property
+    def obs(self):
+        """How the frames were observed (:class:`bagbc.sim.observe.ObsConfig`; older manifests get
+        the defaults of settings added since, e.g. random sampling)."""
+        from bagbc.sim.observe import obs_config
+
+        return obs_config(self.manifest["obs"])
+
+    @property
     def state_dim(self) -> int:
         return int(sum(w for _, w in self.manifest["state_layout"]))
 

@@ -40,7 +40,7 @@ def package_versions() -> dict[str, str]:
     from importlib.metadata import PackageNotFoundError, version
 
     out = {}
-    for pkg in ("bagbc", "mani-skill", "sapien", "torch", "numpy", "h5py"):
+    for pkg in ("bagbc", "mani-skill", "sapien", "torch", "numpy", "h5py", "fpsample"):
         try:
             out[pkg] = version(pkg)
         except PackageNotFoundError:

@@ -73,7 +73,8 @@ def summary(ds) -> str:
         f"episodes     {ds.num_episodes}   frames {ds.num_frames}   (mean length {ds.num_frames / max(ds.num_episodes, 1):.1f})",
         f"objects      {', '.join(m.get('objects', []))}",
         f"on disk      {size / 1e6:.2f} MB   {size / max(ds.num_frames, 1) / 1e3:.2f} KB per frame",
-        f"points       budget {ds.points} (per group {m['obs']['per_group']}, masked to {masked_points(m['obs']['masked_total'], ds.points)})   "
+        f"points       budget {ds.points} (per group {m['obs']['per_group']}, "
+        f"masked to {masked_points(m['obs']['masked_total'], ds.points)}, {ds.obs.sampling} sampling)   "
         f"cameras {m.get('cameras')}   render {m['obs']['render']}",
         f"state        {ds.state_dim} = " + " + ".join(f"{k}[{w}]" for k, w in m["state_layout"]),
         f"content hash {m['content_hash'][:16]}",

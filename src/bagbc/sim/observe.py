@@ -11,7 +11,9 @@ A frame is, with P the point budget and S the state width:
 Downsampling follows the challenge baseline: each mask keeps up to ``per_group`` points, masked
 points are topped up to ``masked_total``, background fills the rest of the budget; if the
 background runs short, remaining masked points fill in, and only then is the frame zero-padded
-(group 255 marks padding).
+(group 255 marks padding). Which points fill each tier is ``ObsConfig.sampling``: chosen at
+random as the baseline does (:func:`downsample`), or by farthest-point sampling
+(:func:`downsample_fps`: the same number of points in every tier and mask, spread out in space).
 """
 
 from __future__ import annotations
@@ -23,6 +25,10 @@ import numpy as np
 import torch
 
 from bagbc.sim.groups import DROP, PAD, GroupSpec, build_lut
+
+
+#: The ways of choosing the points within each quota tier (``ObsConfig.sampling``).
+SAMPLINGS = ("random", "fps")
 
 
 def masked_points(masked_total: int | None, points: int) -> int:
@@ -41,6 +47,10 @@ class ObsConfig:
     masked_total: int | None = None
     """Masked points are topped up to this many before background is added (default: two thirds
     of the budget, the baseline's 800 of 1200)."""
+    sampling: str = "random"
+    """Which points fill each quota: 'random' (uniform, the challenge baseline's) or 'fps'
+    (farthest-point sampling: the same counts per mask and tier, spread out in space; about twice
+    the random choice's CPU time per frame at 1200 points, see benchmarks/bench_sampling.py)."""
     camera: tuple[int, int] | None = None
     """Camera width and height for every sensor; None keeps the task's default (128x128 for most)."""
     render: Literal["fast", "full"] = "fast"
@@ -68,6 +78,27 @@ class ObsConfig:
             raise UserError("camera width and height must be at least 8 pixels")
         if not 0.0 < self.decimate_keep <= 1.0:
             raise UserError("decimate_keep must be in (0, 1]")
+        if self.sampling not in SAMPLINGS:
+            raise UserError(f"--obs.sampling must be {' or '.join(SAMPLINGS)}, not {self.sampling!r}")
+
+
+def obs_config(recorded: dict) -> ObsConfig:
+    """The :class:`ObsConfig` a dataset manifest or a model records under "obs" (its JSON lists
+    back to tuples). Data converted before ``sampling`` existed sampled at random, the default."""
+    from dataclasses import fields
+
+    from bagbc.errors import UserError
+
+    known = {f.name for f in fields(ObsConfig)}
+    unknown = sorted(set(recorded) - known)
+    if unknown:
+        raise UserError(f"the data records observation settings this bagbc does not know ({', '.join(unknown)}): "
+                        "update bagbc")
+    d = dict(recorded)
+    for k in ("camera", "state_keys"):
+        if d.get(k) is not None:
+            d[k] = tuple(d[k])
+    return ObsConfig(**d)
 
 
 #: Keys never used as state: ``is_grasped`` is a contact query (stale after reset on a reused env).
@@ -161,10 +192,116 @@ def downsample(
     return index, valid
 
 
+def _quota_counts(counts: list[int], n_background: int, points: int, per_group: int,
+                  masked_total: int) -> tuple[list[int], int, int]:
+    """How many points :func:`downsample`'s tiers take from one frame, from its group sizes:
+    ``(each mask's quota points, the masks' further points, background points)``."""
+    quota = [min(c, per_group) for c in counts]
+    n_quota, n_extra = sum(quota), sum(counts) - sum(quota)
+    take_quota = min(n_quota, points)
+    if take_quota < n_quota:  # more masks than the budget holds quotas: shares in proportion
+        quota = _apportion(take_quota, quota)
+    take_extra = min(max(masked_total - take_quota, 0), n_extra)
+    take_background = min(max(points - take_quota - take_extra, 0), n_background)
+    fill = min(max(points - take_quota - take_extra - take_background, 0), n_extra - take_extra)
+    return quota, take_extra + fill, take_background
+
+
+def _apportion(total: int, weights: list[int]) -> list[int]:
+    """``total`` split in proportion to ``weights`` (largest remainders; never above a weight)."""
+    w = np.asarray(weights, dtype=np.int64)
+    exact = total * w / max(int(w.sum()), 1)
+    share = np.floor(exact).astype(np.int64)
+    share[np.argsort(-(exact - share), kind="stable")[: total - int(share.sum())]] += 1
+    return share.tolist()
+
+
+def _farthest(fps, xyz: np.ndarray, k: int, start) -> np.ndarray:
+    """``k`` farthest-point picks (positions into ``xyz``) from ``start``: an index or a list of
+    positions already chosen, which come first in the result. No point twice: once only points
+    at distance 0 from the picks are left (duplicates), fpsample repeats one of them; those
+    repeats are replaced by the first points not yet picked (all at distance 0 alike)."""
+    n = len(xyz)
+    if k >= n:
+        return np.arange(n, dtype=np.int64)
+    if k <= 0:
+        return np.zeros(0, dtype=np.int64)
+    picks = fps.fps_sampling(xyz, k, start_idx=start).astype(np.int64)
+    _, first = np.unique(picks, return_index=True)
+    if len(first) < k:
+        picks = picks[np.sort(first)]
+        picks = np.concatenate([picks, np.setdiff1d(np.arange(n), picks)[: k - len(picks)]])
+    return picks
+
+
+def downsample_fps(
+    code: torch.Tensor,
+    xyz: torch.Tensor,
+    num_groups: int,
+    points: int,
+    per_group: int,
+    masked_total: int,
+    generator: torch.Generator | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`downsample`'s quotas, each filled by farthest-point sampling of ``xyz`` (B, N, 3).
+
+    Every tier takes as many points as :func:`downsample` would (the counts depend only on the
+    group sizes): each mask's quota is its own FPS, started at a random point of the mask; the
+    masks' further points continue one FPS over all masked points from the quota picks (so they
+    go where the masks are least covered, rather than in proportion to each mask's point count);
+    background is one FPS of its own. ``generator`` only chooses the start points. Exact FPS
+    (``fpsample.fps_sampling``), on the CPU whatever ``code``'s device. Same returns as
+    :func:`downsample`; slots are in tier order, each tier in pick order.
+    """
+    from bagbc.errors import UserError
+
+    try:
+        import fpsample
+    except ImportError:
+        raise UserError("--obs.sampling fps needs fpsample (a bagbc dependency): pip install fpsample==1.0.2") from None
+    B, N = code.shape
+    dev = code.device
+    u = torch.rand(B, num_groups + 2, generator=generator, device=dev).cpu().numpy()
+    codes = code.long().cpu().numpy()
+    pts = xyz.detach().float().cpu().numpy().reshape(B, N, 3)
+    index = np.zeros((B, points), dtype=np.int64)
+    valid = np.zeros((B, points), dtype=bool)
+
+    def start(row: int, which: int, n: int) -> int:
+        return min(int(u[row, which] * n), n - 1)
+
+    for b in range(B):
+        members = [np.flatnonzero(codes[b] == g) for g in range(num_groups)]
+        background = np.flatnonzero(codes[b] == num_groups)
+        quota, extra, take_background = _quota_counts([len(m) for m in members], len(background), points,
+                                                      per_group, masked_total)
+        masked = np.concatenate(members) if members else np.zeros(0, dtype=np.int64)
+        offsets = np.cumsum([0] + [len(m) for m in members])
+        first = []  # positions into ``masked`` of the quota picks, mask by mask
+        for g, (m, k) in enumerate(zip(members, quota)):
+            if k > 0:
+                first.append(offsets[g] + _farthest(fpsample, pts[b, m], k, start(b, g, len(m))))
+        first = np.concatenate(first) if first else np.zeros(0, dtype=np.int64)
+        more = np.zeros(0, dtype=np.int64)
+        if extra > 0:
+            seed = [int(i) for i in first] if len(first) else start(b, num_groups, len(masked))
+            picks = _farthest(fpsample, pts[b, masked], len(first) + extra, seed)
+            more = picks[~np.isin(picks, first)][:extra]
+        bg = np.zeros(0, dtype=np.int64)
+        if take_background > 0:
+            bg = background[_farthest(fpsample, pts[b, background], take_background,
+                                      start(b, num_groups + 1, len(background)))]
+        chosen = np.concatenate([masked[first], masked[more], bg])
+        index[b, : len(chosen)] = chosen
+        valid[b, : len(chosen)] = True
+    return torch.from_numpy(index).to(dev), torch.from_numpy(valid).to(dev)
+
+
 class Observer:
     """Turns batched raw observations of one env into policy frames (see the module doc)."""
 
     def __init__(self, env, cfg: ObsConfig, spec: GroupSpec):
+        cfg.validate()
         self.env = env
         self.cfg = cfg
         self.spec = spec
@@ -191,10 +328,15 @@ class Observer:
         assert self.lut is not None, "Observer.reset(obs) must be called after env.reset()"
         pc = obs["pointcloud"]
         code = self.codes(pc)
-        index, valid = downsample(
-            code, self.spec.num_groups, self.cfg.points, self.cfg.per_group, self.cfg.masked, generator
-        )
         xyz = torch.as_tensor(pc["xyzw"])[..., :3].float()
+        if self.cfg.sampling == "fps":
+            index, valid = downsample_fps(
+                code, xyz, self.spec.num_groups, self.cfg.points, self.cfg.per_group, self.cfg.masked, generator
+            )
+        else:
+            index, valid = downsample(
+                code, self.spec.num_groups, self.cfg.points, self.cfg.per_group, self.cfg.masked, generator
+            )
         rgb = torch.as_tensor(pc["rgb"])
         idx3 = index.unsqueeze(-1).expand(-1, -1, 3)
         xyz = torch.where(valid.unsqueeze(-1), xyz.gather(1, idx3), torch.zeros(()))

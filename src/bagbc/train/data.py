@@ -53,6 +53,9 @@ def open_datasets(paths: list[Path]):
             raise UserError(f"datasets with different agent-state layouts: {first.path} and {ds.path}")
         if ds.points != first.points:
             raise UserError(f"datasets with different point budgets: {first.path} ({first.points}) and {ds.path} ({ds.points})")
+        if ds.obs.sampling != first.obs.sampling:
+            raise UserError(f"datasets with different point sampling: {first.path} ({first.obs.sampling}) and "
+                            f"{ds.path} ({ds.obs.sampling}); evaluation observes every task as the first dataset")
     tasks = [ds.task for ds in datasets]
     if len(set(tasks)) != len(tasks):
         raise UserError(f"two datasets of the same task ({', '.join(tasks)}): merge them at collection time instead")

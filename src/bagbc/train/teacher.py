@@ -35,12 +35,19 @@ class TeacherTarget:
 
 def load_teacher(path: Path, student_meta: dict, device) -> TeacherTarget:
     """The teacher model at ``path`` as a target function, checked against the student's data."""
+    from dataclasses import asdict
+
     from bagbc.model.io import find_model_folder, load_model
+    from bagbc.sim.observe import obs_config
 
     folder = find_model_folder(path)
     teacher, meta = load_model(folder, device)
     for k in _SAME_OBSERVATION:
-        if meta.get(k) != student_meta.get(k):
+        if k == "obs":  # as ObsConfigs: a model from before a setting existed had its default
+            same = asdict(obs_config(meta[k])) == asdict(obs_config(student_meta[k]))
+        else:
+            same = meta.get(k) == student_meta.get(k)
+        if not same:
             raise UserError(f"the teacher {folder} was trained with another {k} ({meta.get(k)!r}) than the "
                             f"student's data ({student_meta.get(k)!r}); distil it on its own datasets")
     have = {d["task"]: d["content_hash"] for d in meta.get("datasets", [])}
