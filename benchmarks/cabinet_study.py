@@ -8,7 +8,9 @@ For each task (BagbcOpenDrawer-v1, then BagbcOpenDoor-v1), one command does the 
 2. convert them to point clouds (agent state + the three challenge masks; no object state);
 3. train, for every training seed, a single learner and an M-member bagged ensemble
    (bootstrap + feature diversity) with the same recipe;
-4. evaluate each on the training, validation and unseen test cabinets (episodes end at success);
+4. evaluate each on the training, validation and unseen test cabinets (episodes end at success),
+   and offline (``bagbc eval --offline``): the action error on held-out expert demonstrations of
+   validation and test cabinets (``--held-out`` per split), a signal that costs no simulation;
 5. write the table: success per split as mean ± standard error, and the ensemble-minus-single
    difference with a 95% interval from a hierarchical bootstrap (training seeds resampled, then
    episodes within each seed's evaluation).
@@ -16,7 +18,8 @@ For each task (BagbcOpenDrawer-v1, then BagbcOpenDoor-v1), one command does the 
 The recipe (``Recipe`` below) was chosen on the validation cabinets (see the README's diagnostics
 table); test cabinets are only ever evaluated, never used to choose anything. Finished stages are
 reused on a re-run (so the study may be spread over sittings); each stage's wall time is printed
-and appended to OUT/timings.jsonl.
+and appended to OUT/timings.jsonl. ``--table-only`` runs nothing and writes the table of the training
+seeds whose stages have all finished (while a study is still running, say).
 
     python benchmarks/cabinet_study.py [--tasks drawer door] [--out cabinet-study] [--seeds 0 1 2] ...
 (or ``make cabinets``). Writes OUT/table.md and OUT/study.json.
@@ -105,6 +108,10 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="training seeds")
     ap.add_argument("--episodes", type=int, default=40, help="evaluation episodes per split per seed")
     ap.add_argument("--max-steps", type=int, default=None, help="episode limit (default: fit to the demonstrations)")
+    ap.add_argument("--held-out", type=int, default=20,
+                    help="expert demonstrations per validation / test split for the offline action error (0: none)")
+    ap.add_argument("--table-only", action="store_true",
+                    help="run nothing: the table of the seeds whose stages have all finished")
     for f in Recipe.__dataclass_fields__.values():
         if f.name != "extra":
             ap.add_argument(f"--{f.name.replace('_', '-')}", type=type(f.default), default=None, help=f"recipe: {f.name}")
@@ -114,7 +121,8 @@ def main(argv: list[str] | None = None) -> dict:
 
     from bagbc.collect.collect import CollectConfig, collect
     from bagbc.convert.convert import ConvertConfig, convert
-    from bagbc.evaluate.evaluate import EvalConfig
+    from bagbc.evaluate.evaluate import EvalConfig, evaluate
+    from bagbc.evaluate.offline import offline_name
     from bagbc.sim.observe import ObsConfig
     from bagbc.stages import evaluate_unless_done, train_unless_done
     from bagbc.train.config import ModelOverrides, TrainConfig
@@ -127,10 +135,16 @@ def main(argv: list[str] | None = None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     log = out / "timings.jsonl"
 
+    class NotFinished(Exception):
+        pass
+
     def timed(name: str, done: bool, fn) -> None:
         if done:
-            print(f"[study] {name}: reusing the finished stage", flush=True)
+            if not args.table_only:
+                print(f"[study] {name}: reusing the finished stage", flush=True)
             return
+        if args.table_only:
+            raise NotFinished(name)
         print(f"[study] {name} ...", flush=True)
         t0 = time.time()
         fn()
@@ -143,6 +157,8 @@ def main(argv: list[str] | None = None) -> dict:
                    "seeds": args.seeds, "episodes": args.episodes, "tasks": {}}
     rows = ["| task | learner | seeds | success, train | success, val | success, test (unseen) | score |",
             "|---|---|---|---|---|---|---|"]
+    off_rows = ["| task | learner | held-out demonstrations of | seeds | action error (MSE, env units) |",
+                "|---|---|---|---|---|"]
     for short in args.tasks:
         task = TASKS[short]
         raw = out / "demos" / task / f"{task}.h5"
@@ -151,22 +167,56 @@ def main(argv: list[str] | None = None) -> dict:
         data = out / "data" / task
         timed(f"convert {task}", (data / "manifest.json").exists(), lambda: convert(ConvertConfig(
             raw=raw, out=data, obs=ObsConfig(points=recipe.points), overwrite=True)))
+        held_out = {}  # split -> converted held-out demonstrations (the offline action error)
+        for split in ("val", "test") if args.held_out else ():
+            hraw = out / f"demos-{split}" / task / f"{task}.h5"
+            hdata = out / f"data-{split}" / task
+            try:
+                timed(f"collect {task} {split} (held out)", hraw.exists(), lambda: collect(CollectConfig(
+                    env=task, episodes=args.held_out, out=hraw.parent, split=split)))
+                timed(f"convert {task} {split} (held out)", (hdata / "manifest.json").exists(), lambda: convert(
+                    ConvertConfig(raw=hraw, out=hdata, obs=ObsConfig(points=recipe.points), overwrite=True)))
+                held_out[split] = hdata
+            except NotFinished:
+                pass
         kinds = {"single": 1, f"ensemble{recipe.members}": recipe.members}
         results: dict[str, dict[str, list[np.ndarray]]] = {k: {s: [] for s in SPLITS} for k in kinds}
+        offline: dict[str, dict[str, list[float]]] = {k: {s: [] for s in held_out} for k in kinds}
+        finished = []
         for seed in args.seeds:
-            for kind, members in kinds.items():
-                run = out / "runs" / short / f"{kind}-s{seed}"
-                cfg = TrainConfig(data=[data], out=run, preset=recipe.preset, steps=recipe.steps,
-                                  batch_size=recipe.batch_size, lr=recipe.lr, members=members, seed=seed,
-                                  log_every=100, checkpoint_every=max(500, recipe.steps // 4), overwrite=True,
-                                  **recipe.extra)
-                train_unless_done(cfg, runner=lambda name, done, fn, r=run: timed(f"train {short} {r.name}", done, fn))
+            got: dict = {}
+            try:
+                for kind, members in kinds.items():
+                    run = out / "runs" / short / f"{kind}-s{seed}"
+                    cfg = TrainConfig(data=[data], out=run, preset=recipe.preset, steps=recipe.steps,
+                                      batch_size=recipe.batch_size, lr=recipe.lr, members=members, seed=seed,
+                                      log_every=100, checkpoint_every=max(500, recipe.steps // 4), overwrite=True,
+                                      **recipe.extra)
+                    train_unless_done(cfg, runner=lambda name, done, fn, r=run: timed(f"train {short} {r.name}", done, fn))
+                    for split in SPLITS:
+                        ecfg = EvalConfig(model=run, env=task, split=split, episodes=args.episodes, seeds=[0],
+                                          max_steps=args.max_steps)
+                        res = evaluate_unless_done(ecfg, runner=lambda name, done, fn, r=run, s=split: timed(
+                            f"eval {short} {r.name} {s}", done, fn))
+                        got[kind, split] = np.array([e["success_once"] for e in res["episodes"]], dtype=float)
+                    for split, hdata in held_out.items():
+                        ocfg = EvalConfig(model=run, env=task, offline=hdata)
+                        target = run / "eval" / offline_name(hdata, json.loads((hdata / "manifest.json").read_text())
+                                                             .get("content_hash")) / "results.json"
+                        timed(f"offline {short} {run.name} {split}", target.exists(), lambda c=ocfg: evaluate(c))
+                        got[kind, "offline", split] = json.loads(target.read_text())["action_mse"]
+            except NotFinished as e:
+                print(f"[study] {task} seed {seed}: not in the table ({e} has not finished)", flush=True)
+                continue
+            finished.append(seed)
+            for kind in kinds:
                 for split in SPLITS:
-                    ecfg = EvalConfig(model=run, env=task, split=split, episodes=args.episodes, seeds=[0],
-                                      max_steps=args.max_steps)
-                    res = evaluate_unless_done(ecfg, runner=lambda name, done, fn, r=run, s=split: timed(
-                        f"eval {short} {r.name} {s}", done, fn))
-                    results[kind][split].append(np.array([e["success_once"] for e in res["episodes"]], dtype=float))
+                    results[kind][split].append(got[kind, split])
+                for split in held_out:
+                    offline[kind][split].append(got[kind, "offline", split])
+        if not finished:
+            print(f"[study] {task}: no training seed has finished every stage yet", flush=True)
+            continue
         task_out: dict = {}
         for kind in kinds:
             cells, task_out[kind] = [], {}
@@ -178,7 +228,13 @@ def main(argv: list[str] | None = None) -> dict:
                                          "per_seed": [float(r.mean()) for r in runs]}
                 cells.append(f"{m:.2f} ± {se:.2f}")
             score = (task_out[kind]["train"]["mean"] + task_out[kind]["test"]["mean"]) / 2
-            rows.append(f"| {task} | {kind} | {len(args.seeds)} | " + " | ".join(cells) + f" | {score:.2f} |")
+            rows.append(f"| {task} | {kind} | {len(finished)} | " + " | ".join(cells) + f" | {score:.2f} |")
+            for split, errs in offline[kind].items():
+                e = np.array(errs)
+                task_out[kind][f"offline_{split}"] = {"mean": float(e.mean()), "per_seed": [float(x) for x in e],
+                                                      "se": float(e.std(ddof=1) / np.sqrt(len(e))) if len(e) > 1 else None}
+                off_rows.append(f"| {task} | {kind} | {split} | {len(e)} | {e.mean():.5f}"
+                                + (f" ± {e.std(ddof=1) / np.sqrt(len(e)):.5f}" if len(e) > 1 else "") + " |")
         ens = f"ensemble{recipe.members}"
         diff_cells, task_out["difference"] = [], {}
         for split in SPLITS:
@@ -186,10 +242,16 @@ def main(argv: list[str] | None = None) -> dict:
             task_out["difference"][split] = {"mean": d, "ci95": [lo, hi]}
             diff_cells.append(f"{d:+.2f} [{lo:+.2f}, {hi:+.2f}]")
         rows.append(f"| {task} | ensemble − single (95% CI) | | " + " | ".join(diff_cells) + " | |")
+        task_out["seeds_finished"] = finished
         study["tasks"][task] = task_out
-    footer = (f"\nSuccess: mean over {len(args.seeds)} training seed(s) of each run's success on {args.episodes} "
-              "episodes per split (episodes end at success) ± the standard error across seeds. "
-              "Difference: 95% interval of a hierarchical bootstrap (seeds resampled, then episodes within each).\n")
+    footer = (f"\nSuccess: mean over the finished training seeds (column 'seeds', of {args.seeds}) of each run's "
+              f"success on {args.episodes} episodes per split (episodes end at success) ± the standard error across "
+              "seeds (the binomial one with one seed). Difference: 95% interval of a hierarchical bootstrap (seeds "
+              "resampled, then episodes within each).\n")
+    if len(off_rows) > 2:
+        footer += ("\nOffline (`bagbc eval --offline`, no simulation): squared action error against the expert on "
+                   f"{args.held_out} held-out demonstrations per split, per episode, mean over seeds (± s.e. across "
+                   "seeds).\n\n" + "\n".join(off_rows) + "\n")
     (out / "table.md").write_text("\n".join(rows) + "\n" + footer)
     (out / "study.json").write_text(json.dumps(study, indent=1))
     print("\n".join(rows) + "\n" + footer)

@@ -37,7 +37,8 @@ def test_hierarchical_bootstrap_brackets_the_truth():
 def test_study_runs_end_to_end_and_reuses_finished_stages(tmp_path):
     study = _study()
     args = ["--tasks", "drawer", "--out", str(tmp_path), "--seeds", "0", "--episodes", "1", "--demos", "1",
-            "--points", "64", "--steps", "3", "--batch-size", "4", "--members", "2", "--max-steps", "4", "--tiny"]
+            "--points", "64", "--steps", "3", "--batch-size", "4", "--members", "2", "--max-steps", "4", "--tiny",
+            "--held-out", "1"]
     out = study.main(args)
     res = out["tasks"]["BagbcOpenDrawer-v1"]
     for kind in ("single", "ensemble2"):
@@ -48,6 +49,13 @@ def test_study_runs_end_to_end_and_reuses_finished_stages(tmp_path):
     assert "| BagbcOpenDrawer-v1 | single |" in table and "ensemble − single" in table
     stages = [json.loads(line)["stage"] for line in (tmp_path / "timings.jsonl").read_text().splitlines()]
     assert stages[0] == "collect BagbcOpenDrawer-v1" and sum(s.startswith("eval ") for s in stages) == 6
+    # the offline action error on held-out validation and test demonstrations, for both learners
+    assert sum(s.startswith("offline ") for s in stages) == 4
+    assert res["single"]["offline_val"]["mean"] > 0 and "held-out demonstrations of" in table
     study.main(args)  # every stage is finished: nothing runs again
     again = (tmp_path / "timings.jsonl").read_text().splitlines()
     assert len(again) == len(stages)
+    # --table-only with a seed that never trained: nothing runs, the table holds the finished seed
+    part = study.main(args[:args.index("--seeds") + 2] + ["1"] + args[args.index("--seeds") + 2:] + ["--table-only"])
+    assert part["tasks"]["BagbcOpenDrawer-v1"]["seeds_finished"] == [0]
+    assert (tmp_path / "timings.jsonl").read_text().splitlines() == again
