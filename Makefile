@@ -14,7 +14,7 @@ setup: $(STAMP)
 
 test: setup
 	scripts/system-deps.sh
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --durations=15  # the slowest tests in every log: the suite must stay under 15 minutes
 
 demo: setup
 	scripts/system-deps.sh

@@ -77,10 +77,12 @@ TINY_MODEL = ["--model.pn-hidden", "32", "--model.embed-dim", "32", "--model.hea
 def run_cli(*args: str, timeout: float = 600, isolated: bool = False) -> subprocess.CompletedProcess:
     """Run the real ``bagbc`` command line: ``bagbc.cli.main`` in this process with its output
     captured (an interpreter start, ~3 s with torch and ManiSkill3, saved ~90 times a suite), or a
-    fresh ``python -m bagbc.cli`` with ``isolated=True`` or ``--ray`` (Ray's state is per process).
+    fresh ``python -m bagbc.cli`` with ``isolated=True``, ``--ray`` or ``--wandb*`` (their state is per process).
     An exception that escapes ``main`` is written as Python would (a traceback, exit status 1), so
     tests that refuse tracebacks see them either way."""
-    if isolated or "--ray" in args:  # Ray's state (ray.init, its workers) belongs to one process
+    # Ray's state (ray.init, its workers) and W&B's session (settings read once per process) belong
+    # to one process
+    if isolated or "--ray" in args or any(a.startswith("--wandb") for a in args):
         env = dict(os.environ, BAGBC_PROGRESS="0")
         return subprocess.run([sys.executable, "-m", "bagbc.cli", *args], capture_output=True, text=True,
                               timeout=timeout, env=env)

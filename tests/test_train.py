@@ -124,7 +124,7 @@ def _popen_train(args):
 def test_resume_after_kill_is_bit_exact(pick_small, tmp_path):
     from safetensors.torch import load_file
 
-    common = ["--steps", "400", "--checkpoint-every", "100", "--log-every", "100", "--members", "2",
+    common = ["--steps", "240", "--checkpoint-every", "60", "--log-every", "60", "--members", "2",
               "--augment", "True", "--seed", "3"]
     ref = tmp_path / "ref"
     r = run_cli(*_train_args([pick_small], ref, *common))
@@ -141,7 +141,7 @@ def test_resume_after_kill_is_bit_exact(pick_small, tmp_path):
     assert p.returncode == -signal.SIGKILL
     assert not (run / "model").exists(), "the run finished before it could be killed"
     killed_at = latest.read_text().strip()
-    assert killed_at != "step_0000400"
+    assert killed_at != "step_0000240"
 
     r = run_cli("train", "--resume", str(run))
     assert r.returncode == 0, r.stderr
