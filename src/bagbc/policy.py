@@ -9,7 +9,10 @@
     obs, reward, terminated, truncated, info = env.step(policy.act(obs))
 
 Everything that turns a raw ManiSkill3 observation into the model's input lives here, and ``bagbc
-eval`` goes through it too (one path, not two): its worker processes make frames with this
+eval`` goes through it too (one path, not two). A model trained on point clouds observes point
+clouds; one trained on ManiSkill3's state vector (``bagbc convert --obs.mode state``, the
+state-mlp preset) gets an ``obs_mode="state"`` env from :meth:`Policy.make_env` and acts on its
+observation, the (B, S) tensor, as it is. In both: its worker processes make frames with this
 module's :class:`PolicyObserver` where their env lives (rendering dominates a step, and a frame is
 ~10x smaller than the raw cloud to send back), and the main process acts on the batch of frames
 with :meth:`Policy.act_frames`, the same call :meth:`Policy.act` makes.
@@ -35,7 +38,7 @@ class EnvSpec:
     env_id: str
     control_mode: str
     obs: dict
-    group_spec: dict
+    group_spec: dict | None  # None: a state observation, no masks
     max_steps: int
     env_kwargs: dict = field(default_factory=dict)
     video_size: int = 256
@@ -43,30 +46,39 @@ class EnvSpec:
 
 def open_env(spec: EnvSpec, num_envs: int = 1, sim_backend: str = "cpu", render: bool = False,
              render_mode: str | None = None):
-    """``(env, PolicyObserver)`` for ``spec``: cameras, lighter rendering, control mode and groups as
-    the data had them. ``render``: also an ``rgb_array`` camera of ``spec.video_size`` for videos."""
+    """``(env, PolicyObserver)`` for ``spec``: observation mode, cameras, lighter rendering, control
+    mode and groups as the data had them. ``render``: also an ``rgb_array`` camera of
+    ``spec.video_size`` for videos."""
     from bagbc.sim.groups import GroupSpec
     from bagbc.sim.observe import obs_config
     from bagbc.sim.quiet import quiet_maniskill
-    from bagbc.sim.scene import make_pointcloud_env
+    from bagbc.sim.scene import make_observed_env
 
     quiet_maniskill()
-    obs = obs_config(spec.obs)  # the data's point budget, quotas and sampling (random or fps), camera, ...
+    obs = obs_config(spec.obs)  # point clouds or states; the point budget, quotas, sampling, camera, ...
     kw = dict(spec.env_kwargs)
     if render:
         kw["human_render_camera_configs"] = dict(width=spec.video_size, height=spec.video_size)
         render_mode = render_mode or "rgb_array"
-    env, observer = make_pointcloud_env(
-        spec.env_id, obs, GroupSpec.from_dict(spec.group_spec), control_mode=spec.control_mode,
+    groups = GroupSpec.from_dict(spec.group_spec) if spec.group_spec is not None else None
+    env, observer = make_observed_env(
+        spec.env_id, obs, groups, control_mode=spec.control_mode,
         num_envs=num_envs, sim_backend=sim_backend, max_episode_steps=spec.max_steps, env_kwargs=kw,
         render_mode=render_mode,
     )
     return env, PolicyObserver(observer)
 
 
+def obs_device(obs) -> torch.device:
+    """Where a raw observation lives: a state tensor's device, or a point cloud's."""
+    if isinstance(obs, dict):
+        return torch.as_tensor(obs["pointcloud"]["xyzw"]).device
+    return torch.as_tensor(obs).device
+
+
 class PolicyObserver:
-    """A raw (batched) ManiSkill3 point-cloud observation -> the model's frame, with the point
-    sampling's random stream seeded per episode as ``bagbc eval`` seeds it."""
+    """A raw (batched) ManiSkill3 observation -> the model's frame; for point clouds, with the
+    point sampling's random stream seeded per episode as ``bagbc eval`` seeds it."""
 
     def __init__(self, observer):
         self.observer = observer
@@ -78,7 +90,7 @@ class PolicyObserver:
 
     def reset(self, obs: dict, seed: int | None = None) -> None:
         self.observer.reset(obs)
-        dev = torch.as_tensor(obs["pointcloud"]["xyzw"]).device
+        dev = obs_device(obs)
         if self.gen is None or self.gen.device != dev:
             self.gen = torch.Generator(device=dev)
         self.gen.manual_seed(evaluation_sampling_seed(0 if seed is None else seed))
@@ -107,7 +119,7 @@ def check_layout(layout, meta: dict, env_id: str) -> None:
 
 
 class Policy:
-    """A trained bagbc ensemble and how its data observed the env.
+    """A trained bagbc ensemble (of either family) and how its data observed the env.
 
     ``act`` returns the members' mean action (bagging); ``act(obs, return_members=True)`` also
     each member's action (M, B, A) and their spread (std over members, (B, A)), the ensemble's
@@ -117,7 +129,7 @@ class Policy:
     def __init__(self, model, meta: dict, task: str | None = None, device: str | torch.device | None = None):
         self.model = model.eval()
         self.meta = meta
-        self.device = torch.device(device) if device is not None else model.basis.device
+        self.device = torch.device(device) if device is not None else model.device
         self.observer: PolicyObserver | None = None
         self._task = None
         self.set_task(task)
@@ -215,27 +227,44 @@ class Policy:
         base = self.observer.observer.env.unwrapped
         self.check(int(np.prod(base.single_action_space.shape)), self.observer.layout, base.control_mode)
 
-    def observe(self, obs: dict) -> dict[str, torch.Tensor]:
-        """The model's input frame (xyz, rgb, group, state; batched) of a raw observation."""
+    def observe(self, obs) -> dict[str, torch.Tensor]:
+        """The model's input frame (batched) of a raw observation: xyz, rgb, group and state of a
+        point cloud, or the state of a ManiSkill3 state observation."""
         if self.observer is None:
             raise UserError("Policy.act before Policy.make_env and Policy.reset: build the env with "
                             "policy.make_env() and call policy.reset(obs) after every env.reset()")
         return self.observer(obs)
 
+    def check_frames(self, frames: dict) -> None:
+        """The frames must be of the kind the model was trained on (point clouds or ManiSkill3
+        states) and of its state width."""
+        cfg = self.model.cfg
+        trained = "ManiSkill3 state observations (--obs.mode state)" if self.model.obs_mode == "state" else "point clouds"
+        points = "xyz" in frames
+        if points != ("xyz" in self.model.inputs):
+            given = "point clouds" if points else "no point clouds (ManiSkill3 states?)"
+            raise UserError(f"the policy was trained on {trained}; these frames hold {given}")
+        width = int(np.shape(frames["state"])[-1]) if "state" in frames else None
+        if width != cfg.state_dim:
+            raise UserError(f"the policy was trained on {trained} with a state of {cfg.state_dim} entries; these "
+                            f"frames' state has {width}: observe as the model's data did (Policy.make_env)")
+
     def act_frames(self, frames: dict) -> dict[str, torch.Tensor]:
         """Act on a batch of frames: ``{"action" (B,A), "members" (M,B,A), "spread" (B,A)}``, on
-        the policy's device (the one step every caller shares, ``bagbc eval`` included)."""
-        x = {k: torch.as_tensor(frames[k]).to(self.device) for k in ("xyz", "rgb", "group", "state")}
+        the policy's device (the one step every caller shares, ``bagbc eval`` included). The frames
+        hold the arrays the model reads (``model.inputs``; others are ignored)."""
+        self.check_frames(frames)
+        x = {k: torch.as_tensor(frames[k]).to(self.device) for k in self.model.inputs}
         task = None
         if self.model.cfg.num_tasks > 1:
-            task = torch.full((x["xyz"].shape[0],), self.task_index, dtype=torch.long, device=self.device)
-        return self.model.act(x["xyz"], x["rgb"], x["group"], x["state"], task)
+            task = torch.full((x["state"].shape[0],), self.task_index, dtype=torch.long, device=self.device)
+        return self.model.act(**x, task=task)
 
-    def act(self, obs: dict, return_members: bool = False):
+    def act(self, obs, return_members: bool = False):
         """The action for ``env.step`` of a raw, batched observation (B envs -> (B, A)); with
         ``return_members``: ``(action, members (M, B, A), spread (B, A))``."""
         out = self.act_frames(self.observe(obs))
-        dev = torch.as_tensor(obs["pointcloud"]["xyzw"]).device
+        dev = obs_device(obs)
         action = out["action"].float().to(dev)
         if return_members:
             return action, out["members"].float().to(dev), out["spread"].float().to(dev)

@@ -1,10 +1,21 @@
-"""``bagbc convert``: replay raw trajectories in the simulator and write a point-cloud dataset.
+"""``bagbc convert``: replay raw trajectories in the simulator and write a dataset.
 
 For each successful episode: reset with its seed, restore each recorded env state (no physics
 is stepped: the states are exact), render the cameras, map segmentation to groups, downsample to
 the point budget, and store the frame with its agent state and action. When another control
 mode is asked for, the actions are first converted at the state level (see
 :mod:`bagbc.convert.actions`) and the clouds rendered from the converted run's states.
+
+With ``--obs.mode state`` the frame is ManiSkill3's own state observation (``obs_mode="state"``)
+of each recorded state instead, no points. Part of that vector comes from contacts (PickCube's
+``is_grasped``), which restoring a state does not recompute: so before frame t the env steps
+once, from recorded state t-1 with action t-1 (the physics that led to state t), and then state
+t is restored exactly. The frames are then the observations a rollout of the demonstration
+gives (what ManiSkill3's own replay tool records with ``-o state``), on the recorded states.
+The first frame, which no step led to, takes the contacts of the step from it (with action 0):
+else it would keep whatever contacts the env's last episode ended with (what an env reused for
+another episode reports at reset, ManiSkill3's replay tool included), and a dataset would
+depend on which episodes a worker converted before.
 """
 
 from __future__ import annotations
@@ -12,7 +23,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated
 
@@ -26,7 +37,8 @@ from bagbc.streams import conversion_sampling_generator
 
 @dataclass
 class ConvertConfig:
-    """Replay a ManiSkill3 trajectory (.h5 + .json) and write a point-cloud dataset."""
+    """Replay a ManiSkill3 trajectory (.h5 + .json) and write a dataset of point clouds (or, with
+    --obs.mode state, of ManiSkill3's state vector)."""
 
     raw: Annotated[Path, tyro.conf.Positional]
     """The raw trajectory .h5 (its .json must sit beside it)."""
@@ -45,7 +57,8 @@ class ConvertConfig:
     """The masks from a YAML file instead: 'groups: {NAME: PATTERN or [PATTERN, ...]}' (in mask order),
     optionally 'drop: [PATTERN, ...]' (removed from the cloud), 'ground_z: METRES' and 'env: ENV_ID'."""
     obs: ObsConfig = field(default_factory=ObsConfig)
-    """How point clouds are rendered and reduced."""
+    """What a frame observes (--obs.mode: point clouds or ManiSkill3's state vector), and how point
+    clouds are rendered and reduced."""
     max_episodes: int | None = None
     """Convert only the first N successful episodes."""
     procs: int = 1
@@ -59,24 +72,25 @@ class ConvertConfig:
 class EpisodeRenderer:
     """Owns the simulator(s) of one process and turns raw episodes into frames."""
 
-    def __init__(self, raw_path: str, target_mode: str, obs_cfg: ObsConfig, spec_dict: dict, seed: int):
+    def __init__(self, raw_path: str, target_mode: str, obs_cfg: ObsConfig, spec_dict: dict | None, seed: int):
         from bagbc.convert.actions import ActionConverter
         from bagbc.convert.raw import RawTrajectory
         from bagbc.sim.groups import GroupSpec
         from bagbc.sim.make import recorded_env_kwargs
         from bagbc.sim.quiet import quiet_maniskill
-        from bagbc.sim.scene import make_pointcloud_env
+        from bagbc.sim.scene import make_observed_env
         from bagbc.tasks import get_task
 
         quiet_maniskill()
         self.raw = RawTrajectory(Path(raw_path))
         self.target = target_mode
         self.seed = seed
+        self.mode = obs_cfg.mode
         kw = recorded_env_kwargs(self.raw.env_kwargs)
         self.env_kwargs = kw
-        self.spec = GroupSpec.from_dict(spec_dict)
+        self.spec = GroupSpec.from_dict(spec_dict) if spec_dict is not None else None  # None: states
         self.task = get_task(self.raw.env_id)
-        self.env, self.observer = make_pointcloud_env(
+        self.env, self.observer = make_observed_env(
             self.raw.env_id, obs_cfg, self.spec, control_mode=target_mode,
             max_episode_steps=self.raw.max_episode_steps, env_kwargs=kw,
         )
@@ -101,6 +115,7 @@ class EpisodeRenderer:
     def episode(self, ep_meta: dict) -> dict:
         from mani_skill.trajectory.utils import dict_to_list_of_dicts
 
+        from bagbc.sim.observe import OBS_MODES
         from bagbc.sim.usergroups import group_matches
 
         ep = self.raw.load(ep_meta)
@@ -113,13 +128,19 @@ class EpisodeRenderer:
         base = self.env.unwrapped
         gen = conversion_sampling_generator(self.seed, ep.episode_id)
         self.env.reset(**ep.reset_kwargs)
-        frames = {k: [] for k in ("xyz", "rgb", "group", "state")}
+        frames = {k: [] for k in OBS_MODES[self.mode]}
+        matches = None
         for t in range(len(actions)):
+            if self.mode == "state":  # the contacts of arriving at state t (module docstring)
+                before = max(t - 1, 0)
+                base.set_state_dict(state_list[before])
+                base.step(np.asarray(actions[before], dtype=np.float32).reshape(1, -1))
             base.set_state_dict(state_list[t])
             obs = base.get_obs()
             if t == 0:
                 self.observer.reset(obs)
-                matches = group_matches(self.env, self.spec)
+                if self.spec is not None:
+                    matches = group_matches(self.env, self.spec)
             f = self.observer.process(obs, gen)
             for k in frames:
                 frames[k].append(f[k][0].numpy())
@@ -134,9 +155,11 @@ class EpisodeRenderer:
     def describe(self) -> dict:
         base = self.env.unwrapped
         space = base.single_action_space
-        cams = {uid: [int(c.width), int(c.height)] for uid, c in getattr(base, "_sensor_configs", {}).items()}
+        cams = ({uid: [int(c.width), int(c.height)] for uid, c in getattr(base, "_sensor_configs", {}).items()}
+                if self.mode == "pointcloud" else None)  # a state observation renders nothing
         return {
             "state_layout": self.observer.layout,
+            "state_dim": int(sum(w for _, w in self.observer.layout)),
             "action_dim": int(np.prod(space.shape)),
             "action_low": np.asarray(space.low, dtype=float).reshape(-1).tolist(),
             "action_high": np.asarray(space.high, dtype=float).reshape(-1).tolist(),
@@ -170,6 +193,10 @@ def convert(cfg: ConvertConfig) -> Path:
 
     quiet_maniskill()
     cfg.obs.validate()
+    states = cfg.obs.mode == "state"
+    if states and (cfg.groups or cfg.groups_file is not None):
+        raise UserError("--groups and --groups-file choose a point cloud's masks; --obs.mode state observes "
+                        "ManiSkill3's state vector, without points")
     if cfg.procs < 1:
         raise UserError("--procs must be at least 1")
     out = Path(cfg.out)
@@ -187,16 +214,19 @@ def convert(cfg: ConvertConfig) -> Path:
     target = cfg.control_mode or (modes.pop() if len(modes) == 1 else None)
     if target is None:
         raise UserError(f"the episodes use several control modes ({', '.join(sorted(modes))}); pass --control-mode")
-    user, group_source = user_group_spec(cfg.groups, cfg.groups_file, get_task(raw.env_id).groups, raw.env_id)
-    with user_groups(raw.env_id, user):
-        spec = get_task(raw.env_id).groups
+    user, group_source, spec = None, None, None  # a state observation has no masks
+    if not states:
+        user, group_source = user_group_spec(cfg.groups, cfg.groups_file, get_task(raw.env_id).groups, raw.env_id)
+        with user_groups(raw.env_id, user):
+            spec = get_task(raw.env_id).groups
+    spec_dict = spec.to_dict() if spec is not None else None
     noise = float((raw.meta.get("bagbc_collect") or {}).get("action_noise", 0.0))
     if noise > 0 and any(m != target for m in raw.control_modes()):
         raise UserError(f"{cfg.raw} was collected with action noise {noise} (recorded actions are the expert's, not "
                         f"the executed ones), so it cannot be replayed into {target}: convert it in its own control mode")
 
     t0 = time.time()
-    main = EpisodeRenderer(str(cfg.raw), target, cfg.obs, spec.to_dict(), cfg.seed)
+    main = EpisodeRenderer(str(cfg.raw), target, cfg.obs, spec_dict, cfg.seed)
     from bagbc.sim.make import supported_control_modes
 
     for source in raw.control_modes():
@@ -216,7 +246,7 @@ def convert(cfg: ConvertConfig) -> Path:
         if procs > 1:
             ctx = mp.get_context("spawn")
             pool = ctx.Pool(procs - 1, initializer=_init_worker,
-                            initargs=((str(cfg.raw), target, cfg.obs, spec.to_dict(), cfg.seed),))
+                            initargs=((str(cfg.raw), target, cfg.obs, spec_dict, cfg.seed),))
             # the main process's replayer takes every procs-th episode; the pool the rest
             results = _interleave(main, pool, episodes, procs)
         else:
@@ -229,8 +259,10 @@ def convert(cfg: ConvertConfig) -> Path:
                     skipped.append(res["skip"])
                     continue
                 if writer is None:
-                    writer = DatasetWriter(out, cfg.obs.points, res["state"].shape[1], res["action"].shape[1], spec.num_groups)
-                matches = merge_matches(matches, res["matches"])
+                    writer = DatasetWriter(out, 0 if states else cfg.obs.points, res["state"].shape[1],
+                                           res["action"].shape[1], 0 if states else spec.num_groups, cfg.obs.mode)
+                if res["matches"] is not None:
+                    matches = merge_matches(matches, res["matches"])
                 if res["object"] not in objects:
                     objects.append(res["object"])
                 writer.add_episode(res, res["seed"], res["source_id"], objects.index(res["object"]))
@@ -248,9 +280,9 @@ def convert(cfg: ConvertConfig) -> Path:
             "sources": [{"path": str(Path(cfg.raw).resolve()), "sha256": raw_sha, "episodes": len(episodes)}],
             "env_kwargs": main.env_kwargs,
             "max_episode_steps": raw.max_episode_steps,
-            "obs": asdict(cfg.obs),
-            "group_spec": spec.to_dict(),
-            "group_names": list(spec.names),
+            "obs": cfg.obs.record(),
+            "group_spec": spec_dict,
+            "group_names": list(spec.names) if spec is not None else [],
             "group_source": group_source,
             "group_matches": matches,
             "objects": objects,
@@ -258,7 +290,7 @@ def convert(cfg: ConvertConfig) -> Path:
             "skipped": skipped,
             **d,
         }
-        path = writer.finish(manifest, list(spec.names))
+        path = writer.finish(manifest, manifest["group_names"])
     except BaseException:
         if writer is not None:
             writer.abort()

@@ -31,9 +31,11 @@ def _cache_key(data: Path, content_hash: str) -> str:
 
 
 class Dataset:
-    """A converted point-cloud dataset (see :mod:`bagbc.data.format` for the layout).
+    """A converted dataset of point clouds or of ManiSkill3 states (``obs_mode``; see
+    :mod:`bagbc.data.format` for the layout).
 
-    ``read(indices)`` returns a dict of numpy arrays for those frames. The file is opened lazily
+    ``read(indices)`` returns a dict of numpy arrays for those frames: the observation's arrays
+    (``obs_keys``), the action, episode, t and object. The file is opened lazily
     in each process (h5py handles do not survive a fork), the per-frame state/action arrays are
     memory-mapped, and each frame's points decompress on their own.
     """
@@ -72,8 +74,10 @@ class Dataset:
 
     def _check_shapes(self) -> None:
         """Every per-frame array has one row per frame, every episode lies inside them."""
+        from bagbc.data.format import FRAME_KEYS, point_keys
+
         frames = self._f["frames"]
-        for k in ("xyz", "rgb", "group", "state", "action", "episode", "t", "object"):
+        for k in (*point_keys(self.obs_mode), *FRAME_KEYS):
             if k not in frames:
                 raise UserError(f"{self.path}: data.h5 lacks frames/{k}; the dataset is damaged, convert it again")
             if frames[k].shape[0] != self.num_frames:
@@ -106,7 +110,7 @@ class Dataset:
             print(f"bagbc: verifying {self.path} ({size / 1e6:.0f} MB, once per version of the file)", file=sys.stderr)
         t0 = time.perf_counter()
         try:
-            got = content_hash(self.path)
+            got = content_hash(self.path, obs_mode=self.obs_mode)
         except (OSError, KeyError, ValueError) as e:
             raise UserError(f"{self.path / 'data.h5'} is corrupt (reading it failed: {_first_line(e)}); "
                             "convert the dataset again") from None
@@ -157,15 +161,28 @@ class Dataset:
 
     @property
     def points(self) -> int:
-        return int(self.manifest["obs"]["points"])
+        """Points per frame (0: a dataset of ManiSkill3 states)."""
+        return int(self.manifest["obs"]["points"]) if self.obs_mode == "pointcloud" else 0
 
     @property
     def obs(self):
         """How the frames were observed (:class:`bagbc.sim.observe.ObsConfig`; older manifests get
-        the defaults of settings added since, e.g. random sampling)."""
+        the defaults of settings added since, e.g. random sampling, point clouds)."""
         from bagbc.sim.observe import obs_config
 
         return obs_config(self.manifest["obs"])
+
+    @property
+    def obs_mode(self) -> str:
+        """'pointcloud' or 'state' (ManiSkill3's state vector), as converted (``--obs.mode``)."""
+        return self.obs.mode
+
+    @property
+    def obs_keys(self) -> tuple[str, ...]:
+        """The observation arrays of a frame (:data:`bagbc.sim.observe.OBS_MODES`): what a model reads."""
+        from bagbc.sim.observe import OBS_MODES
+
+        return OBS_MODES[self.obs_mode]
 
     @property
     def state_dim(self) -> int:
@@ -177,7 +194,7 @@ class Dataset:
 
     @property
     def group_names(self) -> list[str]:
-        return list(self.manifest["group_names"])
+        return list(self.manifest.get("group_names") or [])
 
     @property
     def num_groups(self) -> int:
@@ -213,10 +230,12 @@ class Dataset:
         idx = np.asarray(indices, dtype=np.int64).reshape(-1)
         if idx.size and (idx.min() < 0 or idx.max() >= self.num_frames):
             raise IndexError(f"frame index out of range [0, {self.num_frames})")
+        from bagbc.data.format import point_keys
+
         f = self._file()
         out = {k: self._mm[k][idx] for k in ("state", "action", "episode", "t", "object")}
         uniq, inverse = np.unique(idx, return_inverse=True)
-        for k in ("xyz", "rgb", "group"):
+        for k in point_keys(self.obs_mode):
             ds = f["frames"][k]
             buf = np.empty((len(uniq), *ds.shape[1:]), dtype=ds.dtype)
             for j, i in enumerate(uniq):

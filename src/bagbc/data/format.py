@@ -11,6 +11,12 @@
       manifest.json  what made it: sources, env, control mode, camera, budget, groups,
                      state layout, versions, and a content hash of every array
 
+A dataset of ManiSkill3 state observations (``bagbc convert --obs.mode state``; the manifest's
+"obs" is ``{"mode": "state"}``) has the same folder, episode table, statistics and content hash,
+without the point arrays: its frames are frames/state (N, S), ManiSkill3's flat state vector
+(its parts in the manifest's state_layout, S in its state_dim), and the action. Which arrays a
+mode stores: :func:`point_keys` (from :data:`bagbc.sim.observe.OBS_MODES`).
+
 Per-frame chunks make random access cheap (one frame decompresses on its own); the small
 per-frame arrays are contiguous, so the reader memory-maps them. Nothing needs to be resident.
 The writer works in ``DATASET.partial-*`` and renames it into place only when complete.
@@ -33,6 +39,20 @@ FORMAT = "bagbc-dataset"
 VERSION = 1
 POINT_KEYS = ("xyz", "rgb", "group")
 FRAME_KEYS = ("state", "action", "episode", "t", "object")
+
+
+def point_keys(obs_mode: str) -> tuple[str, ...]:
+    """The chunked per-frame arrays (points) a dataset of ``obs_mode`` stores: none for states."""
+    from bagbc.sim.observe import OBS_MODES
+
+    return tuple(k for k in OBS_MODES[obs_mode] if k in POINT_KEYS)
+
+
+def hashed_keys(obs_mode: str) -> tuple[str, ...]:
+    """The arrays the content hash covers, in its order: the observation's, then the action."""
+    from bagbc.sim.observe import OBS_MODES
+
+    return (*OBS_MODES[obs_mode], "action")
 COMPRESSION = dict(compression="gzip", compression_opts=1, shuffle=True)
 
 
@@ -56,10 +76,11 @@ def file_sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def content_hash(path: Path, on_bytes=None) -> str:
+def content_hash(path: Path, on_bytes=None, obs_mode: str = "pointcloud") -> str:
     """Recompute a dataset's content hash (what the writer put in manifest.json): SHA-256 over,
-    episode by episode, its xyz, rgb, group, state and action arrays. Raises OSError or KeyError
-    when the file cannot be read (corrupt chunks, missing arrays)."""
+    episode by episode, its xyz, rgb, group, state and action arrays (a state dataset: its state
+    and action). Raises OSError or KeyError when the file cannot be read (corrupt chunks, missing
+    arrays)."""
     import h5py
 
     h = hashlib.sha256()
@@ -68,7 +89,7 @@ def content_hash(path: Path, on_bytes=None) -> str:
         starts, lengths = ep["start"][()], ep["length"][()]
         small = {k: fr[k][()] for k in ("state", "action")}
         for a, n in zip(starts, lengths):
-            for k in ("xyz", "rgb", "group", "state", "action"):
+            for k in hashed_keys(obs_mode):
                 arr = small[k][a:a + n] if k in small else fr[k][a:a + n]
                 b = np.ascontiguousarray(arr).tobytes()
                 h.update(b)
@@ -100,9 +121,12 @@ class _Moments:
 
 
 class DatasetWriter:
-    """Appends whole episodes; ``finish(manifest)`` writes stats and manifest and renames."""
+    """Appends whole episodes; ``finish(manifest)`` writes stats and manifest and renames.
+    ``obs_mode``: the frames' (see :func:`point_keys`); a state dataset has no points (``points``
+    and ``num_groups`` unused)."""
 
-    def __init__(self, out: Path, points: int, state_dim: int, action_dim: int, num_groups: int):
+    def __init__(self, out: Path, points: int, state_dim: int, action_dim: int, num_groups: int,
+                 obs_mode: str = "pointcloud"):
         import h5py
 
         self.out = Path(out)
@@ -110,11 +134,13 @@ class DatasetWriter:
         self.tmp.mkdir(parents=True)
         self.f = h5py.File(self.tmp / "data.h5", "w")
         self.points, self.state_dim, self.action_dim, self.num_groups = points, state_dim, action_dim, num_groups
+        self.obs_mode = obs_mode
+        self.point_keys = point_keys(obs_mode)
         g = self.f.create_group("frames")
         shapes = {"xyz": ((points, 3), "f4"), "rgb": ((points, 3), "u1"), "group": ((points,), "u1")}
         self.ds = {
             k: g.create_dataset(k, shape=(0, *s), maxshape=(None, *s), dtype=dt, chunks=(1, *s), **COMPRESSION)
-            for k, (s, dt) in shapes.items()
+            for k, (s, dt) in shapes.items() if k in self.point_keys
         }
         self.small: dict[str, list[np.ndarray]] = {k: [] for k in FRAME_KEYS}
         self.episodes: dict[str, list] = {k: [] for k in ("start", "length", "seed", "source_id", "object")}
@@ -126,7 +152,7 @@ class DatasetWriter:
 
     def add_episode(self, frames: dict[str, np.ndarray], seed: int, source_id: int, object_id: int) -> None:
         T = len(frames["action"])
-        for k in POINT_KEYS:
+        for k in self.point_keys:
             ds = self.ds[k]
             ds.resize(self.n + T, axis=0)
             ds[self.n : self.n + T] = frames[k]
@@ -136,13 +162,14 @@ class DatasetWriter:
         self.small["episode"].append(np.full(T, e, np.int32))
         self.small["t"].append(np.arange(T, dtype=np.int32))
         self.small["object"].append(np.full(T, object_id, np.int16))
-        for k in ("xyz", "rgb", "group", "state", "action"):
+        for k in hashed_keys(self.obs_mode):
             self.hash.update(np.ascontiguousarray(frames[k]).tobytes())
         self.state_m.add(frames["state"])
         self.action_m.add(frames["action"])
-        g = frames["group"].astype(np.int64)
-        counts = np.stack([(g == c).sum(1) for c in range(self.num_groups + 1)] + [(g == PAD).sum(1)], 1)
-        self.group_counts.append(counts)
+        if "group" in self.point_keys:
+            g = frames["group"].astype(np.int64)
+            counts = np.stack([(g == c).sum(1) for c in range(self.num_groups + 1)] + [(g == PAD).sum(1)], 1)
+            self.group_counts.append(counts)
         self.episodes["start"].append(self.n)
         self.episodes["length"].append(T)
         self.episodes["seed"].append(int(seed) if seed is not None else -1)
@@ -162,17 +189,15 @@ class DatasetWriter:
         self.f.attrs["format"] = FORMAT
         self.f.attrs["version"] = VERSION
         self.f.close()
-        counts = np.concatenate(self.group_counts)
-        names = list(group_names) + ["background", "padding"]
-        stats = {
-            "state": self.state_m.to_dict(),
-            "action": self.action_m.to_dict(),
-            "group_points": {
+        stats = {"state": self.state_m.to_dict(), "action": self.action_m.to_dict()}
+        if self.group_counts:  # point clouds: how many points each group has per frame
+            counts = np.concatenate(self.group_counts)
+            names = list(group_names) + ["background", "padding"]
+            stats["group_points"] = {
                 n: {"mean": float(counts[:, i].mean()), "min": int(counts[:, i].min()), "max": int(counts[:, i].max()),
                     "frames_empty": float((counts[:, i] == 0).mean())}
                 for i, n in enumerate(names)
-            },
-        }
+            }
         (self.tmp / "stats.json").write_text(json.dumps(stats, indent=1))
         manifest = dict(manifest)
         manifest.update(

@@ -86,17 +86,26 @@ def summary(ds) -> str:
         f"episodes     {ds.num_episodes}   frames {ds.num_frames}   (mean length {ds.num_frames / max(ds.num_episodes, 1):.1f})",
         f"objects      {', '.join(m.get('objects', []))}",
         f"on disk      {size / 1e6:.2f} MB   {size / max(ds.num_frames, 1) / 1e3:.2f} KB per frame",
-        f"points       budget {ds.points} (per group {m['obs']['per_group']}, "
-        f"masked to {masked_points(m['obs']['masked_total'], ds.points)}, {ds.obs.sampling} sampling)   "
-        f"cameras {m.get('cameras')}   render {m['obs']['render']}",
-        f"state        {ds.state_dim} = " + " + ".join(f"{k}[{w}]" for k, w in m["state_layout"]),
-        f"content hash {m['content_hash'][:16]}",
-        f"groups       {m.get('group_source', 'as converted')}: patterns and the actors/links matched",
-        *groups_table(GroupSpec.from_dict(m["group_spec"]), m.get("group_matches")),
-        "points per frame by group (mean [min, max], share of frames where empty):",
     ]
-    for name, g in s["group_points"].items():
-        lines.append(f"  {name:<12} {g['mean']:8.1f} [{g['min']}, {g['max']}]  empty in {g['frames_empty']:.0%}")
+    if ds.obs_mode == "state":
+        lines += [
+            "observation  ManiSkill3's state vector (obs_mode state), no points",
+            f"state        {ds.state_dim} = " + " + ".join(f"{k}[{w}]" for k, w in m["state_layout"]),
+            f"content hash {m['content_hash'][:16]}",
+        ]
+    else:
+        lines += [
+            f"points       budget {ds.points} (per group {m['obs']['per_group']}, "
+            f"masked to {masked_points(m['obs']['masked_total'], ds.points)}, {ds.obs.sampling} sampling)   "
+            f"cameras {m.get('cameras')}   render {m['obs']['render']}",
+            f"state        {ds.state_dim} = " + " + ".join(f"{k}[{w}]" for k, w in m["state_layout"]),
+            f"content hash {m['content_hash'][:16]}",
+            f"groups       {m.get('group_source', 'as converted')}: patterns and the actors/links matched",
+            *groups_table(GroupSpec.from_dict(m["group_spec"]), m.get("group_matches")),
+            "points per frame by group (mean [min, max], share of frames where empty):",
+        ]
+        for name, g in s["group_points"].items():
+            lines.append(f"  {name:<12} {g['mean']:8.1f} [{g['min']}, {g['max']}]  empty in {g['frames_empty']:.0%}")
     a = s["action"]
     lines.append(f"actions      {ds.action_dim} dims (env range {m['action_low'][0]:g}..{m['action_high'][0]:g})")
     for d in range(ds.action_dim):
@@ -153,6 +162,15 @@ def inspect(cfg: InspectConfig) -> None:
         import sys
 
         print(f"bagbc: warning: {warning}", file=sys.stderr)
+    if ds.obs_mode == "state":  # no points to draw: the frame's state, part by part
+        if cfg.png is not None:
+            raise UserError(f"{ds.path} holds ManiSkill3 state vectors, no point cloud to draw: leave out --png")
+        state, at = ds[cfg.frame]["state"], 0
+        print(f"frame {cfg.frame}:")
+        for name, w in ds.manifest["state_layout"]:
+            print(f"  {name:<24} " + " ".join(f"{v:+.4f}" for v in state[at:at + w]))
+            at += w
+        return
     path = Path(cfg.png or ds.path / f"frame_{cfg.frame}.png")
     ds[cfg.frame]  # read before drawing: a corrupt frame is reported as such
     try:

@@ -1,4 +1,4 @@
-"""Point-cloud envs for evaluation, observed exactly as at conversion time.
+"""Envs for evaluation, observed exactly as at conversion time (point clouds or ManiSkill3 states).
 
 ``LocalEnv``: one CPU simulator and the Policy's observation step (:class:`bagbc.policy.PolicyObserver`)
 in this process. ``ProcessEnvs``: N of them, in

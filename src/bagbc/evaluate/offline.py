@@ -33,6 +33,11 @@ def offline_name(data: Path, content_hash: str | None) -> str:
 def check_compatible(policy, ds) -> None:
     """The dataset must observe and act as the model's training data did."""
     meta, man = policy.meta, ds.manifest
+    if ds.obs_mode != policy.model.obs_mode:
+        trained = {"state": "ManiSkill3 state observations", "pointcloud": "point clouds"}
+        raise UserError(f"{ds.path} holds {trained[ds.obs_mode]}; the model was trained on "
+                        f"{trained[policy.model.obs_mode]}: convert the demonstrations with --obs.mode "
+                        f"{policy.model.obs_mode}, as its training data was")
     if man.get("control_mode") != meta.get("control_mode"):
         raise UserError(f"{ds.path} is in control mode {man.get('control_mode')}, the model acts in "
                         f"{meta.get('control_mode')}: convert the demonstrations with --control-mode "

@@ -54,7 +54,7 @@ def run_episodes(
         while active:
             ids = sorted(active)
             batch = {key: torch.from_numpy(np.concatenate([frames[i][key] for i in ids]))
-                     for key in ("xyz", "rgb", "group", "state")}
+                     for key in frames[ids[0]]}  # a point cloud's arrays, or a state
             tp = time.perf_counter()
             out = policy.act_frames(batch)
             t_policy += time.perf_counter() - tp

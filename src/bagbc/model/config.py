@@ -6,10 +6,28 @@ import dataclasses
 from dataclasses import dataclass
 
 
+#: The model families (``ModelConfig.family``) and the observation mode each reads: point clouds
+#: train the PointNet+Transformer, ManiSkill3's state vector the MLP (the classes:
+#: :data:`bagbc.model.FAMILIES`).
+FAMILY_OBS_MODES: dict[str, str] = {"pointnet-transformer": "pointcloud", "mlp": "state"}
+
+#: The architecture fields only one family has (the others, dimensions, units, members and seeds,
+#: are every family's); a model's saved config leaves out the other family's.
+MLP_FIELDS = ("mlp_hidden",)
+POINTNET_FIELDS = ("pn_hidden", "embed_dim", "heads", "head_dim", "mlp_dim", "blocks", "dropout",
+                   "attn_prob_dropout", "attn_out_dropout", "head_hidden", "head_dropout", "xyz_scale")
+
+
 @dataclass
 class ModelConfig:
-    """Every width, depth, head count and dropout of the PointNet+Transformer learner."""
+    """Every width, depth, head count and dropout of a learner: the PointNet+Transformer (family
+    "pointnet-transformer", point clouds) or the state MLP (family "mlp", ManiSkill3 states; of the
+    architecture fields below it has only ``mlp_hidden``)."""
 
+    family: str = "pointnet-transformer"
+    """'pointnet-transformer' (point clouds: :class:`bagbc.model.ensemble.Ensemble`) or 'mlp'
+    (ManiSkill3's state vector: :class:`bagbc.model.mlp.StateMLP`). Set by the model preset; the
+    training data's observation mode must be the family's."""
     state_dim: int = 38
     """Agent-state width from the dataset (without the task one-hot)."""
     action_dim: int = 13
@@ -39,6 +57,9 @@ class ModelConfig:
     """Dropout on the attention output only (unset: ``dropout``)."""
     head_hidden: int = 256
     """Hidden width of the action head (embed_dim -> head_hidden -> action)."""
+    mlp_hidden: tuple[int, ...] = (256, 256)
+    """The mlp family's hidden widths (state -> 256 -> 256 -> action, ReLU between: ManiSkill3's
+    state BC baseline's, examples/baselines/bc/bc.py)."""
     head_dropout: float = 0.0
     """Dropout before each of the head's two linear layers (the ensemble paper's robust learner: 0.15)."""
     xyz_scale: float = 1.0
@@ -73,13 +94,29 @@ class ModelConfig:
     def replace(self, **kw) -> "ModelConfig":
         return dataclasses.replace(self, **kw)
 
+    @property
+    def obs_mode(self) -> str:
+        """The observation mode the family reads ('pointcloud' or 'state')."""
+        return FAMILY_OBS_MODES[self.family]
+
+    def foreign_fields(self) -> tuple[str, ...]:
+        """The other family's architecture fields (unused by this config's model)."""
+        return POINTNET_FIELDS if self.family == "mlp" else MLP_FIELDS
+
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        """Every field the family uses (the saved form; :meth:`from_dict` reads it back)."""
+        foreign = self.foreign_fields()
+        return {k: v for k, v in dataclasses.asdict(self).items() if k not in foreign}
 
     @staticmethod
     def from_dict(d: dict) -> "ModelConfig":
+        """From :meth:`to_dict` (a model.json): JSON lists back to tuples; a model from before
+        ``family`` existed is a PointNet+Transformer (the default)."""
         names = {f.name for f in dataclasses.fields(ModelConfig)}
-        return ModelConfig(**{k: v for k, v in d.items() if k in names})
+        d = {k: v for k, v in d.items() if k in names}
+        if "mlp_hidden" in d:
+            d["mlp_hidden"] = tuple(int(w) for w in d["mlp_hidden"])
+        return ModelConfig(**d)
 
 
 #: Named architectures. Data-dependent fields (state/action dims, groups) are filled in later.
@@ -100,13 +137,22 @@ PRESETS: dict[str, dict] = {
     # when the README's demo and cabinet figures were measured, so that `make demo` still gives them).
     "small": dict(pn_hidden=64, embed_dim=64, heads=2, head_dim=32, mlp_dim=128, blocks=2, head_hidden=128,
                   head_dropout=0.15, xyz_scale=10.0, attn_out_dropout=0.0),
+    # ManiSkill3's state BC baseline (examples/baselines/bc/bc.py, its Actor): ManiSkill3's state
+    # vector -> 256 -> 256 -> action, ReLU between, a linear output (no tanh), torch.nn.Linear's
+    # default initialisation. Reads ManiSkill3 states (bagbc convert --obs.mode state).
+    "state-mlp": dict(family="mlp", mlp_hidden=(256, 256)),
     # (state_input and loss are training choices: the training presets set them; see train/config.py)
 }
 
 
 def preset(name: str, **fields) -> ModelConfig:
-    if name not in PRESETS:
-        from bagbc.errors import UserError
+    from bagbc.errors import UserError
 
+    if name not in PRESETS:
         raise UserError(f"unknown model preset '{name}'; choose from {', '.join(PRESETS)}")
-    return ModelConfig(**{**PRESETS[name], **fields})
+    cfg = ModelConfig(**{**PRESETS[name], **fields})
+    if cfg.family not in FAMILY_OBS_MODES:
+        raise UserError(f"unknown model family '{cfg.family}'; choose from {', '.join(FAMILY_OBS_MODES)}")
+    if cfg.family == "mlp" and (not cfg.mlp_hidden or min(cfg.mlp_hidden) < 1):
+        raise UserError("--model.mlp-hidden needs one or more widths, each at least 1")
+    return cfg

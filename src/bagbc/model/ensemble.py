@@ -6,7 +6,8 @@ Inputs without it (B, ...) are shared by all members (inference on one observati
 Normalisation lives in the module (buffers), so a checkpoint is self-contained: states are
 standardised with the dataset's statistics (or fed raw, ``state_input="raw"``), the network
 predicts standardised actions (or raw ones, ``loss="raw"``) through a tanh scaled to the action
-range, and :meth:`act` returns actions in the env's units.
+range, and :meth:`act` returns actions in the env's units. That, bagging (``act``) and the
+members (``member``, ``assemble``) are every family's: :class:`bagbc.model.base.StackedModel`.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from bagbc.model.base import SHARED_BUFFERS, StackedModel
 from bagbc.model.config import ModelConfig
 from bagbc.model.layers import (
     DropoutRng,
@@ -38,10 +40,13 @@ def diversity_basis(dim: int, seed: int, member: int) -> torch.Tensor:
     return torch.from_numpy(vecs.astype(np.float32))
 
 
-class Ensemble(nn.Module):
+class Ensemble(StackedModel):
+    """The PointNet+Transformer family (``ModelConfig.family`` "pointnet-transformer"): point clouds."""
+
+    obs_mode = "pointcloud"
+
     def __init__(self, cfg: ModelConfig):
-        super().__init__()
-        self.cfg = cfg
+        super().__init__(cfg)
         M, E = cfg.members, cfg.embed_dim
         gens = member_generators(cfg.seed, M, cfg.member_offset)
         self.dropout_rng = DropoutRng(cfg.seed, list(range(cfg.member_offset, cfg.member_offset + M)))
@@ -63,53 +68,6 @@ class Ensemble(nn.Module):
                  if cfg.feature_diversity
                  else torch.eye(E).expand(M, E, E).clone())
         self.register_buffer("basis", basis)
-        A, Sd = cfg.action_dim, cfg.state_dim
-        self.register_buffer("state_mean", torch.zeros(Sd))
-        self.register_buffer("state_std", torch.ones(Sd))
-        self.register_buffer("action_mean", torch.zeros(A))
-        self.register_buffer("action_std", torch.ones(A))
-        self.register_buffer("action_low", -torch.ones(A))  # in standardised units
-        self.register_buffer("action_high", torch.ones(A))
-
-    def set_step(self, step: int) -> None:
-        """Training step whose dropout masks the next forward passes draw (see DropoutRng)."""
-        self.dropout_rng.step, self.dropout_rng.calls = int(step), 0
-
-    # -- normalisation --------------------------------------------------------------------------
-    def set_normalization(self, state_mean, state_std, action_mean, action_std, action_low, action_high,
-                          min_std: float = 1e-3) -> None:
-        """Install dataset statistics; the action range is the env's, in standardised units.
-
-        A dimension that never varies in the data (std ~ 0, e.g. a gripper kept closed) is left
-        unscaled (std 1): dividing by a tiny std would blow its range and its loss up.
-        """
-        t = lambda v: torch.as_tensor(np.asarray(v, dtype=np.float32))  # noqa: E731
-
-        def safe(std):
-            std = t(std)
-            return torch.where(std < 1e-6, torch.ones_like(std), std.clamp(min=min_std))
-
-        s_mean, s_std = t(state_mean), safe(state_std)
-        a_mean, a_std = t(action_mean), safe(action_std)
-        for name, value in (("state_input", self.cfg.state_input), ("loss", self.cfg.loss)):
-            if value not in ("raw", "standardised"):
-                raise ValueError(f"{name} must be 'raw' or 'standardised', not {value!r}")
-        if self.cfg.state_input == "raw":
-            s_mean, s_std = torch.zeros_like(s_mean), torch.ones_like(s_std)
-        if self.cfg.loss == "raw":
-            a_mean, a_std = torch.zeros_like(a_mean), torch.ones_like(a_std)
-        self.state_mean.copy_(s_mean)
-        self.state_std.copy_(s_std)
-        self.action_mean.copy_(a_mean)
-        self.action_std.copy_(a_std)
-        self.action_low.copy_((t(action_low) - a_mean) / a_std)
-        self.action_high.copy_((t(action_high) - a_mean) / a_std)
-
-    def normalize_action(self, a: torch.Tensor) -> torch.Tensor:
-        return (a - self.action_mean) / self.action_std
-
-    def denormalize_action(self, a: torch.Tensor) -> torch.Tensor:
-        return a * self.action_std + self.action_mean
 
     # -- forward --------------------------------------------------------------------------------
     def forward(self, xyz, rgb, group, state, task=None, form: str = "efficient") -> torch.Tensor:
@@ -126,12 +84,7 @@ class Ensemble(nn.Module):
         rgb = lift(rgb, 4)
         rgb = rgb.to(dt) / 255.0 if rgb.dtype == torch.uint8 else rgb.to(dt)
         group = lift(group, 3)
-        state = (lift(state, 3).to(dt) - self.state_mean) / self.state_std
-        if self.cfg.num_tasks > 1:
-            if task is None:
-                raise ValueError("a multi-task model needs the task index of each sample")
-            onehot = nn.functional.one_hot(lift(task, 2).long(), self.cfg.num_tasks).to(state.dtype)
-            state = torch.cat([state, onehot], -1)
+        state = self.standardise_state(lift(state, 3), None if task is None else lift(task, 2), dt)
         if form == "masked" or xyz.shape[0] != 1:
             M = self.cfg.members
             xyz, rgb, group = (t.expand(M, *t.shape[1:]) for t in (xyz, rgb, group))
@@ -159,46 +112,6 @@ class Ensemble(nn.Module):
         lo, hi = self.action_low, self.action_high
         return lo + (hi - lo) * (torch.tanh(y) + 1) / 2
 
-    @torch.no_grad()
-    def act(self, xyz, rgb, group, state, task=None) -> dict[str, torch.Tensor]:
-        """Bagging: the members' mean action, each member's action, and their spread (env units)."""
-        members = self.denormalize_action(self.forward(xyz, rgb, group, state, task))
-        return {"action": members.mean(0), "members": members,
-                "spread": members.std(0, unbiased=False) if self.cfg.members > 1 else torch.zeros_like(members[0])}
 
-    # -- members --------------------------------------------------------------------------------
-    def member(self, j: int) -> "Ensemble":
-        """Member j as a one-member ensemble (a single learner)."""
-        cfg = self.cfg.replace(members=1, member_offset=self.cfg.member_offset + j)
-        out = Ensemble(cfg).to(device=self.basis.device, dtype=self.basis.dtype).train(self.training)
-        sd = {}
-        for k, v in self.state_dict().items():
-            sd[k] = v if k in _SHARED_BUFFERS else v[j : j + 1]
-        out.load_state_dict(sd)
-        return out
-
-    @staticmethod
-    def assemble(learners: list["Ensemble"]) -> "Ensemble":
-        """Stack several ensembles (or single learners) into one."""
-        cfgs = [l.cfg.replace(members=1, seed=0, member_offset=0) for l in learners]
-        if any(c != cfgs[0] for c in cfgs):
-            raise ValueError("only learners with the same architecture can be assembled")
-        total = sum(l.cfg.members for l in learners)
-        first = learners[0]
-        out = Ensemble(first.cfg.replace(members=total)).to(device=first.basis.device, dtype=first.basis.dtype)
-        out.train(first.training)
-        sd = {}
-        for k in out.state_dict():
-            if k in _SHARED_BUFFERS:
-                sd[k] = learners[0].state_dict()[k]
-            else:
-                sd[k] = torch.cat([l.state_dict()[k] for l in learners])
-        out.load_state_dict(sd)
-        return out
-
-    def num_parameters(self, per_member: bool = True) -> int:
-        n = sum(p.numel() for p in self.parameters() if p.requires_grad)
-        return n // self.cfg.members if per_member else n
-
-
-_SHARED_BUFFERS = {"state_mean", "state_std", "action_mean", "action_std", "action_low", "action_high"}
+#: (the name before every family shared them)
+_SHARED_BUFFERS = SHARED_BUFFERS

@@ -12,7 +12,8 @@ class InfoConfig:
     """Print a model preset's parameter count and FLOPs per sample."""
 
     preset: str = "baseline"
-    """Model preset: baseline, robust, large or small."""
+    """Model preset: baseline, robust, large or small (point clouds), or state-mlp (ManiSkill3 states:
+    --groups and --points do not apply)."""
     state_dim: int = 38
     """Agent-state width."""
     action_dim: int = 13
@@ -28,12 +29,20 @@ class InfoConfig:
 
 
 def flops_per_sample(model, points: int, form: str = "efficient") -> int:
-    """Counted by torch's FLOP counter on one sample with every point valid."""
+    """Counted by torch's FLOP counter on one sample with every point valid (a state model: on
+    one state; ``points`` and ``form`` do not apply)."""
     from torch.utils.flop_counter import FlopCounterMode
 
     cfg = model.cfg
     M = cfg.members
     g = torch.Generator().manual_seed(0)
+    if model.obs_mode == "state":
+        state = torch.randn(M, 1, cfg.state_dim, generator=g)
+        task = torch.zeros(M, 1, dtype=torch.long) if cfg.num_tasks > 1 else None
+        model.eval()
+        with torch.no_grad(), FlopCounterMode(display=False) as counter:
+            model(state, task)
+        return counter.get_total_flops() // M
     xyz = torch.randn(M, 1, points, 3, generator=g)
     rgb = torch.randint(0, 255, (M, 1, points, 3), dtype=torch.uint8, generator=g)
     group = torch.randint(0, cfg.num_groups + 1, (M, 1, points), dtype=torch.uint8, generator=g)
@@ -74,14 +83,21 @@ def paper_count(n: int, cfg) -> dict:
 
 def info(cfg: InfoConfig) -> None:
     from bagbc.errors import UserError
-    from bagbc.model import Ensemble, preset
+    from bagbc.model import make_model, preset
 
     if min(cfg.state_dim, cfg.action_dim, cfg.groups, cfg.points, cfg.members) < 1:
         raise UserError("state-dim, action-dim, groups, points and members must be >= 1")
     mcfg = preset(cfg.preset, state_dim=cfg.state_dim, action_dim=cfg.action_dim, num_groups=cfg.groups,
                   num_tasks=cfg.tasks, members=cfg.members)
-    model = Ensemble(mcfg)
+    model = make_model(mcfg)
     n = model.num_parameters()
+    if mcfg.family == "mlp":
+        widths = " -> ".join(map(str, (mcfg.state_in, *mcfg.mlp_hidden, cfg.action_dim)))
+        print(f"preset {cfg.preset}: an MLP of ManiSkill3's state vector, {widths}"
+              + (f" (state {cfg.state_dim} + a {cfg.tasks}-task one-hot)" if cfg.tasks > 1 else ""))
+        print(f"  parameters per learner  {n:,}" + (f"  (x{cfg.members} members = {n * cfg.members:,})" if cfg.members > 1 else ""))
+        print(f"  FLOPs per sample        {flops_per_sample(model, 0) / 1e6:.3f} M")
+        return
     eff = flops_per_sample(model, cfg.points, "efficient")
     masked = flops_per_sample(model, cfg.points, "masked")
     print(f"preset {cfg.preset}: state {cfg.state_dim}, action {cfg.action_dim}, groups {cfg.groups}, "

@@ -15,14 +15,14 @@ from pathlib import Path
 import torch
 
 from bagbc.errors import UserError
+from bagbc.model.base import StackedModel
 from bagbc.model.config import ModelConfig
-from bagbc.model.ensemble import Ensemble
 
 WEIGHTS = "model.safetensors"
 META = "model.json"
 
 
-def save_model(model: Ensemble, folder: Path, meta: dict) -> Path:
+def save_model(model: StackedModel, folder: Path, meta: dict) -> Path:
     """Write atomically: into ``folder.tmp`` first, then rename."""
     from safetensors.torch import save_file
 
@@ -60,8 +60,11 @@ def find_model_folder(path: Path) -> Path:
     raise UserError(f"{path} holds no bagbc model (no {WEIGHTS} in it, in model/, or in a checkpoint)")
 
 
-def load_model(path: Path, device: str | torch.device = "cpu") -> tuple[Ensemble, dict]:
+def load_model(path: Path, device: str | torch.device = "cpu") -> tuple[StackedModel, dict]:
+    """The model (of the family its config names) and its meta."""
     from safetensors.torch import load_file
+
+    from bagbc.model import FAMILIES
 
     folder = find_model_folder(path)
     try:
@@ -69,7 +72,9 @@ def load_model(path: Path, device: str | torch.device = "cpu") -> tuple[Ensemble
         cfg = ModelConfig.from_dict(meta["model_config"])
     except (FileNotFoundError, json.JSONDecodeError, KeyError, TypeError) as e:
         raise UserError(f"{folder}: unreadable {META} ({e})") from None
-    model = Ensemble(cfg)
+    if cfg.family not in FAMILIES:
+        raise UserError(f"{folder}: a model of family {cfg.family!r}, which this bagbc does not know: update bagbc")
+    model = FAMILIES[cfg.family](cfg)
     try:
         state = load_file(str(folder / WEIGHTS))
         model.load_state_dict(state)

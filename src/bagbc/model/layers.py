@@ -63,11 +63,19 @@ def xavier_normal(shape: tuple[int, ...], fan_in: int, fan_out: int, gens: list[
 
 class StackedLinear(nn.Module):
     """``y[m] = x[m] @ W[m] + b[m]`` for every member m; optional extra axes ``groups`` (e.g. one
-    weight per PointNet) sit between the member axis and the matrix."""
+    weight per PointNet) sit between the member axis and the matrix. ``init``: "xavier" (the
+    challenge baseline's, the module docstring) or "torch" (``torch.nn.Linear``'s default)."""
 
-    def __init__(self, fan_in: int, fan_out: int, gens: list[torch.Generator], groups: tuple[int, ...] = ()):
+    def __init__(self, fan_in: int, fan_out: int, gens: list[torch.Generator], groups: tuple[int, ...] = (),
+                 init: str = "xavier"):
         super().__init__()
         shape = (*groups, fan_in, fan_out)
+        if init == "torch":  # torch.nn.Linear's own: weight and bias U(-1/sqrt(fan_in), 1/sqrt(fan_in))
+            bound = 1.0 / math.sqrt(fan_in)
+            self.weight = nn.Parameter(torch.stack([(torch.rand(shape, generator=g) * 2 - 1) * bound for g in gens]))
+            self.bias = nn.Parameter(torch.stack([(torch.rand((*groups, fan_out), generator=g) * 2 - 1) * bound
+                                                  for g in gens]))
+            return
         self.weight = nn.Parameter(xavier_normal(shape, fan_in, fan_out, gens))
         self.bias = nn.Parameter(torch.zeros(len(gens), *groups, fan_out))
 

@@ -41,7 +41,7 @@ class ReportConfig:
 #: Knobs shown as table columns when they vary between runs: (label, getter).
 KNOBS = [
     ("B", lambda r: r["resolved"]["batch_size"]),
-    ("D", lambda r: "✓" if r["model_config"]["head_dropout"] > 0 else "✗"),
+    ("D", lambda r: "✓" if r["model_config"].get("head_dropout", 0) > 0 else "✗"),  # (a state MLP has none)
     ("M", lambda r: r["resolved"]["members"]),
     ("F", lambda r: "✓" if r["resolved"]["feature_diversity"] else "✗"),
     ("bootstrap", lambda r: "✓" if r["resolved"]["bootstrap"] else "✗"),

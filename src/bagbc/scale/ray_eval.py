@@ -10,11 +10,11 @@ def _episodes(state: dict, cfg_dict: dict, meta: dict, task: str, spec, seeds: l
     import torch
 
     from bagbc.evaluate.rollout import run_episodes
-    from bagbc.model import Ensemble, ModelConfig
+    from bagbc.model import ModelConfig, make_model
     from bagbc.policy import Policy
 
     torch.set_num_threads(threads)
-    model = Ensemble(ModelConfig.from_dict(cfg_dict))
+    model = make_model(ModelConfig.from_dict(cfg_dict))
     model.load_state_dict(state)
     return run_episodes(Policy(model, meta, task, "cpu"), spec, seeds, num_envs=1, until_success=until_success)
 

@@ -115,7 +115,6 @@ def train_on_ray(cfg) -> Path:
 
 
 def _train_shares(cfg, run: Path, settings) -> None:
-    from bagbc.model import Ensemble
     from bagbc.model.io import load_model, save_model
     from bagbc.progress import console, progress
     from bagbc.scale.cluster import default_workers, ray_init, wait_all, worker_resources
@@ -150,7 +149,7 @@ def _train_shares(cfg, run: Path, settings) -> None:
 
         wait_all(ray, pending, on_poll=show, failure="a Ray worker failed")
     loaded = [load_model(sub / "model") for sub in subs]
-    model = Ensemble.assemble([m for m, _ in loaded])
+    model = type(loaded[0][0]).assemble([m for m, _ in loaded])  # the family's own class
     meta = dict(loaded[0][1])
     meta.pop("model_config", None)
     save_model(model, run / "model", meta)

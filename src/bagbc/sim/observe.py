@@ -1,12 +1,17 @@
-"""From a ManiSkill3 point-cloud observation to what the policy sees.
+"""From a ManiSkill3 observation to what the policy sees.
 
 One code path for conversion (building the dataset) and evaluation (running the policy), so a
-trained policy meets exactly the kind of cloud it learned from. Everything here is batched torch:
-on CPU for conversion and CPU evaluation, on CUDA under ManiSkill3's GPU simulation.
+trained policy meets exactly the kind of observation it learned from. Everything here is batched
+torch: on CPU for conversion and CPU evaluation, on CUDA under ManiSkill3's GPU simulation.
 
-A frame is, with P the point budget and S the state width:
+There are two observation modes (``ObsConfig.mode``; :data:`OBS_MODES` says which arrays a frame
+of each has). ``pointcloud`` (bagbc's own) is a frame, with P the point budget and S the state
+width:
   xyz (P, 3) float32 world coordinates; rgb (P, 3) uint8; group (P,) uint8 (0..C-1 masks,
-  C background, 255 padding); state (S,) float32.
+  C background, 255 padding); state (S,) float32 (the agent state, :func:`state_layout`).
+``state`` is ManiSkill3's own state observation (``obs_mode="state"``: the flat vector its
+state-based baselines learn from, privileged: object poses and goals included), nothing else:
+  state (S,) float32, in ManiSkill3's order (:func:`maniskill_state_layout` names its parts).
 
 Downsampling follows the challenge baseline: each mask keeps up to ``per_group`` points, masked
 points are topped up to ``masked_total``, background fills the rest of the budget; if the
@@ -30,6 +35,13 @@ from bagbc.sim.groups import DROP, PAD, GroupSpec, build_lut
 #: The ways of choosing the points within each quota tier (``ObsConfig.sampling``).
 SAMPLINGS = ("random", "fps")
 
+#: The observation modes (``ObsConfig.mode``) and the arrays a frame of each holds: what a dataset
+#: stores per frame besides the action, and what a model of that mode reads.
+OBS_MODES: dict[str, tuple[str, ...]] = {
+    "pointcloud": ("xyz", "rgb", "group", "state"),
+    "state": ("state",),
+}
+
 
 def masked_points(masked_total: int | None, points: int) -> int:
     """Points reserved for the masks: ``masked_total``, by default two thirds of the budget."""
@@ -38,8 +50,15 @@ def masked_points(masked_total: int | None, points: int) -> int:
 
 @dataclass
 class ObsConfig:
-    """How observations are rendered and reduced (saved in the dataset manifest)."""
+    """How observations are made: point clouds rendered and reduced, or ManiSkill3's state
+    vector (saved in the dataset manifest)."""
 
+    mode: str = "pointcloud"
+    """'pointcloud' (bagbc's: segmented point clouds plus the agent state; the settings below) or
+    'state' (ManiSkill3's own state observation, obs_mode="state": the flat vector of agent and
+    privileged task state that ManiSkill3's state-based baselines learn from; no points, so none
+    of the settings below applies). The model is chosen by it: point clouds train the
+    PointNet+Transformer presets, states the state-mlp preset."""
     points: int = 1200
     """Point budget per frame (the challenge baseline's 1200)."""
     per_group: int = 50
@@ -66,8 +85,19 @@ class ObsConfig:
         return masked_points(self.masked_total, self.points)
 
     def validate(self) -> None:
+        from dataclasses import fields
+
         from bagbc.errors import UserError
 
+        if self.mode not in OBS_MODES:
+            raise UserError(f"--obs.mode must be {' or '.join(OBS_MODES)}, not {self.mode!r}")
+        if self.mode == "state":
+            default = ObsConfig(mode="state")
+            given = [f.name for f in fields(self) if getattr(self, f.name) != getattr(default, f.name)]
+            if given:
+                raise UserError(f"--obs.{given[0].replace('_', '-')} is a point-cloud setting; --obs.mode state "
+                                "observes ManiSkill3's state vector, without points")
+            return
         if self.points < 1:
             raise UserError("points must be at least 1")
         if self.per_group < 0 or self.masked < 0:
@@ -82,9 +112,18 @@ class ObsConfig:
             raise UserError(f"--obs.sampling must be {' or '.join(SAMPLINGS)}, not {self.sampling!r}")
 
 
+    def record(self) -> dict:
+        """What a dataset manifest (and so a model) records under "obs": every setting of a point
+        cloud; of a state observation only its mode (no point setting made it)."""
+        from dataclasses import asdict
+
+        return {"mode": self.mode} if self.mode == "state" else asdict(self)
+
+
 def obs_config(recorded: dict) -> ObsConfig:
     """The :class:`ObsConfig` a dataset manifest or a model records under "obs" (its JSON lists
-    back to tuples). Data converted before ``sampling`` existed sampled at random, the default."""
+    back to tuples). Data converted before ``sampling`` existed sampled at random, the default;
+    before ``mode`` existed, it was a point cloud."""
     from dataclasses import fields
 
     from bagbc.errors import UserError
@@ -94,6 +133,9 @@ def obs_config(recorded: dict) -> ObsConfig:
     if unknown:
         raise UserError(f"the data records observation settings this bagbc does not know ({', '.join(unknown)}): "
                         "update bagbc")
+    if recorded.get("mode", "pointcloud") not in OBS_MODES:
+        raise UserError(f"the data records the observation mode {recorded['mode']!r}, which this bagbc does not "
+                        f"know ({', '.join(OBS_MODES)}): update bagbc")
     d = dict(recorded)
     for k in ("camera", "state_keys"):
         if d.get(k) is not None:
@@ -119,6 +161,24 @@ def state_layout(obs: dict, keys: tuple[str, ...] | None = None) -> list[tuple[s
         top, k = name.split("/", 1)
         v = obs[top][k]
         layout.append((name, int(np.prod(v.shape[1:])) if v.ndim > 1 else 1))
+    return layout
+
+
+def maniskill_state_layout(state_dict: dict, prefix: str = "") -> list[tuple[str, int]]:
+    """The (key, width) parts of ManiSkill3's flat state observation, in its order: the batched
+    dict ``env.unwrapped.get_obs(unflattened=True)`` gives under ``obs_mode="state"``, walked as
+    ManiSkill3 flattens it (``mani_skill.utils.common.flatten_state_dict``: depth first, a (B,)
+    value one column, empty ones none)."""
+    layout = []
+    for k, v in state_dict.items():
+        name = f"{prefix}{k}"
+        if isinstance(v, dict):
+            layout += maniskill_state_layout(v, name + "/")
+            continue
+        shape = tuple(getattr(v, "shape", ()))
+        width = 1 if len(shape) <= 1 else int(np.prod(shape[1:]))
+        if width > 0:
+            layout.append((name, width))
     return layout
 
 
@@ -302,8 +362,18 @@ class Observer:
         self.layout: list[tuple[str, int]] | None = None
         self.lut: torch.Tensor | None = None
 
+    @staticmethod
+    def _check(obs) -> None:
+        if not isinstance(obs, dict) or "pointcloud" not in obs:
+            from bagbc.errors import UserError
+
+            what = "a tensor (a state observation?)" if not isinstance(obs, dict) else f"keys {', '.join(map(str, obs))}"
+            raise UserError(f"a point-cloud observation was expected (obs_mode='pointcloud'), but the env gives {what}: "
+                            "build the env as the model's data saw it (Policy.make_env)")
+
     def reset(self, obs: dict) -> None:
         """Call after every env reset: a task may choose its target entities per episode."""
+        self._check(obs)
         self.lut = torch.as_tensor(build_lut(self.env, self.spec).astype(np.int64))
         if self.layout is None:
             self.layout = state_layout(obs, self.cfg.state_keys)
@@ -320,6 +390,7 @@ class Observer:
 
     def process(self, obs: dict, generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
         assert self.lut is not None, "Observer.reset(obs) must be called after env.reset()"
+        self._check(obs)
         pc = obs["pointcloud"]
         code = self.codes(pc)
         xyz = torch.as_tensor(pc["xyzw"])[..., :3].float()
@@ -338,3 +409,35 @@ class Observer:
         group = torch.where(valid, code.gather(1, index), torch.full_like(index, PAD)).to(torch.uint8)
         state = flatten_state(obs, self.layout)
         return {"xyz": xyz, "rgb": rgb.to(torch.uint8), "group": group, "state": state}
+
+
+class StateObserver:
+    """:class:`Observer`'s counterpart for ``mode="state"``: the env's own (batched) state vector
+    is the frame, as float32; ``layout`` names its parts (:func:`maniskill_state_layout`)."""
+
+    def __init__(self, env):
+        self.env = env
+        self.layout: list[tuple[str, int]] | None = None
+
+    @staticmethod
+    def _vector(obs) -> torch.Tensor:
+        if isinstance(obs, dict):
+            from bagbc.errors import UserError
+
+            raise UserError(f"a state observation was expected (obs_mode='state', a (B, S) tensor), but the env "
+                            f"gives a dict of {', '.join(map(str, obs))}: build the env as the model's data saw "
+                            "it (Policy.make_env)")
+        return torch.as_tensor(obs)
+
+    def reset(self, obs) -> None:
+        """Call after every env reset (as :meth:`Observer.reset`)."""
+        vec = self._vector(obs)
+        if self.layout is None:
+            self.layout = maniskill_state_layout(self.env.unwrapped.get_obs(unflattened=True))
+            width = sum(w for _, w in self.layout)
+            if width != vec.shape[-1]:
+                raise AssertionError(f"ManiSkill3's state parts {self.layout} sum to {width}, its vector has "
+                                     f"{vec.shape[-1]} entries")
+
+    def process(self, obs, generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+        return {"state": self._vector(obs).float()}

@@ -1,4 +1,5 @@
-"""The point-cloud env every stage uses: cameras, lighter geometry, and the Observer."""
+"""The env every stage observes through: point clouds (cameras, lighter geometry, the Observer) or
+ManiSkill3's state vector (the StateObserver), as ``ObsConfig.mode`` says."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import gymnasium as gym
 from bagbc.sim.fastrender import lighten_scene
 from bagbc.sim.groups import GroupSpec
 from bagbc.sim.make import make_env
-from bagbc.sim.observe import ObsConfig, Observer
+from bagbc.sim.observe import ObsConfig, Observer, StateObserver
 
 
 class LightRender(gym.Wrapper):
@@ -56,3 +57,28 @@ def make_pointcloud_env(
     if obs_cfg.render == "fast" and sim_backend in ("cpu", "physx_cpu"):
         env = LightRender(env, obs_cfg.decimate_keep)
     return env, Observer(env, obs_cfg, spec)
+
+
+def make_observed_env(
+    env_id: str,
+    obs_cfg: ObsConfig,
+    spec: GroupSpec | None,
+    *,
+    control_mode: str | None,
+    num_envs: int = 1,
+    sim_backend: str = "cpu",
+    max_episode_steps: int | None = None,
+    env_kwargs: dict | None = None,
+    render_mode: str | None = None,
+):
+    """``(env, observer)`` observing as ``obs_cfg.mode`` says: :func:`make_pointcloud_env` for point
+    clouds (``spec``: their masks), else an ``obs_mode="state"`` env and its :class:`StateObserver`
+    (``spec`` unused). Conversion and evaluation both build their env here."""
+    if obs_cfg.mode == "state":
+        env = make_env(env_id, obs_mode="state", control_mode=control_mode, num_envs=num_envs,
+                       sim_backend=sim_backend, max_episode_steps=max_episode_steps, env_kwargs=env_kwargs,
+                       render_mode=render_mode)
+        return env, StateObserver(env)
+    return make_pointcloud_env(env_id, obs_cfg, spec, control_mode=control_mode, num_envs=num_envs,
+                               sim_backend=sim_backend, max_episode_steps=max_episode_steps,
+                               env_kwargs=env_kwargs, render_mode=render_mode)

@@ -52,12 +52,22 @@ TRAIN_PRESETS: dict[str, dict] = {
     "cpu-small": dict(model="small", optimizer="adamw", schedule="onecycle", lr=2e-3, weight_decay=1e-2,
                       batch_size=64, steps=3000, loss="standardised", state_input="standardised",
                       val_fraction=0.1, task_sampling="balanced"),
+    # The privileged-state baseline, on ManiSkill3's state vector (bagbc convert --obs.mode state):
+    # ManiSkill3's state BC recipe (examples/baselines/bc/bc.py): the state-mlp model (an MLP
+    # 256-256), Adam at lr 3e-4 without weight decay, a constant rate, batch 1024, MSE on the raw
+    # actions, the raw state in (its normalize_states defaults off), every demonstration trained
+    # on. 10,000 steps: the --total-iters of ManiSkill3's examples.sh for PushCube and PickCube
+    # (bc.py's own default is 1,000,000). Pooled task sampling is bagbc's (ManiSkill3's trains one task).
+    "state-mlp": dict(model="state-mlp", optimizer="adam", schedule="constant", lr=3e-4, weight_decay=0.0,
+                      batch_size=1024, steps=10_000, loss="raw", state_input="raw", val_fraction=0.0,
+                      task_sampling="pooled"),
 }
 
 
 @dataclass
 class ModelOverrides:
-    """Architecture fields that replace the preset's (unset: the preset's value)."""
+    """Architecture fields that replace the preset's (unset: the preset's value). All but
+    mlp_hidden are the PointNet+Transformer's; mlp_hidden is the state MLP's alone."""
 
     pn_hidden: int | None = None
     embed_dim: int | None = None
@@ -71,6 +81,8 @@ class ModelOverrides:
     head_hidden: int | None = None
     head_dropout: float | None = None
     xyz_scale: float | None = None
+    mlp_hidden: tuple[int, ...] | None = None
+    """The state MLP's hidden widths (state-mlp: 256 256)."""
 
 
 @dataclass
@@ -82,7 +94,8 @@ class TrainConfig:
     out: Path = Path("runs/run")
     """Run folder: config, checkpoints, TensorBoard logs, metrics and the final model."""
     preset: str = "cpu-small"
-    """Training preset: baseline, robust, ensemble, onecycle, multitask, multitask-large, cpu-small."""
+    """Training preset: baseline, robust, ensemble, onecycle, multitask, multitask-large, cpu-small
+    (point clouds), or state-mlp (ManiSkill3's state vector: datasets converted with --obs.mode state)."""
     steps: int | None = None
     """Gradient steps (preset default)."""
     batch_size: int | None = None
@@ -283,7 +296,7 @@ def config_dict(cfg: TrainConfig) -> dict:
     def conv(v):
         if isinstance(v, Path):
             return str(v)
-        if isinstance(v, list):
+        if isinstance(v, (list, tuple)):  # as JSON holds them (a saved run compares equal)
             return [conv(x) for x in v]
         if dataclasses.is_dataclass(v):
             return {f.name: conv(getattr(v, f.name)) for f in dataclasses.fields(v)}
@@ -305,7 +318,11 @@ def config_from_dict(d: dict, strict: bool = False, **fields) -> TrainConfig:
         d["resume"] = Path(d["resume"]) if d.get("resume") else None
         d["teacher"] = Path(d["teacher"]) if d.get("teacher") else None
         d["aug"] = d["aug"] if isinstance(d.get("aug"), AugmentConfig) else AugmentConfig(**d.get("aug", {}))
-        d["model"] = d["model"] if isinstance(d.get("model"), ModelOverrides) else ModelOverrides(**d.get("model", {}))
+        if not isinstance(d.get("model"), ModelOverrides):
+            model = dict(d.get("model", {}))
+            if model.get("mlp_hidden") is not None:
+                model["mlp_hidden"] = tuple(model["mlp_hidden"])
+            d["model"] = ModelOverrides(**model)
         if strict:
             return TrainConfig(**d)
     except TypeError as e:

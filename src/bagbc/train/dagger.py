@@ -26,7 +26,11 @@ from bagbc.errors import UserError
 
 #: DAgger episode seeds: round r, episode i is ``DAGGER_SEED_BASE + r * K + i`` (below evaluation's 1,000,000).
 DAGGER_SEED_BASE = 500_000
-_KEYS = ("xyz", "rgb", "group", "state", "action")
+
+
+def _keys(obs_keys) -> tuple[str, ...]:
+    """The arrays kept of a visited frame: the observation's (the model's inputs) and the label."""
+    return (*obs_keys, "action")
 
 
 def dagger_seeds(round_: int, episodes: int) -> list[int]:
@@ -60,15 +64,12 @@ def _recorder(model, meta: dict, task: str, device, label):
         @torch.no_grad()
         def act_frames(self, frames: dict) -> dict[str, torch.Tensor]:
             out = super().act_frames(frames)
-            x = {k: torch.as_tensor(frames[k]).to(self.device) for k in ("xyz", "rgb", "group", "state")}
-            rgb = x["rgb"].float() / 255.0 if x["rgb"].dtype == torch.uint8 else x["rgb"]
+            x = {k: torch.as_tensor(frames[k]).to(self.device) for k in self.model.inputs}
             t = None
             if self.model.cfg.num_tasks > 1:
-                t = torch.full((x["xyz"].shape[0],), self.task_index, dtype=torch.long, device=self.device)
-            action = label(x["xyz"], rgb, x["group"], x["state"], t)
-            self.frames.append({"xyz": x["xyz"].cpu().numpy(), "rgb": x["rgb"].cpu().numpy(),
-                                "group": x["group"].cpu().numpy(), "state": x["state"].cpu().numpy(),
-                                "action": action.float().cpu().numpy()})
+                t = torch.full((x["state"].shape[0],), self.task_index, dtype=torch.long, device=self.device)
+            action = label(**self.model.select_inputs(x), task=t)
+            self.frames.append({**{k: v.cpu().numpy() for k, v in x.items()}, "action": action.float().cpu().numpy()})
             return out
 
     return _Recorder()
@@ -84,9 +85,10 @@ def collect_round(path: Path, policy, label, meta: dict, round_: int, episodes: 
     from bagbc.tasks import get_task
 
     tasks = meta["tasks"]
+    keys = _keys(policy.inputs)
     if path.exists():
         with np.load(path) as z:
-            return [{k: z[f"{t}/{k}"] for k in _KEYS} for t in range(len(tasks))]
+            return [{k: z[f"{t}/{k}"] for k in keys} for t in range(len(tasks))]
     was = policy.training
     out = []
     try:
@@ -95,7 +97,7 @@ def collect_round(path: Path, policy, label, meta: dict, round_: int, episodes: 
             # never the validation or test objects
             spec = rec.env_spec(max_steps or rec.max_steps, split="train" if get_task(task).splits else None)
             eps, _ = run_episodes(rec, spec, dagger_seeds(round_, episodes), 1)
-            frames = {k: np.concatenate([f[k] for f in rec.frames]) for k in _KEYS}
+            frames = {k: np.concatenate([f[k] for f in rec.frames]) for k in keys}
             ok = sum(bool(e["success_once"]) for e in eps)
             console.print(f"dagger round {round_}: {len(eps)} episode(s) of {task} by the "
                           f"{'teacher' if round_ == 0 else 'student'} ({ok} successful), "
@@ -116,8 +118,9 @@ class FramePool:
 
     def __init__(self, dataset, extra: list[dict[str, np.ndarray]]):
         self.dataset = dataset
+        self.keys = _keys(dataset.obs_keys)
         like = dataset.read([0])
-        self.extra = {k: np.concatenate([e[k] for e in extra]).astype(like[k].dtype, copy=False) for k in _KEYS}
+        self.extra = {k: np.concatenate([e[k] for e in extra]).astype(like[k].dtype, copy=False) for k in self.keys}
         self.base = dataset.num_frames
 
     def __getattr__(self, name):
@@ -136,7 +139,7 @@ class FramePool:
         mine = idx >= self.base
         own = self.dataset.read(idx[~mine])
         out = {}
-        for k in _KEYS:
+        for k in self.keys:
             a = np.empty((len(idx), *self.extra[k].shape[1:]), dtype=self.extra[k].dtype)
             a[~mine] = own[k]
             a[mine] = self.extra[k][idx[mine] - self.base]

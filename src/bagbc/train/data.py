@@ -40,6 +40,9 @@ def open_datasets(paths: list[Path]):
             print(f"bagbc: warning: {warning}", file=sys.stderr)
     first = datasets[0]
     for ds in datasets[1:]:
+        if ds.obs_mode != first.obs_mode:
+            raise UserError(f"{first.path} holds {_observed(first)}, {ds.path} {_observed(ds)}: one model observes "
+                            "one way; convert them alike (bagbc convert --obs.mode)")
         if ds.action_dim != first.action_dim or ds.manifest["control_mode"] != first.manifest["control_mode"]:
             raise UserError(
                 f"datasets with different action spaces cannot train one model: {first.path} has "
@@ -60,6 +63,21 @@ def open_datasets(paths: list[Path]):
     if len(set(tasks)) != len(tasks):
         raise UserError(f"two datasets of the same task ({', '.join(tasks)}): merge them at collection time instead")
     return datasets
+
+
+def _observed(ds) -> str:
+    return "ManiSkill3 state observations (--obs.mode state)" if ds.obs_mode == "state" else "point clouds"
+
+
+def check_same_observation(first, ds, what: str) -> None:
+    """``ds`` (``what``: how the user gave it) must observe as the training data ``first`` does."""
+    if ds.obs_mode != first.obs_mode:
+        raise UserError(f"{what} {ds.path} holds {_observed(ds)}, the training data {first.path} {_observed(first)}")
+
+
+def _frame_keys(ds) -> tuple[str, ...]:
+    """What a batch takes of each frame: the observation's arrays and the action."""
+    return (*ds.obs_keys, "action")
 
 
 def pooled_stats(datasets) -> dict:
@@ -127,6 +145,7 @@ class TaskStreams:
             if vd.task not in tasks:
                 raise UserError(f"--val-data {vd.path} is of task {vd.task}, not one trained on ({', '.join(tasks)})")
             first = datasets[tasks.index(vd.task)]
+            check_same_observation(first, vd, "--val-data")
             if (vd.action_dim, vd.state_dim, vd.group_names, vd.points) != (first.action_dim, first.state_dim,
                                                                             first.group_names, first.points):
                 raise UserError(f"--val-data {vd.path} does not match the training data of {vd.task} "
@@ -162,12 +181,12 @@ class TaskStreams:
                 continue
             M, n = idx.shape
             fr = self.datasets[t].read(idx.reshape(-1))
-            fr = {k: fr[k].reshape(M, n, *fr[k].shape[1:]) for k in ("xyz", "rgb", "group", "state", "action")}
+            fr = {k: fr[k].reshape(M, n, *fr[k].shape[1:]) for k in _frame_keys(self.datasets[t])}
             fr["task"] = np.full((M, n), t, dtype=np.int64)
             parts.append(fr)
         batch = {k: np.concatenate([p[k] for p in parts], axis=1) for k in parts[0]}
         for k in ("xyz", "state", "action"):
-            if not np.isfinite(batch[k]).all():
+            if k in batch and not np.isfinite(batch[k]).all():
                 bad = [self.datasets[t].path for t, idx in enumerate(per_task) if idx.size]
                 raise UserError(f"NaN or inf in the '{k}' of a training batch (from {', '.join(map(str, bad))}); "
                                 "the dataset is corrupt: reconvert it")
@@ -183,7 +202,7 @@ class TaskStreams:
                 n = min(len(frames), max(1, limit * len(frames) // total))
                 idx = np.sort(rng.choice(frames, n, replace=False))
                 fr = vd.read(idx)
-                fr = {k: fr[k][None] for k in ("xyz", "rgb", "group", "state", "action")}
+                fr = {k: fr[k][None] for k in _frame_keys(vd)}
                 fr["task"] = np.full((1, n), t, dtype=np.int64)
                 parts.append(fr)
             return {k: np.concatenate([p[k] for p in parts], axis=1) for k in parts[0]}

@@ -6,12 +6,17 @@ model holds the choice, see :meth:`bagbc.model.ensemble.Ensemble.set_normalizati
 member's own streams (:mod:`bagbc.streams`), so a member trains alike alone or stacked with
 others. It knows nothing of run folders, logs or Ray: :mod:`bagbc.train.run` drives it.
 
+The model reads the frame arrays its family names (``model.inputs``: xyz, rgb, group and state
+of a point cloud; the state vector of a ManiSkill3 state), as keyword arguments; the family is
+the one the data's observation mode calls for (:func:`build_model`).
+
 The target of the loss is the recorded (expert) action of each frame, or, given a ``target``
 function, what that function says of the frame as the model sees it (after augmentation):
 distillation (:mod:`bagbc.train.distill`) is this learner with the teacher ensemble's mean action
-as its target, not another training loop. A target function takes one member's inputs
-``(xyz (B,P,3), rgb (B,P,3) float in [0,1], group (B,P), state (B,S), task (B,) or None)`` and
-returns actions (B, A) in the env's units; the loss compares them in the learner's own units
+as its target, not another training loop. A target function takes one member's inputs as
+keyword arguments (a point cloud's ``xyz (B,P,3), rgb (B,P,3) float in [0,1], group (B,P),
+state (B,S)``; a state's ``state (B,S)``) and ``task`` ((B,) or None), and returns actions
+(B, A) in the env's units; the loss compares them in the learner's own units
 (``model.normalize_action``), as it does the recorded actions.
 """
 
@@ -27,18 +32,44 @@ from bagbc.train.config import EffectiveSettings, TrainConfig
 from bagbc.train.data import pooled_stats
 
 
-def build_model(cfg: TrainConfig, settings: EffectiveSettings, datasets):
-    from bagbc.model import Ensemble, preset
+def check_family(cfg: TrainConfig, settings: EffectiveSettings, datasets) -> None:
+    """The model the preset names must read what the data holds (the data's observation mode
+    chooses the family), and only its own architecture overrides may be given."""
+    from bagbc.model.config import PRESETS, ModelConfig
 
+    mode = datasets[0].obs_mode
+    model = ModelConfig(**PRESETS.get(settings.model_preset, {}))
+    family = model.family
+    if model.obs_mode != mode:
+        if mode == "state":
+            raise UserError(f"{datasets[0].path} holds ManiSkill3 state observations (--obs.mode state); preset "
+                            f"{cfg.preset} builds a point-cloud model: train it with --preset state-mlp")
+        raise UserError(f"{datasets[0].path} holds point clouds; preset {cfg.preset} builds a model of ManiSkill3 "
+                        "states (convert with --obs.mode state for it), or choose a point-cloud preset")
+    given = [k for k, v in dataclasses.asdict(cfg.model).items() if v is not None]
+    wrong = [k for k in given if k in model.foreign_fields()]
+    if wrong:
+        what = "the state MLP's" if family == "mlp" else "the PointNet+Transformer's"
+        raise UserError(f"--model.{wrong[0].replace('_', '-')} does not apply to {what} architecture "
+                        f"(preset {cfg.preset})")
+    if mode == "state" and settings.augment.any:
+        raise UserError("augmentation perturbs point clouds; a model of ManiSkill3 states trains without it "
+                        "(bagbc train: leave out --augment and --aug.*; bagbc distill: pass --no-augment)")
+
+
+def build_model(cfg: TrainConfig, settings: EffectiveSettings, datasets):
+    from bagbc.model import make_model, preset
+
+    check_family(cfg, settings, datasets)
     T = len(datasets)
     ov = {k: v for k, v in dataclasses.asdict(cfg.model).items() if v is not None}
     mcfg = preset(settings.model_preset, state_dim=datasets[0].state_dim, action_dim=datasets[0].action_dim,
                   num_groups=datasets[0].num_groups, num_tasks=T if T > 1 else 0, members=settings.members,
                   feature_diversity=settings.feature_diversity, seed=cfg.seed, member_offset=cfg.first_member,
                   loss=settings.loss, state_input=settings.state_input, **ov)
-    if mcfg.embed_dim % 2 or mcfg.pn_hidden % 2:
+    if mcfg.family == "pointnet-transformer" and (mcfg.embed_dim % 2 or mcfg.pn_hidden % 2):
         raise UserError("pn_hidden and embed_dim must be even (max/mean pooling splits them in halves)")
-    model = Ensemble(mcfg)
+    model = make_model(mcfg)
     st = pooled_stats(datasets)
     model.set_normalization(st["state"][0], st["state"][1], st["action"][0], st["action"][1],
                             datasets[0].manifest["action_low"], datasets[0].manifest["action_high"])
@@ -71,11 +102,11 @@ def batch_loss(model, batch: dict, cfg_aug, seed: int, step: int, autocast: bool
     member's batch that is augmented (its last samples); the first stay as recorded."""
     from bagbc.train.augment import augment
 
-    rgb = batch["rgb"].float() / 255.0
-    xyz = batch["xyz"]
+    x = model.select_inputs(batch)
     if cfg_aug.any:
+        xyz, rgb = x["xyz"], x["rgb"]
         first = model.cfg.member_offset
-        pairs = [augment(xyz[m], rgb[m], batch["group"][m], cfg_aug, augmentation_generator(seed, step, first + m))
+        pairs = [augment(xyz[m], rgb[m], x["group"][m], cfg_aug, augmentation_generator(seed, step, first + m))
                  for m in range(xyz.shape[0])]
         xa = torch.stack([p[0] for p in pairs])
         ra = torch.stack([p[1] for p in pairs])
@@ -83,16 +114,16 @@ def batch_loss(model, batch: dict, cfg_aug, seed: int, step: int, autocast: bool
             B = xyz.shape[1]
             clean = (torch.arange(B, device=xyz.device) < B - round(augment_share * B)).view(1, B, 1, 1)
             xa, ra = torch.where(clean, xyz, xa), torch.where(clean, rgb, ra)
-        xyz, rgb = xa, ra
+        x["xyz"], x["rgb"] = xa, ra
     model.set_step(step)
     task = batch["task"] if model.cfg.num_tasks > 1 else None
     with torch.autocast(device_type="cuda", dtype=torch.bfloat16, enabled=autocast):
-        pred = model(xyz, rgb, batch["group"], batch["state"], task)
+        pred = model(**x, task=task)
     if target is None:
         actions = batch["action"].float()
     else:  # labelled on the input the model sees, member by member (each has its own augmentation)
-        actions = torch.stack([target(xyz[m], rgb[m], batch["group"][m], batch["state"][m],
-                                      None if task is None else task[m]).float() for m in range(xyz.shape[0])])
+        actions = torch.stack([target(**{k: v[m] for k, v in x.items()}, task=None if task is None else task[m]).float()
+                               for m in range(batch["action"].shape[0])])
     goal = model.normalize_action(actions)  # in the learner's units, whatever gave the actions
     per_member = ((pred.float() - goal) ** 2).mean(dim=(1, 2))  # (M,)
     return per_member
@@ -109,7 +140,7 @@ def validation_loss(model, val: dict | None, target_actions: torch.Tensor | None
     model.eval()
     b = {k: v[0] for k, v in val.items()}  # one copy of the frames, shared by all members
     task = b["task"] if model.cfg.num_tasks > 1 else None
-    pred = model(b["xyz"], b["rgb"], b["group"], b["state"], task).float()
+    pred = model(**{k: b[k] for k in model.inputs}, task=task).float()
     expert = model.normalize_action(b["action"].float())
     target = expert if target_actions is None else model.normalize_action(target_actions.float())
     member = ((pred - target) ** 2).mean(dim=(1, 2))
@@ -157,9 +188,8 @@ class Learner:
             return validation_loss(self.model, val)
         if self._val_target is None:  # the validation frames never change: label them once
             b = {k: v[0] for k, v in val.items()}
-            rgb = b["rgb"].float() / 255.0
             task = b["task"] if self.model.cfg.num_tasks > 1 else None
-            self._val_target = self.target(b["xyz"], rgb, b["group"], b["state"], task)
+            self._val_target = self.target(**self.model.select_inputs(b), task=task)
         return validation_loss(self.model, val, self._val_target)
 
     def load_trainer_state(self, model_state: dict, trainer_state: dict) -> None:

@@ -23,13 +23,16 @@ class TeacherTarget:
         self.chunk = chunk
 
     @torch.no_grad()
-    def __call__(self, xyz, rgb, group, state, task=None) -> torch.Tensor:
+    def __call__(self, task=None, **inputs) -> torch.Tensor:
+        """The teacher's mean action on one member's inputs (the frame arrays it reads, by name)."""
         t = self.teacher
         task = task if t.cfg.num_tasks > 1 else None
+        n = len(inputs["state"])
         parts = []
-        for a in range(0, xyz.shape[0], self.chunk):  # bounded memory for big teachers and val sets
+        for a in range(0, n, self.chunk):  # bounded memory for big teachers and val sets
             s = slice(a, a + self.chunk)
-            parts.append(t.act(xyz[s], rgb[s], group[s], state[s], None if task is None else task[s])["action"].float())
+            parts.append(t.act(**{k: inputs[k][s] for k in t.inputs},
+                               task=None if task is None else task[s])["action"].float())
         return torch.cat(parts)
 
 
