@@ -81,14 +81,14 @@ def main() -> None:
     from bagbc.tasks import get_task
     from bagbc.sim.observe import ObsConfig
     from bagbc.sim.quiet import quiet_maniskill
-    from bagbc.sim.scene import make_pointcloud_env
+    from bagbc.sim.scene import make_observed_env
 
     quiet_maniskill()
     # -- the env alone: ManiSkill3's default point-cloud set-up vs bagbc's -----------------------
     default = gym.make(ENV, obs_mode="pointcloud", control_mode="pd_ee_delta_pos", sim_backend="cpu")
     ms = _raw_env_steps(default)
     default.close()
-    env, observer = make_pointcloud_env(ENV, ObsConfig(points=512), get_task(ENV).groups, control_mode="pd_ee_delta_pos")
+    env, observer = make_observed_env(ENV, ObsConfig(points=512), get_task(ENV).groups, control_mode="pd_ee_delta_pos")
     ours = _raw_env_steps(env)
     obs, _ = env.reset(seed=0)
     observer.reset(obs)

@@ -26,11 +26,11 @@ def _observations(env_id: str, n: int):
 
     from bagbc.sim.observe import ObsConfig
     from bagbc.sim.quiet import quiet_maniskill
-    from bagbc.sim.scene import make_pointcloud_env
+    from bagbc.sim.scene import make_observed_env
     from bagbc.tasks import get_task
 
     quiet_maniskill()
-    env, observer = make_pointcloud_env(env_id, ObsConfig(), get_task(env_id).groups, control_mode=None)
+    env, observer = make_observed_env(env_id, ObsConfig(), get_task(env_id).groups, control_mode=None)
     env.action_space.seed(0)
     out = []
     seed = 0

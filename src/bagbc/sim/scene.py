@@ -30,35 +30,6 @@ class LightRender(gym.Wrapper):
         return out
 
 
-def make_pointcloud_env(
-    env_id: str,
-    obs_cfg: ObsConfig,
-    spec: GroupSpec,
-    *,
-    control_mode: str | None,
-    num_envs: int = 1,
-    sim_backend: str = "cpu",
-    max_episode_steps: int | None = None,
-    env_kwargs: dict | None = None,
-    render_mode: str | None = None,
-):
-    """Returns ``(env, observer)``; the env's observations are ManiSkill3 point clouds."""
-    env = make_env(
-        env_id,
-        obs_mode="pointcloud",
-        control_mode=control_mode,
-        num_envs=num_envs,
-        sim_backend=sim_backend,
-        max_episode_steps=max_episode_steps,
-        camera=obs_cfg.camera,
-        env_kwargs=env_kwargs,
-        render_mode=render_mode,
-    )
-    if obs_cfg.render == "fast" and sim_backend in ("cpu", "physx_cpu"):
-        env = LightRender(env, obs_cfg.decimate_keep)
-    return env, Observer(env, obs_cfg, spec)
-
-
 def make_observed_env(
     env_id: str,
     obs_cfg: ObsConfig,
@@ -71,14 +42,24 @@ def make_observed_env(
     env_kwargs: dict | None = None,
     render_mode: str | None = None,
 ):
-    """``(env, observer)`` observing as ``obs_cfg.mode`` says: :func:`make_pointcloud_env` for point
-    clouds (``spec``: their masks), else an ``obs_mode="state"`` env and its :class:`StateObserver`
-    (``spec`` unused). Conversion and evaluation both build their env here."""
-    if obs_cfg.mode == "state":
-        env = make_env(env_id, obs_mode="state", control_mode=control_mode, num_envs=num_envs,
-                       sim_backend=sim_backend, max_episode_steps=max_episode_steps, env_kwargs=env_kwargs,
-                       render_mode=render_mode)
+    """``(env, observer)`` observing as ``obs_cfg.mode`` says: ManiSkill3 point clouds (``spec``:
+    their masks; bagbc's lighter rendering on the CPU unless ``obs_cfg.render`` is "full") and an
+    :class:`Observer`, or an ``obs_mode="state"`` env and its :class:`StateObserver` (``spec``
+    unused). Conversion and evaluation both build their env here."""
+    state = obs_cfg.mode == "state"
+    env = make_env(
+        env_id,
+        obs_mode="state" if state else "pointcloud",
+        control_mode=control_mode,
+        num_envs=num_envs,
+        sim_backend=sim_backend,
+        max_episode_steps=max_episode_steps,
+        camera=None if state else obs_cfg.camera,
+        env_kwargs=env_kwargs,
+        render_mode=render_mode,
+    )
+    if state:
         return env, StateObserver(env)
-    return make_pointcloud_env(env_id, obs_cfg, spec, control_mode=control_mode, num_envs=num_envs,
-                               sim_backend=sim_backend, max_episode_steps=max_episode_steps,
-                               env_kwargs=env_kwargs, render_mode=render_mode)
+    if obs_cfg.render == "fast" and sim_backend in ("cpu", "physx_cpu"):
+        env = LightRender(env, obs_cfg.decimate_keep)
+    return env, Observer(env, obs_cfg, spec)
