@@ -16,6 +16,10 @@ The first frame, which no step led to, takes the contacts of the step from it (w
 else it would keep whatever contacts the env's last episode ended with (what an env reused for
 another episode reports at reset, ManiSkill3's replay tool included), and a dataset would
 depend on which episodes a worker converted before.
+
+With ``--use-stored-obs`` nothing is rendered: the frames come from the point clouds the file
+already stores (ManiSkill3's replay tool with ``-o pointcloud --save-traj``), through the same
+masks and downsampling; see :mod:`bagbc.convert.stored`.
 """
 
 from __future__ import annotations
@@ -67,12 +71,23 @@ class ConvertConfig:
     """Seed of the random downsampling (the dataset is deterministic given it)."""
     overwrite: bool = False
     """Replace an existing output folder."""
+    use_stored_obs: bool = False
+    """Take the point clouds RAW already stores instead of rendering them: a file that ManiSkill3's
+    replay tool wrote with -o pointcloud --save-traj (python -m mani_skill.trajectory.replay_trajectory
+    --traj-path F -o pointcloud --save-traj --use-env-states -b physx_cpu). Masks come from its stored
+    segmentation (the same groups), points from the same --obs quotas and sampling. That tool renders
+    the stock meshes, so the dataset records --obs.render full and `bagbc eval` renders full too:
+    slower on a CPU (~28 vs ~96 env steps/s with 'fast', measured on a 2-core machine). The camera is
+    the file's (--obs.camera must match it or be left out); --obs.render and --obs.decimate-keep do
+    not apply. Only the recorded control mode (another would replay new states, which the file holds
+    no observations of), only CPU replays, not with --obs.mode state."""
 
 
 class EpisodeRenderer:
     """Owns the simulator(s) of one process and turns raw episodes into frames."""
 
-    def __init__(self, raw_path: str, target_mode: str, obs_cfg: ObsConfig, spec_dict: dict | None, seed: int):
+    def __init__(self, raw_path: str, target_mode: str, obs_cfg: ObsConfig, spec_dict: dict | None, seed: int,
+                 stored: bool = False):
         from bagbc.convert.actions import ActionConverter
         from bagbc.convert.raw import RawTrajectory
         from bagbc.sim.groups import GroupSpec
@@ -86,6 +101,7 @@ class EpisodeRenderer:
         self.target = target_mode
         self.seed = seed
         self.mode = obs_cfg.mode
+        self.stored = stored  # frames from the file's stored point clouds (obs_cfg: their settings)
         kw = recorded_env_kwargs(self.raw.env_kwargs)
         self.env_kwargs = kw
         self.spec = GroupSpec.from_dict(spec_dict) if spec_dict is not None else None  # None: states
@@ -119,6 +135,8 @@ class EpisodeRenderer:
         from bagbc.sim.usergroups import group_matches
 
         ep = self.raw.load(ep_meta)
+        if self.stored:
+            return self.stored_episode(ep)
         actions, states = ep.actions, ep.env_states
         if ep.control_mode != self.target or states is None:
             actions, states, ok = self.converter(ep.control_mode).convert(ep)
@@ -152,11 +170,41 @@ class EpisodeRenderer:
         out["matches"] = matches
         return out
 
+    def stored_episode(self, ep) -> dict:
+        """:meth:`episode` from the point clouds the file stores: the env is only reset at the
+        episode's seed (its scene's segmentation ids, the task's per-episode entities, the state
+        layout), nothing is rendered after that."""
+        from bagbc.convert.stored import check_scene, frame_obs, read_episode
+        from bagbc.sim.usergroups import group_matches
+
+        obs, _ = self.env.reset(**ep.reset_kwargs)
+        self.observer.reset(obs)
+        stored = read_episode(self.raw, ep.episode_id, len(ep.actions), self.observer.layout)
+        check_scene(stored, obs, self.env.unwrapped.segmentation_id_map, ep.episode_id, ep.seed, self.raw.path)
+        gen = conversion_sampling_generator(self.seed, ep.episode_id)
+        frames = {k: [] for k in ("xyz", "rgb", "group", "state")}
+        for t in range(len(ep.actions)):
+            f = self.observer.process(frame_obs(stored, t), gen)
+            for k in frames:
+                frames[k].append(f[k][0].numpy())
+        out = {k: np.stack(v) for k, v in frames.items()}
+        out["action"] = np.asarray(ep.actions, dtype=np.float32).reshape(len(ep.actions), -1)
+        out["seed"] = ep.seed
+        out["source_id"] = ep.episode_id
+        out["object"] = self.task.episode_object(self.env)
+        out["matches"] = group_matches(self.env, self.spec)
+        return out
+
+    def cameras(self) -> dict[str, list[int]] | None:
+        """Each camera's width and height (None for a state observation, which renders nothing)."""
+        base = self.env.unwrapped
+        return ({uid: [int(c.width), int(c.height)] for uid, c in getattr(base, "_sensor_configs", {}).items()}
+                if self.mode == "pointcloud" else None)
+
     def describe(self) -> dict:
         base = self.env.unwrapped
         space = base.single_action_space
-        cams = ({uid: [int(c.width), int(c.height)] for uid, c in getattr(base, "_sensor_configs", {}).items()}
-                if self.mode == "pointcloud" else None)  # a state observation renders nothing
+        cams = self.cameras()
         return {
             "state_layout": self.observer.layout,
             "state_dim": int(sum(w for _, w in self.observer.layout)),
@@ -220,14 +268,25 @@ def convert(cfg: ConvertConfig) -> Path:
         with user_groups(raw.env_id, user):
             spec = get_task(raw.env_id).groups
     spec_dict = spec.to_dict() if spec is not None else None
+    obs_cfg, obs_source = cfg.obs, None
+    if cfg.use_stored_obs:
+        from bagbc.convert.stored import stored_obs_config
+
+        obs_cfg, obs_source = stored_obs_config(raw, episodes, cfg.obs, target, raw.control_modes())
     noise = float((raw.meta.get("bagbc_collect") or {}).get("action_noise", 0.0))
     if noise > 0 and any(m != target for m in raw.control_modes()):
         raise UserError(f"{cfg.raw} was collected with action noise {noise} (recorded actions are the expert's, not "
                         f"the executed ones), so it cannot be replayed into {target}: convert it in its own control mode")
 
     t0 = time.time()
-    main = EpisodeRenderer(str(cfg.raw), target, cfg.obs, spec_dict, cfg.seed)
+    worker_args = (str(cfg.raw), target, obs_cfg, spec_dict, cfg.seed, cfg.use_stored_obs)
+    main = EpisodeRenderer(*worker_args)
     from bagbc.sim.make import supported_control_modes
+
+    if cfg.use_stored_obs:
+        from bagbc.convert.stored import check_cameras
+
+        check_cameras(main.cameras(), cfg.obs, obs_cfg.camera)
 
     for source in raw.control_modes():
         check_convertible(source, target, supported_control_modes(main.env))
@@ -246,7 +305,7 @@ def convert(cfg: ConvertConfig) -> Path:
         if procs > 1:
             ctx = mp.get_context("spawn")
             pool = ctx.Pool(procs - 1, initializer=_init_worker,
-                            initargs=((str(cfg.raw), target, cfg.obs, spec_dict, cfg.seed),))
+                            initargs=(worker_args,))
             # the main process's replayer takes every procs-th episode; the pool the rest
             results = _interleave(main, pool, episodes, procs)
         else:
@@ -259,7 +318,7 @@ def convert(cfg: ConvertConfig) -> Path:
                     skipped.append(res["skip"])
                     continue
                 if writer is None:
-                    writer = DatasetWriter(out, 0 if states else cfg.obs.points, res["state"].shape[1],
+                    writer = DatasetWriter(out, 0 if states else obs_cfg.points, res["state"].shape[1],
                                            res["action"].shape[1], 0 if states else spec.num_groups, cfg.obs.mode)
                 if res["matches"] is not None:
                     matches = merge_matches(matches, res["matches"])
@@ -280,7 +339,7 @@ def convert(cfg: ConvertConfig) -> Path:
             "sources": [{"path": str(Path(cfg.raw).resolve()), "sha256": raw_sha, "episodes": len(episodes)}],
             "env_kwargs": main.env_kwargs,
             "max_episode_steps": raw.max_episode_steps,
-            "obs": cfg.obs.record(),
+            "obs": obs_cfg.record(),
             "group_spec": spec_dict,
             "group_names": list(spec.names) if spec is not None else [],
             "group_source": group_source,
@@ -290,6 +349,8 @@ def convert(cfg: ConvertConfig) -> Path:
             "skipped": skipped,
             **d,
         }
+        if obs_source is not None:  # the frames are the file's stored observations, not bagbc's rendering
+            manifest["obs_source"] = obs_source
         path = writer.finish(manifest, manifest["group_names"])
     except BaseException:
         if writer is not None:

@@ -97,7 +97,8 @@ def summary(ds) -> str:
         lines += [
             f"points       budget {ds.points} (per group {m['obs']['per_group']}, "
             f"masked to {masked_points(m['obs']['masked_total'], ds.points)}, {ds.obs.sampling} sampling)   "
-            f"cameras {m.get('cameras')}   render {m['obs']['render']}",
+            f"cameras {m.get('cameras')}   render {m['obs']['render']}"
+            + ("   (the source's stored observations)" if (m.get("obs_source") or {}).get("stored") else ""),
             f"state        {ds.state_dim} = " + " + ".join(f"{k}[{w}]" for k, w in m["state_layout"]),
             f"content hash {m['content_hash'][:16]}",
             f"groups       {m.get('group_source', 'as converted')}: patterns and the actors/links matched",

@@ -293,8 +293,10 @@ def evaluate_model(policy, env_id: str, split: str, episodes: int, rounds: list[
                 for k in timing:
                     timing[k] += tm[k]
     timing["steps_per_s"] = timing["env_steps"] / max(timing["seconds"], 1e-9)
+    obs = meta.get("obs") or {}  # how the env rendered its point clouds, as the data was made; None: states
+    render = obs.get("render", "fast") if obs.get("mode", "pointcloud") == "pointcloud" else None
     return {"env_id": env_id, "task": task, "split": split, "max_steps": steps, "num_envs": num_envs,
-            "until_success": until_success,
+            "until_success": until_success, "render": render,
             "rounds": rounds, "episodes_per_round": episodes, "summary": summarize(all_eps), "timing": timing,
             "members": model.cfg.members, "episodes": all_eps}
 
@@ -381,7 +383,8 @@ def evaluate(cfg: EvalConfig) -> dict:
                wall_seconds=time.time() - t0)
     _write_json_atomic(out / "results.json", res)
     print_table(res["summary"], title.format(res["max_steps"]), model.cfg.members)
-    console.print(f"{res['timing']['steps_per_s']:.1f} env steps/s; results -> {out / 'results.json'}")
+    rendering = f" ({res['render']} rendering)" if res.get("render") else ""
+    console.print(f"{res['timing']['steps_per_s']:.1f} env steps/s{rendering}; results -> {out / 'results.json'}")
     return res
 
 
