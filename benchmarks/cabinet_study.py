@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -122,7 +123,7 @@ def main(argv: list[str] | None = None) -> dict:
     from bagbc.collect.collect import CollectConfig, collect
     from bagbc.convert.convert import ConvertConfig, convert
     from bagbc.evaluate.evaluate import EvalConfig, evaluate
-    from bagbc.evaluate.offline import offline_name
+    from bagbc.evaluate.offline import offline_results
     from bagbc.sim.observe import ObsConfig
     from bagbc.stages import evaluate_unless_done, train_unless_done
     from bagbc.train.config import ModelOverrides, TrainConfig
@@ -192,7 +193,8 @@ def main(argv: list[str] | None = None) -> dict:
                                       batch_size=recipe.batch_size, lr=recipe.lr, members=members, seed=seed,
                                       log_every=100, checkpoint_every=max(500, recipe.steps // 4), overwrite=True,
                                       **recipe.extra)
-                    train_unless_done(cfg, runner=lambda name, done, fn, r=run: timed(f"train {short} {r.name}", done, fn))
+                    train_unless_done(cfg, runner=lambda name, done, fn, r=run: timed(f"train {short} {r.name}", done, fn),
+                                      replace=False)
                     for split in SPLITS:
                         ecfg = EvalConfig(model=run, env=task, split=split, episodes=args.episodes, seeds=[0],
                                           max_steps=args.max_steps)
@@ -201,8 +203,7 @@ def main(argv: list[str] | None = None) -> dict:
                         got[kind, split] = np.array([e["success_once"] for e in res["episodes"]], dtype=float)
                     for split, hdata in held_out.items():
                         ocfg = EvalConfig(model=run, env=task, offline=hdata)
-                        target = run / "eval" / offline_name(hdata, json.loads((hdata / "manifest.json").read_text())
-                                                             .get("content_hash")) / "results.json"
+                        target = offline_results(run, hdata)
                         timed(f"offline {short} {run.name} {split}", target.exists(), lambda c=ocfg: evaluate(c))
                         got[kind, "offline", split] = json.loads(target.read_text())["action_mse"]
             except NotFinished as e:
@@ -259,4 +260,10 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    from bagbc.errors import UserError
+
+    try:
+        main()
+    except UserError as e:
+        print(f"cabinet_study: error: {e}", file=sys.stderr)
+        sys.exit(e.exit_code)

@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from bagbc.sim.groups import DROP
-from bagbc.sim.observe import downsample, downsample_fps
+from bagbc.sim.observe import downsample
 
 
 def _cloud(counts: dict[int, int]) -> torch.Tensor:
@@ -77,7 +77,7 @@ def test_fps_takes_the_random_choices_counts(counts, args):
     xyz[0, ::2] = xyz[0, 0]
     masks, points, per_group, _ = args
     r_idx, r_valid = downsample(code, *args, torch.Generator().manual_seed(1))
-    f_idx, f_valid = downsample_fps(code, xyz, *args, torch.Generator().manual_seed(1))
+    f_idx, f_valid = downsample(code, *args, torch.Generator().manual_seed(1), sampling="fps", xyz=xyz)
     (kept_r, n_r), (kept_f, n_f) = _kept(code, r_idx, r_valid), _kept(code, f_idx, f_valid)
     assert n_f == n_r and len(set(f_idx[0][f_valid[0]].tolist())) == n_f
     assert sum(kept_f.get(c, 0) for c in range(masks)) == sum(kept_r.get(c, 0) for c in range(masks))

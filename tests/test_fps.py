@@ -73,7 +73,7 @@ def test_a_policy_trained_on_fps_data_observes_with_fps(fps_run, tmp_path):
     import torch
 
     from bagbc.policy import Policy
-    from bagbc.sim.observe import downsample, downsample_fps
+    from bagbc.sim.observe import downsample
     from bagbc.streams import evaluation_sampling_seed
 
     run = fps_run
@@ -90,7 +90,7 @@ def test_a_policy_trained_on_fps_data_observes_with_fps(fps_run, tmp_path):
         xyz = torch.as_tensor(obs["pointcloud"]["xyzw"])[..., :3].float()
         args = (observer.spec.num_groups, observer.cfg.points, observer.cfg.per_group, observer.cfg.masked)
         gen = lambda: torch.Generator().manual_seed(evaluation_sampling_seed(seed))  # noqa: E731
-        index, valid = downsample_fps(code, xyz, *args, gen())
+        index, valid = downsample(code, *args, gen(), sampling="fps", xyz=xyz)
         assert torch.equal(frame["xyz"][valid], xyz[0][index[valid]])  # exactly eval's FPS picks
         r_index, r_valid = downsample(code, *args, gen())
         robot = (frame["group"][0] == 2).numpy()

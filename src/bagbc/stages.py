@@ -26,30 +26,42 @@ def is_trained(run: Path) -> bool:
     return (Path(run) / "model" / WEIGHTS).exists()
 
 
-def trained_with(run: Path, cfg) -> bool:
-    """Whether ``run`` holds a final model trained with ``cfg``'s settings (run.json's config; the
-    fields that do not change what is learned, such as --log-every or --device, aside)."""
-    from bagbc.train.config import RESUME_FREE, TrainConfig, config_dict
+def settings_differ(run: Path, cfg) -> list[str] | None:
+    """The settings (TrainConfig fields) in which the final model in ``run`` was trained otherwise
+    than ``cfg`` says, the fields that do not change what is learned (--log-every, --device, ...)
+    aside; a field newer than the run counts with its default. None: no final model (or no
+    readable run.json) there."""
+    from bagbc.train.config import RESUME_FREE, config_dict, with_defaults
 
     if not is_trained(run):
-        return False
+        return None
     try:
-        saved = json.loads((Path(run) / "run.json").read_text())["config"]
-    except (OSError, json.JSONDecodeError, KeyError):
-        return False
+        saved = with_defaults(json.loads((Path(run) / "run.json").read_text())["config"])
+    except (OSError, json.JSONDecodeError, KeyError, TypeError, AttributeError):
+        return None
     want = {**config_dict(cfg), "data": [str(Path(p).resolve()) for p in cfg.data]}
     skip = RESUME_FREE | {"checkpoint_every"}
-    default = config_dict(TrainConfig())  # a field newer than the run: it trained with its default
-    return all(saved.get(k, default.get(k)) == v for k, v in want.items() if k not in skip)
+    return [k for k, v in want.items() if k not in skip and saved.get(k) != v]
 
 
-def train_unless_done(cfg, name: str = "train", runner: Runner = _run_unless_done) -> Path:
+def trained_with(run: Path, cfg) -> bool:
+    """Whether ``run`` holds a final model trained with ``cfg``'s settings (see :func:`settings_differ`)."""
+    return settings_differ(run, cfg) == []
+
+
+def train_unless_done(cfg, name: str = "train", runner: Runner = _run_unless_done, replace: bool = True) -> Path:
     """Train ``cfg`` (a TrainConfig) unless its run folder holds a final model trained with the
-    same settings (a run of other settings is replaced when ``cfg.overwrite``, else refused by
-    ``train``); returns the run folder."""
+    same settings; returns the run folder. A finished run of other settings is replaced when
+    ``cfg.overwrite`` and ``replace`` (a sweep's changed cell), else refused: ``replace=False``
+    keeps a long study's finished runs from being deleted by a changed recipe or code."""
+    from bagbc.errors import UserError
     from bagbc.train.cli import train
 
-    runner(name, trained_with(cfg.out, cfg), lambda: train(cfg))
+    differ = settings_differ(cfg.out, cfg)
+    if differ and not replace:
+        raise UserError(f"{cfg.out} holds a finished run trained with other settings ({', '.join(differ)}): "
+                        "use another output folder, or delete that run to retrain it")
+    runner(name, differ == [], lambda: train(cfg))
     return Path(cfg.out)
 
 

@@ -391,7 +391,7 @@ def evaluate(cfg: EvalConfig) -> dict:
 def evaluate_offline(cfg: EvalConfig, folder: Path) -> dict:
     """``bagbc eval MODEL --offline DATASET`` (see :mod:`bagbc.evaluate.offline`)."""
     from bagbc.data.dataset import Dataset
-    from bagbc.evaluate.offline import offline_error, offline_name, summary_lines
+    from bagbc.evaluate.offline import offline_error, offline_results, summary_lines
     from bagbc.policy import Policy
     from bagbc.progress import console
 
@@ -400,8 +400,8 @@ def evaluate_offline(cfg: EvalConfig, folder: Path) -> dict:
     meta = policy.meta
     if ds.task not in meta["tasks"]:
         raise UserError(f"{cfg.offline} holds {ds.task} demonstrations; the model acts on {', '.join(meta['tasks'])}")
-    out = Path(cfg.out or Path(cfg.model) / "eval" / offline_name(cfg.offline, ds.manifest.get("content_hash")))
-    path = out / "results.json"
+    path = Path(cfg.out) / "results.json" if cfg.out else offline_results(cfg.model, cfg.offline)
+    out = path.parent
     if path.exists() and not cfg.overwrite:
         res = json.loads(path.read_text())
         console.print("\n".join(summary_lines(res)))

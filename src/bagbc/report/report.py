@@ -113,12 +113,12 @@ def success_stats(s: dict) -> tuple[float, float, tuple[float, float], int]:
 
 def seed_groups(runs: list[dict]) -> list[list[dict]]:
     """Runs grouped by their config without the seed (run.json), in first-seen order."""
-    from bagbc.train.config import TrainConfig, config_dict
+    from bagbc.train.config import TrainConfig, config_dict, with_defaults
 
-    default = config_dict(TrainConfig())  # a field missing from an older run.json had its default
+    default = config_dict(TrainConfig())
     groups: dict[str, list[dict]] = {}
-    for r in runs:
-        cfg = {k: v for k, v in r.get("config", {}).items()
+    for r in runs:  # a field missing from an older run.json had its default
+        cfg = {k: v for k, v in with_defaults(r.get("config", {})).items()
                if k not in _NOT_IDENTITY | {"seed"} and not (k in default and v == default[k])}
         groups.setdefault(json.dumps(cfg, sort_keys=True, default=str), []).append(r)
     return list(groups.values())

@@ -17,8 +17,8 @@ Downsampling follows the challenge baseline: each mask keeps up to ``per_group``
 points are topped up to ``masked_total``, background fills the rest of the budget; if the
 background runs short, remaining masked points fill in, and only then is the frame zero-padded
 (group 255 marks padding). Which points fill each tier is ``ObsConfig.sampling``: chosen at
-random as the baseline does (:func:`downsample`), or by farthest-point sampling
-(:func:`downsample_fps`: the same number of points in every tier and mask, spread out in space).
+random as the baseline does, or by farthest-point sampling (the same number of points in every
+tier and mask, spread out in space): :func:`downsample`'s ``sampling``.
 """
 
 from __future__ import annotations
@@ -203,12 +203,21 @@ def downsample(
     per_group: int,
     masked_total: int,
     generator: torch.Generator | None = None,
+    *,
+    sampling: str = "random",
+    xyz: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Choose ``points`` indices per row of ``code`` (B, N) by the baseline's quotas.
 
     ``code`` holds group codes (0..C-1 masks, C background, anything larger: not a candidate).
     Returns ``(index (B, P) long, valid (B, P) bool)``; invalid slots point at index 0.
+    ``sampling="random"`` fills each tier at random, as the baseline does; ``"fps"`` fills the same
+    counts by farthest-point sampling of ``xyz`` (B, N, 3) (:func:`_downsample_fps`).
     """
+    if sampling == "fps":
+        if xyz is None:
+            raise ValueError("downsample(sampling='fps') needs the points' xyz")
+        return _downsample_fps(code, xyz, (num_groups, points, per_group, masked_total), generator)
     B, N = code.shape
     dev = code.device
     code = code.long()
@@ -294,16 +303,10 @@ def _farthest(fps, xyz: np.ndarray, k: int, start: int) -> np.ndarray:
     return picks
 
 
-def downsample_fps(
-    code: torch.Tensor,
-    xyz: torch.Tensor,
-    num_groups: int,
-    points: int,
-    per_group: int,
-    masked_total: int,
-    generator: torch.Generator | None = None,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """:func:`downsample`'s quotas, each filled by farthest-point sampling of ``xyz`` (B, N, 3).
+def _downsample_fps(code: torch.Tensor, xyz: torch.Tensor, budget: tuple[int, int, int, int],
+                    generator: torch.Generator | None) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`downsample`'s quotas, each filled by farthest-point sampling of ``xyz`` (B, N, 3);
+    ``budget`` is its ``(num_groups, points, per_group, masked_total)``.
 
     Every tier takes as many points as :func:`downsample` would (the counts depend only on the
     group sizes): the masks' points beyond their quotas are shared among the masks in proportion to
@@ -320,6 +323,7 @@ def downsample_fps(
         import fpsample
     except ImportError:
         raise UserError("--obs.sampling fps needs fpsample (a bagbc dependency): pip install fpsample==0.3.3") from None
+    num_groups, points, per_group, masked_total = budget
     B, N = code.shape
     dev = code.device
     u = torch.rand(B, num_groups + 2, generator=generator, device=dev).cpu().numpy()
@@ -394,14 +398,8 @@ class Observer:
         pc = obs["pointcloud"]
         code = self.codes(pc)
         xyz = torch.as_tensor(pc["xyzw"])[..., :3].float()
-        if self.cfg.sampling == "fps":
-            index, valid = downsample_fps(
-                code, xyz, self.spec.num_groups, self.cfg.points, self.cfg.per_group, self.cfg.masked, generator
-            )
-        else:
-            index, valid = downsample(
-                code, self.spec.num_groups, self.cfg.points, self.cfg.per_group, self.cfg.masked, generator
-            )
+        index, valid = downsample(code, self.spec.num_groups, self.cfg.points, self.cfg.per_group, self.cfg.masked,
+                                  generator, sampling=self.cfg.sampling, xyz=xyz)
         rgb = torch.as_tensor(pc["rgb"])
         idx3 = index.unsqueeze(-1).expand(-1, -1, 3)
         xyz = torch.where(valid.unsqueeze(-1), xyz.gather(1, idx3), torch.zeros(()))

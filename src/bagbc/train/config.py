@@ -305,6 +305,20 @@ def config_dict(cfg: TrainConfig) -> dict:
     return conv(cfg)
 
 
+def with_defaults(saved: dict) -> dict:
+    """A saved :func:`config_dict` (a run.json's config) as this code reads it: the fields added
+    since it was written, nested ones too (``model.mlp_hidden``), take their defaults, which is what
+    that run trained with. Entries this code does not know are kept."""
+
+    def fill(d: dict, default: dict) -> dict:
+        out = dict(default)
+        for k, v in d.items():
+            out[k] = fill(v, default[k]) if isinstance(v, dict) and isinstance(default.get(k), dict) else v
+        return out
+
+    return fill(saved, config_dict(TrainConfig()))
+
+
 def config_from_dict(d: dict, strict: bool = False, **fields) -> TrainConfig:
     """The :class:`TrainConfig` of a :func:`config_dict` (a run.json, a Ray share, a sweep cell);
     ``fields`` replace entries. ``strict``: a field TrainConfig does not know is a UserError (a grid

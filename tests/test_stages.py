@@ -1,0 +1,48 @@
+"""The reuse rule of finished runs (bagbc.stages): what the demo, the sweep and the studies
+train again and what they keep."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from bagbc.errors import UserError
+from bagbc.stages import settings_differ, train_unless_done, trained_with
+from bagbc.train.config import ModelOverrides, TrainConfig, config_dict
+
+
+def _finished_run(tmp_path: Path, saved: dict) -> Path:
+    run = tmp_path / "run"
+    (run / "model").mkdir(parents=True)
+    (run / "model" / "model.safetensors").write_bytes(b"weights")
+    (run / "run.json").write_text(json.dumps({"config": saved}))
+    return run
+
+
+def _saved(cfg: TrainConfig) -> dict:
+    return {**config_dict(cfg), "data": [str(Path(p).resolve()) for p in cfg.data]}
+
+
+def test_a_run_from_before_a_new_nested_field_is_reused(tmp_path):
+    """Session 4's cabinet study lost a finished learner this way: its run.json predated
+    ``model.mlp_hidden`` (a field inside ``model``), so it compared unequal and was retrained."""
+    cfg = TrainConfig(data=[tmp_path / "d"], out=tmp_path / "run", steps=7, model=ModelOverrides(embed_dim=16))
+    old = _saved(cfg)
+    del old["model"]["mlp_hidden"], old["wandb"]
+    run = _finished_run(tmp_path, old)
+    assert settings_differ(run, cfg) == [] and trained_with(run, cfg)
+    other = TrainConfig(data=cfg.data, out=cfg.out, steps=7, model=ModelOverrides(embed_dim=32))
+    assert settings_differ(run, other) == ["model"]
+
+
+def test_a_study_refuses_to_replace_a_finished_run_of_other_settings(tmp_path):
+    cfg = TrainConfig(data=[tmp_path / "d"], out=tmp_path / "run", steps=7, overwrite=True)
+    run = _finished_run(tmp_path, _saved(cfg))
+    changed = TrainConfig(data=cfg.data, out=cfg.out, steps=9, overwrite=True)
+    ran = []
+    with pytest.raises(UserError, match=r"other settings \(steps\)"):
+        train_unless_done(changed, runner=lambda name, done, fn: ran.append(done), replace=False)
+    assert not ran and (run / "model" / "model.safetensors").read_bytes() == b"weights"
+    train_unless_done(cfg, runner=lambda name, done, fn: ran.append(done), replace=False)
+    assert ran == [True]  # the same settings: reused, not retrained
+    assert settings_differ(tmp_path / "nothing", cfg) is None
