@@ -1,15 +1,22 @@
 """Issue 5: evaluation env steps/s (1, 2, 4 parallel envs; single vs 20-member ensemble) and the
 env's own point-cloud steps/s against ManiSkill3's default set-up. Issue 14: ``Policy.act``
-latency for one raw observation (``python benchmarks/bench_eval.py policy_latency`` runs it alone)."""
+latency for one raw observation (``python benchmarks/bench_eval.py policy_latency`` runs it alone)
+and ``bagbc eval``'s steps/s before and after it moved onto the Policy object
+(``python benchmarks/bench_eval.py policy_path``)."""
 
 from __future__ import annotations
 
+import json
 import os
+import subprocess
 import sys
+import tarfile
+import tempfile
 import time
+from pathlib import Path
 
 
-from common import report
+from common import OUT, best_mean_seconds, report
 
 ENV = "PushCube-v1"
 
@@ -48,26 +55,57 @@ are stacked, one forward), of which observation -> frame 11-16 ms."""
         obs, _ = env.reset(seed=0)
         policy.reset(obs, seed=0)
 
-        def timed(f) -> float:
-            for _ in range(3):
-                f()
-            best = float("inf")
-            for _ in range(3):
-                if dev == "cuda":
-                    torch.cuda.synchronize()
-                t0 = time.perf_counter()
-                for _ in range(repeats):
-                    f()
-                if dev == "cuda":
-                    torch.cuda.synchronize()
-                best = min(best, (time.perf_counter() - t0) / repeats)
-            return best
-
-        act = timed(lambda: policy.act(obs))
-        observe = timed(lambda: policy.observe(obs))
+        act = best_mean_seconds(lambda: policy.act(obs), repeats)
+        observe = best_mean_seconds(lambda: policy.observe(obs), repeats)
         env.close()
         report(f"policy_act_latency small members={members} points={points} device={dev}", act_ms=1e3 * act,
                observe_ms=1e3 * observe, model_ms=1e3 * (act - observe))
+
+
+#: The last commit whose ``bagbc eval`` did not go through :class:`bagbc.policy.Policy` (the parent
+#: of the commit that moved it there).
+BEFORE_POLICY = "4133a64^"
+
+
+def policy_path(episodes: int = 6, max_steps: int = 60, rounds: int = 2) -> None:
+    """``bagbc eval`` env steps/s of the code before the Policy object (``BEFORE_POLICY``, taken
+    from this repository's history with ``git archive``) and of this code, on the same model and
+    episode seeds, interleaved ``rounds`` times, best of each. The model is made by the old code
+    (collect 4 PushCube demonstrations, convert, 20 training steps), which both codes load."""
+    root = Path(__file__).resolve().parent.parent
+    work = OUT / "policy-path"
+    work.mkdir(parents=True, exist_ok=True)
+    old = Path(tempfile.mkdtemp(prefix="bagbc-before-policy-"))
+    try:
+        tar = subprocess.run(["git", "-C", str(root), "archive", BEFORE_POLICY, "src"], capture_output=True, check=True)
+    except (OSError, subprocess.CalledProcessError):
+        print(f"policy_path: skipped ({BEFORE_POLICY} is not in this checkout's history)")
+        return
+    archive = old / "src.tar"
+    archive.write_bytes(tar.stdout)
+    with tarfile.open(archive) as t:
+        t.extractall(old, filter="data")
+
+    def bagbc(src: Path, *argv: str) -> None:
+        env = {**os.environ, "PYTHONPATH": str(src), "BAGBC_PROGRESS": "0"}
+        subprocess.run([sys.executable, "-m", "bagbc.cli", *argv], env=env, check=True, stdout=subprocess.DEVNULL)
+
+    demos, data, run = work / "demos", work / "data", work / "run"
+    if not (run / "model").exists():
+        bagbc(old / "src", "collect", "--env", ENV, "--episodes", "4", "--out", str(demos))
+        bagbc(old / "src", "convert", str(demos / f"{ENV}.h5"), "--out", str(data), "--control-mode", "pd_ee_delta_pos",
+              "--obs.points", "512", "--overwrite")
+        bagbc(old / "src", "train", "--data", str(data), "--preset", "cpu-small", "--steps", "20", "--out", str(run),
+              "--overwrite")
+    best = {"before": 0.0, "after": 0.0}
+    for r in range(rounds):
+        for name, src in (("before", old / "src"), ("after", root / "src")):
+            out = work / f"eval-{name}"
+            bagbc(src, "eval", str(run), "--episodes", str(episodes), "--max-steps", str(max_steps), "--out", str(out),
+                  "--overwrite")
+            best[name] = max(best[name], json.loads((out / "results.json").read_text())["timing"]["steps_per_s"])
+    report(f"eval_steps before_vs_after_policy episodes={episodes} max_steps={max_steps}",
+           before_steps_per_s=best["before"], after_steps_per_s=best["after"], ratio=best["after"] / best["before"])
 
 
 def main() -> None:
@@ -123,11 +161,14 @@ def main() -> None:
     report("eval_steps ensemble20_vs_single envs=1", single_steps_per_s=best["single"],
            ensemble20_steps_per_s=best["ensemble20"], ratio=best["ensemble20"] / best["single"])
     policy_latency()
+    policy_path()
 
 
 if __name__ == "__main__":
     if sys.argv[1:] == ["policy_latency"]:
         os.environ["BAGBC_PROGRESS"] = "0"
         policy_latency()
+    elif sys.argv[1:] == ["policy_path"]:
+        policy_path()
     else:
         main()

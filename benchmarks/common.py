@@ -27,5 +27,24 @@ def timer():
     t["s"] = time.perf_counter() - t0
 
 
+def best_mean_seconds(f, repeats: int = 30, rounds: int = 3) -> float:
+    """The best of ``rounds`` mean times of ``repeats`` calls of ``f`` (after 3 warm-up calls), CUDA
+    synchronised when present: noise from other work only ever adds time, so the best is the cost."""
+    import torch
+
+    sync = torch.cuda.synchronize if torch.cuda.is_available() else (lambda: None)
+    for _ in range(3):
+        f()
+    best = float("inf")
+    for _ in range(rounds):
+        sync()
+        t0 = time.perf_counter()
+        for _ in range(repeats):
+            f()
+        sync()
+        best = min(best, (time.perf_counter() - t0) / repeats)
+    return best
+
+
 def max_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

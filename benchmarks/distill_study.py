@@ -1,0 +1,166 @@
+"""The distillation study: is one student as good as the ensemble it learnt from, and better than a
+single learner trained on the expert's data alone, at a single learner's cost?
+
+One command, on the demo's task (``make demo``'s PushCube-v1 dataset, single learner and 3-member
+bagged ensemble, which it makes or reuses):
+
+1. distil the ensemble into one learner of the single learner's architecture, in each variant of
+   ``VARIANTS`` (augmented frames only; augmented frames + DAgger with the teacher);
+2. choose the variant on validation episodes (seed round 1: 2000000.., never the test seeds), by
+   success, the better mean return breaking a tie;
+3. evaluate the single learner, the ensemble and the chosen student on the same test episodes
+   (round 0: 1000000.., ``--episodes``, default 200; none in the training data);
+4. print success with Wilson 95% intervals, the student-minus-ensemble and student-minus-single
+   differences with 95% intervals from a paired bootstrap over episodes (the three policies meet
+   the same episode seeds), and each policy's ``Policy.act`` latency for one observation.
+
+Finished stages are reused on a re-run (the demo's, the students', every evaluation).
+
+    python benchmarks/distill_study.py [--demo demo-out] [--out distill-study] [--episodes 200]
+
+Writes OUT/study.json and OUT/table.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from common import best_mean_seconds
+
+#: Student variants: DistillConfig fields on top of the defaults (the teacher's preset, steps and
+#: optimisation, 1 member, half of each batch augmented).
+VARIANTS = {
+    "student": {},
+    "student-dagger": {"dagger_episodes": 20, "dagger_rounds": 2},
+}
+
+
+def paired_difference(a: np.ndarray, b: np.ndarray, n: int = 10000, seed: int = 0) -> tuple[float, float, float]:
+    """mean(a - b) over paired episodes and a 95% percentile interval from resampling the pairs."""
+    rng = np.random.default_rng(seed)
+    d = np.asarray(a, float) - np.asarray(b, float)
+    draws = d[rng.integers(0, len(d), size=(n, len(d)))].mean(1)
+    lo, hi = np.percentile(draws, [2.5, 97.5])
+    return float(d.mean()), float(lo), float(hi)
+
+
+def _latency_ms(run: Path) -> float:
+    """``Policy.act`` on one raw observation of the policy's own env: the best of 3 means of 20 calls."""
+    from bagbc.policy import Policy
+
+    policy = Policy.load(run, device="cpu")
+    env = policy.make_env(max_steps=10)
+    try:
+        obs, _ = env.reset(seed=0)
+        policy.reset(obs, seed=0)
+        return 1e3 * best_mean_seconds(lambda: policy.act(obs), repeats=20)
+    finally:
+        env.close()
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--demo", type=Path, default=Path("demo-out"), help="the demo's folder (made if missing)")
+    ap.add_argument("--out", type=Path, default=Path("distill-study"))
+    ap.add_argument("--episodes", type=int, default=200, help="test episodes per policy")
+    ap.add_argument("--val-episodes", type=int, default=50, help="validation episodes per student variant")
+    ap.add_argument("--steps", type=int, default=None, help="students' steps (default: the teacher's)")
+    ap.add_argument("--tiny", action="store_true", help="a tiny demo (for the test suite)")
+    args = ap.parse_args(argv)
+    os.environ.setdefault("BAGBC_PROGRESS", "0")
+
+    from bagbc.demo import DemoConfig, demo
+    from bagbc.evaluate.evaluate import EvalConfig, wilson_interval
+    from bagbc.stages import evaluate_unless_done, train_unless_done
+    from bagbc.train.distill import DistillConfig, student_config
+
+    dcfg = DemoConfig(out=args.demo)
+    if args.tiny:
+        dcfg = DemoConfig(out=args.demo, demos=4, points=64, steps=6, episodes=2, members=2, max_steps=5)
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    log = out / "timings.jsonl"
+
+    def timed(name: str, done: bool, fn) -> None:
+        if done:
+            print(f"[distill-study] {name}: reusing the finished stage", flush=True)
+            return
+        print(f"[distill-study] {name} ...", flush=True)
+        t0 = time.time()
+        fn()
+        dt = time.time() - t0
+        print(f"[distill-study] {name}: {dt / 60:.1f} min", flush=True)
+        with open(log, "a") as f:
+            f.write(json.dumps({"stage": name, "seconds": dt}) + "\n")
+
+    t0 = time.time()
+    demo(dcfg)
+    print(f"[distill-study] the demo (made or reused): {(time.time() - t0) / 60:.1f} min", flush=True)
+    single, teacher = args.demo / "runs" / "single", args.demo / "runs" / f"ensemble{dcfg.members}"
+
+    def evaluation(run: Path, rounds: list[int], episodes: int) -> dict:
+        cfg = EvalConfig(model=run, env=dcfg.env, episodes=episodes, seeds=rounds, max_steps=dcfg.max_steps)
+        return evaluate_unless_done(cfg, runner=lambda name, done, fn: timed(
+            f"eval {run.name} on {episodes} episodes, seed round {rounds[0]}", done, fn))
+
+    students, val = {}, {}
+    for name, fields in VARIANTS.items():
+        run = out / name
+        fields = dict(fields)
+        if args.tiny and fields.get("dagger_episodes"):
+            fields.update(dagger_episodes=1, dagger_max_steps=5)
+        cfg = student_config(DistillConfig(teacher=teacher, out=run, steps=args.steps or (6 if args.tiny else None),
+                                           overwrite=True, log_every=100, **fields))
+        train_unless_done(cfg, runner=lambda _n, done, fn, n=name: timed(f"distill {n}", done, fn), replace=False)
+        students[name] = run
+        s = evaluation(run, [1], args.val_episodes)["summary"]["splits"]["all"]
+        val[name] = {"success": s["success_once"], "return": s["return"], "episodes": s["episodes"]}
+    chosen = max(val, key=lambda n: (val[n]["success"], val[n]["return"]))
+    print(f"[distill-study] chosen on validation seeds: {chosen} ({val})", flush=True)
+
+    policies = {"single": single, f"ensemble{dcfg.members}": teacher, chosen: students[chosen]}
+    success, rows = {}, []
+    for name, run in policies.items():
+        res = evaluation(run, [0], args.episodes)
+        success[name] = np.array([e["success_once"] for e in res["episodes"]], dtype=float)
+        seeds = [e["seed"] for e in res["episodes"]]
+        k, n = int(success[name].sum()), len(success[name])
+        lo, hi = wilson_interval(k, n)
+        ms = _latency_ms(run)
+        rows.append({"policy": name, "successes": k, "episodes": n, "success": k / n, "ci95": [lo, hi],
+                     "latency_ms": ms, "seeds": [seeds[0], seeds[-1]]})
+    ens = f"ensemble{dcfg.members}"
+    diffs = {f"{chosen} - {other}": paired_difference(success[chosen], success[other]) for other in (ens, "single")}
+    lines = ["| policy | success on test seeds | Wilson 95% | Policy.act latency, one observation |",
+             "|---|---|---|---|"]
+    lines += [f"| {r['policy']} | {r['success']:.3f} ({r['successes']}/{r['episodes']}) | "
+              f"[{r['ci95'][0]:.2f}, {r['ci95'][1]:.2f}] | {r['latency_ms']:.1f} ms |" for r in rows]
+    lines += ["", "| difference | mean | paired-bootstrap 95% |", "|---|---|---|"]
+    lines += [f"| {k} | {m:+.3f} | [{lo:+.3f}, {hi:+.3f}] |" for k, (m, lo, hi) in diffs.items()]
+    lines += ["", f"Validation (seed round 1, {args.val_episodes} episodes each): "
+              + ", ".join(f"{n} {v['success']:.2f} (return {v['return']:.1f})" for n, v in val.items())
+              + f"; chosen: {chosen}. Test episodes: seeds {rows[0]['seeds'][0]}..{rows[0]['seeds'][1]}, "
+              f"limit {dcfg.max_steps} steps, episodes end at success."]
+    study = {"env": dcfg.env, "validation": val, "chosen": chosen, "test": rows,
+             "differences": {k: {"mean": m, "ci95": [lo, hi]} for k, (m, lo, hi) in diffs.items()}}
+    (out / "table.md").write_text("\n".join(lines) + "\n")
+    (out / "study.json").write_text(json.dumps(study, indent=1))
+    print("\n".join(lines), flush=True)
+    return study
+
+
+if __name__ == "__main__":
+    from bagbc.errors import UserError
+
+    try:
+        main()
+    except UserError as e:
+        print(f"distill_study: error: {e}", file=sys.stderr)
+        sys.exit(e.exit_code)
