@@ -21,6 +21,10 @@ DIVERSITY_BASIS_SALT = 0xD1CE
 AUGMENTATION_SALT = 0xA06
 #: Salt of a procedural cabinet's geometry (cabinet id, kind).
 CABINET_SALT = 0xCAB
+#: Salt of a procedural swivel chair's geometry and physics (chair id).
+CHAIR_SALT = 0xC4A1
+#: Salt of a procedural bucket's geometry and physics (bucket id).
+BUCKET_SALT = 0xB0C7
 #: Salt of the executed-action noise of one collected episode (episode seed).
 ACTION_NOISE_SALT = 0xDA27
 #: Evaluation's point sampling: the episode seed plus this offset (apart from the env's own seed).
@@ -98,3 +102,17 @@ def cabinet_rng(cabinet_id: int, kind: str):
     import numpy as np
 
     return np.random.default_rng([int(cabinet_id), 0 if kind == "drawer" else 1, CABINET_SALT])
+
+
+def chair_rng(chair_id: int):
+    """The geometry and physics of procedural swivel chair ``chair_id`` (bagbc.envs.chairs)."""
+    import numpy as np
+
+    return np.random.default_rng([int(chair_id), CHAIR_SALT])
+
+
+def bucket_rng(bucket_id: int):
+    """The geometry and physics of procedural bucket ``bucket_id`` (bagbc.envs.buckets)."""
+    import numpy as np
+
+    return np.random.default_rng([int(bucket_id), BUCKET_SALT])
