@@ -20,7 +20,8 @@ quiet_maniskill()
 import bagbc.envs  # noqa: E402,F401
 from bagbc.envs import chairs  # noqa: E402
 from bagbc.envs.mobile_robot import BASE_JOINTS, SIDES, robot_urdf  # noqa: E402
-from bagbc.envs.push_chair import FACING_RANGE, tilt_angle, yaw_of  # noqa: E402
+from bagbc.envs.mobile_scene import tilt_angle, yaw_of  # noqa: E402
+from bagbc.envs.push_chair import FACING_RANGE  # noqa: E402
 from bagbc.tasks import get_task  # noqa: E402
 
 #: pd_joint_delta_pos: hold every joint, grippers open (the action layout of mobile_robot's doc).

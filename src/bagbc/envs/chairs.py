@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bagbc.envs.shapes import Box
 from bagbc.streams import chair_rng
 
 TRAIN_IDS: tuple[int, ...] = tuple(range(40))
@@ -134,20 +135,6 @@ def generate(chair_id: int) -> ChairSpec:
         seat_color=_color(rng), frame_color=_color(rng, sat=(0.0, 0.2), val=(0.1, 0.5)),
         wheel_color=_color(rng, sat=(0.0, 0.1), val=(0.05, 0.3)),
     )
-
-
-@dataclass(frozen=True)
-class Box:
-    """A box shape of a link: centre, half sizes and yaw/pitch (rad), in the link's frame."""
-
-    center: tuple[float, float, float]
-    half: tuple[float, float, float]
-    yaw: float = 0.0
-    pitch: float = 0.0
-
-    @property
-    def volume(self) -> float:
-        return 8 * float(np.prod(self.half))
 
 
 def seat_boxes(spec: ChairSpec) -> list[Box]:

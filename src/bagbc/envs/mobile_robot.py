@@ -49,7 +49,6 @@ from copy import deepcopy
 from pathlib import Path
 
 import numpy as np
-import sapien
 import torch
 from mani_skill import PACKAGE_ASSET_DIR
 from mani_skill.agents.base_agent import BaseAgent
@@ -224,7 +223,8 @@ class DualPandaMobile(BaseAgent):
 
     @property
     def _sensor_configs(self):
-        pose = sapien_utils.look_at(eye=[0.05, 0.0, 0.0], target=[0.05 + np.cos(CAMERA_PITCH), 0.0, -np.sin(CAMERA_PITCH)])
+        ahead = [0.05 + np.cos(CAMERA_PITCH), 0.0, -np.sin(CAMERA_PITCH)]  # from the head's front face
+        pose = sapien_utils.look_at(eye=[0.05, 0.0, 0.0], target=ahead)
         return [CameraConfig("head_camera", pose, 128, 128, CAMERA_FOV, 0.01, 100, entity_uid="camera_head_link")]
 
     def _arm(self, side: str) -> list[str]:

@@ -29,16 +29,11 @@ from typing import Any
 import numpy as np
 import sapien
 import torch
-from mani_skill.envs.sapien_env import BaseEnv
-from mani_skill.sensors.camera import CameraConfig
-from mani_skill.utils import sapien_utils
-from mani_skill.utils.building.ground import build_ground
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs import Articulation, Pose
 
-from bagbc.envs.chairs import SPLIT_IDS, Box, ChairSpec, base_boxes, generate, seat_boxes
-from bagbc.envs.mobile_robot import UID as ROBOT_UID
-from bagbc.envs.mobile_robot import DualPandaMobile
+from bagbc.envs.chairs import SPLIT_IDS, ChairSpec, base_boxes, generate, seat_boxes
+from bagbc.envs.mobile_scene import QZ, MobileDualArmEnv, add_boxes, box_quat, robot_behind, tilt_angle, yaw_quat
 from bagbc.registry import register_task
 from bagbc.sim.groups import ROBOT, GroupSpec
 
@@ -48,36 +43,8 @@ MAX_LIN_SPEED, MAX_ANG_SPEED = 0.1, 0.2
 CHAIR_DISTANCE = (0.8, 1.2)
 ROBOT_DISTANCE = (0.8, 1.2)
 FACING_RANGE = 0.4 * np.pi
-ROBOT_ANGLE_RANGE, ROBOT_YAW_RANGE = 0.1 * np.pi, 0.05 * np.pi
 #: Rubber-like casters on the floor.
 WHEEL_FRICTION = 0.6
-#: The quaternion turning a joint frame's x-axis (ManiSkill's joint axis) onto +z.
-_QZ = [float(np.sqrt(0.5)), 0.0, -float(np.sqrt(0.5)), 0.0]
-
-
-def _quat(yaw: float = 0.0, pitch: float = 0.0) -> list[float]:
-    """wxyz of Rz(yaw) * Ry(pitch)."""
-    cz, sz, cy, sy = np.cos(yaw / 2), np.sin(yaw / 2), np.cos(pitch / 2), np.sin(pitch / 2)
-    return [float(cz * cy), float(-sz * sy), float(cz * sy), float(sz * cy)]
-
-
-def _yaw_q(yaw) -> torch.Tensor:
-    yaw = torch.as_tensor(yaw, dtype=torch.float32)
-    z = torch.zeros_like(yaw)
-    return torch.stack([torch.cos(yaw / 2), z, z, torch.sin(yaw / 2)], -1)
-
-
-def add_boxes(link, boxes: list[Box], mass: float, color, material=None) -> None:
-    """Box collisions and visuals of one link, the link's ``mass`` spread by volume."""
-    density = mass / sum(b.volume for b in boxes)
-    render = sapien.render.RenderMaterial(base_color=[*color, 1.0])
-    for b in boxes:
-        pose = sapien.Pose(p=[float(c) for c in b.center], q=_quat(b.yaw, b.pitch))
-        half = [float(h) for h in b.half]
-        link.add_box_collision(pose=pose, half_size=half, density=density, material=material)
-        link.add_box_visual(pose=pose, half_size=half, material=render)
-
-
 def build_chair(scene, spec: ChairSpec, name: str, scene_idx: int):
     """Builds the chair articulation in one sub-scene; returns it with its root (base) at the origin."""
     b = scene.create_articulation_builder()
@@ -91,23 +58,23 @@ def build_chair(scene, spec: ChairSpec, name: str, scene_idx: int):
     seat.set_name("seat")
     seat.set_joint_name("swivel")
     seat.set_joint_properties("continuous", limits=[[-np.inf, np.inf]],
-                              pose_in_parent=sapien.Pose(p=[0, 0, spec.swivel_z], q=_QZ),
-                              pose_in_child=sapien.Pose(q=_QZ), damping=spec.swivel_damping)
+                              pose_in_parent=sapien.Pose(p=[0, 0, spec.swivel_z], q=QZ),
+                              pose_in_child=sapien.Pose(q=QZ), damping=spec.swivel_damping)
     add_boxes(seat, seat_boxes(spec), spec.seat_mass, spec.seat_color)
     c = spec.caster
     rubber = sapien.physx.PhysxMaterial(static_friction=WHEEL_FRICTION, dynamic_friction=WHEEL_FRICTION,
                                         restitution=0.0)
     wheel_render = sapien.render.RenderMaterial(base_color=[*spec.wheel_color, 1.0])
-    axle_q = _quat(yaw=np.pi / 2)  # the joint's x-axis onto the fork's y
+    axle_q = box_quat(yaw=np.pi / 2)  # the joint's x-axis onto the fork's y
     for i, a in enumerate(spec.leg_angles()):
         fork = b.create_link_builder(base)
         fork.set_name(f"caster{i}")
         fork.set_joint_name(f"casterjoint{i}")
         pivot = [float(spec.leg_reach * np.cos(a)), float(spec.leg_reach * np.sin(a)), float(c.pivot_z)]
-        yaw = sapien.Pose(q=_quat(yaw=float(a)))
+        yaw = sapien.Pose(q=box_quat(yaw=float(a)))
         fork.set_joint_properties("continuous", limits=[[-np.inf, np.inf]],
-                                  pose_in_parent=sapien.Pose(p=pivot) * yaw * sapien.Pose(q=_QZ),
-                                  pose_in_child=sapien.Pose(q=_QZ), damping=c.swivel_damping)
+                                  pose_in_parent=sapien.Pose(p=pivot) * yaw * sapien.Pose(q=QZ),
+                                  pose_in_child=sapien.Pose(q=QZ), damping=c.swivel_damping)
         fork_half = [c.trail / 2 + 0.008, c.wheel_half_width + 0.006, c.drop / 2]
         fork_pose = sapien.Pose(p=[-c.trail / 2, 0.0, -c.drop / 2])
         fork.add_box_collision(pose=fork_pose, half_size=fork_half, density=c.fork_mass / (8 * np.prod(fork_half)))
@@ -136,86 +103,10 @@ def build_chair(scene, spec: ChairSpec, name: str, scene_idx: int):
 def build_target(scene, name: str = "target", radius: float = GOAL_RADIUS):
     """A flat disc on the floor (visual only: nothing collides with it), kinematic."""
     b = scene.create_actor_builder()
-    b.add_cylinder_visual(radius=radius, half_length=0.001, pose=sapien.Pose(p=[0, 0, 0.003], q=_QZ),
+    b.add_cylinder_visual(radius=radius, half_length=0.001, pose=sapien.Pose(p=[0, 0, 0.003], q=QZ),
                           material=sapien.render.RenderMaterial(base_color=[0.9, 0.15, 0.1, 1.0]))
     b.initial_pose = sapien.Pose()
     return b.build_kinematic(name=name)
-
-
-def tilt_angle(q: torch.Tensor) -> torch.Tensor:
-    """(B,) the angle between the body's +z and the world's +z, from wxyz quaternions (B, 4)."""
-    w, x, y, z = q.unbind(-1)
-    up_z = 1 - 2 * (x * x + y * y)
-    return torch.arccos(up_z.clamp(-1, 1))
-
-
-def yaw_of(q: torch.Tensor) -> torch.Tensor:
-    w, x, y, z = q.unbind(-1)
-    return torch.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-
-
-def robot_behind(u: np.ndarray, anchor_xy: np.ndarray, away_angle: np.ndarray, distance=ROBOT_DISTANCE):
-    """(xy (B, 2), yaw (B,)) from uniforms ``u`` (B, 3) in [0, 1): the robot 0.8-1.2 m from
-    ``anchor_xy`` in the direction ``away_angle`` (within +-0.1 pi), facing the anchor within +-0.05 pi."""
-    ang = away_angle + (2 * u[:, 0] - 1) * ROBOT_ANGLE_RANGE
-    d = distance[0] + u[:, 1] * (distance[1] - distance[0])
-    xy = anchor_xy + d[:, None] * np.stack([np.cos(ang), np.sin(ang)], 1)
-    yaw = ang + np.pi + (2 * u[:, 2] - 1) * ROBOT_YAW_RANGE
-    return xy, np.mod(yaw + np.pi, 2 * np.pi) - np.pi  # in [-pi, pi): PhysX keeps a joint within +-2 pi
-
-
-class MobileDualArmEnv(BaseEnv):
-    """What the chair and bucket tasks share: the robot, the floor, the cameras, objects by id."""
-
-    SUPPORTED_ROBOTS = [ROBOT_UID]
-    SUPPORTED_REWARD_MODES = ["dense", "normalized_dense", "sparse", "none"]
-    agent: DualPandaMobile
-    split_ids: dict[str, tuple[int, ...]] = {}
-
-    def __init__(self, *args, robot_uids=ROBOT_UID, split: str = "train", object_ids=None,
-                 reconfiguration_freq=None, num_envs=1, **kwargs):
-        if split not in self.split_ids:
-            raise ValueError(f"split must be one of {list(self.split_ids)}, not {split!r}")
-        self.split = split
-        self.object_ids = tuple(object_ids) if object_ids is not None else self.split_ids[split]
-        if reconfiguration_freq is None:  # a new object every episode (one env); fixed per env when batched
-            reconfiguration_freq = 1 if num_envs == 1 else 0
-        super().__init__(*args, robot_uids=robot_uids, reconfiguration_freq=reconfiguration_freq,
-                         num_envs=num_envs, **kwargs)
-
-    @property
-    def _default_sensor_configs(self):
-        return []  # the robot's own head camera
-
-    @property
-    def _default_human_render_camera_configs(self):
-        pose = sapien_utils.look_at(eye=[2.2, -2.2, 2.4], target=[0.0, 0.0, 0.3])
-        return CameraConfig("render_camera", pose, 512, 512, 1.2, 0.01, 100)
-
-    def _load_agent(self, options: dict):
-        super()._load_agent(options, sapien.Pose())
-
-    def _load_scene(self, options: dict):
-        self.ground = build_ground(self.scene)
-        self._load_objects(options)
-
-    def _load_objects(self, options: dict):
-        raise NotImplementedError
-
-    def _episode_uniform(self, env_idx: torch.Tensor, low, high, size: int = 1) -> np.ndarray:
-        """(len(env_idx), size) uniforms from each env's episode stream."""
-        draws = np.asarray(self._batched_episode_rng.uniform(low, high, size=(size,))).reshape(self.num_envs, size)
-        return draws[env_idx.cpu().numpy()]
-
-    def _place_robot(self, env_idx: torch.Tensor, xy: np.ndarray, yaw: np.ndarray, torso: float = 0.0) -> None:
-        qpos = torch.stack([self.agent.rest_qpos(base_xy=(float(x), float(y)), base_yaw=float(a), torso=torso)
-                            for (x, y), a in zip(xy, yaw)]).to(self.device)
-        self.agent.reset(qpos)
-        self.agent.robot.set_qpos(qpos)
-
-    def _get_obs_extra(self, info: dict):
-        return dict(left_tcp_pose=self.agent.tcps["left"].pose.raw_pose,
-                    right_tcp_pose=self.agent.tcps["right"].pose.raw_pose)
 
 
 def chair_object(env) -> str:
@@ -260,7 +151,7 @@ class PushChairEnv(MobileDualArmEnv):
             p = torch.zeros((b, 3))
             p[:, :2] = torch.as_tensor(chair_xy, dtype=torch.float32)
             p[:, 2] = 0.002
-            self.chair.set_pose(Pose.create_from_pq(p=p, q=_yaw_q(base_yaw)))
+            self.chair.set_pose(Pose.create_from_pq(p=p, q=yaw_quat(base_yaw)))
             self.chair.set_root_linear_velocity(torch.zeros((b, 3)))
             self.chair.set_root_angular_velocity(torch.zeros((b, 3)))
             for row, i in enumerate(env_idx.tolist()):  # chairs differ in their joints: one by one
@@ -272,7 +163,7 @@ class PushChairEnv(MobileDualArmEnv):
                     qpos[0, k] = float(seat_yaw[row] - base_yaw[row]) if n == "swivel" else float(angles[k])
                 art.set_qpos(qpos)
                 art.set_qvel(qpos * 0)
-            xy, yaw = robot_behind(u[:, 4:7], chair_xy, phi)
+            xy, yaw = robot_behind(u[:, 4:7], chair_xy, phi, ROBOT_DISTANCE)
             self._place_robot(env_idx, xy, yaw)
 
     # -- task logic -------------------------------------------------------------------------------
