@@ -1,10 +1,12 @@
 """The mobile dual-arm robot and the ManiSkill Challenge's mobile tasks on bagbc's procedural
-objects (issue 16): BagbcPushChair-v1.
+objects (issue 16): BagbcPushChair-v1 and BagbcMoveBucket-v1.
 
-Stability is tested here on a sample of ids from every split (the first two training ids, one
-validation and one test id); every id of every split (60 chairs) was checked once by hand the same
-way (100 env steps at rest with the robot holding still): chairs drift at most 3.1 mm in xy,
-settle by the 2 mm they are built above the floor and do not tilt; no robot-chair contact.
+Stability is tested here on a sample of ids from every split (two training ids, one validation
+and one test id per task); every id of every split (60 chairs, 60 buckets) was checked once by
+hand the same way (100 env steps at rest with the robot holding still): chairs drift at most
+3.1 mm in xy, buckets less than 0.001 mm; both settle by the 2 mm they are built above the floor
+and do not tilt; every ball stays in its bucket (it settles 4 mm onto the bottom); no contact
+between the robot and the object.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from bagbc.sim.quiet import quiet_maniskill
 
 quiet_maniskill()
 import bagbc.envs  # noqa: E402,F401
-from bagbc.envs import chairs  # noqa: E402
+from bagbc.envs import buckets, chairs  # noqa: E402
 from bagbc.envs.mobile_robot import BASE_JOINTS, SIDES, robot_urdf  # noqa: E402
 from bagbc.envs.mobile_scene import tilt_angle, yaw_of  # noqa: E402
 from bagbc.envs.push_chair import FACING_RANGE  # noqa: E402
@@ -160,5 +162,104 @@ def test_push_chair_point_cloud_has_the_three_masks():
         g = frame["group"][0]
         assert all(int((g == k).sum()) >= 20 for k in range(3))  # chair, target, robot all seen
         assert frame["state"].shape[1] == 22 * 2 + 7 * 2  # qpos, qvel, both hands' poses
+    finally:
+        env.close()
+
+
+@pytest.fixture(scope="module")
+def bucket_env():
+    env = gym.make("BagbcMoveBucket-v1", obs_mode="none", sim_backend="cpu")
+    yield env
+    env.close()
+
+
+def test_bucket_generation_is_deterministic_and_varied():
+    assert buckets.generate(7) == buckets.generate(7)
+    specs = [buckets.generate(i) for i in buckets.TRAIN_IDS]
+    assert len({(s.radius, s.height, s.taper) for s in specs}) == len(specs)
+    assert {s.handle_shape for s in specs} == set(buckets.HANDLE_SHAPES)
+    assert {s.handle_grip for s in specs} == {True, False}
+    assert all(s.inner_radius_at(s.bottom) > 1.8 * buckets.BALL_RADIUS for s in specs)  # room for the ball
+    ids = [i for split in buckets.SPLIT_IDS.values() for i in split]
+    assert min(buckets.handle_limit(buckets.generate(i)) for i in ids) > 0.9  # the handle swings far
+
+
+def test_bucket_splits_are_fixed_and_disjoint():
+    train, val, test = (set(buckets.SPLIT_IDS[k]) for k in ("train", "val", "test"))
+    assert (len(train), len(val), len(test)) == (40, 10, 10)
+    assert train.isdisjoint(val) and train.isdisjoint(test) and val.isdisjoint(test)
+    task = get_task("BagbcMoveBucket-v1")
+    assert task.splits == ("train", "val", "test") and task.expert is None
+    assert task.groups.names == ("bucket", "platform", "robot")
+
+
+@pytest.mark.parametrize("bucket_id", [0, 2, 2005, 1003])
+def test_buckets_load_where_the_task_says_and_rest_still(bucket_env, bucket_id):
+    u = bucket_env.unwrapped
+    u.object_ids = (bucket_id,)
+    bucket_env.reset(seed=bucket_id)
+    assert u.bagbc_object_id == [f"bucket-{bucket_id}"]
+    p0, ball0 = u.bucket.pose.p[0].clone(), u.ball.pose.p[0].clone()
+    platform = u.platform.pose.p[0]
+    assert 0.8 <= float(torch.linalg.norm(p0[:2] - platform[:2])) <= 1.2
+    base = u.agent.base_pose()[0]
+    assert 0.6 <= float(torch.linalg.norm(base[:2] - p0[:2])) <= 0.8
+    assert bool(u.ball_in_bucket()[0])
+    for _ in range(100):
+        bucket_env.step(HOLD)
+    p1 = u.bucket.pose.p[0]
+    assert float(torch.linalg.norm(p1[:2] - p0[:2])) < 0.005
+    assert -0.004 < float(p1[2] - p0[2]) < 0.001
+    assert float(tilt_angle(u.bucket.pose.q)[0]) < 0.01
+    assert float(torch.linalg.norm(u.ball.pose.p[0] - ball0)) < 0.01 and bool(u.ball_in_bucket()[0])
+
+
+def test_bucket_success_needs_ball_platform_upright_and_static(bucket_env):
+    from mani_skill.utils.structs import Pose
+
+    u = bucket_env.unwrapped
+    u.object_ids = (3,)
+    bucket_env.reset(seed=3)
+    spec = u.specs[0]
+
+    def place(xy=(0.1, -0.05), z=0.2, tilt=0.0, ball=None, vel=0.0):
+        q = [float(np.cos(tilt / 2)), float(np.sin(tilt / 2)), 0.0, 0.0]
+        u.bucket.set_pose(Pose.create_from_pq(p=torch.tensor([[*xy, z]]), q=torch.tensor([q])))
+        u.bucket.set_root_linear_velocity(torch.tensor([[vel, 0.0, 0.0]]))
+        u.bucket.set_root_angular_velocity(torch.zeros((1, 3)))
+        inside = [xy[0], xy[1], z + spec.bottom + buckets.BALL_RADIUS]
+        u.ball.set_pose(Pose.create_from_pq(p=torch.tensor([ball if ball is not None else inside])))
+        return bool(u.evaluate()["success"][0])
+
+    assert place()  # on the platform, ball inside, upright, at rest
+    assert not place(ball=[0.5, 0.5, buckets.BALL_RADIUS])  # the ball outside
+    assert not place(xy=(1.0, 1.0), z=0.0)  # on the floor, away from the platform
+    assert not place(z=0.3)  # above the platform, not resting on it
+    assert not place(tilt=0.15 * np.pi)  # tilted
+    assert not place(vel=0.5)  # moving
+    # dropped 5 cm onto the platform with the ball in it, it comes to rest as a success
+    place(z=0.25)
+    for _ in range(40):
+        bucket_env.step(HOLD)
+    assert bool(u.evaluate()["success"][0])
+    # the handle swings to its stop and rests there (the stop keeps it out of the wall)
+    u.buckets[0].set_qvel(torch.tensor([[2.0]]))
+    for _ in range(40):
+        bucket_env.step(HOLD)
+    assert abs(float(u.buckets[0].qpos[0, 0]) - buckets.handle_limit(spec)) < 0.02
+
+
+def test_move_bucket_point_cloud_has_the_three_masks():
+    from bagbc.sim.observe import ObsConfig
+    from bagbc.sim.scene import make_observed_env
+
+    task = get_task("BagbcMoveBucket-v1")
+    env, observer = make_observed_env("BagbcMoveBucket-v1", ObsConfig(points=512), task.groups,
+                                      control_mode="pd_joint_delta_pos")
+    try:
+        obs, _ = env.reset(seed=0)
+        observer.reset(obs)
+        g = observer.process(env.step(HOLD)[0])["group"][0]
+        assert all(int((g == k).sum()) >= 20 for k in range(3))  # bucket, platform, robot all seen
     finally:
         env.close()
