@@ -263,3 +263,19 @@ def test_move_bucket_point_cloud_has_the_three_masks():
         assert all(int((g == k).sum()) >= 20 for k in range(3))  # bucket, platform, robot all seen
     finally:
         env.close()
+
+
+def test_a_recorded_state_restores_robot_and_object(bucket_env):
+    """Conversion replays demonstrations through env states: the robot and the object come back."""
+    u = bucket_env.unwrapped
+    bucket_env.reset(seed=6)
+    state = u.get_state_dict()
+    bucket, base = u.bucket.pose.p.clone(), u.agent.base_pose().clone()
+    a = HOLD.copy()
+    a[BASE] = [1.0, 0.0, 0.0]  # drive into the bucket
+    for _ in range(30):
+        bucket_env.step(a)
+    assert float(torch.linalg.norm(u.bucket.pose.p - bucket)) > 0.1
+    u.set_state_dict(state)
+    assert float(torch.linalg.norm(u.bucket.pose.p - bucket)) < 1e-5
+    assert float((u.agent.base_pose() - base).abs().max()) < 1e-5
