@@ -17,6 +17,9 @@ from bagbc.envs.mobile_robot import DualPandaMobile
 from bagbc.envs.shapes import Box
 
 ROBOT_ANGLE_RANGE, ROBOT_YAW_RANGE = 0.1 * np.pi, 0.05 * np.pi
+#: Where objects are built, before an episode places them: apart from each other and from the robot
+#: (whose base starts at the origin), so that nothing overlaps when the simulation starts.
+BUILD_SPOTS = {"object": (0.0, 3.0), "goal": (3.0, 3.0), "extra": (-3.0, 3.0)}
 
 #: The quaternion turning a joint frame's x-axis (ManiSkill's joint axis) onto +z.
 QZ = [float(np.sqrt(0.5)), 0.0, -float(np.sqrt(0.5)), 0.0]
@@ -115,7 +118,6 @@ class MobileDualArmEnv(BaseEnv):
         qpos = torch.stack([self.agent.rest_qpos(base_xy=(float(x), float(y)), base_yaw=float(a), torso=torso)
                             for (x, y), a in zip(xy, yaw)]).to(self.device)
         self.agent.reset(qpos)
-        self.agent.robot.set_qpos(qpos)
 
     def _get_obs_extra(self, info: dict):
         return dict(left_tcp_pose=self.agent.tcps["left"].pose.raw_pose,

@@ -11,10 +11,11 @@ platform's centre (xy) and resting on its top, tilted less than 0.1 pi, and stat
 < 0.1 m/s, angular < 0.2 rad/s). 200 steps. Masks: bucket (body and handle), platform, robot;
 the ball is background. The observation holds the agent state and both hands' poses.
 
-Measured on this 2-core machine, niced (``nice -n 19``) while a training study ran on both cores
-(load average ~4.5), ``pd_joint_delta_pos``, point clouds through
-``bagbc.sim.scene.make_observed_env`` (one 128x128 head camera, 1200 points, bagbc's fast
-rendering): 71 env steps/s. At seed 0 the 1200 points hold 60 bucket, 125 platform, 1005 robot
+Measured on this 2-core machine, niced (``nice -n 19``) while a training study ran on both cores,
+``pd_joint_delta_pos``, point clouds through ``bagbc.sim.scene.make_observed_env`` (one 128x128
+head camera, 1200 points, bagbc's fast rendering; benchmarks/bench_mobile.py): 45-71 env steps/s
+over three runs at load averages 4.5-5.4.
+At seed 0 the 1200 points hold 60 bucket, 125 platform, 1005 robot
 and 10 ball (background) points. The buckets (60 ids; body 0.63-2.0 kg, handle 0.05-0.2 kg) rest
 still with their ball inside for 100 steps (see tests/test_mobile_tasks.py); dropped 5 cm onto the
 platform with the ball in, a bucket comes to rest as a success; a pushed handle swings to its stop
@@ -31,9 +32,10 @@ import torch
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs import Articulation, Pose
 
-from bagbc.envs.buckets import BALL_MASS, BALL_RADIUS, SPLIT_IDS, BucketSpec, body_boxes, generate, handle_boxes
-from bagbc.envs.buckets import handle_limit
-from bagbc.envs.mobile_scene import QZ, MobileDualArmEnv, add_boxes, box_quat, robot_behind, tilt_angle, yaw_quat
+from bagbc.envs.buckets import (BALL_MASS, BALL_RADIUS, SPLIT_IDS, BucketSpec, body_boxes, generate, handle_boxes,
+                                handle_limit)
+from bagbc.envs.mobile_scene import (BUILD_SPOTS, QZ, MobileDualArmEnv, add_boxes, box_quat, robot_behind, tilt_angle,
+                                     yaw_quat)
 from bagbc.registry import register_task
 from bagbc.sim.groups import ROBOT, GroupSpec
 
@@ -49,10 +51,10 @@ PLATFORM_COLOR = (0.45, 0.35, 0.25)
 
 
 def build_bucket(scene, spec: BucketSpec, name: str, scene_idx: int):
-    """Builds the bucket articulation (body, handle) in one sub-scene; returns it at the origin."""
+    """Builds the bucket articulation (body, handle) in one sub-scene (out of the way until placed)."""
     b = scene.create_articulation_builder()
     b.set_scene_idxs([scene_idx])
-    b.initial_pose = sapien.Pose(p=[0.0, 0.0, 0.002])
+    b.initial_pose = sapien.Pose(p=[*BUILD_SPOTS["object"], 0.002])
     body = b.create_link_builder()
     body.set_name("body")
     walls = body_boxes(spec)
@@ -84,7 +86,7 @@ def build_platform(scene, name: str = "platform"):
     b.add_box_collision(pose=pose, half_size=list(PLATFORM_HALF))
     b.add_box_visual(pose=pose, half_size=list(PLATFORM_HALF),
                      material=sapien.render.RenderMaterial(base_color=[*PLATFORM_COLOR, 1.0]))
-    b.initial_pose = sapien.Pose()
+    b.initial_pose = sapien.Pose(p=[*BUILD_SPOTS["goal"], 0.0])
     return b.build_kinematic(name=name)
 
 
@@ -93,7 +95,7 @@ def build_ball(scene, name: str = "ball"):
     volume = 4 / 3 * np.pi * BALL_RADIUS ** 3
     b.add_sphere_collision(radius=BALL_RADIUS, density=BALL_MASS / volume)
     b.add_sphere_visual(radius=BALL_RADIUS, material=sapien.render.RenderMaterial(base_color=[0.1, 0.3, 0.9, 1.0]))
-    b.initial_pose = sapien.Pose(p=[0.0, 0.0, 2.0])
+    b.initial_pose = sapien.Pose(p=[*BUILD_SPOTS["extra"], BALL_RADIUS])
     return b.build(name=name)
 
 

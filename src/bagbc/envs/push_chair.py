@@ -11,11 +11,12 @@ Success: the chair's base within 0.15 m of the target (xy), tilted less than 0.0
 The observation holds the agent state and both hands' poses; where the chair and the target are
 must be read from the point cloud (state observations add them, for state baselines only).
 
-Measured on this 2-core machine, niced (``nice -n 19``) while a training study ran on both cores
-(load average ~4), ``pd_joint_delta_pos``, point clouds through
-``bagbc.sim.scene.make_observed_env`` (one 128x128 head camera, 1200 points, the observer's
-downsampling included): 75 env steps/s with bagbc's fast rendering (the default), 12.6 with the
-stock meshes (``--obs.render full``). At seed 0 the 1200 points hold 231 chair, 29 target and 940
+Measured on this 2-core machine, niced (``nice -n 19``) while a training study ran on both cores,
+``pd_joint_delta_pos``, point clouds through ``bagbc.sim.scene.make_observed_env`` (one 128x128
+head camera, 1200 points, the observer's downsampling included; benchmarks/bench_mobile.py):
+41-75 env steps/s with bagbc's fast rendering (the default) over three runs at load averages
+4-5.4 (the figure follows the study's load), 12.6 with the stock meshes (``render="full"``).
+At seed 0 the 1200 points hold 231 chair, 29 target and 940
 robot points (nothing else is left once the floor is dropped). The chairs (60 ids, 8.2-14.2 kg)
 rest still: after 100 steps at most 3.1 mm of drift, no tilt (see tests/test_mobile_tasks.py).
 Pushed by the robot's base at 0.4 m/s for 5 s, a chair rolls 1.2-1.7 m and stays upright; an
@@ -33,7 +34,8 @@ from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs import Articulation, Pose
 
 from bagbc.envs.chairs import SPLIT_IDS, ChairSpec, base_boxes, generate, seat_boxes
-from bagbc.envs.mobile_scene import QZ, MobileDualArmEnv, add_boxes, box_quat, robot_behind, tilt_angle, yaw_quat
+from bagbc.envs.mobile_scene import (BUILD_SPOTS, QZ, MobileDualArmEnv, add_boxes, box_quat, robot_behind, tilt_angle,
+                                     yaw_quat)
 from bagbc.registry import register_task
 from bagbc.sim.groups import ROBOT, GroupSpec
 
@@ -46,11 +48,11 @@ FACING_RANGE = 0.4 * np.pi
 #: Rubber-like casters on the floor.
 WHEEL_FRICTION = 0.6
 def build_chair(scene, spec: ChairSpec, name: str, scene_idx: int):
-    """Builds the chair articulation in one sub-scene; returns it with its root (base) at the origin."""
+    """Builds the chair articulation in one sub-scene (placed out of the way until an episode places it)."""
     b = scene.create_articulation_builder()
     b.disable_self_collisions = True  # wheels turn inside their forks, the seat sleeve over the post
     b.set_scene_idxs([scene_idx])
-    b.initial_pose = sapien.Pose(p=[0.0, 0.0, 0.002])
+    b.initial_pose = sapien.Pose(p=[*BUILD_SPOTS["object"], 0.002])
     base = b.create_link_builder()
     base.set_name("base")
     add_boxes(base, base_boxes(spec), spec.base_mass, spec.frame_color)
@@ -105,7 +107,7 @@ def build_target(scene, name: str = "target", radius: float = GOAL_RADIUS):
     b = scene.create_actor_builder()
     b.add_cylinder_visual(radius=radius, half_length=0.001, pose=sapien.Pose(p=[0, 0, 0.003], q=QZ),
                           material=sapien.render.RenderMaterial(base_color=[0.9, 0.15, 0.1, 1.0]))
-    b.initial_pose = sapien.Pose()
+    b.initial_pose = sapien.Pose(p=[*BUILD_SPOTS["goal"], 0.0])
     return b.build_kinematic(name=name)
 
 
@@ -167,9 +169,6 @@ class PushChairEnv(MobileDualArmEnv):
             self._place_robot(env_idx, xy, yaw)
 
     # -- task logic -------------------------------------------------------------------------------
-    def chair_position(self) -> torch.Tensor:
-        return self.chair.pose.p
-
     def evaluate(self):
         pose = self.chair.pose
         dist = torch.linalg.norm(pose.p[:, :2] - self.target.pose.p[:, :2], axis=1)
