@@ -8,7 +8,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-BENCHES = ["bench_data", "bench_model", "bench_train", "bench_eval", "bench_sampling"]
+BENCHES = ["bench_data", "bench_model", "bench_train", "bench_eval", "bench_sampling", "bench_mobile"]
 
 if __name__ == "__main__":
     wanted = sys.argv[1:] or BENCHES
