@@ -46,3 +46,32 @@ def test_a_study_refuses_to_replace_a_finished_run_of_other_settings(tmp_path):
     train_unless_done(cfg, runner=lambda name, done, fn: ran.append(done), replace=False)
     assert ran == [True]  # the same settings: reused, not retrained
     assert settings_differ(tmp_path / "nothing", cfg) is None
+
+
+def test_an_unfinished_run_of_the_same_settings_is_resumed_not_restarted(pick_small, tmp_path):
+    """A study stopped mid-training loses only the steps since the last checkpoint: the stage
+    resumes the run (bit for bit the uninterrupted run) instead of wiping it."""
+    import shutil
+
+    import torch
+    from safetensors.torch import load_file
+
+    def cfg(out):
+        return TrainConfig(data=[pick_small], out=out, preset="cpu-small", steps=6, batch_size=4,
+                           checkpoint_every=3, log_every=3, seed=5, overwrite=True,
+                           model=ModelOverrides(pn_hidden=8, embed_dim=8, heads=1, head_dim=8, mlp_dim=8, blocks=1,
+                                                head_hidden=8))
+
+    ref = train_unless_done(cfg(tmp_path / "ref"))
+    run = train_unless_done(cfg(tmp_path / "stopped"))
+    shutil.rmtree(run / "model")  # as if stopped after the step-3 checkpoint
+    shutil.rmtree(run / "checkpoints" / "step_0000006")
+    (run / "checkpoints" / "latest").write_text("step_0000003")
+    first = (run / "metrics.jsonl").read_text().splitlines()[0]
+    ran = []
+    train_unless_done(cfg(run), runner=lambda name, done, fn: (ran.append(done), fn()))
+    lines = (run / "metrics.jsonl").read_text().splitlines()
+    assert ran == [False] and lines[0] == first  # resumed: step 3's row is the first run's, not retrained
+    assert [json.loads(line)["step"] for line in lines] == [3, 6]
+    a, b = load_file(str(ref / "model" / "model.safetensors")), load_file(str(run / "model" / "model.safetensors"))
+    assert all(torch.equal(a[k], b[k]) for k in a)

@@ -31,10 +31,14 @@ def settings_differ(run: Path, cfg) -> list[str] | None:
     than ``cfg`` says, the fields that do not change what is learned (--log-every, --device, ...)
     aside; a field newer than the run counts with its default. None: no final model (or no
     readable run.json) there."""
-    from bagbc.train.config import RESUME_FREE, config_dict, with_defaults
-
     if not is_trained(run):
         return None
+    return _differences(run, cfg)
+
+
+def _differences(run: Path, cfg) -> list[str] | None:
+    from bagbc.train.config import RESUME_FREE, config_dict, with_defaults
+
     try:
         saved = with_defaults(json.loads((Path(run) / "run.json").read_text())["config"])
     except (OSError, json.JSONDecodeError, KeyError, TypeError, AttributeError):
@@ -61,8 +65,22 @@ def train_unless_done(cfg, name: str = "train", runner: Runner = _run_unless_don
     if differ and not replace:
         raise UserError(f"{cfg.out} holds a finished run trained with other settings ({', '.join(differ)}): "
                         "use another output folder, or delete that run to retrain it")
-    runner(name, differ == [], lambda: train(cfg))
+    runner(name, differ == [], lambda: train(_resumed(cfg) or cfg))
     return Path(cfg.out)
+
+
+def _resumed(cfg):
+    """``cfg`` as a resumption of its run folder, when that holds an unfinished run of the same
+    settings with a complete checkpoint (a stopped study loses only the steps since it); else None."""
+    from bagbc.train.checkpoint import latest_checkpoint
+    from bagbc.train.config import TrainConfig
+
+    run = Path(cfg.out)
+    if cfg.resume is not None or is_trained(run) or not run.is_dir() or latest_checkpoint(run) is None:
+        return None
+    if _differences(run, cfg) != []:
+        return None
+    return TrainConfig(resume=run, log_every=cfg.log_every, device=cfg.device)
 
 
 def evaluate_unless_done(cfg, name: str = "evaluate", runner: Runner = _run_unless_done) -> dict:
