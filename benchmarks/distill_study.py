@@ -35,10 +35,12 @@ import numpy as np
 from common import best_mean_seconds
 
 #: Student variants: DistillConfig fields on top of the defaults (the teacher's preset, steps and
-#: optimisation, 1 member, half of each batch augmented).
+#: optimisation, 1 member, half of each batch augmented). ``student-clean`` labels only the frames
+#: the teacher trained on (no perturbed ones): the demo's teacher never saw augmented inputs.
 VARIANTS = {
     "student": {},
     "student-dagger": {"dagger_episodes": 20, "dagger_rounds": 2},
+    "student-clean": {"augment": False},
 }
 
 
@@ -124,6 +126,10 @@ def main(argv: list[str] | None = None) -> dict:
         val[name] = {"success": s["success_once"], "return": s["return"], "episodes": s["episodes"]}
     chosen = max(val, key=lambda n: (val[n]["success"], val[n]["return"]))
     print(f"[distill-study] chosen on validation seeds: {chosen} ({val})", flush=True)
+    context = {}  # the teacher and the single learner on the same validation episodes (not for choosing)
+    for name, run in (("single", single), (f"ensemble{dcfg.members}", teacher)):
+        s = evaluation(run, [1], args.val_episodes)["summary"]["splits"]["all"]
+        context[name] = {"success": s["success_once"], "return": s["return"], "episodes": s["episodes"]}
 
     policies = {"single": single, f"ensemble{dcfg.members}": teacher, chosen: students[chosen]}
     success, rows = {}, []
@@ -146,9 +152,11 @@ def main(argv: list[str] | None = None) -> dict:
     lines += [f"| {k} | {m:+.3f} | [{lo:+.3f}, {hi:+.3f}] |" for k, (m, lo, hi) in diffs.items()]
     lines += ["", f"Validation (seed round 1, {args.val_episodes} episodes each): "
               + ", ".join(f"{n} {v['success']:.2f} (return {v['return']:.1f})" for n, v in val.items())
-              + f"; chosen: {chosen}. Test episodes: seeds {rows[0]['seeds'][0]}..{rows[0]['seeds'][1]}, "
+              + f"; chosen: {chosen}. On the same validation episodes, for context: "
+              + ", ".join(f"{n} {v['success']:.2f}" for n, v in context.items())
+              + f". Test episodes: seeds {rows[0]['seeds'][0]}..{rows[0]['seeds'][1]}, "
               f"limit {dcfg.max_steps} steps, episodes end at success."]
-    study = {"env": dcfg.env, "validation": val, "chosen": chosen, "test": rows,
+    study = {"env": dcfg.env, "validation": val, "validation_context": context, "chosen": chosen, "test": rows,
              "differences": {k: {"mean": m, "ci95": [lo, hi]} for k, (m, lo, hi) in diffs.items()}}
     (out / "table.md").write_text("\n".join(lines) + "\n")
     (out / "study.json").write_text(json.dumps(study, indent=1))
