@@ -33,6 +33,8 @@ import torch
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs import Articulation, Pose
 
+from bagbc.envs.chair_expert import CONTROL_MODE as EXPERT_CONTROL_MODE
+from bagbc.envs.chair_expert import solve_push_chair
 from bagbc.envs.chairs import SPLIT_IDS, ChairSpec, base_boxes, generate, seat_boxes
 from bagbc.envs.mobile_scene import (BUILD_SPOTS, QZ, MobileDualArmEnv, add_boxes, box_quat, robot_behind, tilt_angle,
                                      yaw_quat)
@@ -120,7 +122,7 @@ def chair_object(env) -> str:
 CHAIR_GROUPS = GroupSpec(("chair", "target", "robot"), (("@attr:chair_links",), ("target",), ROBOT))
 
 
-@register_task("BagbcPushChair-v1", expert=None, groups=CHAIR_GROUPS, splits=tuple(SPLIT_IDS),
+@register_task("BagbcPushChair-v1", expert=solve_push_chair, expert_control_mode=EXPERT_CONTROL_MODE, groups=CHAIR_GROUPS, splits=tuple(SPLIT_IDS),
                object_name=chair_object)
 @register_env("BagbcPushChair-v1", max_episode_steps=200)
 class PushChairEnv(MobileDualArmEnv):
