@@ -1,76 +1,70 @@
-"""A state-feedback expert for ``BagbcPushChair-v1``: the base's front face pushes the chair
-toward the target. NOT yet reliable: see "Measured" below.
+"""A state-feedback expert for ``BagbcPushChair-v1``: the robot grips the top of the chair's back
+with its left hand, then drives the base so that the held chair goes onto the target and stops.
 
 As the cabinet expert (:mod:`bagbc.envs.cabinet_expert`), every action is a function of the
-current privileged state (the chair's position, velocity and collision shapes, the target's
-position, the base's pose, the arm joints), with one rule for every chair and no phases on a
-clock: the same state always gets the same action.
+current privileged state (the chair's pose, shapes and seat, the target, the robot's joints),
+with one rule for every chair and no phases on a clock: the same state always gets the same action.
 
-The rule, each step: ``d`` is the unit vector from the chair to the target. The base turns to
-face ``d`` (the turning fades out within :data:`TURN_FADE` of the target, where ``d`` swings);
-it drives forward at the speed wanted of the chair, ``COAST_RATE * (distance + COAST_MARGIN)``
-capped at :data:`MAX_SPEED` (the profile a chair slowing by its rolling resistance alone, at
-rate ``COAST_RATE``, would follow), plus a closing speed proportional to the gap between the
-base's front face and the nearest low point of the chair (read from the chair's collision
-shapes), the closing only while the chair runs slower than wanted; it stops once the chair is
-within :data:`ARRIVED` of the target or past it. Both arms go to :data:`ARM_POSE` (raised, out
-of the way of the chair's back) at the Panda's delta rate; the grippers stay open, the torso down.
+The rule, each step (``d``: the unit vector from the chair to the target; the grip: the top
+edge's centre of the chair's highest centred back panel, :func:`back_grip_local`):
 
-It drives ``pd_joint_delta_pos`` (base velocities in the base's frame).
+- the torso rises to :data:`TORSO_LIFT`; the right arm goes to :data:`ARM_POSE` (raised, out of
+  the chair's way); the left tool goes, by inverse kinematics on the robot's own model at the
+  current joints (SAPIEN's Pinocchio model, the left arm's 7 joints), toward a point above the
+  grip, hand down, fingers closing across the back; as it lines up above the grip it descends
+  onto it (a continuous function of the misalignment, as the cabinet expert's), and at the grip
+  it closes; moves are cut into steps of at most :data:`TOOL_STEP`;
+- until the fingers hold the back, the base faces ``d`` and drives to where the grip lies
+  :data:`REACH_AHEAD` ahead of it and :data:`REACH_SIDE` to its left, never closer to the chair's
+  low parts than :data:`FACE_CLEARANCE`;
+- once they hold it (fingers closed on something, the tool at the grip), the base carries the
+  chair: its velocity is ``CARRY_GAIN`` times the chair's offset from the target (capped at
+  :data:`MAX_CARRY`), without turning, so that the chair comes to rest on the target.
 
-Measured (``python benchmarks/mobile_expert_check.py --tasks chair``, seeds 0..19, niced on the
-2-core machine, ~15 s a split): training chairs 5/20, test chairs 13/20; successful episodes
-92-170 steps (of 200); still steps 0% (every action moves something: the base's command never
-reaches 0 before success). Most successes end at 0.14-0.15 m: the chair enters the 0.15 m circle
-while moving slower than the task's "static" 0.1 m/s, which counts.
+It drives ``pd_joint_delta_pos`` (arm joints and torso as deltas, base velocities in its frame).
 
-What limits it (seeds 0..9 of the training split, measured with the contact forces between the
-base and the chair): the chair is rarely pushed, it mostly coasts. Of the steps on which it
-moved faster than 0.05 m/s, 1044 of 1362 (77%) had no contact with the base: each contact
-launches the chair ahead at about the base's speed and the light rolling resistance (chairs coast
-with a decay rate down to ~0.2 /s, so from 0.1 m/s they roll another ~0.5 m) lets it run on.
-A pusher can only push: it cannot brake a coasting chair, nor turn one, so the chair stops
-short, or rolls past the target, or past its side (while in contact, the chair's velocity is
-within a median 15 degrees, 90th percentile 28, of the base's heading: the casters resist a
-change of direction). Variants tried, training split 0..19, in the order tried: "stay
-behind the chair on the target line, facing it", arms tucked as at rest, 2/20 (the chair's back
-met one hand first: a single high contact that could not steer it); the same with a gap-closing
-approach read from the chair's shapes 2/20 (approaching at up to 0.6 m/s, the impact launched
-chairs at 0.63 m/s); facing the chair's centre instead of ``d`` 0/20; the arms raised 3/20; the
-rule above with sideways centring gains 0 / 0.4 and yaw gains 1 / 3: 3-5/20 (kept: 0 and 1). What would
-lift it: holding the chair (a gripper on the back or the post, so that the base can brake it),
-which needs arm inverse kinematics this expert does not have yet.
+Measured: see the end of this docstring (filled in from benchmarks/mobile_expert_check.py).
+
+Earlier, a pushing expert (the base's front face as the bumper, no grasp) reached 5/20 training
+and 13/20 test chairs (seeds 0..19): the chairs coast (rolling resistance decays their speed at
+rates down to ~0.2 /s) so that of the steps a chair moved faster than 0.05 m/s, 77% had no
+contact with the base (seeds 0..9): a pusher could neither brake nor turn them. Holding the back
+lets the base brake and steer the chair.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from transforms3d.quaternions import mat2quat, quat2mat
 
 #: The control mode this expert drives in.
 CONTROL_MODE = "pd_joint_delta_pos"
-#: The base's half length (its front face is this far ahead of its centre, m).
+#: The base's front face (m ahead of its centre), half width, top height.
 BASE_HALF, BASE_WIDTH, BASE_TOP = 0.3, 0.26, 0.31
-#: The chair's speed wanted, COAST_RATE * (distance + COAST_MARGIN) capped at MAX_SPEED (m/s):
-#: a chair whose rolling resistance slows it at a rate of at least COAST_RATE (1/s) stays against
-#: the base all the way, and passes 0.12 m from the target at 0.09 m/s (under "static"'s 0.1).
-COAST_RATE, COAST_MARGIN, MAX_SPEED = 0.2, 0.33, 0.35
-#: Gain (1/s) on the gap between the base's front face and the chair, the most the closing may add
-#: (m/s), and the yaw gain (rad/s per rad).
-ALONG_GAIN, MAX_APPROACH, YAW_GAIN = 1.0, 0.4, 1.0
-#: Gain (1/s) on the chair centre's sideways offset from the base's axis.
-CENTRE_GAIN = 0.0
-#: Distance (m) from the target at which the chair counts as arrived: the base stops pushing.
-ARRIVED = 0.04
-#: Distance (m) over which the turning toward the push direction fades out near the target.
-TURN_FADE = 0.25
-
-#: The arms' pose while pushing (each arm's 7 joints): raised, out of the way of the chair's back,
-#: so that the chair touches only the base's front face (with the tucked arms of the rest pose the
-#: chair's back met one hand first: a single high contact that could not steer the chair).
+#: Where the base stands for the grasp: the grip this far ahead of its centre and this far to the
+#: left (m); the torso's lift (m).
+REACH_AHEAD, REACH_SIDE, TORSO_LIFT = 0.45, 0.12, 0.25
+#: The pre-grasp point lies this far above the grip; the tool centre goes this far below the edge.
+PREGRASP_UP, GRASP_DEPTH = 0.10, 0.03
+#: Tool position errors (m): below ALIGN_TOL (sideways) it descends, below GRASP_TOL it closes.
+ALIGN_TOL, GRASP_TOL = 0.02, 0.015
+#: The most the tool's target moves ahead of the tool in one step (m).
+TOOL_STEP = 0.04
+#: Finger opening (m, each finger's joint): below CLOSED_Q closed on the back (the backs are
+#: 35-62 mm thick across), below EMPTY_Q closed on nothing.
+CLOSED_Q, EMPTY_Q = 0.036, 0.004
+#: Base gains: position (1/s), the speed cap while approaching (m/s), the yaw gain (rad/s per rad),
+#: the least gap (m) kept between the base's front face and the chair's low parts.
+BASE_GAIN, MAX_APPROACH, YAW_GAIN, FACE_CLEARANCE = 2.0, 0.5, 2.0, 0.03
+#: Carrying: velocity per metre of the chair's offset from the target (1/s) and its cap (m/s).
+CARRY_GAIN, MAX_CARRY = 1.2, 0.45
+#: The free arm's pose (7 joints): raised, out of the way of the chair's back.
 ARM_POSE = np.array([0.0, -0.5, 0.0, -0.5, 0.0, 1.5, np.pi / 4])
-ARM_STEP = 0.1  # rad per unit of arm action (the Panda's delta limit)
+ARM_STEP, TORSO_STEP = 0.1, 0.05  # rad / m per unit of action (the delta limits)
+GRIP_ARM, FREE_ARM = "left", "right"
 ARMS = {"left": slice(0, 7), "right": slice(8, 15)}
-LEFT_GRIPPER, RIGHT_GRIPPER, BASE = 7, 15, slice(17, 20)
+GRIPPER = {"left": 7, "right": 15}
+TORSO, BASE = 16, slice(17, 20)
 YAW_SCALE = 1.57  # the base's yaw action is normalised: 1 -> 1.57 rad/s
 
 
@@ -105,17 +99,61 @@ def chair_points(env) -> np.ndarray:
     return np.concatenate(out)
 
 
-def read_state(env) -> dict:
-    """What the expert reads (env 0 of the batch)."""
+def back_grip_local(spec) -> np.ndarray:
+    """The top edge's centre of the chair's highest centred back panel, in the seat link's frame."""
+    from bagbc.envs.chairs import seat_boxes
+
+    best = None
+    for b in seat_boxes(spec):
+        if b.pitch == 0.0 or b.yaw != 0.0 or abs(b.center[1]) > 1e-9:
+            continue  # not a centred back panel
+        up = np.array([np.sin(b.pitch), 0.0, np.cos(b.pitch)])  # the panel's +z, pitched
+        top = np.asarray(b.center, float) + up * b.half[2]
+        if best is None or top[2] > best[2]:
+            best = top
+    return best
+
+
+def _arm_model(env):
     u = env.unwrapped
-    base = u.agent.base_pose()[0].cpu().numpy().astype(float)
-    qpos = u.agent.robot.get_qpos()[0].cpu().numpy().astype(float)
-    names = [j.name for j in u.agent.robot.active_joints]
-    arms = {side: qpos[[names.index(f"{side}_panda_joint{i}") for i in range(1, 8)]] for side in ARMS}
-    return dict(chair=u.chair.pose.p[0, :2].cpu().numpy().astype(float), arms=arms,
-                chair_vel=u.chair.root_linear_velocity[0, :2].cpu().numpy().astype(float),
+    cache = getattr(u, "_bagbc_arm_model", None)
+    if cache is None:
+        robot = u.agent.robot
+        pm = robot._objs[0].create_pinocchio_model()
+        tcp = [link.name for link in robot.links].index(f"{GRIP_ARM}_panda_hand_tcp")
+        names = [j.name for j in robot.active_joints]
+        arms = {side: [names.index(f"{side}_panda_joint{i}") for i in range(1, 8)] for side in ARMS}
+        fingers = {side: names.index(f"{side}_panda_finger_joint1") for side in ARMS}
+        mask = np.zeros(len(names), dtype=np.int32)
+        mask[arms[GRIP_ARM]] = 1
+        cache = dict(pm=pm, tcp=tcp, arms=arms, fingers=fingers, mask=mask, torso=names.index("torso_lift_joint"))
+        u._bagbc_arm_model = cache
+    return cache
+
+
+def read_state(env) -> dict:
+    """What the expert reads (env 0 of the batch), and an inverse-kinematics function of it."""
+    import sapien
+
+    u = env.unwrapped
+    m = _arm_model(env)
+    qpos = u.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
+    seat = next(link for link in u.chairs[0].links if link.name.endswith("seat")).pose.sp
+    seat_R = quat2mat(seat.q)
+    tcp = u.agent.tcps[GRIP_ARM].pose.sp
+
+    def ik(p, R) -> np.ndarray:
+        q, _, _ = m["pm"].compute_inverse_kinematics(m["tcp"], sapien.Pose(p=p, q=mat2quat(R)), initial_qpos=qpos,
+                                                     active_qmask=m["mask"], max_iterations=50)
+        return np.asarray(q)[m["arms"][GRIP_ARM]]
+
+    return dict(chair=u.chair.pose.p[0, :2].cpu().numpy().astype(float),
                 target=u.target.pose.p[0, :2].cpu().numpy().astype(float),
-                base=base, points=chair_points(env))
+                base=u.agent.base_pose()[0].cpu().numpy().astype(float), points=chair_points(env),
+                grip=np.asarray(seat.p, float) + seat_R @ back_grip_local(u.specs[0]), seat_x=seat_R[:, 0],
+                tcp_p=np.asarray(tcp.p, float), tcp_R=quat2mat(tcp.q),
+                arms={side: qpos[idx] for side, idx in m["arms"].items()},
+                finger=float(qpos[m["fingers"][GRIP_ARM]]), torso=float(qpos[m["torso"]]), ik=ik)
 
 
 def expert_action(s: dict) -> np.ndarray:
@@ -127,35 +165,59 @@ def expert_action(s: dict) -> np.ndarray:
     yaw = base[2]
     h = np.array([np.cos(yaw), np.sin(yaw)])
     hp = np.array([-h[1], h[0]])
-    rel = chair - base[:2]
-    xc, yc = float(rel @ h), float(rel @ hp)  # the chair's centre in the base's frame
-    # the gap: how far the chair's nearest low point (what the front face touches) lies ahead of the face
-    pts = s["points"]
-    low = pts[pts[:, 2] < BASE_TOP + 0.02, :2] - base[:2]
-    ahead, side = low @ h, low @ hp
-    band = np.abs(side) < BASE_WIDTH
-    gap = float(ahead[band].min()) - BASE_HALF if band.any() else xc - BASE_HALF - 0.3
-    ahead_of_chair = float(to_target @ h)  # < 0: the chair has passed the target
-    speed = 0.0 if dist < ARRIVED or ahead_of_chair < 0 else min(COAST_RATE * (dist + COAST_MARGIN), MAX_SPEED)
-    # close the gap only while the chair runs slower than wanted (catching up with a chair that
-    # coasts faster would kick it on)
-    closing = min(ALONG_GAIN * max(gap, 0.0), MAX_APPROACH) if float(s["chair_vel"] @ h) < speed else 0.0
-    v_world = (speed + closing) * h + CENTRE_GAIN * yc * hp
-    v_base = np.array([v_world @ h, v_world @ hp])
-    yaw_err = _wrap(float(np.arctan2(d[1], d[0])) - yaw)
     a = np.zeros(20, dtype=np.float32)
-    a[[LEFT_GRIPPER, RIGHT_GRIPPER]] = 1.0  # open, as the rest pose
-    for side, idx in ARMS.items():
-        a[idx] = np.clip((ARM_POSE - s["arms"][side]) / ARM_STEP, -1, 1)
-    # near the target the push direction swings with every centimetre: turn less there
-    turn = YAW_GAIN * yaw_err * float(np.clip((dist - ARRIVED) / TURN_FADE, 0.0, 1.0))
-    a[BASE] = [*np.clip(v_base, -1, 1), np.clip(turn / YAW_SCALE, -1, 1)]
+    a[GRIPPER[FREE_ARM]] = 1.0
+    a[ARMS[FREE_ARM]] = np.clip((ARM_POSE - s["arms"][FREE_ARM]) / ARM_STEP, -1, 1)
+    a[TORSO] = np.clip((TORSO_LIFT - s["torso"]) / TORSO_STEP, -1, 1)
+    # the grasp: hand down, fingers closing across the back (the sign nearer the hand's current one)
+    grasp = s["grip"] - np.array([0.0, 0.0, GRASP_DEPTH])
+    closing = np.array([s["seat_x"][0], s["seat_x"][1], 0.0])
+    closing /= max(np.linalg.norm(closing), 1e-6)
+    if closing @ s["tcp_R"][:, 1] < 0:
+        closing = -closing
+    approach = np.array([0.0, 0.0, -1.0])
+    goal_R = np.stack([np.cross(closing, approach), closing, approach], axis=1)
+    tcp = s["tcp_p"]
+    err = grasp - tcp
+    holding = EMPTY_Q < s["finger"] < CLOSED_Q and np.linalg.norm(err) < 0.04
+    gripper = 1.0
+    if holding or np.linalg.norm(err) < GRASP_TOL:
+        goal, gripper = grasp, -1.0
+    else:  # above the grip, descending onto it as the tool lines up over it
+        misalign = float(np.linalg.norm(err[:2])) / ALIGN_TOL
+        goal = grasp + np.array([0.0, 0.0, PREGRASP_UP * float(np.clip(misalign - 0.5, 0.0, 1.0))])
+    step = goal - tcp
+    if tcp[2] < goal[2] - 0.03:  # below the goal: rise first, so the hand clears the back's edge
+        step[:2] *= 0.3
+    n = float(np.linalg.norm(step))
+    q_goal = s["ik"](tcp + step * min(1.0, TOOL_STEP / max(n, 1e-9)), goal_R)
+    a[ARMS[GRIP_ARM]] = np.clip((q_goal - s["arms"][GRIP_ARM]) / ARM_STEP, -1, 1)
+    a[GRIPPER[GRIP_ARM]] = gripper
+    if holding:  # carry the chair onto the target, without turning
+        v_world = CARRY_GAIN * to_target
+        sp = float(np.linalg.norm(v_world))
+        if sp > MAX_CARRY:
+            v_world *= MAX_CARRY / sp
+        turn = 0.0
+    else:  # to where the grip lies ahead and to the left, facing d, clear of the chair's low parts
+        want = s["grip"][:2] - REACH_AHEAD * h - REACH_SIDE * hp
+        e = want - base[:2]
+        pts = s["points"]
+        low = pts[pts[:, 2] < BASE_TOP + 0.02, :2] - base[:2]
+        ahead, side = low @ h, low @ hp
+        band = np.abs(side) < BASE_WIDTH + 0.05
+        gap = float(ahead[band].min()) - BASE_HALF if band.any() else 1.0
+        fwd = min(BASE_GAIN * float(e @ h), BASE_GAIN * (gap - FACE_CLEARANCE))
+        v_world = np.clip(fwd, -MAX_APPROACH, MAX_APPROACH) * h + np.clip(BASE_GAIN * float(e @ hp), -MAX_APPROACH,
+                                                                           MAX_APPROACH) * hp
+        turn = YAW_GAIN * _wrap(float(np.arctan2(d[1], d[0])) - yaw)
+    a[BASE] = [float(np.clip(v_world @ h, -1, 1)), float(np.clip(v_world @ hp, -1, 1)), np.clip(turn / YAW_SCALE, -1, 1)]
     return a
 
 
 def solve_push_chair(env, seed=None, max_steps: int | None = None):
-    """Reset with ``seed`` and push until success or the step limit; returns the last step's
-    results (the last one's info says whether it succeeded), as the other experts do."""
+    """Reset with ``seed`` and drive the expert until success or the step limit; returns the last
+    step's results (its info says whether it succeeded), as the other experts do."""
     import torch
 
     env.reset(seed=seed)
