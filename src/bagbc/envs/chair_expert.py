@@ -56,6 +56,9 @@ CLOSED_Q, EMPTY_Q = 0.036, 0.004
 #: Base gains: position (1/s), the speed cap while approaching (m/s), the yaw gain (rad/s per rad),
 #: the least gap (m) kept between the base's front face and the chair's low parts.
 BASE_GAIN, MAX_APPROACH, YAW_GAIN, FACE_CLEARANCE = 2.0, 0.5, 2.0, 0.03
+#: While approaching, the gap is measured over the face's width plus SIDE_MARGIN each side (m),
+#: and the base keeps LATERAL_BACKOFF (m per m) farther back per metre of its sideways error.
+SIDE_MARGIN, LATERAL_BACKOFF = 0.1, 1.0
 #: Carrying: velocity per metre of the chair's offset from the target (1/s) and its cap (m/s).
 CARRY_GAIN, MAX_CARRY = 1.2, 0.45
 #: The free arm's pose (7 joints): raised, out of the way of the chair's back.
@@ -205,9 +208,11 @@ def expert_action(s: dict) -> np.ndarray:
         pts = s["points"]
         low = pts[pts[:, 2] < BASE_TOP + 0.02, :2] - base[:2]
         ahead, side = low @ h, low @ hp
-        band = np.abs(side) < BASE_WIDTH + 0.05
+        band = np.abs(side) < BASE_WIDTH + SIDE_MARGIN
         gap = float(ahead[band].min()) - BASE_HALF if band.any() else 1.0
-        fwd = min(BASE_GAIN * float(e @ h), BASE_GAIN * (gap - FACE_CLEARANCE))
+        # close in only as the sideways error goes (so the base's corners do not sweep into the chair)
+        lateral = abs(float(e @ hp))
+        fwd = min(BASE_GAIN * float(e @ h), BASE_GAIN * (gap - FACE_CLEARANCE - LATERAL_BACKOFF * lateral))
         v_world = np.clip(fwd, -MAX_APPROACH, MAX_APPROACH) * h + np.clip(BASE_GAIN * float(e @ hp), -MAX_APPROACH,
                                                                            MAX_APPROACH) * hp
         turn = YAW_GAIN * _wrap(float(np.arctan2(d[1], d[0])) - yaw)
