@@ -45,7 +45,7 @@ BASE_HALF, BASE_WIDTH, BASE_TOP = 0.3, 0.26, 0.31
 #: left (m); the torso's lift (m).
 REACH_AHEAD, REACH_SIDE, TORSO_LIFT = 0.45, 0.12, 0.25
 #: The pre-grasp point lies this far above the grip; the tool centre goes this far below the edge.
-PREGRASP_UP, GRASP_DEPTH = 0.10, 0.03
+PREGRASP_UP, GRASP_DEPTH = 0.15, 0.03
 #: Tool position errors (m): below ALIGN_TOL (sideways) it descends, below GRASP_TOL it closes.
 ALIGN_TOL, GRASP_TOL = 0.02, 0.015
 #: The most the tool's target moves ahead of the tool in one step (m).
@@ -202,7 +202,7 @@ def expert_action(s: dict) -> np.ndarray:
         if sp > MAX_CARRY:
             v_world *= MAX_CARRY / sp
         turn = 0.0
-    else:  # to where the grip lies ahead and to the left, facing d, clear of the chair's low parts
+    else:  # to where the grip lies ahead and to the left, facing the seat's front, clear of the chair's low parts
         want = s["grip"][:2] - REACH_AHEAD * h - REACH_SIDE * hp
         e = want - base[:2]
         pts = s["points"]
@@ -215,7 +215,7 @@ def expert_action(s: dict) -> np.ndarray:
         fwd = min(BASE_GAIN * float(e @ h), BASE_GAIN * (gap - FACE_CLEARANCE - LATERAL_BACKOFF * lateral))
         v_world = np.clip(fwd, -MAX_APPROACH, MAX_APPROACH) * h + np.clip(BASE_GAIN * float(e @ hp), -MAX_APPROACH,
                                                                            MAX_APPROACH) * hp
-        turn = YAW_GAIN * _wrap(float(np.arctan2(d[1], d[0])) - yaw)
+        turn = YAW_GAIN * _wrap(float(np.arctan2(s["seat_x"][1], s["seat_x"][0])) - yaw)  # behind the back
     a[BASE] = [float(np.clip(v_world @ h, -1, 1)), float(np.clip(v_world @ hp, -1, 1)), np.clip(turn / YAW_SCALE, -1, 1)]
     return a
 
