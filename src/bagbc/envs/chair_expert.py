@@ -43,7 +43,7 @@ CONTROL_MODE = "pd_joint_delta_pos"
 BASE_HALF, BASE_WIDTH, BASE_TOP = 0.3, 0.26, 0.31
 #: Where the base stands for the grasp: the grip this far ahead of its centre and this far to the
 #: left (m); the torso's lift (m).
-REACH_AHEAD, REACH_SIDE, TORSO_LIFT = 0.45, 0.12, 0.25
+REACH_AHEAD, REACH_SIDE, TORSO_LIFT = 0.55, 0.12, 0.25
 #: The pre-grasp point lies this far above the grip; the tool centre goes this far below the edge.
 PREGRASP_UP, GRASP_DEPTH = 0.15, 0.03
 #: Tool position errors (m): below ALIGN_TOL (sideways) it descends, below GRASP_TOL it closes.
