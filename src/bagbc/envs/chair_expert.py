@@ -60,7 +60,7 @@ BASE_GAIN, MAX_APPROACH, YAW_GAIN, FACE_CLEARANCE = 2.0, 0.5, 2.0, 0.03
 #: and the base keeps LATERAL_BACKOFF (m per m) farther back per metre of its sideways error.
 SIDE_MARGIN, LATERAL_BACKOFF = 0.1, 1.0
 #: Carrying: velocity per metre of the chair's offset from the target (1/s) and its cap (m/s).
-CARRY_GAIN, MAX_CARRY = 2.0, 0.6
+CARRY_GAIN, MAX_CARRY = 1.6, 0.5
 #: The free arm's pose (7 joints): raised, out of the way of the chair's back.
 ARM_POSE = np.array([0.0, -0.5, 0.0, -0.5, 0.0, 1.5, np.pi / 4])
 ARM_STEP, TORSO_STEP = 0.1, 0.05  # rad / m per unit of action (the delta limits)
