@@ -2,8 +2,9 @@
 demonstrations go through the whole flow (collect -> convert -> train -> eval), each stage as the
 command line runs it.
 
-Seeds chosen from benchmarks/mobile_expert_check.py's per-episode lines (``-v``): PushChair
-training seed 4 (chair-5, solved in 124 steps) and test seed 6 (chair-1009, 93 steps).
+PushChair: the expert solved every one of seeds 0..59 of the training and the test split
+(benchmarks/mobile_expert_check.py); the tests take training seed 4 (chair-5) and test seed 6
+(chair-1009).
 """
 
 from __future__ import annotations
