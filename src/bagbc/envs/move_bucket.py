@@ -31,6 +31,8 @@ import torch
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs import Articulation, Pose
 
+from bagbc.envs.bucket_expert import CONTROL_MODE as EXPERT_CONTROL_MODE
+from bagbc.envs.bucket_expert import solve_move_bucket
 from bagbc.envs.buckets import (BALL_MASS, BALL_RADIUS, SPLIT_IDS, BucketSpec, body_boxes, generate, handle_boxes,
                                 handle_limit)
 from bagbc.envs.mobile_scene import (BUILD_SPOTS, QZ, MobileDualArmEnv, add_boxes, box_quat, robot_behind, tilt_angle,
@@ -107,7 +109,8 @@ def bucket_object(env) -> str:
 BUCKET_GROUPS = GroupSpec(("bucket", "platform", "robot"), (("@attr:bucket_links",), ("platform",), ROBOT))
 
 
-@register_task("BagbcMoveBucket-v1", expert=None, groups=BUCKET_GROUPS, splits=tuple(SPLIT_IDS),
+@register_task("BagbcMoveBucket-v1", expert=solve_move_bucket, expert_control_mode=EXPERT_CONTROL_MODE,
+               groups=BUCKET_GROUPS, splits=tuple(SPLIT_IDS),
                object_name=bucket_object)
 @register_env("BagbcMoveBucket-v1", max_episode_steps=200)
 class MoveBucketEnv(MobileDualArmEnv):
