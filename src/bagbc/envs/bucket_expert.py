@@ -38,10 +38,10 @@ from bagbc.envs.chair_expert import (ARM_POSE, ARM_STEP, ARMS, BASE, BASE_HALF, 
 
 #: The control mode this expert drives in.
 CONTROL_MODE = "pd_joint_delta_pos"
-REACH_AHEAD, REACH_SIDE, TORSO_LIFT = 0.55, 0.12, 0.25
+REACH_AHEAD, REACH_SIDE, TORSO_LIFT = 0.55, 0.12, 0.0
 #: Above the grip (m) for the pre-grasp; how far below the bar's centre the tool centre goes.
-PREGRASP_UP, GRASP_DEPTH = 0.12, 0.0
-ALIGN_TOL, GRASP_TOL = 0.015, 0.012
+PREGRASP_UP, GRASP_DEPTH = 0.12, 0.015
+ALIGN_TOL, GRASP_TOL, ALONG_TOL = 0.015, 0.012, 0.03
 TOOL_STEP = 0.04
 #: Finger opening (m, each finger's joint): below CLOSED_Q closed on the bar (8-25 mm thick),
 #: below EMPTY_Q closed on nothing.
@@ -198,10 +198,12 @@ def expert_action(s: dict) -> np.ndarray:
                 if fwd > fwd_cap:
                     v_world = v_world + (fwd_cap - fwd) * h
     else:
-        if np.linalg.norm(err) < GRASP_TOL:
+        # errors across the bar (the fingers' closing axis), along it and up
+        across, along = abs(float(err @ closing)), abs(float(err @ goal_R[:, 0]))
+        if across < GRASP_TOL and along < ALONG_TOL and abs(float(err[2])) < GRASP_TOL:
             goal, gripper = grasp, -1.0
         else:
-            misalign = float(np.linalg.norm(err[:2])) / ALIGN_TOL
+            misalign = max(across / ALIGN_TOL, along / (2 * ALONG_TOL))
             goal = grasp + np.array([0.0, 0.0, PREGRASP_UP * float(np.clip(misalign - 0.5, 0.0, 1.0))])
         want = s["grip"][:2] - REACH_AHEAD * h - REACH_SIDE * hp
         e = want - base[:2]
