@@ -48,7 +48,7 @@ TOOL_STEP = 0.04
 CLOSED_Q, EMPTY_Q = 0.03, 0.002
 BASE_GAIN, MAX_APPROACH, YAW_GAIN, FACE_CLEARANCE = 2.0, 0.5, 2.0, 0.04
 SIDE_MARGIN, LATERAL_BACKOFF = 0.1, 1.0
-CARRY_GAIN, MAX_CARRY, CARRY_DV = 1.5, 0.4, 0.02
+CARRY_GAIN, MAX_CARRY, CARRY_DV = 1.5, 0.5, 0.03
 #: How far the bucket's bottom clears the platform's top while carried (m).
 LIFT_MARGIN = 0.06
 #: Set down when within OVER_TOL (m) of the platform's centre, or when the base is blocked by the
