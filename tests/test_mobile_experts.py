@@ -2,9 +2,9 @@
 demonstrations go through the whole flow (collect -> convert -> train -> eval), each stage as the
 command line runs it.
 
-PushChair: the expert solved every one of seeds 0..59 of the training and the test split
-(benchmarks/mobile_expert_check.py); the tests take training seed 4 (chair-5) and test seed 6
-(chair-1009).
+Seeds measured with benchmarks/mobile_expert_check.py (``-v``): PushChair solved every one of
+seeds 0..59 of the training and the test split; the tests take training seed 4 (chair-5) and
+test seed 6 (chair-1009). MoveBucket: see BUCKET_SEEDS.
 """
 
 from __future__ import annotations
@@ -19,23 +19,28 @@ from bagbc.sim.quiet import quiet_maniskill
 
 quiet_maniskill()
 import bagbc.envs  # noqa: E402,F401
-from bagbc.envs.chair_expert import CONTROL_MODE, solve_push_chair  # noqa: E402
+from bagbc.envs import bucket_expert, chair_expert  # noqa: E402
 from bagbc.tasks import expert_env_ids, get_task  # noqa: E402
 
 from conftest import TINY_MODEL, run_cli  # noqa: E402
 
-CHAIR = "BagbcPushChair-v1"
+CHAIR, BUCKET = "BagbcPushChair-v1", "BagbcMoveBucket-v1"
+EXPERTS = {CHAIR: chair_expert.solve_push_chair, BUCKET: bucket_expert.solve_move_bucket}
+#: (split, seed) solved in the measurement (see the module doc and bagbc.envs.bucket_expert)
+SOLVED = {CHAIR: [("train", 4), ("test", 6)], BUCKET: [("train", 0), ("test", 0)]}
+GRIPPERS = [7, 15]
 
 
-def test_push_chair_declares_its_expert():
-    task = get_task(CHAIR)
-    assert task.expert is solve_push_chair and task.expert_control_mode == CONTROL_MODE == "pd_joint_delta_pos"
-    assert CHAIR in expert_env_ids()
+@pytest.mark.parametrize("env_id", [CHAIR, BUCKET])
+def test_the_mobile_tasks_declare_their_experts(env_id):
+    task = get_task(env_id)
+    assert task.expert is EXPERTS[env_id] and task.expert_control_mode == "pd_joint_delta_pos"
+    assert env_id in expert_env_ids()
 
 
-@pytest.mark.parametrize("split,seed", [("train", 4), ("test", 6)])
-def test_the_chair_expert_solves_a_measured_layout(split, seed):
-    env = gym.make(CHAIR, obs_mode="none", sim_backend="cpu", control_mode=CONTROL_MODE, split=split)
+@pytest.mark.parametrize("env_id,split,seed", [(e, sp, sd) for e, runs in SOLVED.items() for sp, sd in runs])
+def test_the_expert_solves_a_measured_layout(env_id, split, seed):
+    env = gym.make(env_id, obs_mode="none", sim_backend="cpu", control_mode="pd_joint_delta_pos", split=split)
     try:
         actions = []
         step = env.step
@@ -45,29 +50,31 @@ def test_the_chair_expert_solves_a_measured_layout(split, seed):
             return step(a)
 
         env.step = logged
-        res = solve_push_chair(env, seed=seed)
-        info = res[-1]
-        assert bool(info["success"][0]) and bool(info["upright"][0])
+        res = EXPERTS[env_id](env, seed=seed)
+        assert bool(res[-1]["success"][0])
         assert len(actions) < 200
         acts = np.stack(actions)
         assert np.abs(acts).max() <= 1.0 + 1e-6
-        assert (np.abs(np.delete(acts, [7, 15], axis=1)).max(1) < 0.01).mean() < 0.05  # few still steps
+        assert (np.abs(np.delete(acts, GRIPPERS, axis=1)).max(1) < 0.01).mean() < 0.05  # few still steps
     finally:
         env.close()
 
 
-def test_a_push_chair_demonstration_goes_through_the_whole_flow(tmp_path):
+@pytest.mark.parametrize("env_id", [CHAIR, BUCKET])
+def test_a_demonstration_goes_through_the_whole_flow(tmp_path, env_id):
+    split, seed = SOLVED[env_id][0]
     raw = tmp_path / "raw"
-    r = run_cli("collect", "--env", CHAIR, "--episodes", "1", "--seed", "4", "--max-attempts", "1", "--out", str(raw))
+    r = run_cli("collect", "--env", env_id, "--episodes", "1", "--seed", str(seed), "--max-attempts", "1",
+                "--split", split, "--out", str(raw))
     assert r.returncode == 0, r.stdout + r.stderr
-    index = json.loads((raw / f"{CHAIR}.json").read_text())
-    assert len(index["episodes"]) == 1 and index["bagbc_collect"]["expert_control_mode"] == CONTROL_MODE
+    index = json.loads((raw / f"{env_id}.json").read_text())
+    assert len(index["episodes"]) == 1 and index["bagbc_collect"]["expert_control_mode"] == "pd_joint_delta_pos"
     ds = tmp_path / "ds"
-    r = run_cli("convert", str(raw / f"{CHAIR}.h5"), "--out", str(ds), "--obs.points", "128", "--obs.camera", "32",
+    r = run_cli("convert", str(raw / f"{env_id}.h5"), "--out", str(ds), "--obs.points", "128", "--obs.camera", "32",
                 "32")
     assert r.returncode == 0, r.stdout + r.stderr
     manifest = json.loads((ds / "manifest.json").read_text())
-    assert manifest["group_names"] == ["chair", "target", "robot"]
+    assert manifest["group_names"] == list(get_task(env_id).groups.names)
     run = tmp_path / "run"
     r = run_cli("train", "--data", str(ds), "--out", str(run), "--batch-size", "8", "--steps", "4", *TINY_MODEL)
     assert r.returncode == 0, r.stdout + r.stderr

@@ -189,7 +189,7 @@ def test_bucket_splits_are_fixed_and_disjoint():
     assert (len(train), len(val), len(test)) == (40, 10, 10)
     assert train.isdisjoint(val) and train.isdisjoint(test) and val.isdisjoint(test)
     task = get_task("BagbcMoveBucket-v1")
-    assert task.splits == ("train", "val", "test") and task.expert is None
+    assert task.splits == ("train", "val", "test") and task.expert is not None  # tests/test_mobile_experts.py
     assert task.groups.names == ("bucket", "platform", "robot")
 
 

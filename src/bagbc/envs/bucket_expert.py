@@ -9,19 +9,25 @@ phases on a clock.
 
 The rule, each step (the grip: the centre of the handle's top bar, in the handle's frame):
 
-- the torso rises to :data:`TORSO_LIFT`, the right arm goes to the chair expert's raised pose;
+- the torso stays down (:data:`TORSO_LIFT`: with it raised, reaching down to the handle left the
+  arm stretched and its inverse kinematics jumping between solutions), the right arm goes to the
+  chair expert's raised pose;
 - the left tool goes, by inverse kinematics, toward a point above the grip, hand down, fingers
-  closing across the bar; as it lines up above the grip it descends onto it, at the grip it closes;
+  closing across the bar; as it lines up above the grip (across the bar within :data:`ALIGN_TOL`)
+  it descends onto it, and at the grip it closes;
 - until the fingers hold the bar, the base faces along the bucket's x-axis (the sign nearer its
   heading: the bar then runs across the base) and drives to where the grip lies
   :data:`REACH_AHEAD` ahead of it and :data:`REACH_SIDE` to its left, clear of the bucket;
-- holding it, the tool rises to where the bucket's bottom clears the platform by
-  :data:`LIFT_MARGIN`; once the bottom is above the platform's top the base carries the bucket
-  toward the platform's centre (``CARRY_GAIN`` times the offset, capped at :data:`MAX_CARRY`,
-  without turning), its front face kept :data:`FACE_CLEARANCE` clear of the platform;
-- when the bucket is over the platform (within :data:`OVER_TOL` of the centre, or as near as
-  the base can bring it while more than :data:`SET_TOL` inside the platform's edge) and slow, the
-  tool lowers until the bucket rests on the platform, the fingers still closed.
+- once the fingers have closed on the bar (the handle may turn on its pivots meanwhile: the
+  bucket then hangs from the hand all the same), the tool rises to where the bucket's bottom
+  clears the platform by :data:`LIFT_MARGIN`; once the bottom is above the platform's top the
+  base carries it toward the platform's centre (``CARRY_GAIN`` times the tool's offset, capped at
+  :data:`MAX_CARRY`, its velocity changing by at most :data:`CARRY_DV` a step, without turning:
+  the hanging bucket swings), its front face kept :data:`FACE_CLEARANCE` clear of the platform;
+  where the platform stops the base, the arm reaches on toward the centre;
+- when the tool is over the platform (within :data:`OVER_TOL` of the centre, or, the base
+  stopped by the platform, with the bucket's bottom :data:`SET_TOL` inside the edge) it lowers
+  until the bucket rests on the platform, the fingers still closed.
 
 It drives ``pd_joint_delta_pos``.
 
@@ -41,20 +47,20 @@ CONTROL_MODE = "pd_joint_delta_pos"
 REACH_AHEAD, REACH_SIDE, TORSO_LIFT = 0.55, 0.12, 0.0
 #: Above the grip (m) for the pre-grasp; how far below the bar's centre the tool centre goes.
 PREGRASP_UP, GRASP_DEPTH = 0.12, 0.015
-ALIGN_TOL, GRASP_TOL, ALONG_TOL = 0.015, 0.012, 0.03
+ALIGN_TOL, GRASP_TOL, ALONG_TOL = 0.015, 0.008, 0.03
 TOOL_STEP = 0.04
-#: Finger opening (m, each finger's joint): below CLOSED_Q closed on the bar (8-25 mm thick),
-#: below EMPTY_Q closed on nothing.
-CLOSED_Q, EMPTY_Q = 0.03, 0.002
+#: Finger opening (m, each finger's joint): below CLOSED_Q closed on the bar (8-25 mm thick: the
+#: fingers stop at 4-12.5 mm), below EMPTY_Q closed on nothing.
+CLOSED_Q, EMPTY_Q = 0.016, 0.002
 BASE_GAIN, MAX_APPROACH, YAW_GAIN, FACE_CLEARANCE = 2.0, 0.5, 2.0, 0.04
 SIDE_MARGIN, LATERAL_BACKOFF = 0.1, 1.0
 CARRY_GAIN, MAX_CARRY, CARRY_DV = 1.5, 0.5, 0.03
 #: How far the bucket's bottom clears the platform's top while carried (m).
 LIFT_MARGIN = 0.06
 #: Set down when within OVER_TOL (m) of the platform's centre, or when the base is blocked by the
-#: platform (the arm then reaches on) with the bucket's rim SET_TOL (m) inside the platform's
+#: platform (the arm then reaches on) with the bucket's bottom SET_TOL (m) inside the platform's
 #: edge (both measured at the tool, which the bucket hangs from).
-OVER_TOL, SET_TOL = 0.03, 0.05
+OVER_TOL, SET_TOL = 0.03, 0.03
 
 
 def _corners_of(link) -> np.ndarray:
@@ -121,8 +127,9 @@ def read_state(env) -> dict:
     handle_R = quat2mat(handle.q)
     return dict(bucket=np.asarray(body.p, float), bucket_vel=u.bucket.root_linear_velocity[0].cpu().numpy(),
                 bucket_x=quat2mat(body.q)[:, 0], grip=np.asarray(handle.p, float) + handle_R @ grip_local(spec),
-                grip_height=float(spec.pivot_z + grip_local(spec)[2]), rim=float(spec.rim_radius), points=np.concatenate(points),
-                platform=np.asarray(u.platform.pose.p[0].cpu().numpy(), float), platform_corners=platform_corners(env), platform_outline=platform_outline(env),
+                grip_height=float(spec.pivot_z + grip_local(spec)[2]), bottom_radius=float(spec.radius),
+                points=np.concatenate(points), platform=np.asarray(u.platform.pose.p[0].cpu().numpy(), float),
+                platform_corners=platform_corners(env), platform_outline=platform_outline(env),
                 platform_top=float(u.platform.pose.p[0, 2]) + 2 * PLATFORM_HALF[2], platform_half=PLATFORM_HALF[0],
                 base=u.agent.base_pose()[0].cpu().numpy().astype(float),
                 base_vel=u.agent.robot.get_qvel()[0, :2].cpu().numpy().astype(float), tcp_p=np.asarray(tcp.p, float),
@@ -157,11 +164,13 @@ def expert_action(s: dict) -> np.ndarray:
     grasp = s["grip"] - np.array([0.0, 0.0, GRASP_DEPTH])
     tcp = s["tcp_p"]
     err = grasp - tcp
-    holding = EMPTY_Q < s["finger"] < CLOSED_Q and np.linalg.norm(err) < 0.04
+    # closed on something: the bar (the gripper closes only at the grip); the handle may turn on
+    # its pivots as the fingers close, so the grip point is not asked to stay where it was
+    holding = EMPTY_Q < s["finger"] < CLOSED_Q
     top = s["platform_top"]
     bottom = float(s["bucket"][2])  # the bucket's origin is its bottom's underside
     # where the bucket hangs from: the tool (the bucket swings under it; the tool does not)
-    to_centre = s["platform"][:2] - (tcp[:2] if EMPTY_Q < s["finger"] < CLOSED_Q else s["bucket"][:2])
+    to_centre = s["platform"][:2] - (tcp[:2] if holding else s["bucket"][:2])
     dist = float(np.linalg.norm(to_centre))
     gap = _gap(s["platform_outline"], base, h, hp, BASE_WIDTH + SIDE_MARGIN)
     blocked = gap < FACE_CLEARANCE + 0.01
@@ -171,7 +180,7 @@ def expert_action(s: dict) -> np.ndarray:
     ey = (c[2] - c[0])[:2]
     local = np.array([to_centre @ ex / np.linalg.norm(ex), to_centre @ ey / np.linalg.norm(ey)])
     inside = s["platform_half"] - float(np.abs(local).max())
-    over = dist < OVER_TOL or (blocked and inside > s["rim"] + SET_TOL)
+    over = dist < OVER_TOL or (blocked and inside > s["bottom_radius"] + SET_TOL)
     gripper = 1.0
     v_world, turn = np.zeros(2), 0.0
     if holding:
