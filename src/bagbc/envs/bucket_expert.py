@@ -18,20 +18,38 @@ The rule, each step (the grip: the centre of the handle's top bar, in the handle
 - until the fingers hold the bar, the base faces along the bucket's x-axis (the sign nearer its
   heading: the bar then runs across the base) and drives to where the grip lies
   :data:`REACH_AHEAD` ahead of it and :data:`REACH_SIDE` to its left, clear of the bucket;
-- once the fingers have closed on the bar (the handle may turn on its pivots meanwhile: the
-  bucket then hangs from the hand all the same), the tool rises to where the bucket's bottom
-  clears the platform by :data:`LIFT_MARGIN`; once the bottom is above the platform's top the
-  base carries it toward the platform's centre (``CARRY_GAIN`` times the tool's offset, capped at
+- once the fingers have closed on the bar (and the tool is within 4 cm of the grip), the tool
+  rises to where the bucket's bottom clears the platform by :data:`LIFT_MARGIN`; once the bottom
+  is above the platform's top the base carries it toward the platform's centre (``CARRY_GAIN`` times the tool's offset, capped at
   :data:`MAX_CARRY`, its velocity changing by at most :data:`CARRY_DV` a step, without turning:
   the hanging bucket swings), its front face kept :data:`FACE_CLEARANCE` clear of the platform;
   where the platform stops the base, the arm reaches on toward the centre;
 - when the tool is over the platform (within :data:`OVER_TOL` of the centre, or, the base
-  stopped by the platform, with the bucket's bottom :data:`SET_TOL` inside the edge) it lowers
+  stopped by the platform, with the bucket's rim :data:`SET_TOL` inside the edge) it lowers
   until the bucket rests on the platform, the fingers still closed.
 
 It drives ``pd_joint_delta_pos``.
 
-Measured: see :mod:`benchmarks.mobile_expert_check` (numbers below, once measured).
+Measured (``python benchmarks/mobile_expert_check.py --tasks bucket -v``, seeds 0..19, niced on the
+2-core machine, ~21 s a split): 15/20 training buckets, 17/20 test buckets; episodes 126-200 steps
+(mean 167 training, 162 test; the limit is 200, so time is short); still steps 0 of 6585. The
+failures: training seeds 4, 6 and 7 never carried the bucket (traced on seed 7; seeds 4 and 6 closed
+the gripper and lost the handle the same way): as the fingers close the first finger to touch the
+bar turns the handle on its pivots (it stands upright on them as an inverted pendulum, held only by
+its joint friction), the grip point moves more than 4 cm from the tool, the gripper opens again, and
+the handle falls to its stop (1.3-1.57 rad) where the bar lies beside the rim, too low for the arm;
+test seed 4 pushed the bucket 1.7 m away (not traced); training seed 15 stopped 0.46 m from the
+platform's centre, training seed 16 knocked the bucket over (ball out), test seeds 5 and 10 set the
+bucket down tilted (0.28 and 0.50 rad) over the platform's edge. Variants measured on the way
+(training seeds 0..11 unless said): the torso raised to 0.25 m 2-5/20 on seeds 0..19 (the arm,
+stretched down to the handle, had its inverse kinematics jump between solutions: the tool never
+settled within 1 cm of the grip), torso down 9/12; carrying at up to 0.4 m/s changing by 0.02 m/s a
+step 14/20 training, 16/20 test (kept: 0.5 and 0.03).
+
+Not yet measured (the machine's cores were held for a timed measurement when this was written):
+holding once the fingers have closed on the bar whatever the handle's angle (CLOSED_Q 0.016,
+GRASP_TOL 0.008), which should remove the first failure mode, and setting down once the bucket's
+bottom (not its rim) lies SET_TOL 0.03 inside the platform's edge, for the last.
 """
 
 from __future__ import annotations
@@ -47,20 +65,20 @@ CONTROL_MODE = "pd_joint_delta_pos"
 REACH_AHEAD, REACH_SIDE, TORSO_LIFT = 0.55, 0.12, 0.0
 #: Above the grip (m) for the pre-grasp; how far below the bar's centre the tool centre goes.
 PREGRASP_UP, GRASP_DEPTH = 0.12, 0.015
-ALIGN_TOL, GRASP_TOL, ALONG_TOL = 0.015, 0.008, 0.03
+ALIGN_TOL, GRASP_TOL, ALONG_TOL = 0.015, 0.012, 0.03
 TOOL_STEP = 0.04
-#: Finger opening (m, each finger's joint): below CLOSED_Q closed on the bar (8-25 mm thick: the
-#: fingers stop at 4-12.5 mm), below EMPTY_Q closed on nothing.
-CLOSED_Q, EMPTY_Q = 0.016, 0.002
+#: Finger opening (m, each finger's joint): below CLOSED_Q closing or closed on the bar (8-25 mm
+#: thick: the fingers stop at 4-12.5 mm), below EMPTY_Q closed on nothing.
+CLOSED_Q, EMPTY_Q = 0.03, 0.002
 BASE_GAIN, MAX_APPROACH, YAW_GAIN, FACE_CLEARANCE = 2.0, 0.5, 2.0, 0.04
 SIDE_MARGIN, LATERAL_BACKOFF = 0.1, 1.0
 CARRY_GAIN, MAX_CARRY, CARRY_DV = 1.5, 0.5, 0.03
 #: How far the bucket's bottom clears the platform's top while carried (m).
 LIFT_MARGIN = 0.06
 #: Set down when within OVER_TOL (m) of the platform's centre, or when the base is blocked by the
-#: platform (the arm then reaches on) with the bucket's bottom SET_TOL (m) inside the platform's
+#: platform (the arm then reaches on) with the bucket's rim SET_TOL (m) inside the platform's
 #: edge (both measured at the tool, which the bucket hangs from).
-OVER_TOL, SET_TOL = 0.03, 0.03
+OVER_TOL, SET_TOL = 0.03, 0.05
 
 
 def _corners_of(link) -> np.ndarray:
@@ -127,7 +145,7 @@ def read_state(env) -> dict:
     handle_R = quat2mat(handle.q)
     return dict(bucket=np.asarray(body.p, float), bucket_vel=u.bucket.root_linear_velocity[0].cpu().numpy(),
                 bucket_x=quat2mat(body.q)[:, 0], grip=np.asarray(handle.p, float) + handle_R @ grip_local(spec),
-                grip_height=float(spec.pivot_z + grip_local(spec)[2]), bottom_radius=float(spec.radius),
+                grip_height=float(spec.pivot_z + grip_local(spec)[2]), rim=float(spec.rim_radius),
                 points=np.concatenate(points), platform=np.asarray(u.platform.pose.p[0].cpu().numpy(), float),
                 platform_corners=platform_corners(env), platform_outline=platform_outline(env),
                 platform_top=float(u.platform.pose.p[0, 2]) + 2 * PLATFORM_HALF[2], platform_half=PLATFORM_HALF[0],
@@ -164,13 +182,12 @@ def expert_action(s: dict) -> np.ndarray:
     grasp = s["grip"] - np.array([0.0, 0.0, GRASP_DEPTH])
     tcp = s["tcp_p"]
     err = grasp - tcp
-    # closed on something: the bar (the gripper closes only at the grip); the handle may turn on
-    # its pivots as the fingers close, so the grip point is not asked to stay where it was
-    holding = EMPTY_Q < s["finger"] < CLOSED_Q
+    # closed on something at the grip: the bar
+    holding = EMPTY_Q < s["finger"] < CLOSED_Q and np.linalg.norm(err) < 0.04
     top = s["platform_top"]
     bottom = float(s["bucket"][2])  # the bucket's origin is its bottom's underside
     # where the bucket hangs from: the tool (the bucket swings under it; the tool does not)
-    to_centre = s["platform"][:2] - (tcp[:2] if holding else s["bucket"][:2])
+    to_centre = s["platform"][:2] - (tcp[:2] if EMPTY_Q < s["finger"] < CLOSED_Q else s["bucket"][:2])
     dist = float(np.linalg.norm(to_centre))
     gap = _gap(s["platform_outline"], base, h, hp, BASE_WIDTH + SIDE_MARGIN)
     blocked = gap < FACE_CLEARANCE + 0.01
@@ -180,7 +197,7 @@ def expert_action(s: dict) -> np.ndarray:
     ey = (c[2] - c[0])[:2]
     local = np.array([to_centre @ ex / np.linalg.norm(ex), to_centre @ ey / np.linalg.norm(ey)])
     inside = s["platform_half"] - float(np.abs(local).max())
-    over = dist < OVER_TOL or (blocked and inside > s["bottom_radius"] + SET_TOL)
+    over = dist < OVER_TOL or (blocked and inside > s["rim"] + SET_TOL)
     gripper = 1.0
     v_world, turn = np.zeros(2), 0.0
     if holding:
