@@ -21,8 +21,9 @@ The rule, each step (the grip: the centre of the handle's top bar, in the handle
 - once the fingers have closed on the bar (and the tool is within 4 cm of the grip), the tool
   rises to where the bucket's bottom clears the platform by :data:`LIFT_MARGIN`; once the bottom
   is above the platform's top the base carries it toward the platform's centre (``CARRY_GAIN``
-  times the tool's offset, capped at :data:`MAX_CARRY`, its velocity changing by at most :data:`CARRY_DV` a step, without turning:
-  the hanging bucket swings), its front face kept :data:`FACE_CLEARANCE` clear of the platform;
+  times the tool's offset, capped at :data:`MAX_CARRY`, its velocity changing by at most
+  :data:`CARRY_DV` a step, without turning: the hanging bucket swings), its front face kept
+  :data:`FACE_CLEARANCE` clear of the platform;
   where the platform stops the base, the arm reaches on toward the centre;
 - when the tool is over the platform (within :data:`OVER_TOL` of the centre, or, the base
   stopped by the platform, with the bucket's rim :data:`SET_TOL` inside the edge) it lowers
