@@ -59,7 +59,8 @@ import numpy as np
 from transforms3d.quaternions import mat2quat, quat2mat
 
 from bagbc.envs.chair_expert import (ARM_POSE, ARM_STEP, ARMS, BASE, BASE_HALF, BASE_WIDTH, FREE_ARM, GRIP_ARM,
-                                     GRIPPER, TORSO, TORSO_STEP, YAW_SCALE, _arm_model, _shape_corners, _wrap)
+                                     GRIPPER, TORSO, TORSO_STEP, YAW_SCALE, arm_model, shape_corners, wrap_angle,
+                                     drive_until_success)
 
 #: The control mode this expert drives in.
 CONTROL_MODE = "pd_joint_delta_pos"
@@ -83,7 +84,7 @@ OVER_TOL, SET_TOL = 0.03, 0.05
 
 
 def _corners_of(link) -> np.ndarray:
-    return np.concatenate([_shape_corners(sh) for sh in link._objs[0].get_collision_shapes()])
+    return np.concatenate([shape_corners(sh) for sh in link._objs[0].get_collision_shapes()])
 
 
 def grip_local(spec) -> np.ndarray:
@@ -104,7 +105,7 @@ def platform_outline(env) -> np.ndarray:
 
 def platform_corners(env) -> np.ndarray:
     """(8, 3) the platform box's corners in the world."""
-    from bagbc.envs.move_bucket import PLATFORM_HALF
+    from bagbc.envs.buckets import PLATFORM_HALF
 
     u = env.unwrapped
     pose = u.platform.pose.sp
@@ -119,10 +120,10 @@ def read_state(env) -> dict:
     """What the expert reads (env 0 of the batch), and an inverse-kinematics function of it."""
     import sapien
 
-    from bagbc.envs.move_bucket import PLATFORM_HALF
+    from bagbc.envs.buckets import PLATFORM_HALF
 
     u = env.unwrapped
-    m = _arm_model(env)
+    m = arm_model(env)
     qpos = u.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
     art = u.buckets[0]
     cache = getattr(u, "_bagbc_bucket_corners", None)
@@ -239,7 +240,7 @@ def expert_action(s: dict) -> np.ndarray:
         v_world = (np.clip(fwd, -MAX_APPROACH, MAX_APPROACH) * h
                    + np.clip(BASE_GAIN * float(e @ hp), -MAX_APPROACH, MAX_APPROACH) * hp)
         heading = bx[:2] if bx[:2] @ h >= 0 else -bx[:2]
-        turn = YAW_GAIN * _wrap(float(np.arctan2(heading[1], heading[0])) - yaw)
+        turn = YAW_GAIN * wrap_angle(float(np.arctan2(heading[1], heading[0])) - yaw)
     step = goal - tcp
     if tcp[2] < goal[2] - 0.03 and not holding:  # below the goal: rise first
         step[:2] *= 0.3
@@ -253,17 +254,5 @@ def expert_action(s: dict) -> np.ndarray:
 
 
 def solve_move_bucket(env, seed=None, max_steps: int | None = None):
-    """Reset with ``seed`` and drive the expert until success or the step limit; returns the last
-    step's results (its info says whether it succeeded), as the other experts do."""
-    import torch
-
-    env.reset(seed=seed)
-    if env.unwrapped.control_mode != CONTROL_MODE:
-        raise RuntimeError(f"the bucket expert drives {CONTROL_MODE}, the env is in {env.unwrapped.control_mode}")
-    limit = max_steps or env.spec.max_episode_steps or 200
-    res = None
-    for _ in range(limit):
-        res = env.step(torch.as_tensor(expert_action(read_state(env))[None]))
-        if bool(res[-1]["success"].item()):
-            break
-    return res
+    """Reset with ``seed`` and drive the bucket expert (the chair expert's loop, :func:`drive_until_success`)."""
+    return drive_until_success(env, seed, max_steps, lambda e: expert_action(read_state(e)), "bucket")

@@ -31,6 +31,8 @@ SPLIT_IDS = {"train": TRAIN_IDS, "val": VAL_IDS, "test": TEST_IDS}
 
 HANDLE_SHAPES = ("round", "square", "trapezoid")
 BALL_RADIUS = 0.05
+#: The platform the bucket goes onto: half extents (0.6 x 0.6 m, 0.2 m high), as in the challenge.
+PLATFORM_HALF = (0.3, 0.3, 0.1)
 BALL_MASS = 0.3
 
 

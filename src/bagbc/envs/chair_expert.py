@@ -85,11 +85,11 @@ TORSO, BASE = 16, slice(17, 20)
 YAW_SCALE = 1.57  # the base's yaw action is normalised: 1 -> 1.57 rad/s
 
 
-def _wrap(a: float) -> float:
+def wrap_angle(a: float) -> float:
     return float((a + np.pi) % (2 * np.pi) - np.pi)
 
 
-def _shape_corners(shape) -> np.ndarray:
+def shape_corners(shape) -> np.ndarray:
     """(8, 3) corners of a collision box (or a capsule's bounding box) in its link's frame."""
     if hasattr(shape, "half_size"):
         half = np.asarray(shape.half_size, float)
@@ -106,7 +106,7 @@ def chair_points(env) -> np.ndarray:
     cache = getattr(u, "_bagbc_chair_corners", None)
     if cache is None or cache[0] is not u.chairs[0]:
         links = u.chairs[0].links
-        shapes = [(link, [_shape_corners(sh) for sh in link._objs[0].get_collision_shapes()]) for link in links]
+        shapes = [(link, [shape_corners(sh) for sh in link._objs[0].get_collision_shapes()]) for link in links]
         cache = (u.chairs[0], [(link, np.concatenate(c)) for link, c in shapes])
         u._bagbc_chair_corners = cache
     out = []
@@ -131,7 +131,7 @@ def back_grip_local(spec) -> np.ndarray:
     return best
 
 
-def _arm_model(env):
+def arm_model(env):
     u = env.unwrapped
     cache = getattr(u, "_bagbc_arm_model", None)
     if cache is None:
@@ -153,7 +153,7 @@ def read_state(env) -> dict:
     import sapien
 
     u = env.unwrapped
-    m = _arm_model(env)
+    m = arm_model(env)
     qpos = u.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
     seat = next(link for link in u.chairs[0].links if link.name.endswith("seat")).pose.sp
     seat_R = quat2mat(seat.q)
@@ -229,24 +229,30 @@ def expert_action(s: dict) -> np.ndarray:
         fwd = min(BASE_GAIN * float(e @ h), BASE_GAIN * (gap - FACE_CLEARANCE - LATERAL_BACKOFF * lateral))
         v_world = np.clip(fwd, -MAX_APPROACH, MAX_APPROACH) * h + np.clip(BASE_GAIN * float(e @ hp), -MAX_APPROACH,
                                                                            MAX_APPROACH) * hp
-        turn = YAW_GAIN * _wrap(float(np.arctan2(s["seat_x"][1], s["seat_x"][0])) - yaw)  # behind the back
+        turn = YAW_GAIN * wrap_angle(float(np.arctan2(s["seat_x"][1], s["seat_x"][0])) - yaw)  # behind the back
     a[BASE] = [float(np.clip(v_world @ h, -1, 1)), float(np.clip(v_world @ hp, -1, 1)),
                float(np.clip(turn / YAW_SCALE, -1, 1))]
     return a
 
 
-def solve_push_chair(env, seed=None, max_steps: int | None = None):
-    """Reset with ``seed`` and drive the expert until success or the step limit; returns the last
-    step's results (its info says whether it succeeded), as the other experts do."""
+def drive_until_success(env, seed, max_steps: int | None, act, name: str):
+    """Reset with ``seed`` and step ``act(env)`` (one action) until success or the step limit;
+    returns the last step's results (its info says whether it succeeded), as the other experts do.
+    The loop of both mobile experts (``name``: which, for the control-mode error)."""
     import torch
 
     env.reset(seed=seed)
     if env.unwrapped.control_mode != CONTROL_MODE:
-        raise RuntimeError(f"the chair expert drives {CONTROL_MODE}, the env is in {env.unwrapped.control_mode}")
+        raise RuntimeError(f"the {name} expert drives {CONTROL_MODE}, the env is in {env.unwrapped.control_mode}")
     limit = max_steps or env.spec.max_episode_steps or 200
     res = None
     for _ in range(limit):
-        res = env.step(torch.as_tensor(expert_action(read_state(env))[None]))
+        res = env.step(torch.as_tensor(act(env)[None]))
         if bool(res[-1]["success"].item()):
             break
     return res
+
+
+def solve_push_chair(env, seed=None, max_steps: int | None = None):
+    """Reset with ``seed`` and drive the chair expert (:func:`drive_until_success`)."""
+    return drive_until_success(env, seed, max_steps, lambda e: expert_action(read_state(e)), "chair")

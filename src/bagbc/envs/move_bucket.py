@@ -33,14 +33,13 @@ from mani_skill.utils.structs import Articulation, Pose
 
 from bagbc.envs.bucket_expert import CONTROL_MODE as EXPERT_CONTROL_MODE
 from bagbc.envs.bucket_expert import solve_move_bucket
-from bagbc.envs.buckets import (BALL_MASS, BALL_RADIUS, SPLIT_IDS, BucketSpec, body_boxes, generate, handle_boxes,
+from bagbc.envs.buckets import (BALL_MASS, BALL_RADIUS, PLATFORM_HALF, SPLIT_IDS, BucketSpec, body_boxes, generate, handle_boxes,
                                 handle_limit)
 from bagbc.envs.mobile_scene import (BUILD_SPOTS, QZ, MobileDualArmEnv, add_boxes, box_quat, robot_behind, tilt_angle,
                                      yaw_quat)
 from bagbc.registry import register_task
 from bagbc.sim.groups import ROBOT, GroupSpec
 
-PLATFORM_HALF = (0.3, 0.3, 0.1)
 GOAL_RADIUS = 0.3
 MAX_TILT = 0.1 * np.pi
 MAX_LIN_SPEED, MAX_ANG_SPEED = 0.1, 0.2
