@@ -58,9 +58,8 @@ from __future__ import annotations
 import numpy as np
 from transforms3d.quaternions import mat2quat, quat2mat
 
-from bagbc.envs.chair_expert import (ARM_POSE, ARM_STEP, ARMS, BASE, BASE_HALF, BASE_WIDTH, FREE_ARM, GRIP_ARM,
-                                     GRIPPER, TORSO, TORSO_STEP, YAW_SCALE, arm_model, shape_corners, wrap_angle,
-                                     drive_until_success)
+from bagbc.envs.chair_expert import (ARM_STEP, ARMS, BASE, BASE_HALF, BASE_WIDTH, GRIP_ARM, GRIPPER, YAW_SCALE,
+                                     arm_model, drive_until_success, shape_corners, start_action, wrap_angle)
 
 #: The control mode this expert drives in.
 CONTROL_MODE = "pd_joint_delta_pos"
@@ -170,12 +169,7 @@ def expert_action(s: dict) -> np.ndarray:
     """The expert's ``pd_joint_delta_pos`` action (20,) for one state read by :func:`read_state`."""
     base = s["base"]
     yaw = base[2]
-    h = np.array([np.cos(yaw), np.sin(yaw)])
-    hp = np.array([-h[1], h[0]])
-    a = np.zeros(20, dtype=np.float32)
-    a[GRIPPER[FREE_ARM]] = 1.0
-    a[ARMS[FREE_ARM]] = np.clip((ARM_POSE - s["arms"][FREE_ARM]) / ARM_STEP, -1, 1)
-    a[TORSO] = np.clip((TORSO_LIFT - s["torso"]) / TORSO_STEP, -1, 1)
+    a, h, hp = start_action(s, TORSO_LIFT)
     bx = np.array([s["bucket_x"][0], s["bucket_x"][1], 0.0])
     bx /= max(np.linalg.norm(bx), 1e-6)
     closing = bx if bx @ s["tcp_R"][:, 1] >= 0 else -bx

@@ -173,6 +173,20 @@ def read_state(env) -> dict:
                 finger=float(qpos[m["fingers"][GRIP_ARM]]), torso=float(qpos[m["torso"]]), ik=ik)
 
 
+def start_action(s: dict, torso_lift: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What both mobile experts' actions start from: the free arm toward :data:`ARM_POSE` with its
+    gripper open, the torso toward ``torso_lift``, the rest zero; with the base's heading ``h`` and
+    its left ``hp`` (unit vectors in the world's xy). Returns ``(action (20,), h, hp)``."""
+    yaw = s["base"][2]
+    h = np.array([np.cos(yaw), np.sin(yaw)])
+    hp = np.array([-h[1], h[0]])
+    a = np.zeros(20, dtype=np.float32)
+    a[GRIPPER[FREE_ARM]] = 1.0
+    a[ARMS[FREE_ARM]] = np.clip((ARM_POSE - s["arms"][FREE_ARM]) / ARM_STEP, -1, 1)
+    a[TORSO] = np.clip((torso_lift - s["torso"]) / TORSO_STEP, -1, 1)
+    return a, h, hp
+
+
 def expert_action(s: dict) -> np.ndarray:
     """The expert's ``pd_joint_delta_pos`` action (20,) for one state read by :func:`read_state`."""
     chair, target, base = s["chair"], s["target"], s["base"]
@@ -180,12 +194,7 @@ def expert_action(s: dict) -> np.ndarray:
     dist = float(np.linalg.norm(to_target))
     d = to_target / max(dist, 1e-6)
     yaw = base[2]
-    h = np.array([np.cos(yaw), np.sin(yaw)])
-    hp = np.array([-h[1], h[0]])
-    a = np.zeros(20, dtype=np.float32)
-    a[GRIPPER[FREE_ARM]] = 1.0
-    a[ARMS[FREE_ARM]] = np.clip((ARM_POSE - s["arms"][FREE_ARM]) / ARM_STEP, -1, 1)
-    a[TORSO] = np.clip((TORSO_LIFT - s["torso"]) / TORSO_STEP, -1, 1)
+    a, h, hp = start_action(s, TORSO_LIFT)
     # the grasp: hand down, fingers closing across the back (the sign nearer the hand's current one)
     grasp = s["grip"] - np.array([0.0, 0.0, GRASP_DEPTH])
     closing = np.array([s["seat_x"][0], s["seat_x"][1], 0.0])
