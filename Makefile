@@ -4,7 +4,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.bagbc-installed
 EXTRAS  ?= ray,wandb
 
-.PHONY: setup test demo bench clean cabinets
+.PHONY: setup test demo bench clean cabinets mobile-study
 
 $(STAMP): pyproject.toml scripts/install.sh scripts/system-deps.sh
 	BAGBC_EXTRAS=$(EXTRAS) VENV=$(VENV) scripts/install.sh
@@ -29,4 +29,8 @@ clean:
 
 cabinets: setup
 	scripts/system-deps.sh
-	$(BIN)/python benchmarks/cabinet_study.py --tasks drawer door
+	$(BIN)/python benchmarks/unseen_study.py --tasks drawer door --out cabinet-study
+
+mobile-study: setup
+	scripts/system-deps.sh
+	$(BIN)/python benchmarks/unseen_study.py --tasks chair bucket chair+bucket --out mobile-study

@@ -74,6 +74,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--episodes", type=int, default=200, help="test episodes per policy")
     ap.add_argument("--val-episodes", type=int, default=50, help="validation episodes per student variant")
     ap.add_argument("--steps", type=int, default=None, help="students' steps (default: the teacher's)")
+    ap.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS),
+                    help="the student variants to train and choose from (default: all)")
     ap.add_argument("--tiny", action="store_true", help="a tiny demo (for the test suite)")
     args = ap.parse_args(argv)
     os.environ.setdefault("BAGBC_PROGRESS", "0")
@@ -113,9 +115,9 @@ def main(argv: list[str] | None = None) -> dict:
             f"eval {run.name} on {episodes} episodes, seed round {rounds[0]}", done, fn))
 
     students, val = {}, {}
-    for name, fields in VARIANTS.items():
+    for name in args.variants:
         run = out / name
-        fields = dict(fields)
+        fields = dict(VARIANTS[name])
         if args.tiny and fields.get("dagger_episodes"):
             fields.update(dagger_episodes=1, dagger_max_steps=5)
         cfg = student_config(DistillConfig(teacher=teacher, out=run, steps=args.steps or (6 if args.tiny else None),

@@ -35,9 +35,11 @@ def test_paired_difference_brackets_the_truth():
 def test_study_runs_end_to_end_and_reuses_finished_stages(tmp_path):
     study = _study()
     args = ["--demo", str(tmp_path / "demo"), "--out", str(tmp_path / "study"), "--episodes", "2",
-            "--val-episodes", "1", "--tiny"]
+            "--val-episodes", "1", "--tiny",
+            "--variants", "student", "student-dagger"]  # two of the three: the suite's time
     res = study.main(args)
-    assert res["chosen"] in study.VARIANTS and set(res["validation"]) == set(study.VARIANTS)
+    assert res["chosen"] in study.VARIANTS and set(res["validation"]) == {"student", "student-dagger"}
+    assert not (tmp_path / "study" / "student-clean").exists()
     names = [r["policy"] for r in res["test"]]
     assert names == ["single", "ensemble2", res["chosen"]]
     assert all(r["episodes"] == 2 and r["latency_ms"] > 0 for r in res["test"])

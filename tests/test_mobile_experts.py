@@ -4,7 +4,8 @@ command line runs it.
 
 Seeds measured with benchmarks/mobile_expert_check.py (``-v``): PushChair solved every one of
 seeds 0..59 of the training and the test split; the tests take training seed 4 (chair-5) and
-test seed 6 (chair-1009). MoveBucket: see BUCKET_SEEDS.
+test seed 6 (chair-1009). MoveBucket: training seed 1 and test seed 0, of those solved in the
+measurement in bagbc.envs.bucket_expert's docstring.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from conftest import TINY_MODEL, run_cli  # noqa: E402
 CHAIR, BUCKET = "BagbcPushChair-v1", "BagbcMoveBucket-v1"
 EXPERTS = {CHAIR: chair_expert.solve_push_chair, BUCKET: bucket_expert.solve_move_bucket}
 #: (split, seed) solved in the measurement (see the module doc and bagbc.envs.bucket_expert)
-SOLVED = {CHAIR: [("train", 4), ("test", 6)], BUCKET: [("train", 0), ("test", 0)]}
+SOLVED = {CHAIR: [("train", 4), ("test", 6)], BUCKET: [("train", 1), ("test", 0)]}
 GRIPPERS = [7, 15]
 
 

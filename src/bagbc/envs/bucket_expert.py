@@ -18,39 +18,39 @@ The rule, each step (the grip: the centre of the handle's top bar, in the handle
 - until the fingers hold the bar, the base faces along the bucket's x-axis (the sign nearer its
   heading: the bar then runs across the base) and drives to where the grip lies
   :data:`REACH_AHEAD` ahead of it and :data:`REACH_SIDE` to its left, clear of the bucket;
-- once the fingers have closed on the bar (and the tool is within 4 cm of the grip), the tool
-  rises to where the bucket's bottom clears the platform by :data:`LIFT_MARGIN`; once the bottom
-  is above the platform's top the base carries it toward the platform's centre (``CARRY_GAIN``
-  times the tool's offset, capped at :data:`MAX_CARRY`, its velocity changing by at most
-  :data:`CARRY_DV` a step, without turning: the hanging bucket swings), its front face kept
-  :data:`FACE_CLEARANCE` clear of the platform;
+- once the fingers have closed on the bar (the gripper's opening between :data:`EMPTY_Q` and
+  :data:`CLOSED_Q`, whatever the handle's angle), the tool rises to where the bucket's bottom
+  clears the platform by :data:`LIFT_MARGIN`; once the bottom is above the platform's top the base
+  carries it toward the platform's centre (``CARRY_GAIN`` times the tool's offset, capped at
+  :data:`MAX_CARRY`, its velocity changing by at most :data:`CARRY_DV` a step, without turning: the
+  hanging bucket swings), its front face kept :data:`FACE_CLEARANCE` clear of the platform;
   where the platform stops the base, the arm reaches on toward the centre;
 - when the tool is over the platform (within :data:`OVER_TOL` of the centre, or, the base
-  stopped by the platform, with the bucket's rim :data:`SET_TOL` inside the edge) it lowers
-  until the bucket rests on the platform, the fingers still closed.
+  stopped by the platform, with the bucket's rim :data:`SET_TOL` inside the edge, or the bucket
+  already lowered to within half the lift margin of the top inside the edge) it lowers until the
+  bucket rests on the platform, the fingers still closed.
 
 It drives ``pd_joint_delta_pos``.
 
-Measured (``python benchmarks/mobile_expert_check.py --tasks bucket -v``, seeds 0..19, niced on the
-2-core machine, ~21 s a split): 15/20 training buckets, 17/20 test buckets; episodes 126-200 steps
-(mean 167 training, 162 test; the limit is 200, so time is short); still steps 0 of 6585. The
-failures: training seeds 4, 6 and 7 never carried the bucket (traced on seed 7; seeds 4 and 6 closed
-the gripper and lost the handle the same way): as the fingers close the first finger to touch the
-bar turns the handle on its pivots (it stands upright on them as an inverted pendulum, held only by
-its joint friction), the grip point moves more than 4 cm from the tool, the gripper opens again, and
-the handle falls to its stop (1.3-1.57 rad) where the bar lies beside the rim, too low for the arm;
-test seed 4 pushed the bucket 1.7 m away (not traced); training seed 15 stopped 0.46 m from the
-platform's centre, training seed 16 knocked the bucket over (ball out), test seeds 5 and 10 set the
-bucket down tilted (0.28 and 0.50 rad) over the platform's edge. Variants measured on the way
-(training seeds 0..11 unless said): the torso raised to 0.25 m 2-5/20 on seeds 0..19 (the arm,
-stretched down to the handle, had its inverse kinematics jump between solutions: the tool never
-settled within 1 cm of the grip), torso down 9/12; carrying at up to 0.4 m/s changing by 0.02 m/s a
-step 14/20 training, 16/20 test (kept: 0.5 and 0.03).
+Measured (``python benchmarks/mobile_expert_check.py --tasks bucket --splits train val test --seeds
+0-19`` and ``--seeds 20-39``, the study's other process stopped meanwhile, ~21 s a split of 20):
+32/40 training buckets (seeds 0..39: 17/20 and 15/20), 35/40 test buckets (18/20, 17/20), 18/20
+validation buckets (seeds 20..39); mean episode 155-166 steps of the 200-step limit; no still
+steps. What changed from the first version (15/20 training, 17/20 test on seeds 0..19), in the
+order measured on seeds 0..19:
 
-Not yet measured (the machine's cores were held for a timed measurement when this was written):
-holding once the fingers have closed on the bar whatever the handle's angle (CLOSED_Q 0.016,
-GRASP_TOL 0.008), which should remove the first failure mode, and setting down once the bucket's
-bottom (not its rim) lies SET_TOL 0.03 inside the platform's edge, for the last.
+- holding once the fingers have closed on the bar whatever the handle's angle (before: also the
+  tool within 4 cm of the grip point; the first finger to touch the bar turned the upright handle
+  on its pivots, the grip point moved away, the gripper opened and the handle fell beside the
+  rim), with CLOSED_Q 0.03 -> 0.016: 16/20 training (seeds 6, 7, 15 and 16 now solved; 0, 4, 9,
+  14 failed), GRASP_TOL 0.012 -> 0.008 as well gave the same 16/20 and was not kept;
+- the set-down kept once the lowered bucket is inside the edge (traced on training seed 9: the
+  bucket rested at the target, drifted past OVER_TOL, was lifted again and the tool bounced
+  between the two goals every ~4 steps until the limit, never static): 17/20 training, 18/20 test.
+
+Left failing (seeds 20..39 with ``-v``): buckets pushed away before the grip (training seed 23:
+2.3 m from the platform), never carried (26, 38: ~0.78 m; 30 at rest 0.65 m) and one set down but
+still moving at the limit (39).
 """
 
 from __future__ import annotations
@@ -70,7 +70,7 @@ ALIGN_TOL, GRASP_TOL, ALONG_TOL = 0.015, 0.012, 0.03
 TOOL_STEP = 0.04
 #: Finger opening (m, each finger's joint): below CLOSED_Q closing or closed on the bar (8-25 mm
 #: thick: the fingers stop at 4-12.5 mm), below EMPTY_Q closed on nothing.
-CLOSED_Q, EMPTY_Q = 0.03, 0.002
+CLOSED_Q, EMPTY_Q = 0.016, 0.002
 BASE_GAIN, MAX_APPROACH, YAW_GAIN, FACE_CLEARANCE = 2.0, 0.5, 2.0, 0.04
 SIDE_MARGIN, LATERAL_BACKOFF = 0.1, 1.0
 CARRY_GAIN, MAX_CARRY, CARRY_DV = 1.5, 0.5, 0.03
@@ -179,7 +179,7 @@ def expert_action(s: dict) -> np.ndarray:
     tcp = s["tcp_p"]
     err = grasp - tcp
     # closed on something at the grip: the bar
-    holding = EMPTY_Q < s["finger"] < CLOSED_Q and np.linalg.norm(err) < 0.04
+    holding = EMPTY_Q < s["finger"] < CLOSED_Q
     top = s["platform_top"]
     bottom = float(s["bucket"][2])  # the bucket's origin is its bottom's underside
     # where the bucket hangs from: the tool (the bucket swings under it; the tool does not)
@@ -193,7 +193,11 @@ def expert_action(s: dict) -> np.ndarray:
     ey = (c[2] - c[0])[:2]
     local = np.array([to_centre @ ex / np.linalg.norm(ex), to_centre @ ey / np.linalg.norm(ey)])
     inside = s["platform_half"] - float(np.abs(local).max())
-    over = dist < OVER_TOL or (blocked and inside > s["rim"] + SET_TOL)
+    # over the platform: at its centre, or the base stopped by it with the bucket well inside its
+    # edge, or already lowered near its top inside the edge (else the lowered bucket, drifting past
+    # OVER_TOL, is lifted again and the tool bounces between the two goals)
+    over = (dist < OVER_TOL or (blocked and inside > s["rim"] + SET_TOL)
+            or (bottom < top + LIFT_MARGIN / 2 and inside > s["rim"]))
     gripper = 1.0
     v_world, turn = np.zeros(2), 0.0
     if holding:

@@ -1,28 +1,35 @@
-"""The cabinet study: single learner vs bagged ensemble on training, validation and unseen cabinets.
+"""The unseen-object study: single learner vs bagged ensemble on training, validation and unseen objects.
 
-For each task (BagbcOpenDrawer-v1, then BagbcOpenDoor-v1), one command does the comparison:
+For each task entry (``--tasks``: drawer, door, chair, bucket, or a join such as ``chair+bucket``, one
+multi-task learner with the task one-hot, as the super-convergence paper trains door + drawer), one
+command does the comparison:
 
-1. collect expert demonstrations on the training cabinets (the state-feedback expert, in
-   pd_ee_delta_pose; with ``--action-noise`` the executed actions are perturbed and the expert's
-   own actions recorded, so the data shows how to recover from small errors);
+1. collect expert demonstrations on the training objects (bagbc's state-feedback experts: cabinets
+   in pd_ee_delta_pose, the mobile robot's chair and bucket in pd_joint_delta_pos; with
+   ``--action-noise`` the executed actions are perturbed and the expert's own actions recorded, so
+   the data shows how to recover from small errors);
 2. convert them to point clouds (agent state + the three challenge masks; no object state);
 3. train, for every training seed, a single learner and an M-member bagged ensemble
-   (bootstrap + feature diversity) with the same recipe;
-4. evaluate each on the training, validation and unseen test cabinets (episodes end at success),
-   and offline (``bagbc eval --offline``): the action error on held-out expert demonstrations of
-   validation and test cabinets (``--held-out`` per split), a signal that costs no simulation;
+   (bootstrap + feature diversity) with the same recipe; a joined entry trains on the union of its
+   tasks' demonstrations;
+4. evaluate each on the training, validation and unseen test objects of each of its tasks (episodes
+   end at success), and offline (``bagbc eval --offline``): the action error on held-out expert
+   demonstrations of validation and test objects (``--held-out`` per split), a signal that costs no
+   simulation;
 5. write the table: success per split as mean ± standard error, and the ensemble-minus-single
    difference with a 95% interval from a hierarchical bootstrap (training seeds resampled, then
    episodes within each seed's evaluation).
 
-The recipe (``Recipe`` below) was chosen on the validation cabinets (see the README's diagnostics
-table); test cabinets are only ever evaluated, never used to choose anything. Finished stages are
-reused on a re-run (so the study may be spread over sittings); each stage's wall time is printed
-and appended to OUT/timings.jsonl. ``--table-only`` runs nothing and writes the table of the training
-seeds whose stages have all finished (while a study is still running, say).
+The recipe (``Recipe`` below) is chosen on the validation objects (see the README's diagnostics
+table); test objects are only ever evaluated, never used to choose anything. Finished stages are
+reused on a re-run (so the study may be spread over sittings; a task's demonstrations are collected
+once for every entry that uses it); each stage's wall time is printed and appended to
+OUT/timings.jsonl. ``--table-only`` runs nothing and writes the table of the training seeds whose
+stages have all finished (while a study is still running, say).
 
-    python benchmarks/cabinet_study.py [--tasks drawer door] [--out cabinet-study] [--seeds 0 1 2] ...
-(or ``make cabinets``). Writes OUT/table.md and OUT/study.json.
+    python benchmarks/unseen_study.py [--tasks drawer door chair bucket chair+bucket] [--out unseen-study] ...
+(``make cabinets``: drawer and door into cabinet-study/; ``make mobile-study``: chair, bucket and
+chair+bucket into mobile-study/). Writes OUT/table.md and OUT/study.json.
 """
 
 from __future__ import annotations
@@ -37,7 +44,9 @@ from pathlib import Path
 
 import numpy as np
 
-TASKS = {"drawer": "BagbcOpenDrawer-v1", "door": "BagbcOpenDoor-v1"}
+#: The tasks with object splits, by the short name ``--tasks`` takes.
+TASKS = {"drawer": "BagbcOpenDrawer-v1", "door": "BagbcOpenDoor-v1",
+         "chair": "BagbcPushChair-v1", "bucket": "BagbcMoveBucket-v1"}
 SPLITS = ("train", "val", "test")
 
 
@@ -102,10 +111,55 @@ def seed_se(runs: list[np.ndarray]) -> float:
     return float(np.sqrt(r.mean() * (1 - r.mean()) / len(r)))
 
 
+def summarise(results: dict[str, dict[str, list[np.ndarray]]], offline: dict[str, dict[str, list[float]]],
+              label: str, finished: list[int], rows: list[str], off_rows: list[str]) -> dict:
+    """One task's rows of the table (appended to ``rows`` / ``off_rows``) and its entry in study.json:
+    per learner kind and split the mean, s.e. and interval over seeds; the last kind minus the first
+    (ensemble - single) with the hierarchical bootstrap's 95% interval."""
+    task_out: dict = {}
+    for kind in results:
+        cells, task_out[kind] = [], {}
+        for split in SPLITS:
+            runs = results[kind][split]
+            m, lo, hi = hierarchical_bootstrap(runs)
+            se = seed_se(runs)
+            task_out[kind][split] = {"mean": m, "se": se, "ci95": [lo, hi], "per_seed": [float(r.mean()) for r in runs]}
+            cells.append(f"{m:.2f} ± {se:.2f}")
+        score = (task_out[kind]["train"]["mean"] + task_out[kind]["test"]["mean"]) / 2
+        rows.append(f"| {label} | {kind} | {len(finished)} | " + " | ".join(cells) + f" | {score:.2f} |")
+        for split, errs in offline[kind].items():
+            e = np.array(errs)
+            se = float(e.std(ddof=1) / np.sqrt(len(e))) if len(e) > 1 else None
+            task_out[kind][f"offline_{split}"] = {"mean": float(e.mean()), "per_seed": [float(x) for x in e], "se": se}
+            off_rows.append(f"| {label} | {kind} | {split} | {len(e)} | {e.mean():.5f}"
+                            + (f" ± {se:.5f}" if se is not None else "") + " |")
+    single, ens = list(results)[0], list(results)[-1]
+    diff_cells, task_out["difference"] = [], {}
+    for split in SPLITS:
+        d, lo, hi = hierarchical_bootstrap(results[ens][split], results[single][split], seed=1)
+        task_out["difference"][split] = {"mean": d, "ci95": [lo, hi]}
+        diff_cells.append(f"{d:+.2f} [{lo:+.2f}, {hi:+.2f}]")
+    rows.append(f"| {label} | ensemble − single (95% CI) | | " + " | ".join(diff_cells) + " | |")
+    task_out["seeds_finished"] = finished
+    return task_out
+
+
+def task_entry(text: str) -> list[str]:
+    """``--tasks``'s type: a short task name, or names joined by ``+`` (one multi-task learner)."""
+    parts = text.split("+")
+    bad = [p for p in parts if p not in TASKS]
+    if bad or len(set(parts)) != len(parts):
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: give a task of {', '.join(TASKS)}, or distinct ones joined by '+' (chair+bucket)")
+    return parts
+
+
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--tasks", nargs="+", choices=list(TASKS), default=["drawer"])
-    ap.add_argument("--out", type=Path, default=Path("cabinet-study"))
+    ap.add_argument("--tasks", nargs="+", type=task_entry, default=[["drawer"]],
+                    help=f"task entries: {', '.join(TASKS)}, or a join such as chair+bucket (one multi-task "
+                         "learner on both tasks' demonstrations, evaluated on each)")
+    ap.add_argument("--out", type=Path, default=Path("unseen-study"))
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="training seeds")
     ap.add_argument("--episodes", type=int, default=40, help="evaluation episodes per split per seed")
     ap.add_argument("--max-steps", type=int, default=None, help="episode limit (default: fit to the demonstrations)")
@@ -160,7 +214,12 @@ def main(argv: list[str] | None = None) -> dict:
             "|---|---|---|---|---|---|---|"]
     off_rows = ["| task | learner | held-out demonstrations of | seeds | action error (MSE, env units) |",
                 "|---|---|---|---|---|"]
-    for short in args.tasks:
+    prepared: dict[str, tuple[Path, dict[str, Path]]] = {}
+
+    def prepare(short: str) -> tuple[Path, dict[str, Path]]:
+        """A task's converted training demonstrations and its held-out ones (split -> data), made once."""
+        if short in prepared:
+            return prepared[short]
         task = TASKS[short]
         raw = out / "demos" / task / f"{task}.h5"
         timed(f"collect {task}", raw.exists(), lambda: collect(CollectConfig(
@@ -180,71 +239,63 @@ def main(argv: list[str] | None = None) -> dict:
                 held_out[split] = hdata
             except NotFinished:
                 pass
-        kinds = {"single": 1, f"ensemble{recipe.members}": recipe.members}
-        results: dict[str, dict[str, list[np.ndarray]]] = {k: {s: [] for s in SPLITS} for k in kinds}
-        offline: dict[str, dict[str, list[float]]] = {k: {s: [] for s in held_out} for k in kinds}
+        prepared[short] = data, held_out
+        return prepared[short]
+
+    kinds = {"single": 1, f"ensemble{recipe.members}": recipe.members}
+    for entry in args.tasks:
+        name = "+".join(entry)
+        try:
+            parts = {short: prepare(short) for short in entry}
+        except NotFinished as e:
+            print(f"[study] {name}: not in the table ({e} has not finished)", flush=True)
+            continue
+        # (task, kind) -> split -> one 0/1 array per finished seed; the same for the offline error
+        results = {(t, k): {s: [] for s in SPLITS} for t in entry for k in kinds}
+        offline = {(t, k): {s: [] for s in parts[t][1]} for t in entry for k in kinds}
         finished = []
         for seed in args.seeds:
             got: dict = {}
             try:
                 for kind, members in kinds.items():
-                    run = out / "runs" / short / f"{kind}-s{seed}"
-                    cfg = TrainConfig(data=[data], out=run, preset=recipe.preset, steps=recipe.steps,
-                                      batch_size=recipe.batch_size, lr=recipe.lr, members=members, seed=seed,
-                                      log_every=100, checkpoint_every=max(500, recipe.steps // 4), overwrite=True,
-                                      **recipe.extra)
-                    train_unless_done(cfg, runner=lambda name, done, fn, r=run: timed(f"train {short} {r.name}", done, fn),
+                    run = out / "runs" / name / f"{kind}-s{seed}"
+                    cfg = TrainConfig(data=[parts[t][0] for t in entry], out=run, preset=recipe.preset,
+                                      steps=recipe.steps, batch_size=recipe.batch_size, lr=recipe.lr, members=members,
+                                      seed=seed, log_every=100, checkpoint_every=max(500, recipe.steps // 4),
+                                      overwrite=True, **recipe.extra)
+                    train_unless_done(cfg, runner=lambda n, done, fn, r=run: timed(f"train {name} {r.name}", done, fn),
                                       replace=False)
-                    for split in SPLITS:
-                        ecfg = EvalConfig(model=run, env=task, split=split, episodes=args.episodes, seeds=[0],
-                                          max_steps=args.max_steps)
-                        res = evaluate_unless_done(ecfg, runner=lambda name, done, fn, r=run, s=split: timed(
-                            f"eval {short} {r.name} {s}", done, fn))
-                        got[kind, split] = np.array([e["success_once"] for e in res["episodes"]], dtype=float)
-                    for split, hdata in held_out.items():
-                        ocfg = EvalConfig(model=run, env=task, offline=hdata)
-                        target = offline_results(run, hdata)
-                        timed(f"offline {short} {run.name} {split}", target.exists(), lambda c=ocfg: evaluate(c))
-                        got[kind, "offline", split] = json.loads(target.read_text())["action_mse"]
+                    for short in entry:
+                        task, where = TASKS[short], "" if len(entry) == 1 else f" {short}"
+                        for split in SPLITS:
+                            ecfg = EvalConfig(model=run, env=task, split=split, episodes=args.episodes, seeds=[0],
+                                              max_steps=args.max_steps)
+                            res = evaluate_unless_done(ecfg, runner=lambda n, done, fn, r=run, s=split: timed(
+                                f"eval {name} {r.name}{where} {s}", done, fn))
+                            got[short, kind, split] = np.array([e["success_once"] for e in res["episodes"]], float)
+                        for split, hdata in parts[short][1].items():
+                            ocfg = EvalConfig(model=run, env=task, offline=hdata)
+                            target = offline_results(run, hdata)
+                            timed(f"offline {name} {run.name}{where} {split}", target.exists(),
+                                  lambda c=ocfg: evaluate(c))
+                            got[short, kind, "offline", split] = json.loads(target.read_text())["action_mse"]
             except NotFinished as e:
-                print(f"[study] {task} seed {seed}: not in the table ({e} has not finished)", flush=True)
+                print(f"[study] {name} seed {seed}: not in the table ({e} has not finished)", flush=True)
                 continue
             finished.append(seed)
-            for kind in kinds:
-                for split in SPLITS:
-                    results[kind][split].append(got[kind, split])
-                for split in held_out:
-                    offline[kind][split].append(got[kind, "offline", split])
+            for short in entry:
+                for kind in kinds:
+                    for split in SPLITS:
+                        results[short, kind][split].append(got[short, kind, split])
+                    for split in parts[short][1]:
+                        offline[short, kind][split].append(got[short, kind, "offline", split])
         if not finished:
-            print(f"[study] {task}: no training seed has finished every stage yet", flush=True)
+            print(f"[study] {name}: no training seed has finished every stage yet", flush=True)
             continue
-        task_out: dict = {}
-        for kind in kinds:
-            cells, task_out[kind] = [], {}
-            for split in SPLITS:
-                runs = results[kind][split]
-                m, lo, hi = hierarchical_bootstrap(runs)
-                se = seed_se(runs)
-                task_out[kind][split] = {"mean": m, "se": se, "ci95": [lo, hi],
-                                         "per_seed": [float(r.mean()) for r in runs]}
-                cells.append(f"{m:.2f} ± {se:.2f}")
-            score = (task_out[kind]["train"]["mean"] + task_out[kind]["test"]["mean"]) / 2
-            rows.append(f"| {task} | {kind} | {len(finished)} | " + " | ".join(cells) + f" | {score:.2f} |")
-            for split, errs in offline[kind].items():
-                e = np.array(errs)
-                task_out[kind][f"offline_{split}"] = {"mean": float(e.mean()), "per_seed": [float(x) for x in e],
-                                                      "se": float(e.std(ddof=1) / np.sqrt(len(e))) if len(e) > 1 else None}
-                off_rows.append(f"| {task} | {kind} | {split} | {len(e)} | {e.mean():.5f}"
-                                + (f" ± {e.std(ddof=1) / np.sqrt(len(e)):.5f}" if len(e) > 1 else "") + " |")
-        ens = f"ensemble{recipe.members}"
-        diff_cells, task_out["difference"] = [], {}
-        for split in SPLITS:
-            d, lo, hi = hierarchical_bootstrap(results[ens][split], results["single"][split], seed=1)
-            task_out["difference"][split] = {"mean": d, "ci95": [lo, hi]}
-            diff_cells.append(f"{d:+.2f} [{lo:+.2f}, {hi:+.2f}]")
-        rows.append(f"| {task} | ensemble − single (95% CI) | | " + " | ".join(diff_cells) + " | |")
-        task_out["seeds_finished"] = finished
-        study["tasks"][task] = task_out
+        for short in entry:
+            label = TASKS[short] if len(entry) == 1 else f"{TASKS[short]} (learnt with {name})"
+            study["tasks"][label] = summarise({k: results[short, k] for k in kinds},
+                                              {k: offline[short, k] for k in kinds}, label, finished, rows, off_rows)
     footer = (f"\nSuccess: mean over the finished training seeds (column 'seeds', of {args.seeds}) of each run's "
               f"success on {args.episodes} episodes per split (episodes end at success) ± the standard error across "
               "seeds (the binomial one with one seed). Difference: 95% interval of a hierarchical bootstrap (seeds "
@@ -265,5 +316,5 @@ if __name__ == "__main__":
     try:
         main()
     except UserError as e:
-        print(f"cabinet_study: error: {e}", file=sys.stderr)
+        print(f"unseen_study: error: {e}", file=sys.stderr)
         sys.exit(e.exit_code)
