@@ -62,8 +62,11 @@ class Recipe:
     """Point budget per frame."""
     preset: str = "cpu-small"
     """Training preset (bagbc train --preset)."""
-    steps: int = 5000
-    """Gradient steps."""
+    steps: int = 2500
+    """Gradient steps. 2500 makes a drawer seed ~50 min here (single ~6, 3-member ensemble ~17, six
+    40-episode evaluations ~3.5 each), so three seeds fit the issue's 150 min a task; 5000 did not
+    (~80 min a seed). Checked on validation drawers, training seed 0: 11/40 at 2500 steps, 14/40 at
+    5000 (one s.e. is ~3 episodes)."""
     batch_size: int = 128
     """Samples per step per member."""
     lr: float = 2e-3
