@@ -43,34 +43,36 @@ def test_task_entries_are_names_or_joins():
 
 
 def test_study_runs_end_to_end_and_reuses_finished_stages(tmp_path):
-    """A single-task entry and a multi-task one sharing its demonstrations, at a tiny size."""
+    """A multi-task entry (the single-task one is the same path with one task), at a tiny size."""
     study = _study()
-    args = ["--tasks", "drawer", "drawer+door", "--out", str(tmp_path), "--seeds", "0", "--episodes", "1",
-            "--demos", "1", "--points", "64", "--steps", "3", "--batch-size", "4", "--members", "2", "--max-steps", "4",
-            "--tiny", "--held-out", "1"]
+    args = ["--tasks", "drawer+door", "--out", str(tmp_path), "--seeds", "0", "--episodes", "1", "--demos", "1",
+            "--points", "64", "--steps", "3", "--batch-size", "4", "--members", "2", "--max-steps", "4", "--tiny",
+            "--held-out", "1"]
     out = study.main(args)
-    res = out["tasks"]["BagbcOpenDrawer-v1"]
-    for kind in ("single", "ensemble2"):
-        for split in ("train", "val", "test"):
-            assert len(res[kind][split]["per_seed"]) == 1 and 0 <= res[kind][split]["mean"] <= 1
-    assert set(res["difference"]) == {"train", "val", "test"}
-    joined = [f"{t} (learnt with drawer+door)" for t in ("BagbcOpenDrawer-v1", "BagbcOpenDoor-v1")]
-    assert all(set(out["tasks"][j]["difference"]) == {"train", "val", "test"} for j in joined)
+    labels = [f"{t} (learnt with drawer+door)" for t in ("BagbcOpenDrawer-v1", "BagbcOpenDoor-v1")]
+    assert sorted(out["tasks"]) == sorted(labels)
+    for label in labels:
+        res = out["tasks"][label]
+        for kind in ("single", "ensemble2"):
+            for split in ("train", "val", "test"):
+                assert len(res[kind][split]["per_seed"]) == 1 and 0 <= res[kind][split]["mean"] <= 1
+            assert res[kind]["offline_val"]["mean"] > 0 and res[kind]["offline_test"]["mean"] > 0
+        assert set(res["difference"]) == {"train", "val", "test"}
     table = (tmp_path / "table.md").read_text()
-    assert "| BagbcOpenDrawer-v1 | single |" in table and "ensemble − single" in table
-    assert f"| {joined[1]} | ensemble2 |" in table
+    assert f"| {labels[0]} | single |" in table and f"| {labels[1]} | ensemble2 |" in table
+    assert "ensemble − single" in table and "held-out demonstrations of" in table
     stages = [json.loads(line)["stage"] for line in (tmp_path / "timings.jsonl").read_text().splitlines()]
-    assert stages[0] == "collect BagbcOpenDrawer-v1" and stages.count("collect BagbcOpenDrawer-v1") == 1
-    assert "train drawer+door ensemble2-s0" in stages
-    # 2 learners x 3 splits for drawer, then for each of the joined learners' 2 tasks
-    assert sum(s.startswith("eval ") for s in stages) == 6 + 12
-    # the offline action error on held-out validation and test demonstrations, for every learner and task
-    assert sum(s.startswith("offline ") for s in stages) == 4 + 8
-    assert res["single"]["offline_val"]["mean"] > 0 and "held-out demonstrations of" in table
+    assert stages[0] == "collect BagbcOpenDrawer-v1" and "collect BagbcOpenDoor-v1" in stages
+    # one learner pair on both tasks' demonstrations, each evaluated on each task's three splits
+    assert [s for s in stages if s.startswith("train ")] == ["train drawer+door single-s0",
+                                                            "train drawer+door ensemble2-s0"]
+    assert sum(s.startswith("eval ") for s in stages) == 12 and "eval drawer+door single-s0 door val" in stages
+    # the offline action error on held-out validation and test demonstrations, per learner and task
+    assert sum(s.startswith("offline ") for s in stages) == 8
     study.main(args)  # every stage is finished: nothing runs again
     again = (tmp_path / "timings.jsonl").read_text().splitlines()
     assert len(again) == len(stages)
     # --table-only with a seed that never trained: nothing runs, the table holds the finished seed
     part = study.main(args[:args.index("--seeds") + 2] + ["1"] + args[args.index("--seeds") + 2:] + ["--table-only"])
-    assert part["tasks"]["BagbcOpenDrawer-v1"]["seeds_finished"] == [0]
+    assert part["tasks"][labels[0]]["seeds_finished"] == [0]
     assert (tmp_path / "timings.jsonl").read_text().splitlines() == again
