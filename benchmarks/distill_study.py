@@ -26,13 +26,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from common import best_mean_seconds
+from common import Stages, best_mean_seconds, run_study
 
 #: Student variants: DistillConfig fields on top of the defaults (the teacher's preset, steps and
 #: optimisation, 1 member, half of each batch augmented). ``student-clean`` labels only the frames
@@ -90,19 +89,8 @@ def main(argv: list[str] | None = None) -> dict:
         dcfg = DemoConfig(out=args.demo, demos=4, points=64, steps=6, episodes=2, members=2, max_steps=5)
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
-    log = out / "timings.jsonl"
 
-    def timed(name: str, done: bool, fn) -> None:
-        if done:
-            print(f"[distill-study] {name}: reusing the finished stage", flush=True)
-            return
-        print(f"[distill-study] {name} ...", flush=True)
-        t0 = time.time()
-        fn()
-        dt = time.time() - t0
-        print(f"[distill-study] {name}: {dt / 60:.1f} min", flush=True)
-        with open(log, "a") as f:
-            f.write(json.dumps({"stage": name, "seconds": dt}) + "\n")
+    timed = Stages("distill-study", out / "timings.jsonl")
 
     t0 = time.time()
     demo(dcfg)
@@ -167,10 +155,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    from bagbc.errors import UserError
-
-    try:
-        main()
-    except UserError as e:
-        print(f"distill_study: error: {e}", file=sys.stderr)
-        sys.exit(e.exit_code)
+    run_study(main, "distill_study")

@@ -37,12 +37,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
-import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from common import NotFinished, Stages, run_study
 
 #: The tasks with object splits, by the short name ``--tasks`` takes.
 TASKS = {"drawer": "BagbcOpenDrawer-v1", "door": "BagbcOpenDoor-v1",
@@ -191,25 +191,8 @@ def main(argv: list[str] | None = None) -> dict:
                                                  blocks=1, head_hidden=16))
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
-    log = out / "timings.jsonl"
 
-    class NotFinished(Exception):
-        pass
-
-    def timed(name: str, done: bool, fn) -> None:
-        if done:
-            if not args.table_only:
-                print(f"[study] {name}: reusing the finished stage", flush=True)
-            return
-        if args.table_only:
-            raise NotFinished(name)
-        print(f"[study] {name} ...", flush=True)
-        t0 = time.time()
-        fn()
-        dt = time.time() - t0
-        print(f"[study] {name}: {dt / 60:.1f} min", flush=True)
-        with open(log, "a") as f:
-            f.write(json.dumps({"stage": name, "seconds": dt}) + "\n")
+    timed = Stages("study", out / "timings.jsonl", dry=args.table_only)
 
     study: dict = {"recipe": asdict(recipe) | {"extra": {k: str(v) for k, v in recipe.extra.items()}},
                    "seeds": args.seeds, "episodes": args.episodes, "tasks": {}}
@@ -314,10 +297,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    from bagbc.errors import UserError
-
-    try:
-        main()
-    except UserError as e:
-        print(f"unseen_study: error: {e}", file=sys.stderr)
-        sys.exit(e.exit_code)
+    run_study(main, "unseen_study")

@@ -14,6 +14,7 @@ SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "unseen_study.py"
 
 
 def _study():
+    sys.path.insert(0, str(SCRIPT.parent))  # its `common` helpers
     spec = importlib.util.spec_from_file_location("unseen_study", SCRIPT)
     mod = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = mod  # its dataclass needs its module registered
