@@ -108,6 +108,35 @@ def policy_path(episodes: int = 6, max_steps: int = 60, rounds: int = 2) -> None
            before_steps_per_s=best["before"], after_steps_per_s=best["after"], ratio=best["after"] / best["before"])
 
 
+def env_restart(rounds: int = 3) -> None:
+    """Making an observed env after the previous one was closed and collected (every evaluation,
+    conversion and test does it): with bagbc's held render system (bagbc.sim.make) vs released, so
+    that SAPIEN starts its renderer again. Mean seconds to make and reset, the first env aside."""
+    import gc
+
+    import bagbc.sim.make as make
+    from bagbc.sim.observe import ObsConfig
+    from bagbc.sim.scene import make_observed_env
+
+    times = {}
+    for name, release in (("held", False), ("released", True)):
+        got = []
+        for i in range(rounds + 1):
+            t0 = time.perf_counter()
+            env, observer = make_observed_env(ENV, ObsConfig(points=512), None, control_mode="pd_ee_delta_pos")
+            env.reset(seed=0)
+            if i:
+                got.append(time.perf_counter() - t0)
+            env.close()
+            del env, observer
+            if release:
+                make._LIVE_RENDER_SYSTEM = None
+            gc.collect()
+        times[name] = sum(got) / len(got)
+    report(f"env_restart {ENV} pointcloud rounds={rounds}", held_s=times["held"], released_s=times["released"],
+           ratio=times["released"] / times["held"])
+
+
 def main() -> None:
     os.environ["BAGBC_PROGRESS"] = "0"
     import gymnasium as gym
@@ -162,6 +191,7 @@ def main() -> None:
            ensemble20_steps_per_s=best["ensemble20"], ratio=best["ensemble20"] / best["single"])
     policy_latency()
     policy_path()
+    env_restart()
 
 
 if __name__ == "__main__":
@@ -170,5 +200,7 @@ if __name__ == "__main__":
         policy_latency()
     elif sys.argv[1:] == ["policy_path"]:
         policy_path()
+    elif sys.argv[1:] == ["env_restart"]:
+        env_restart()
     else:
         main()

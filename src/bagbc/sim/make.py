@@ -36,6 +36,23 @@ def check_env_id(env_id: str) -> None:
         raise UserError(f"unknown env id '{env_id}'.{hint}")
 
 
+#: The render system of the newest env bagbc made. While one render system exists, SAPIEN keeps its
+#: renderer (the device and its compiled shaders); when the last one goes, the next env starts the
+#: renderer again. Measured on this 2-core CPU (lavapipe): an env made after the previous one was
+#: closed and collected took 4.9-5.5 s to make, 0.19-0.23 s with this reference held (drawer,
+#: PushCube; /tmp/maketime scripts of session 5). Every evaluation, conversion and test makes envs.
+_LIVE_RENDER_SYSTEM = None
+
+
+def _keep_renderer(env) -> None:
+    global _LIVE_RENDER_SYSTEM
+    for sub in getattr(getattr(env.unwrapped, "scene", None), "sub_scenes", None) or []:
+        system = getattr(sub, "render_system", None)
+        if system is not None:
+            _LIVE_RENDER_SYSTEM = system
+            return
+
+
 def make_env(
     env_id: str,
     *,
@@ -69,6 +86,7 @@ def make_env(
         if "control_mode" in msg.lower() or "control mode" in msg.lower() or (control_mode and control_mode in msg):
             raise UserError(f"{env_id} does not support control mode '{control_mode}': {msg}") from None
         raise
+    _keep_renderer(env)
     return env
 
 
