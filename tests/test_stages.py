@@ -48,6 +48,23 @@ def test_a_study_refuses_to_replace_a_finished_run_of_other_settings(tmp_path):
     assert settings_differ(tmp_path / "nothing", cfg) is None
 
 
+def test_a_run_trained_on_data_that_changed_since_is_not_reused(tmp_path):
+    """A study re-collected in a later sitting must train on the same frames as its finished seeds:
+    a dataset at the same path with another content hash makes the finished run stale."""
+    data = tmp_path / "d"
+    data.mkdir()
+    (data / "manifest.json").write_text(json.dumps({"content_hash": "aaaa"}))
+    cfg = TrainConfig(data=[data], out=tmp_path / "run", steps=7, overwrite=True)
+    run = _finished_run(tmp_path, _saved(cfg))
+    (run / "model" / "model.json").write_text(json.dumps(
+        {"datasets": [{"path": str(data.resolve()), "content_hash": "aaaa"}]}))
+    assert settings_differ(run, cfg) == []
+    (data / "manifest.json").write_text(json.dumps({"content_hash": "bbbb"}))
+    assert settings_differ(run, cfg) == ["data (its content since)"]
+    with pytest.raises(UserError, match=r"other settings \(data \(its content since\)\)"):
+        train_unless_done(cfg, runner=lambda name, done, fn: None, replace=False)
+
+
 def test_an_unfinished_run_of_the_same_settings_is_resumed_not_restarted(pick_small, tmp_path):
     """A study stopped mid-training loses only the steps since the last checkpoint: the stage
     resumes the run (bit for bit the uninterrupted run) instead of wiping it."""

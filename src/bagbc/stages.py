@@ -29,8 +29,9 @@ def is_trained(run: Path) -> bool:
 def settings_differ(run: Path, cfg) -> list[str] | None:
     """The settings (TrainConfig fields) in which the final model in ``run`` was trained otherwise
     than ``cfg`` says, the fields that do not change what is learned (--log-every, --device, ...)
-    aside; a field newer than the run counts with its default. None: no final model (or no
-    readable run.json) there."""
+    aside; a field newer than the run counts with its default; ``"data (its content since)"`` when a
+    dataset at the same path now holds other frames. None: no final model (or no readable
+    run.json) there."""
     if not is_trained(run):
         return None
     return _differences(run, cfg)
@@ -45,7 +46,30 @@ def _differences(run: Path, cfg) -> list[str] | None:
         return None
     want = {**config_dict(cfg), "data": [str(Path(p).resolve()) for p in cfg.data]}
     skip = RESUME_FREE | {"checkpoint_every"}
-    return [k for k, v in want.items() if k not in skip and saved.get(k) != v]
+    differ = [k for k, v in want.items() if k not in skip and saved.get(k) != v]
+    if "data" not in differ and _data_changed(run, cfg.data):
+        differ.append("data (its content since)")
+    return differ
+
+
+def _data_changed(run: Path, data) -> bool:
+    """Whether a dataset at one of the run's data paths holds other frames than the run trained on
+    (its manifest's content hash differs from the one the run's model.json recorded): a
+    re-collected or re-converted dataset makes the finished run stale, whatever its settings."""
+    try:
+        trained = {d["path"]: d.get("content_hash") for d in
+                   json.loads((Path(run) / "model" / "model.json").read_text()).get("datasets", [])}
+    except (OSError, json.JSONDecodeError, AttributeError, KeyError, TypeError):
+        return False  # a run without the record: nothing to compare
+    for p in data:
+        try:
+            now = json.loads((Path(p) / "manifest.json").read_text()).get("content_hash")
+        except (OSError, json.JSONDecodeError, AttributeError):
+            continue
+        was = trained.get(str(Path(p).resolve()))
+        if was and now and was != now:
+            return True
+    return False
 
 
 def trained_with(run: Path, cfg) -> bool:
