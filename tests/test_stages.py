@@ -63,6 +63,13 @@ def test_a_run_trained_on_data_that_changed_since_is_not_reused(tmp_path):
     assert settings_differ(run, cfg) == ["data (its content since)"]
     with pytest.raises(UserError, match=r"other settings \(data \(its content since\)\)"):
         train_unless_done(cfg, runner=lambda name, done, fn: None, replace=False)
+    # the same frames at another path (a study folder moved or made again elsewhere): reused
+    moved = tmp_path / "elsewhere"
+    moved.mkdir()
+    (moved / "manifest.json").write_text(json.dumps({"content_hash": "aaaa"}))
+    assert settings_differ(run, TrainConfig(data=[moved], out=run, steps=7, overwrite=True)) == []
+    (moved / "manifest.json").write_text(json.dumps({"content_hash": "cccc"}))
+    assert settings_differ(run, TrainConfig(data=[moved], out=run, steps=7, overwrite=True)) == ["data"]
 
 
 def test_an_unfinished_run_of_the_same_settings_is_resumed_not_restarted(pick_small, tmp_path):

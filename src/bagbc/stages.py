@@ -47,29 +47,33 @@ def _differences(run: Path, cfg) -> list[str] | None:
     want = {**config_dict(cfg), "data": [str(Path(p).resolve()) for p in cfg.data]}
     skip = RESUME_FREE | {"checkpoint_every"}
     differ = [k for k, v in want.items() if k not in skip and saved.get(k) != v]
-    if "data" not in differ and _data_changed(run, cfg.data):
+    trained, now = _trained_hashes(run), _hashes(cfg.data)
+    if "data" in differ and trained and trained == now:
+        differ.remove("data")  # the same frames elsewhere (a moved or re-made study folder)
+    elif "data" not in differ and trained and None not in now and trained != now:
         differ.append("data (its content since)")
     return differ
 
 
-def _data_changed(run: Path, data) -> bool:
-    """Whether a dataset at one of the run's data paths holds other frames than the run trained on
-    (its manifest's content hash differs from the one the run's model.json recorded): a
-    re-collected or re-converted dataset makes the finished run stale, whatever its settings."""
+def _trained_hashes(run: Path) -> list | None:
+    """The content hashes of the datasets the run's final model trained on, in order (model.json)."""
     try:
-        trained = {d["path"]: d.get("content_hash") for d in
-                   json.loads((Path(run) / "model" / "model.json").read_text()).get("datasets", [])}
-    except (OSError, json.JSONDecodeError, AttributeError, KeyError, TypeError):
-        return False  # a run without the record: nothing to compare
+        return [d["content_hash"] for d in json.loads((Path(run) / "model" / "model.json").read_text())["datasets"]]
+    except (OSError, json.JSONDecodeError, KeyError, TypeError):
+        return None
+
+
+def _hashes(data) -> list:
+    """Each dataset's content hash (its manifest's; None where unreadable). A re-collected or
+    re-converted dataset with other frames makes a finished run stale whatever its settings; the
+    same frames at another path do not."""
+    out = []
     for p in data:
         try:
-            now = json.loads((Path(p) / "manifest.json").read_text()).get("content_hash")
+            out.append(json.loads((Path(p) / "manifest.json").read_text()).get("content_hash"))
         except (OSError, json.JSONDecodeError, AttributeError):
-            continue
-        was = trained.get(str(Path(p).resolve()))
-        if was and now and was != now:
-            return True
-    return False
+            out.append(None)
+    return out
 
 
 def trained_with(run: Path, cfg) -> bool:
