@@ -63,10 +63,10 @@ class Recipe:
     preset: str = "cpu-small"
     """Training preset (bagbc train --preset)."""
     steps: int = 2500
-    """Gradient steps. 2500 makes a drawer seed ~50 min here (single ~6, 3-member ensemble ~17, six
-    40-episode evaluations ~3.5 each), so three seeds fit the issue's 150 min a task; 5000 did not
-    (~80 min a seed). Checked on validation drawers, training seed 0: 11/40 at 2500 steps, 14/40 at
-    5000 (one s.e. is ~3 episodes)."""
+    """Gradient steps. 2500 makes a drawer seed ~49 min here (single 6.1, 3-member ensemble 19.0, six
+    40-episode evaluations 3.3-4.8 each), three seeds and the data ~155 min a task, near the issue's
+    150; 5000 cost ~80 min a seed. Checked on validation drawers, training seed 0: 11/40 at 2500
+    steps, 14/40 at 5000 (one s.e. is ~3 episodes)."""
     batch_size: int = 128
     """Samples per step per member."""
     lr: float = 2e-3
