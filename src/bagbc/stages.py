@@ -64,16 +64,12 @@ def _trained_hashes(run: Path) -> list | None:
 
 
 def _hashes(data) -> list:
-    """Each dataset's content hash (its manifest's; None where unreadable). A re-collected or
-    re-converted dataset with other frames makes a finished run stale whatever its settings; the
-    same frames at another path do not."""
-    out = []
-    for p in data:
-        try:
-            out.append(json.loads((Path(p) / "manifest.json").read_text()).get("content_hash"))
-        except (OSError, json.JSONDecodeError, AttributeError):
-            out.append(None)
-    return out
+    """Each dataset's recorded content hash (None where unreadable). A re-collected or re-converted
+    dataset with other frames makes a finished run stale whatever its settings; the same frames at
+    another path do not."""
+    from bagbc.data.format import recorded_content_hash
+
+    return [recorded_content_hash(p) for p in data]
 
 
 def trained_with(run: Path, cfg) -> bool:

@@ -76,6 +76,14 @@ def file_sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+def recorded_content_hash(data: Path) -> str | None:
+    """The content hash a dataset folder's manifest.json records (None where it is unreadable)."""
+    try:
+        return json.loads((Path(data) / "manifest.json").read_text()).get("content_hash")
+    except (OSError, json.JSONDecodeError, AttributeError):
+        return None
+
+
 def content_hash(path: Path, on_bytes=None, obs_mode: str = "pointcloud") -> str:
     """Recompute a dataset's content hash (what the writer put in manifest.json): SHA-256 over,
     episode by episode, its xyz, rgb, group, state and action arrays (a state dataset: its state

@@ -15,7 +15,6 @@ the policy executes) and, averaged, for the members alone: their gap is what ave
 from __future__ import annotations
 
 import hashlib
-import json
 import math
 from pathlib import Path
 
@@ -28,11 +27,9 @@ from bagbc.errors import UserError
 def offline_results(model: Path, data: Path) -> Path:
     """Where ``bagbc eval MODEL --offline DATA`` keeps its results by default:
     ``MODEL/eval/offline-<dataset folder>-<first 8 of its content hash>/results.json``."""
-    try:
-        content_hash = json.loads((Path(data) / "manifest.json").read_text()).get("content_hash")
-    except (OSError, json.JSONDecodeError, AttributeError):
-        content_hash = None
-    tag = (content_hash or hashlib.sha256(str(Path(data).resolve()).encode()).hexdigest())[:8]
+    from bagbc.data.format import recorded_content_hash
+
+    tag = (recorded_content_hash(data) or hashlib.sha256(str(Path(data).resolve()).encode()).hexdigest())[:8]
     return Path(model) / "eval" / f"offline-{Path(data).resolve().name}-{tag}" / "results.json"
 
 

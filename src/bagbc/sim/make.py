@@ -38,9 +38,10 @@ def check_env_id(env_id: str) -> None:
 
 #: The render system of the newest env bagbc made. While one render system exists, SAPIEN keeps its
 #: renderer (the device and its compiled shaders); when the last one goes, the next env starts the
-#: renderer again. Measured on this 2-core CPU (lavapipe): an env made after the previous one was
-#: closed and collected took 4.9-5.5 s to make, 0.19-0.23 s with this reference held (drawer,
-#: PushCube; /tmp/maketime scripts of session 5). Every evaluation, conversion and test makes envs.
+#: renderer again (lavapipe compiles its shaders). Measured on this 2-core CPU (``python
+#: benchmarks/bench_eval.py env_restart``): making and resetting a PushCube point-cloud env after
+#: the previous one was closed and collected, 0.22 s with this reference held vs 4.79 s without.
+#: Every evaluation, conversion and test makes envs.
 _LIVE_RENDER_SYSTEM = None
 
 
