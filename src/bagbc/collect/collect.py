@@ -42,7 +42,7 @@ class CollectConfig:
     max_attempts: int | None = None
     """Stop after this many seeds in all (default: 3 x episodes + 10)."""
     split: str | None = None
-    """Object split for tasks that have one (bagbc's cabinets: train or test; default: the task's own, train)."""
+    """Object split for tasks that declare splits (bagbc's cabinets, chairs, buckets: train, val or test; default: the task's own, train)."""
     env_kwargs: str = "{}"
     """Extra gym.make keyword arguments as JSON, e.g. '{"cabinet_ids": [0, 1]}' for bagbc's cabinets."""
     action_noise: float = 0.0
