@@ -81,13 +81,22 @@ class ConvertConfig:
     the file's (--obs.camera must match it or be left out); --obs.render and --obs.decimate-keep do
     not apply. Only the recorded control mode (another would replay new states, which the file holds
     no observations of), only CPU replays, not with --obs.mode state."""
+    drop_idle_start: bool = False
+    """Drop each episode's leading frames in which the arm does not move (every non-gripper action
+    component within 1e-3 of zero; delta or velocity control modes only). ManiSkill3's PushCube
+    motion-planning expert holds the arm still for the first 7 steps of every episode (149 of 149
+    demonstrations in pd_ee_delta_pos, actions exactly 0) while the gripper closes: frames that
+    label the start pose 'do nothing'. Learners cloned with them stall at the start pose in closed
+    loop (a single learner in 17 of 50 episodes, its distilled student in 31 of 50; README,
+    distillation). The kept frames are the untrimmed conversion's, point sampling included; the
+    manifest records how many were dropped."""
 
 
 class EpisodeRenderer:
     """Owns the simulator(s) of one process and turns raw episodes into frames."""
 
     def __init__(self, raw_path: str, target_mode: str, obs_cfg: ObsConfig, spec_dict: dict | None, seed: int,
-                 stored: bool = False):
+                 stored: bool = False, drop_idle_start: bool = False):
         from bagbc.convert.actions import ActionConverter
         from bagbc.convert.raw import RawTrajectory
         from bagbc.sim.groups import GroupSpec
@@ -111,6 +120,7 @@ class EpisodeRenderer:
             max_episode_steps=self.raw.max_episode_steps, env_kwargs=kw,
         )
         self.converters: dict[str, ActionConverter] = {}
+        self.drop_idle_start = drop_idle_start
 
     def converter(self, source: str):
         from bagbc.convert.actions import ActionConverter
@@ -129,6 +139,21 @@ class EpisodeRenderer:
         return group_matches(self.env, self.spec)
 
     def episode(self, ep_meta: dict) -> dict:
+        """The frames of one raw episode (or ``{"skip": why}``), its idle start dropped if asked."""
+        out = self._episode(ep_meta)
+        if not self.drop_idle_start or "skip" in out:
+            return out
+        k = idle_prefix(out["action"], arm_action_dims(self.env))
+        if k == len(out["action"]):
+            return {"skip": f"episode {out['source_id']}: the arm never moves"}
+        n = len(out["action"])
+        for key, v in out.items():
+            if isinstance(v, np.ndarray) and len(v) == n:
+                out[key] = v[k:]
+        out["dropped_idle"] = k
+        return out
+
+    def _episode(self, ep_meta: dict) -> dict:
         from mani_skill.trajectory.utils import dict_to_list_of_dicts
 
         from bagbc.sim.observe import OBS_MODES
@@ -218,6 +243,29 @@ class EpisodeRenderer:
 _WORKER: EpisodeRenderer | None = None
 
 
+#: An arm action component within this of zero counts as still (--drop-idle-start). The PushCube
+#: expert's still frames are exactly 0; its first moving frame is 0.0048 (normalised units).
+IDLE_TOL = 1e-3
+
+
+def arm_action_dims(env) -> np.ndarray:
+    """The action components that move the robot (all but its grippers'), from the agent's
+    controller layout; every component when the controller has no named parts."""
+    ctrl = env.unwrapped.agent.controller
+    dim = int(np.prod(ctrl.single_action_space.shape))
+    mapping = getattr(ctrl, "action_mapping", None)
+    if not mapping:
+        return np.arange(dim)
+    keep = [np.arange(a, b) for uid, (a, b) in mapping.items() if "gripper" not in uid]
+    return np.concatenate(keep) if keep else np.arange(dim)
+
+
+def idle_prefix(actions: np.ndarray, dims: np.ndarray, tol: float = IDLE_TOL) -> int:
+    """How many leading frames of ``actions`` (T, A) keep every component ``dims`` within ``tol`` of 0."""
+    moving = np.abs(np.asarray(actions)[:, dims]).max(axis=1) > tol
+    return int(np.argmax(moving)) if moving.any() else len(moving)
+
+
 def _init_worker(args) -> None:
     global _WORKER
     _WORKER = EpisodeRenderer(*args)
@@ -279,7 +327,11 @@ def convert(cfg: ConvertConfig) -> Path:
                         f"the executed ones), so it cannot be replayed into {target}: convert it in its own control mode")
 
     t0 = time.time()
-    worker_args = (str(cfg.raw), target, obs_cfg, spec_dict, cfg.seed, cfg.use_stored_obs)
+    if cfg.drop_idle_start and not any(w in target for w in ("delta", "vel")):
+        raise UserError(f"--drop-idle-start finds still frames by a zero action, which needs a delta or velocity "
+                        f"control mode; {target} gives absolute targets: add --control-mode pd_ee_delta_pos "
+                        "(or another delta mode)")
+    worker_args = (str(cfg.raw), target, obs_cfg, spec_dict, cfg.seed, cfg.use_stored_obs, cfg.drop_idle_start)
     main = EpisodeRenderer(*worker_args)
     from bagbc.sim.make import supported_control_modes
 
@@ -299,6 +351,7 @@ def convert(cfg: ConvertConfig) -> Path:
     writer = None
     skipped: list[str] = []
     n_frames = 0
+    dropped = 0
     matches = None
     pool = None
     try:
@@ -325,6 +378,7 @@ def convert(cfg: ConvertConfig) -> Path:
                 if res["object"] not in objects:
                     objects.append(res["object"])
                 writer.add_episode(res, res["seed"], res["source_id"], objects.index(res["object"]))
+                dropped += res.get("dropped_idle", 0)
                 n_frames += len(res["action"])
                 bar.update(task, info=f"{n_frames} frames, {n_frames / (time.time() - t0):.1f} frames/s")
         if writer is None:
@@ -349,6 +403,8 @@ def convert(cfg: ConvertConfig) -> Path:
             "skipped": skipped,
             **d,
         }
+        if cfg.drop_idle_start:  # only then: the manifests of untrimmed conversions stay as they were
+            manifest["dropped_idle_start"] = {"frames": dropped, "tolerance": IDLE_TOL}
         if obs_source is not None:  # the frames are the file's stored observations, not bagbc's rendering
             manifest["obs_source"] = obs_source
         path = writer.finish(manifest, manifest["group_names"])
@@ -365,6 +421,7 @@ def convert(cfg: ConvertConfig) -> Path:
         f"converted {len(episodes) - len(skipped)} episodes, {n_frames} frames in {dt:.1f} s "
         f"({n_frames / dt:.1f} frames/s) -> {path}"
         + (f"; skipped {len(skipped)}" if skipped else "")
+        + (f"; dropped {dropped} idle leading frames" if cfg.drop_idle_start else "")
     )
     return path
 
