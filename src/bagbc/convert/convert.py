@@ -66,7 +66,10 @@ class ConvertConfig:
     max_episodes: int | None = None
     """Convert only the first N successful episodes."""
     procs: int = 1
-    """Parallel worker processes."""
+    """Parallel worker processes. Known defect: when actions are converted to another control mode,
+    an episode's converted actions depend on the episodes its worker converted before, so the
+    dataset depends on --procs (PushCube, pd_joint_pos -> pd_ee_delta_pos: 67 of 149 episodes
+    differed between --procs 1 and 2). With 1 (the default) a conversion is reproducible."""
     seed: int = 0
     """Seed of the random downsampling (the dataset is deterministic given it)."""
     overwrite: bool = False
