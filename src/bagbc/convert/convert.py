@@ -124,6 +124,7 @@ class EpisodeRenderer:
         )
         self.converters: dict[str, ActionConverter] = {}
         self.drop_idle_start = drop_idle_start
+        self.arm_dims = arm_action_dims(self.env) if drop_idle_start else None  # the layout never changes
 
     def converter(self, source: str):
         from bagbc.convert.actions import ActionConverter
@@ -146,7 +147,7 @@ class EpisodeRenderer:
         out = self._episode(ep_meta)
         if not self.drop_idle_start or "skip" in out:
             return out
-        k = idle_prefix(out["action"], arm_action_dims(self.env))
+        k = idle_prefix(out["action"], self.arm_dims)
         if k == len(out["action"]):
             return {"skip": f"episode {out['source_id']}: the arm never moves"}
         n = len(out["action"])
