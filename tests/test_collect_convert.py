@@ -152,3 +152,40 @@ def test_inspect_prints_summary_and_renders_png(pick_dataset, workdir):
     assert r.returncode == 0, r.stderr
     assert "frames" in r.stdout and "cube" in r.stdout and "KB per frame" in r.stdout
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+
+
+def test_action_conversion_has_no_history(workdir):
+    """An episode's converted actions are the same whatever the converter converted before: without
+    the per-episode scene rebuild, ManiSkill3's PushCube expert's third and fourth episodes (seed 0)
+    came out differently after the first ones (max abs 0.005, 0.039) than converted alone, so
+    ``convert --procs 2`` did not reproduce ``--procs 1``."""
+    from bagbc.collect.collect import CollectConfig, collect
+    from bagbc.convert.actions import ActionConverter
+    from bagbc.convert.raw import RawTrajectory
+
+    h5 = collect(CollectConfig(env="PushCube-v1", episodes=4, out=workdir / "raw-push4", seed=0))
+    raw = RawTrajectory(h5)
+    eps = [raw.load(e) for e in raw.successful()]
+    assert len(eps) >= 4
+
+    def converted(episodes):
+        c = ActionConverter(raw.env_id, eps[0].control_mode, "pd_ee_delta_pos", raw.env_kwargs, raw.max_episode_steps)
+        try:
+            return [c.convert(e)[0] for e in episodes]
+        finally:
+            c.close()
+
+    in_order = converted(eps[:4])
+    for i in (2, 3):
+        np.testing.assert_array_equal(in_order[i], converted([eps[i]])[0])
+    raw.close()
+
+    # and so the dataset does not depend on how many processes convert it
+    from bagbc.convert.convert import ConvertConfig, convert
+    from bagbc.sim.observe import ObsConfig
+
+    hashes = [Dataset(convert(ConvertConfig(raw=h5, out=workdir / f"ds-push4-{n}",
+                                            control_mode="pd_ee_delta_pos", procs=n,
+                                            obs=ObsConfig(points=64, camera=(64, 64))))).manifest["content_hash"]
+              for n in (1, 2)]
+    assert hashes[0] == hashes[1]

@@ -3,6 +3,15 @@
 Done at the state level, without rendering: ManiSkill3's own conversion drives a second env in
 the target mode to track the original one; bagbc records the actions it takes and the env
 states it passes through, and renders point clouds from those states afterwards.
+
+Each episode is converted in a rebuilt scene (a reset with ``reconfigure``). Restoring the
+recorded first state is not enough: the closed-loop tracking then depends on the episodes the
+same env converted before (simulator state that ``set_state_dict`` does not clear; resetting
+the controllers does not help either). Measured on ManiSkill3's PushCube expert, seed 0: the
+third and fourth episodes' actions differed by up to 0.005 and 0.039 converted after the others
+versus alone, and a 150-episode conversion with ``--procs 2`` differed from ``--procs 1`` in 67
+of 149 episodes. The rebuild costs ~0.4 s an episode here (6 PushCube episodes: 5.3 s -> 7.9 s),
+and makes every episode's conversion the same whichever process converts it, after whatever.
 """
 
 from __future__ import annotations
@@ -98,9 +107,11 @@ class ActionConverter:
         from mani_skill.trajectory.utils import dict_to_list_of_dicts
         from mani_skill.trajectory.utils.actions import conversion
 
+        kw = dict(episode.reset_kwargs)
+        kw["options"] = {**(kw.get("options") or {}), "reconfigure": True}  # no history (module docstring)
         if self.ori is not None:
-            self.ori.reset(**episode.reset_kwargs)
-        self.env.reset(**episode.reset_kwargs)
+            self.ori.reset(**kw)
+        self.env.reset(**kw)
         if episode.env_states is not None:
             first = dict_to_list_of_dicts(episode.env_states)[0]
             if self.ori is not None:

@@ -66,10 +66,10 @@ class ConvertConfig:
     max_episodes: int | None = None
     """Convert only the first N successful episodes."""
     procs: int = 1
-    """Parallel worker processes. Known defect: when actions are converted to another control mode,
-    an episode's converted actions depend on the episodes its worker converted before, so the
-    dataset depends on --procs (PushCube, pd_joint_pos -> pd_ee_delta_pos: 67 of 149 episodes
-    differed between --procs 1 and 2). With 1 (the default) a conversion is reproducible."""
+    """Parallel worker processes. The dataset is the same whatever N: each episode's actions are
+    converted in a rebuilt scene, so no worker's earlier episodes leak in (before that fix, PushCube's
+    pd_joint_pos -> pd_ee_delta_pos conversion differed between --procs 1 and 2 in 67 of 149
+    episodes; bagbc.convert.actions)."""
     seed: int = 0
     """Seed of the random downsampling (the dataset is deterministic given it)."""
     overwrite: bool = False
