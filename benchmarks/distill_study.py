@@ -1,8 +1,12 @@
 """The distillation study: is one student as good as the ensemble it learnt from, and better than a
 single learner trained on the expert's data alone, at a single learner's cost?
 
-One command, on the demo's task (``make demo``'s PushCube-v1 dataset, single learner and 3-member
-bagged ensemble, which it makes or reuses):
+One command, on the demo's task: ``make demo``'s flow (PushCube-v1, single learner and 3-member
+bagged ensemble, made or reused in ``--demo``) with the demonstrations converted with
+``--drop-idle-start``: their 7 still leading frames teach a stall at the start pose that a student
+falls into more than its teacher (README, distillation: student - teacher -0.26 untrimmed, -0.05
+trimmed, over 3 seeds of single-learner teachers). ``--keep-idle-start`` measures on the
+untrimmed data (``--demo demo-out --keep-idle-start`` reuses ``make demo``'s output).
 
 1. distil the ensemble into one learner of the single learner's architecture, in each variant of
    ``VARIANTS`` (augmented frames only; augmented frames + DAgger with the teacher);
@@ -16,7 +20,7 @@ bagged ensemble, which it makes or reuses):
 
 Finished stages are reused on a re-run (the demo's, the students', every evaluation).
 
-    python benchmarks/distill_study.py [--demo demo-out] [--out distill-study] [--episodes 200]
+    python benchmarks/distill_study.py [--demo distill-study/demo] [--out distill-study] [--episodes 200]
 
 Writes OUT/study.json and OUT/table.md.
 """
@@ -68,7 +72,10 @@ def _latency_ms(run: Path) -> float:
 
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--demo", type=Path, default=Path("demo-out"), help="the demo's folder (made if missing)")
+    ap.add_argument("--demo", type=Path, default=Path("distill-study") / "demo",
+                    help="the demo's folder (made if missing)")
+    ap.add_argument("--keep-idle-start", action="store_true",
+                    help="convert without --drop-idle-start (the demo's own data)")
     ap.add_argument("--out", type=Path, default=Path("distill-study"))
     ap.add_argument("--episodes", type=int, default=200, help="test episodes per policy")
     ap.add_argument("--val-episodes", type=int, default=50, help="validation episodes per student variant")
@@ -84,9 +91,11 @@ def main(argv: list[str] | None = None) -> dict:
     from bagbc.stages import evaluate_unless_done, train_unless_done
     from bagbc.train.distill import DistillConfig, student_config
 
-    dcfg = DemoConfig(out=args.demo)
+    trim = not args.keep_idle_start
+    dcfg = DemoConfig(out=args.demo, drop_idle_start=trim)
     if args.tiny:
-        dcfg = DemoConfig(out=args.demo, demos=4, points=64, steps=6, episodes=2, members=2, max_steps=5)
+        dcfg = DemoConfig(out=args.demo, demos=4, points=64, steps=6, episodes=2, members=2, max_steps=5,
+                          drop_idle_start=trim)
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
 
@@ -145,8 +154,10 @@ def main(argv: list[str] | None = None) -> dict:
               + f"; chosen: {chosen}. On the same validation episodes, for context: "
               + ", ".join(f"{n} {v['success']:.2f}" for n, v in context.items())
               + f". Test episodes: seeds {rows[0]['seeds'][0]}..{rows[0]['seeds'][1]}, "
-              f"limit {dcfg.max_steps} steps, episodes end at success."]
-    study = {"env": dcfg.env, "validation": val, "validation_context": context, "chosen": chosen, "test": rows,
+              f"limit {dcfg.max_steps} steps, episodes end at success. Data: "
+              + ("the idle leading frames dropped (--drop-idle-start)." if trim else "as converted (idle start kept).")]
+    study = {"env": dcfg.env, "drop_idle_start": trim, "validation": val, "validation_context": context,
+             "chosen": chosen, "test": rows,
              "differences": {k: {"mean": m, "ci95": [lo, hi]} for k, (m, lo, hi) in diffs.items()}}
     (out / "table.md").write_text("\n".join(lines) + "\n")
     (out / "study.json").write_text(json.dumps(study, indent=1))

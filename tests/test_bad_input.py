@@ -329,3 +329,12 @@ def test_bad_sweep_grids_name_file_and_cell(tmp_path):
     g.write_text(json.dumps({"grid": {"members": [1, 2]}}))
     r = run_cli("sweep", str(g), "--dry-run")
     assert r.returncode == 0 and "2 cells valid" in r.stdout, r.stderr
+
+
+def test_demo_refuses_a_dataset_converted_the_other_way(pick_dataset, tmp_path):
+    """A demo folder's dataset is reused only if it was trimmed (--drop-idle-start) as asked."""
+    (tmp_path / "dataset").mkdir()
+    shutil.copy(pick_dataset / "manifest.json", tmp_path / "dataset" / "manifest.json")  # untrimmed
+    r = run_cli("demo", "--out", str(tmp_path), "--drop-idle-start")
+    _assert_clean_failure(r, None, "converted without --drop-idle-start")
+    assert not (tmp_path / "demos").exists()  # refused before collecting anything

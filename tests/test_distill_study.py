@@ -39,6 +39,8 @@ def test_study_runs_end_to_end_and_reuses_finished_stages(tmp_path):
             "--variants", "student", "student-dagger"]  # two of the three: the suite's time
     res = study.main(args)
     assert res["chosen"] in study.VARIANTS and set(res["validation"]) == {"student", "student-dagger"}
+    manifest = json.loads((tmp_path / "demo" / "dataset" / "manifest.json").read_text())
+    assert res["drop_idle_start"] and manifest["dropped_idle_start"]["frames"] > 0  # the study's data is trimmed
     assert not (tmp_path / "study" / "student-clean").exists()
     names = [r["policy"] for r in res["test"]]
     assert names == ["single", "ensemble2", res["chosen"]]

@@ -42,6 +42,11 @@ class DemoConfig:
     """Redo every stage even if its output exists."""
     seed: int = 0
     """Seed of collection, conversion and training."""
+    drop_idle_start: bool = False
+    """Convert with ``--drop-idle-start``: drop each demonstration's leading frames in which the arm
+    does not move (ManiSkill3's PushCube expert's first 7, which teach a stall at the start pose;
+    README, distillation). Off for the demo, whose figures are the untrimmed data's; the
+    distillation study turns it on."""
 
 
 def demo(cfg: DemoConfig) -> dict:
@@ -72,13 +77,19 @@ def demo(cfg: DemoConfig) -> dict:
         fn()
         times[name] = time.time() - t0
 
+    data = out / "dataset"
+    if (data / "manifest.json").exists():
+        trimmed = "dropped_idle_start" in json.loads((data / "manifest.json").read_text())
+        if trimmed != cfg.drop_idle_start:
+            raise UserError(f"{data} was converted {'with' if trimmed else 'without'} --drop-idle-start, this "
+                            f"demo asks {'with' if cfg.drop_idle_start else 'without'}: use another --out or --fresh")
     raw = out / "demos" / f"{cfg.env}.h5"
     stage("1/5 collect", raw.exists(),
           lambda: collect(CollectConfig(env=cfg.env, episodes=cfg.demos, out=raw.parent, seed=cfg.seed)))
-    data = out / "dataset"
     stage("2/5 convert", (data / "manifest.json").exists(),
           lambda: convert(ConvertConfig(raw=raw, out=data, control_mode=cfg.control_mode,
-                                        obs=ObsConfig(points=cfg.points), seed=cfg.seed, overwrite=True)))
+                                        obs=ObsConfig(points=cfg.points), seed=cfg.seed, overwrite=True,
+                                        drop_idle_start=cfg.drop_idle_start)))
     runs = {"single": 1, f"ensemble{cfg.members}": cfg.members}
     for name, members in runs.items():
         train_unless_done(TrainConfig(data=[data], out=out / "runs" / name, preset="cpu-small", steps=cfg.steps,
