@@ -1,0 +1,158 @@
+"""Which cabinets the study's learners fail on, and why the data may be short of them.
+
+For each task of an unseen-object study folder (``benchmarks/unseen_study.py``'s ``--out``):
+
+1. every evaluation episode of every finished run is matched to its target (the env reset at the
+   episode's split and seed, as ``bagbc eval`` reset it: the cabinet must be the one results.json
+   names), and the success rate is split by the target's handle kind, hinge side (doors), the
+   cabinet's number of parts (drawers) and the handle's height; each run's rate over its three
+   splits, then mean ± s.e. across runs (so episodes that several runs share are not counted as
+   independent);
+2. the expert, by the same attributes: of the seeds the collection tried (one process tries seeds
+   0, 1, 2, ... in order: 0 to the last kept seed), how many it kept, and each attribute's share of
+   the demonstrations;
+3. how many points of each training frame land on the target handle (group 0 of the study's
+   dataset), by handle kind: the baseline's quota is 50 per mask, a small handle fills less.
+
+    python benchmarks/cabinet_failures.py [--study cabinet-study] [--tasks drawer door]
+
+Prints tables and writes nothing. Costs one env reset per episode (no rendering): ~1 min.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+from pathlib import Path
+
+import numpy as np
+
+from common import run_study
+
+TASKS = {"drawer": "BagbcOpenDrawer-v1", "door": "BagbcOpenDoor-v1"}
+LOW = 0.15  # m: handles below this are the low ones (the table's top is at z = 0)
+
+
+def target(env, seed: int) -> dict:
+    """The episode's cabinet and the attributes of its target part, after a reset at ``seed``."""
+    env.reset(seed=seed)
+    u = env.unwrapped
+    spec, k = u.specs[0], u.target_index[0]
+    part = spec.parts[k]
+    z = float(u.handle_position()[0, 2])
+    out = {"object": f"{spec.kind}-{spec.cabinet_id}", "handle": part.handle.kind,
+           "height": f"handle below {LOW} m" if z < LOW else f"handle at {LOW} m or above"}
+    if spec.kind == "door":
+        out["hinge"] = f"hinge {part.hinge}"
+    else:
+        out["parts"] = f"{len(spec.parts)} part{'s' * (len(spec.parts) > 1)}"
+    return out
+
+
+def attributes(task: str) -> tuple[str, ...]:
+    return ("handle", "hinge", "height") if task == "door" else ("handle", "parts", "height")
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--study", type=Path, default=Path("cabinet-study"))
+    ap.add_argument("--tasks", nargs="+", choices=list(TASKS), default=list(TASKS))
+    args = ap.parse_args(argv)
+
+    import h5py
+
+    from bagbc.errors import UserError
+    from bagbc.sim.make import make_env
+    from bagbc.sim.quiet import quiet_maniskill
+
+    quiet_maniskill()
+    report = {}
+    for task in args.tasks:
+        env_id = TASKS[task]
+        runs = sorted(p for p in (args.study / "runs" / task).glob("*")
+                      if [f for f in p.glob("eval/*/results.json") if not f.parent.name.startswith("offline-")])
+        if not runs:
+            raise UserError(f"no evaluated runs in {args.study / 'runs' / task}")
+        envs, cache = {}, {}
+
+        def target_of(split: str, seed: int) -> dict:
+            if (split, seed) not in cache:
+                if split not in envs:
+                    envs[split] = make_env(env_id, obs_mode="none", env_kwargs={"split": split})
+                cache[split, seed] = target(envs[split], seed)
+            return cache[split, seed]
+
+        # 1. the learners
+        per_run = collections.defaultdict(list)  # (attribute, value) -> each run's success rate
+        for run in runs:
+            counts = collections.defaultdict(lambda: [0, 0])
+            for f in sorted(run.glob("eval/*/results.json")):
+                if f.parent.name.startswith("offline-"):
+                    continue  # `eval --offline`: no episodes played
+                res = json.loads(f.read_text())
+                for e in res["episodes"]:
+                    t = target_of(res["split"], int(e["seed"]))
+                    if t["object"] != e["object"]:
+                        raise UserError(f"{f}: episode seed {e['seed']} is {e['object']} there, {t['object']} here")
+                    for a in attributes(task):
+                        counts[a, t[a]][0] += bool(e["success_once"])
+                        counts[a, t[a]][1] += 1
+            for key, (s, n) in counts.items():
+                per_run[key].append((s / n, n))
+        print(f"\n{env_id}: success by target, {len(runs)} runs ({', '.join(r.name for r in runs)}), "
+              "train + val + test episodes; mean ± s.e. across runs")
+        print("| target | success | episodes a run |\n|---|---|---|")
+        learners = {}
+        for key in sorted(per_run):
+            rates = np.array([r for r, _ in per_run[key]])
+            se = rates.std(ddof=1) / np.sqrt(len(rates)) if len(rates) > 1 else float("nan")
+            n = int(np.mean([n for _, n in per_run[key]]))
+            learners[f"{key[1]}"] = {"mean": float(rates.mean()), "se": float(se), "episodes_per_run": n}
+            print(f"| {key[1]} | {rates.mean():.2f} ± {se:.2f} | {n} |")
+
+        # 2. the expert
+        meta = json.loads((args.study / "demos" / env_id / f"{env_id}.json").read_text())
+        kept = {int(e["reset_kwargs"]["seed"]) for e in meta["episodes"]}
+        tried = collections.defaultdict(lambda: [0, 0])
+        train_env = make_env(env_id, obs_mode="none", env_kwargs={"split": "train"})
+        demo_kind = {}
+        try:
+            for seed in range(max(kept) + 1):
+                t = target(train_env, seed)
+                if seed in kept:
+                    demo_kind[seed] = t["handle"]
+                for a in attributes(task):
+                    tried[a, t[a]][0] += seed in kept
+                    tried[a, t[a]][1] += 1
+        finally:
+            train_env.close()
+        print(f"\nthe expert: {len(kept)} demonstrations kept of {max(kept) + 1} seeds tried")
+        print("| target | kept / tried | share of the demonstrations |\n|---|---|---|")
+        expert = {}
+        for key in sorted(tried):
+            k, n = tried[key]
+            expert[key[1]] = {"kept": k, "tried": n}
+            print(f"| {key[1]} | {k}/{n} ({k / n:.2f}) | {k / len(kept):.2f} |")
+
+        # 3. points on the handle
+        points = collections.defaultdict(list)
+        with h5py.File(args.study / "data" / env_id / "data.h5", "r") as h5:
+            seeds, starts, lens = (h5[f"episodes/{k}"][:] for k in ("seed", "start", "length"))
+            for seed, start, n in zip(seeds, starts, lens):
+                if int(seed) in demo_kind:
+                    g = h5["frames/group"][start:start + n]
+                    points[demo_kind[int(seed)]].append(float((g == 0).sum(1).mean()))
+        print("\npoints on the target handle per training frame (quota 50)")
+        print("| handle | episodes | points a frame, mean over episodes |\n|---|---|---|")
+        for kind in sorted(points):
+            print(f"| {kind} | {len(points[kind])} | {np.mean(points[kind]):.1f} |")
+        for e in envs.values():
+            e.close()
+        report[task] = {"learners": learners, "expert": expert,
+                        "handle_points": {k: float(np.mean(v)) for k, v in points.items()}}
+    return report
+
+
+if __name__ == "__main__":
+    run_study(main, "cabinet_failures")
