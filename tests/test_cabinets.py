@@ -106,6 +106,24 @@ def test_expert_solves_train_and_test_cabinets(env_id, tmp_path):
         assert meta["env_info"]["env_kwargs"]["split"] == split
 
 
+def test_expert_opens_right_hinged_doors():
+    """Training seeds 1, 3 and 6 are right-hinged doors on which the expert's first grasp ran the
+    wrist into its joint limits (door 54-68% open, never 90%); the half-turned grasp opens them."""
+    from bagbc.sim.make import make_env
+    from bagbc.tasks import get_task
+
+    task = get_task("BagbcOpenDoor-v1")
+    env = make_env(task.env_id, obs_mode="none", control_mode=task.expert_control_mode, env_kwargs={"split": "train"})
+    try:
+        for seed in (1, 3, 6):
+            res = task.expert(env, seed=seed)
+            u = env.unwrapped
+            assert u.specs[0].parts[u.target_index[0]].hinge == "right"
+            assert bool(res[-1]["success"].item()), f"seed {seed}"
+    finally:
+        env.close()
+
+
 def test_cabinet_dataset_has_the_challenge_masks(tmp_path):
     from bagbc.convert.convert import ConvertConfig, convert
     from bagbc.collect.collect import CollectConfig, collect

@@ -57,6 +57,13 @@ PULL_LEAD, DOOR_YAW_FOLLOW = 0.04, 0.8
 MAX_PULL = 0.15
 #: Finger opening speed (m/s) that counts as reopening (closing fingers bounce at lower speeds).
 REOPEN_VEL = 0.05
+#: A right-hinged door (hinge on the -y edge) is grasped with the hand turned half a turn about its
+#: approach axis (the Panda's two fingers are alike, so the grasp is the same). With the left-hinged
+#: grasp, the wrist ran into the Panda's joint limits (joints 5 and 6 at -2.90 and 3.75 rad, limits
+#: -2.897 and 3.753) as the hand turned with the door, holding the handle with the door 42-74% open:
+#: the expert kept 36 of 67 right-hinged training seeds (0..132) against 64 of 66 left-hinged ones.
+#: Turned, it keeps 66 of 67 (all 133 seeds: 130 against 100).
+HALF_TURN = np.diag([-1.0, -1.0, 1.0])
 
 
 def _rot_z(a: float) -> np.ndarray:
@@ -123,6 +130,8 @@ def expert_action(s: dict) -> np.ndarray:
         Rz = _rot_z(ang)
         toward_part, lateral_part = Rz @ toward, Rz @ lateral
         goal_R = _rot_z(DOOR_YAW_FOLLOW * ang) @ grasp_rotation(toward, lateral)
+        if s["part"].hinge == "right":
+            goal_R = goal_R @ HALF_TURN
     else:
         toward_part, lateral_part, goal_R = toward, lateral, grasp_rotation(toward, lateral)
     approach = goal_R[:, 2]
