@@ -18,7 +18,7 @@ from bagbc.errors import UserError
 
 @dataclass
 class DemoConfig:
-    """Run the whole flow end to end on the default task, sized for a 2-core CPU (~15 minutes)."""
+    """Run the whole flow end to end on the default task, sized for a 2-core CPU (35 minutes measured there; README)."""
 
     env: str = "PushCube-v1"
     """Task (an env id with an expert)."""
