@@ -35,12 +35,13 @@ LOW = 0.15  # m: handles below this are the low ones (the table's top is at z = 
 
 
 def target(env, seed: int) -> dict:
-    """The episode's cabinet and the attributes of its target part, after a reset at ``seed``."""
+    """The episode's cabinet and the attributes of its target part, after a reset at ``seed`` (read
+    as the expert reads the scene)."""
+    from bagbc.envs.cabinet_expert import CabinetScene
+
     env.reset(seed=seed)
-    u = env.unwrapped
-    spec, k = u.specs[0], u.target_index[0]
-    part = spec.parts[k]
-    z = float(u.handle_position()[0, 2])
+    s = CabinetScene(env).read()
+    spec, part, z = s["spec"], s["part"], float(s["handle"][2])
     out = {"object": f"{spec.kind}-{spec.cabinet_id}", "handle": part.handle.kind,
            "height": f"handle below {LOW} m" if z < LOW else f"handle at {LOW} m or above"}
     if spec.kind == "door":

@@ -31,6 +31,7 @@ import argparse
 import json
 import os
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -94,8 +95,7 @@ def main(argv: list[str] | None = None) -> dict:
     trim = not args.keep_idle_start
     dcfg = DemoConfig(out=args.demo, drop_idle_start=trim)
     if args.tiny:
-        dcfg = DemoConfig(out=args.demo, demos=4, points=64, steps=6, episodes=2, members=2, max_steps=5,
-                          drop_idle_start=trim)
+        dcfg = replace(dcfg, demos=4, points=64, steps=6, episodes=2, members=2, max_steps=5)
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
 
