@@ -3,9 +3,11 @@ demonstrations go through the whole flow (collect -> convert -> train -> eval), 
 command line runs it.
 
 Seeds measured with benchmarks/mobile_expert_check.py (``-v``): PushChair solved every one of
-seeds 0..59 of the training and the test split; the tests take training seed 4 (chair-5) and
-test seed 6 (chair-1009). MoveBucket: training seed 1 and test seed 0, of those solved in the
-measurement in bagbc.envs.bucket_expert's docstring.
+seeds 0..59 of the training and the test split; MoveBucket 32/40 training and 35/40 test buckets
+(bagbc.envs.bucket_expert's docstring). A closed-loop expert's episode is not the same on every
+CPU (PhysX repeats exactly on one machine, not across machines): MoveBucket's test seed 0, solved
+where it was measured and on CI, failed on an AMD EPYC machine (pushed 0.45 m short, never lifted),
+so each split's check takes three seeds and asks for two solved.
 """
 
 from __future__ import annotations
@@ -27,8 +29,10 @@ from conftest import TINY_MODEL, run_cli  # noqa: E402
 
 CHAIR, BUCKET = "BagbcPushChair-v1", "BagbcMoveBucket-v1"
 EXPERTS = {CHAIR: chair_expert.solve_push_chair, BUCKET: bucket_expert.solve_move_bucket}
-#: (split, seed) solved in the measurement (see the module doc and bagbc.envs.bucket_expert)
-SOLVED = {CHAIR: [("train", 4), ("test", 6)], BUCKET: [("train", 1), ("test", 0)]}
+#: split -> three seeds of the split; the expert must solve two (see the module doc). Measured
+#: on the AMD EPYC machine: chair train 3-5 and test 5-7 all solved; bucket train and test 1-3 all
+#: solved (seeds 0 and 4 failed there on both splits).
+SEEDS = {CHAIR: {"train": [3, 4, 5], "test": [5, 6, 7]}, BUCKET: {"train": [1, 2, 3], "test": [1, 2, 3]}}
 GRIPPERS = [7, 15]
 
 
@@ -39,11 +43,11 @@ def test_the_mobile_tasks_declare_their_experts(env_id):
     assert env_id in expert_env_ids()
 
 
-@pytest.mark.parametrize("env_id,split,seed", [(e, sp, sd) for e, runs in SOLVED.items() for sp, sd in runs])
-def test_the_expert_solves_a_measured_layout(env_id, split, seed):
+@pytest.mark.parametrize("env_id,split", [(e, sp) for e, splits in SEEDS.items() for sp in splits])
+def test_the_expert_solves_measured_layouts(env_id, split):
     env = gym.make(env_id, obs_mode="none", sim_backend="cpu", control_mode="pd_joint_delta_pos", split=split)
     try:
-        actions = []
+        actions: list = []
         step = env.step
 
         def logged(a):
@@ -51,21 +55,27 @@ def test_the_expert_solves_a_measured_layout(env_id, split, seed):
             return step(a)
 
         env.step = logged
-        res = EXPERTS[env_id](env, seed=seed)
-        assert bool(res[-1]["success"][0])
-        assert len(actions) < 200
-        acts = np.stack(actions)
-        assert np.abs(acts).max() <= 1.0 + 1e-6
-        assert (np.abs(np.delete(acts, GRIPPERS, axis=1)).max(1) < 0.01).mean() < 0.05  # few still steps
+        solved = 0
+        for seed in SEEDS[env_id][split]:
+            actions.clear()
+            res = EXPERTS[env_id](env, seed=seed)
+            if not bool(res[-1]["success"][0]):
+                continue
+            solved += 1
+            assert len(actions) < 200
+            acts = np.stack(actions)
+            assert np.abs(acts).max() <= 1.0 + 1e-6
+            assert (np.abs(np.delete(acts, GRIPPERS, axis=1)).max(1) < 0.01).mean() < 0.05  # few still steps
+        assert solved >= 2, f"{env_id} {split}: {solved} of seeds {SEEDS[env_id][split]} solved"
     finally:
         env.close()
 
 
 @pytest.mark.parametrize("env_id", [CHAIR, BUCKET])
 def test_a_demonstration_goes_through_the_whole_flow(tmp_path, env_id):
-    split, seed = SOLVED[env_id][0]
-    raw = tmp_path / "raw"
-    r = run_cli("collect", "--env", env_id, "--episodes", "1", "--seed", str(seed), "--max-attempts", "1",
+    split, seed = "train", SEEDS[env_id]["train"][0]
+    raw = tmp_path / "raw"  # up to 3 seeds tried: one may fail on another CPU (module doc)
+    r = run_cli("collect", "--env", env_id, "--episodes", "1", "--seed", str(seed), "--max-attempts", "3",
                 "--split", split, "--out", str(raw))
     assert r.returncode == 0, r.stdout + r.stderr
     index = json.loads((raw / f"{env_id}.json").read_text())
