@@ -25,7 +25,8 @@ table); test objects are only ever evaluated, never used to choose anything. Fin
 reused on a re-run (so the study may be spread over sittings; a task's demonstrations are collected
 once for every entry that uses it); each stage's wall time is printed and appended to
 OUT/timings.jsonl. ``--table-only`` runs nothing and writes the table of the training seeds whose
-stages have all finished (while a study is still running, say).
+stages have all finished (while a study is still running, say); where a task's datasets are not in
+OUT (a fresh clone's shipped runs), it reads the finished runs' results as they were recorded.
 
     python benchmarks/unseen_study.py [--tasks drawer door chair bucket chair+bucket] [--out unseen-study] ...
 (``make cabinets``: drawer and door into cabinet-study/; ``make mobile-study``: chair, bucket and
@@ -147,6 +148,21 @@ def summarise(results: dict[str, dict[str, list[np.ndarray]]], offline: dict[str
     return task_out
 
 
+def _offline_target(run: Path, data: Path, split: str) -> Path:
+    """Where the offline evaluation of ``run`` on the held-out ``data`` (of ``split``) keeps its
+    results; without the dataset on this machine (``--table-only`` on a record), the one result of
+    that split the run holds."""
+    from bagbc.evaluate.offline import offline_results
+
+    if (data / "manifest.json").exists():
+        return offline_results(run, data)
+    found = [p for p in sorted(run.glob(f"eval/offline-{data.name}-*/results.json"))
+             if json.loads(p.read_text()).get("split") == split]
+    if len(found) != 1:
+        raise NotFinished(f"offline {run.name} {split}")
+    return found[0]
+
+
 def task_entry(text: str) -> list[str]:
     """``--tasks``'s type: a short task name, or names joined by ``+`` (one multi-task learner)."""
     parts = text.split("+")
@@ -180,9 +196,8 @@ def main(argv: list[str] | None = None) -> dict:
     from bagbc.collect.collect import CollectConfig, collect
     from bagbc.convert.convert import ConvertConfig, convert
     from bagbc.evaluate.evaluate import EvalConfig, evaluate
-    from bagbc.evaluate.offline import offline_results
     from bagbc.sim.observe import ObsConfig
-    from bagbc.stages import evaluate_unless_done, train_unless_done
+    from bagbc.stages import evaluate_unless_done, is_trained, train_unless_done
     from bagbc.train.config import ModelOverrides, TrainConfig
 
     recipe = Recipe(**{k: getattr(args, k) for k in Recipe.__dataclass_fields__ if getattr(args, k, None) is not None})
@@ -207,10 +222,17 @@ def main(argv: list[str] | None = None) -> dict:
         if short in prepared:
             return prepared[short]
         task = TASKS[short]
+        data = out / "data" / task
+        if args.table_only and not (data / "manifest.json").exists():
+            # a record without its data (a fresh clone's shipped runs): the runs' own results, unchecked
+            print(f"[study] {short}: its datasets are not in {out}; the table reads the finished runs' "
+                  "results as they were recorded", flush=True)
+            prepared[short] = data, {split: out / f"data-{split}" / task for split in ("val", "test")
+                                     if args.held_out}
+            return prepared[short]
         raw = out / "demos" / task / f"{task}.h5"
         timed(f"collect {task}", raw.exists(), lambda: collect(CollectConfig(
             env=task, episodes=recipe.demos, out=raw.parent, split="train", action_noise=recipe.action_noise)))
-        data = out / "data" / task
         timed(f"convert {task}", (data / "manifest.json").exists(), lambda: convert(ConvertConfig(
             raw=raw, out=data, obs=ObsConfig(points=recipe.points), overwrite=True)))
         held_out = {}  # split -> converted held-out demonstrations (the offline action error)
@@ -249,8 +271,11 @@ def main(argv: list[str] | None = None) -> dict:
                                       steps=recipe.steps, batch_size=recipe.batch_size, lr=recipe.lr, members=members,
                                       seed=seed, log_every=100, checkpoint_every=max(500, recipe.steps // 4),
                                       overwrite=True, **recipe.extra)
-                    train_unless_done(cfg, runner=lambda n, done, fn, r=run: timed(f"train {name} {r.name}", done, fn),
-                                      replace=False)
+                    if all((d / "manifest.json").exists() for d in cfg.data):
+                        train_unless_done(cfg, replace=False,
+                                          runner=lambda n, done, fn, r=run: timed(f"train {name} {r.name}", done, fn))
+                    else:  # --table-only on a record without its data: a finished model is all there is to check
+                        timed(f"train {name} {run.name}", is_trained(run), lambda: None)
                     for short in entry:
                         task, where = TASKS[short], "" if len(entry) == 1 else f" {short}"
                         for split in SPLITS:
@@ -261,7 +286,7 @@ def main(argv: list[str] | None = None) -> dict:
                             got[short, kind, split] = np.array([e["success_once"] for e in res["episodes"]], float)
                         for split, hdata in parts[short][1].items():
                             ocfg = EvalConfig(model=run, env=task, offline=hdata)
-                            target = offline_results(run, hdata)
+                            target = _offline_target(run, hdata, split)
                             timed(f"offline {name} {run.name}{where} {split}", target.exists(),
                                   lambda c=ocfg: evaluate(c))
                             got[short, kind, "offline", split] = json.loads(target.read_text())["action_mse"]

@@ -77,3 +77,12 @@ def test_study_runs_end_to_end_and_reuses_finished_stages(tmp_path):
     part = study.main(args[:args.index("--seeds") + 2] + ["1"] + args[args.index("--seeds") + 2:] + ["--table-only"])
     assert part["tasks"][labels[0]]["seeds_finished"] == [0]
     assert (tmp_path / "timings.jsonl").read_text().splitlines() == again
+    # a record without its data (a fresh clone's shipped runs): --table-only reads the runs' results
+    import shutil
+
+    for folder in ("data", "data-val", "data-test", "demos", "demos-val", "demos-test"):
+        shutil.rmtree(tmp_path / folder)
+    record = study.main(args + ["--table-only"])
+    for label in labels:
+        assert record["tasks"][label] == out["tasks"][label]
+    assert (tmp_path / "timings.jsonl").read_text().splitlines() == again
