@@ -88,4 +88,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    from common import bench_args
+
+    bench_args(__doc__)
     main()

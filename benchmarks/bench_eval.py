@@ -195,12 +195,15 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    if sys.argv[1:] == ["policy_latency"]:
+    from common import bench_args
+
+    part = bench_args(__doc__, ["policy_latency", "policy_path", "env_restart"]).part
+    if part == "policy_latency":
         os.environ["BAGBC_PROGRESS"] = "0"
         policy_latency()
-    elif sys.argv[1:] == ["policy_path"]:
+    elif part == "policy_path":
         policy_path()
-    elif sys.argv[1:] == ["env_restart"]:
+    elif part == "env_restart":
         env_restart()
     else:
         main()

@@ -81,5 +81,8 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    from common import bench_args
+
+    bench_args(__doc__)
     os.environ["BAGBC_PROGRESS"] = "0"
     main()

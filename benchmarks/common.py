@@ -81,6 +81,18 @@ class Stages:
             f.write(json.dumps({"stage": name, "seconds": dt}) + "\n")
 
 
+def bench_args(doc: str, parts: list[str] | None = None):
+    """A benchmark's command line: ``--help`` prints its docstring (what it measures, how to read
+    it) instead of running it; ``parts``: the names of the pieces it can run alone (positional,
+    optional). Returns the parsed arguments (``.part``: the piece asked for, or None: all)."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    if parts:
+        ap.add_argument("part", nargs="?", choices=parts, help="run only this piece (default: the whole benchmark)")
+    return ap.parse_args()
+
+
 def run_study(main, name: str) -> None:
     """A study script's entry point: a user's mistake (bagbc's UserError) is one line on stderr and
     its exit code, never a traceback."""

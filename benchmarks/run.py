@@ -11,7 +11,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 BENCHES = ["bench_data", "bench_model", "bench_train", "bench_eval", "bench_sampling", "bench_mobile"]
 
 if __name__ == "__main__":
-    wanted = sys.argv[1:] or BENCHES
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("benches", nargs="*", choices=BENCHES, metavar="BENCH",
+                    help=f"the benchmarks to run, of {', '.join(BENCHES)} (default: all)")
+    wanted = ap.parse_args().benches or BENCHES
     for name in wanted:
         try:
             mod = importlib.import_module(name)
