@@ -12,7 +12,10 @@ For each task of an unseen-object study folder (``benchmarks/unseen_study.py``'s
    0, 1, 2, ... in order: 0 to the last kept seed), how many it kept, and each attribute's share of
    the demonstrations;
 3. how many points of each training frame land on the target handle (group 0 of the study's
-   dataset), by handle kind: the baseline's quota is 50 per mask, a small handle fills less.
+   dataset), by handle kind: the baseline's quota is 50 per mask, a small handle fills less;
+4. the episode limit: the lengths of the successful episodes (episodes end at success), and for
+   shorter limits how many of those successes each would have cut and what share of the
+   evaluations' env steps it would have saved (failed episodes run to the limit).
 
     python benchmarks/cabinet_failures.py [--study cabinet-study] [--tasks drawer door]
 
@@ -86,13 +89,19 @@ def main(argv: list[str] | None = None) -> dict:
 
         # 1. the learners
         per_run = collections.defaultdict(list)  # (attribute, value) -> each run's success rate
+        won, failed, limits = [], 0, set()  # successful episodes' lengths; failures (run to the limit)
         for run in runs:
             counts = collections.defaultdict(lambda: [0, 0])
             for f in sorted(run.glob("eval/*/results.json")):
                 if f.parent.name.startswith("offline-"):
                     continue  # `eval --offline`: no episodes played
                 res = json.loads(f.read_text())
+                limits.add(int(res["max_steps"]))
                 for e in res["episodes"]:
+                    if e["success_once"]:
+                        won.append(int(e["length"]))
+                    else:
+                        failed += 1
                     t = target_of(res["split"], int(e["seed"]))
                     if t["object"] != e["object"]:
                         raise UserError(f"{f}: episode seed {e['seed']} is {e['object']} there, {t['object']} here")
@@ -150,8 +159,22 @@ def main(argv: list[str] | None = None) -> dict:
             print(f"| {kind} | {len(points[kind])} | {np.mean(points[kind]):.1f} |")
         for e in envs.values():
             e.close()
+
+        # 4. the episode limit
+        limit, won = max(limits), np.array(won)
+        steps = won.sum() + failed * limit
+        print(f"\nthe episode limit ({limit} steps; {len(won)} successful, {failed} failed episodes): successes "
+              f"ended at step {np.median(won):.0f} (median), {np.percentile(won, 90):.0f} (90%), {won.max()} (longest)")
+        print("| limit | successes it would cut | env steps it would save |\n|---|---|---|")
+        cuts = {}
+        for cut in range(limit - 80, limit, 20):
+            lost = int((won > cut).sum())
+            saved = float((failed * (limit - cut) + np.clip(won - cut, 0, None).sum()) / steps)
+            cuts[cut] = {"successes_cut": lost, "steps_saved": saved}
+            print(f"| {cut} | {lost} of {len(won)} | {saved:.0%} |")
         report[task] = {"learners": learners, "expert": expert,
-                        "handle_points": {k: float(np.mean(v)) for k, v in points.items()}}
+                        "handle_points": {k: float(np.mean(v)) for k, v in points.items()},
+                        "limit": {"steps": limit, "success_lengths": won.tolist(), "failed": failed, "cuts": cuts}}
     return report
 
 
