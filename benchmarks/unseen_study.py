@@ -152,12 +152,11 @@ def _offline_target(run: Path, data: Path, split: str) -> Path:
     """Where the offline evaluation of ``run`` on the held-out ``data`` (of ``split``) keeps its
     results; without the dataset on this machine (``--table-only`` on a record), the one result of
     that split the run holds."""
-    from bagbc.evaluate.offline import offline_results
+    from bagbc.evaluate.offline import offline_results, recorded_offline_results
 
     if (data / "manifest.json").exists():
         return offline_results(run, data)
-    found = [p for p in sorted(run.glob(f"eval/offline-{data.name}-*/results.json"))
-             if json.loads(p.read_text()).get("split") == split]
+    found = recorded_offline_results(run, data, split)
     if len(found) != 1:
         raise NotFinished(f"offline {run.name} {split}")
     return found[0]

@@ -15,6 +15,7 @@ the policy executes) and, averaged, for the members alone: their gap is what ave
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 from pathlib import Path
 
@@ -31,6 +32,13 @@ def offline_results(model: Path, data: Path) -> Path:
 
     tag = (recorded_content_hash(data) or hashlib.sha256(str(Path(data).resolve()).encode()).hexdigest())[:8]
     return Path(model) / "eval" / f"offline-{Path(data).resolve().name}-{tag}" / "results.json"
+
+
+def recorded_offline_results(model: Path, data: Path, split: str) -> list[Path]:
+    """The results :func:`offline_results` placed for a dataset at ``data``'s folder name whose
+    episodes were of ``split``, found without the dataset (its content hash names the folder)."""
+    found = sorted(Path(model).glob(f"eval/offline-{Path(data).name}-*/results.json"))
+    return [p for p in found if json.loads(p.read_text()).get("split") == split]
 
 
 def check_compatible(policy, ds) -> None:
