@@ -35,6 +35,23 @@ from common import run_study
 
 TASKS = {"drawer": "BagbcOpenDrawer-v1", "door": "BagbcOpenDoor-v1"}
 LOW = 0.15  # m: handles below this are the low ones (the table's top is at z = 0)
+NEAR = 0.03  # m: the tool centre within this of the handle has reached it
+CLOSED = 0.035  # m: a finger joint below this (of 0.04 open) has closed the gripper
+
+
+def failure_mode(success: bool, nearest: float, closed: bool, opened: float) -> str:
+    """How an episode ended, from what its rollout saw: ``ok``; ``partial`` (the part opened 30% or
+    more, not to the success criterion: ``opened`` is the largest open fraction; a door can be
+    pushed open by the fingers without a grasp); else ``far`` (the tool centre never came within
+    NEAR of the handle: ``nearest`` is its closest, in m), ``noclose`` (it came there, the gripper
+    never closed within NEAR of it) or ``nopull`` (it closed there, the part opened < 30%)."""
+    if success:
+        return "ok"
+    if opened >= 0.3:
+        return "partial"
+    if nearest > NEAR:
+        return "far"
+    return "nopull" if closed else "noclose"
 
 
 def target(env, seed: int) -> dict:

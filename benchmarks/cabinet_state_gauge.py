@@ -10,20 +10,24 @@ cabinets. If this learner cannot clone the expert, a point-cloud learner will no
                                              [--standardise] [--episodes 20] [--splits train val]
 
 Evaluation episode seeds 1000000.. (none in the demonstrations, which use 0..). Prints the
-successes per split and how the failures failed: never within 3 cm of the handle (far), there but
-never closed the gripper (noclose), closed but opened the part < 30% (nopull), or more (partial).
+successes per split, and by the target handle's height (below 0.15 m or not), with how the
+failures failed (``cabinet_failures.failure_mode``): opened the part 30% or more, short of
+success (partial); else never within 3 cm of the handle (far), there but never closed the gripper
+there (noclose), or closed there and opened the part < 30% (nopull). Where a point-cloud learner fails on low handles and this learner does not, the point
+cloud is short; where both do, the demonstrations are.
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
 import time
 from collections import Counter
 
 import numpy as np
 import torch
 
-TASKS = {"drawer": "BagbcOpenDrawer-v1", "door": "BagbcOpenDoor-v1"}
+from cabinet_failures import CLOSED, NEAR, TASKS, failure_mode, target
 
 
 def main() -> None:
@@ -78,24 +82,26 @@ def main() -> None:
     print(f"final training loss {loss.item():.5f}, {time.time() - t0:.0f} s", flush=True)
     for split in args.splits:
         ev = make_env(task, obs_mode="state", control_mode=CONTROL_MODE, env_kwargs={"split": split})
-        ok, modes = 0, []
+        modes = collections.defaultdict(list)  # handle height -> each episode's failure mode
         for i in range(args.episodes):
+            height = target(ev, 1_000_000 + i)["height"]
             obs, _ = ev.reset(seed=1_000_000 + i)
             u, dmin, fmax, closed = ev.unwrapped, 9.0, 0.0, False
             for _ in range(ev.spec.max_episode_steps):
                 with torch.no_grad():
                     obs, _, _, _, info = ev.step(net((obs - mu) / sd))
-                dmin = min(dmin, float(torch.linalg.norm(u.agent.tcp.pose.p - u.handle_position(), axis=1)[0]))
+                dist = float(torch.linalg.norm(u.agent.tcp.pose.p - u.handle_position(), axis=1)[0])
+                dmin = min(dmin, dist)
                 fmax = max(fmax, float(info["open_fraction"][0]))
-                closed |= float(u.agent.robot.get_qpos()[0, -2:].mean()) < 0.035
+                closed |= dist < NEAR and float(u.agent.robot.get_qpos()[0, -2:].mean()) < CLOSED
                 if info["success"].item():
                     break
-            success = bool(info["success"].item())
-            ok += success
-            modes.append("ok" if success else "far" if dmin > 0.03 else "noclose" if not closed
-                         else "nopull" if fmax < 0.3 else "partial")
-        print(f"{task} {split}: {ok}/{args.episodes} ({dict(Counter(modes))})", flush=True)
-
+            modes[height].append(failure_mode(bool(info["success"].item()), dmin, closed, fmax))
+        every = [m for ms in modes.values() for m in ms]
+        print(f"{task} {split}: {every.count('ok')}/{args.episodes} ({dict(Counter(every))})", flush=True)
+        for height in sorted(modes):
+            ms = modes[height]
+            print(f"  {height}: {ms.count('ok')}/{len(ms)} ({dict(Counter(ms))})", flush=True)
 
 if __name__ == "__main__":
     main()

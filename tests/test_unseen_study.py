@@ -70,6 +70,14 @@ def test_study_runs_end_to_end_and_reuses_finished_stages(tmp_path):
     assert sum(s.startswith("eval ") for s in stages) == 12 and "eval drawer+door single-s0 door val" in stages
     # the offline action error on held-out validation and test demonstrations, per learner and task
     assert sum(s.startswith("offline ") for s in stages) == 8
+    # the failure probe replays the recorded episodes through Policy and gets each one's outcome
+    sys.path.insert(0, str(SCRIPT.parent))
+    import cabinet_stalls
+
+    probe = cabinet_stalls.main(["--study", str(tmp_path), "--task", "door", "--learnt-with", "drawer+door",
+                                 "--runs", "single-s0", "--episodes", "1"])
+    assert sum(r["episodes"] for r in probe.values()) == 3  # one a split, each as results.json recorded it
+    assert all(set(r["modes"]) <= {"ok", "partial", "far", "noclose", "nopull"} for r in probe.values())
     study.main(args)  # every stage is finished: nothing runs again
     again = (tmp_path / "timings.jsonl").read_text().splitlines()
     assert len(again) == len(stages)
@@ -86,3 +94,14 @@ def test_study_runs_end_to_end_and_reuses_finished_stages(tmp_path):
     for label in labels:
         assert record["tasks"][label] == out["tasks"][label]
     assert (tmp_path / "timings.jsonl").read_text().splitlines() == again
+
+
+def test_failure_modes_on_constructed_rollouts():
+    sys.path.insert(0, str(SCRIPT.parent))
+    from cabinet_failures import failure_mode
+
+    assert failure_mode(True, 0.5, False, 0.0) == "ok"
+    assert failure_mode(False, 0.2, False, 0.8) == "partial"  # pushed open without reaching the handle
+    assert failure_mode(False, 0.04, True, 0.1) == "far"
+    assert failure_mode(False, 0.01, False, 0.1) == "noclose"
+    assert failure_mode(False, 0.01, True, 0.1) == "nopull"
