@@ -9,7 +9,8 @@ trimmed, over 3 seeds of single-learner teachers). ``--keep-idle-start`` measure
 untrimmed data (``--demo demo-out --keep-idle-start`` reuses ``make demo``'s output).
 
 1. distil the ensemble into one learner of the single learner's architecture, in each variant of
-   ``VARIANTS`` (augmented frames only; augmented frames + DAgger with the teacher);
+   ``VARIANTS`` (augmented frames only; augmented frames + DAgger with the teacher; no augmented
+   frames; with ``--keep-idle-start``, the teacher's labels on the trimmed demonstrations);
 2. choose the variant on validation episodes (seed round 1: 2000000.., never the test seeds), by
    success, the better mean return breaking a tie;
 3. evaluate the single learner, the ensemble and the chosen student on the same test episodes
@@ -41,11 +42,16 @@ from common import Stages, best_mean_seconds, run_study
 #: Student variants: DistillConfig fields on top of the defaults (the teacher's preset, steps and
 #: optimisation, 1 member, half of each batch augmented). ``student-clean`` labels only the frames
 #: the teacher trained on (no perturbed ones): the demo's teacher never saw augmented inputs.
+#: ``student-trimmed`` (with ``--keep-idle-start`` only; on trimmed data it is ``student``) learns
+#: from the demo's demonstrations converted with ``--drop-idle-start``, labelled by the teacher that
+#: trained on them untrimmed: the student never sees the still start a student falls into.
 VARIANTS = {
     "student": {},
     "student-dagger": {"dagger_episodes": 20, "dagger_rounds": 2},
     "student-clean": {"augment": False},
+    "student-trimmed": {},
 }
+TRIMMED = "student-trimmed"
 
 
 def paired_difference(a: np.ndarray, b: np.ndarray, n: int = 10000, seed: int = 0) -> tuple[float, float, float]:
@@ -69,6 +75,17 @@ def _latency_ms(run: Path) -> float:
         return 1e3 * best_mean_seconds(lambda: policy.act(obs), repeats=20)
     finally:
         env.close()
+
+
+def _trimmed_data(dcfg, out: Path, timed) -> Path:
+    """The demo's demonstrations converted as its dataset was, without their idle leading frames."""
+    from bagbc.convert.convert import convert
+    from bagbc.demo import conversion
+
+    data = out / "data-trimmed"
+    timed("convert the demonstrations with --drop-idle-start", (data / "manifest.json").exists(),
+          lambda: convert(conversion(dcfg, data, drop_idle_start=True)))
+    return data
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -115,6 +132,11 @@ def main(argv: list[str] | None = None) -> dict:
     for name in args.variants:
         run = out / name
         fields = dict(VARIANTS[name])
+        if name == TRIMMED:
+            if trim:
+                print(f"[distill-study] {name}: the data are trimmed already (it is `student`); skipped", flush=True)
+                continue
+            fields["data"] = [_trimmed_data(dcfg, out, timed)]
         if args.tiny and fields.get("dagger_episodes"):
             fields.update(dagger_episodes=1, dagger_max_steps=5)
         cfg = student_config(DistillConfig(teacher=teacher, out=run, steps=args.steps or (6 if args.tiny else None),

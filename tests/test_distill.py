@@ -144,6 +144,26 @@ def test_distill_bad_input(teacher, tmp_path, capsys):
     assert not (tmp_path / "s").exists()
 
 
+def test_student_learns_from_other_data_observed_alike(teacher, pick_raw, pull_small, tmp_path):
+    """--data: the teacher's demonstrations converted without their idle start are the student's
+    frames (labelled by the teacher); data of another task are refused in one line."""
+    from bagbc.convert.convert import ConvertConfig, convert
+    from bagbc.model.io import load_model
+    from bagbc.sim.observe import ObsConfig
+
+    trimmed = convert(ConvertConfig(raw=pick_raw, out=tmp_path / "trimmed", control_mode="pd_ee_delta_pos",
+                                    obs=ObsConfig(points=256, camera=(64, 64)), drop_idle_start=True))
+    student = tmp_path / "student"
+    r = run_cli("distill", str(teacher), "--out", str(student), "--data", str(trimmed), "--steps", "4",
+                "--checkpoint-every", "4")
+    assert r.returncode == 0, r.stderr
+    _, meta = load_model(student)
+    assert [d["path"] for d in meta["datasets"]] == [str(trimmed)] and meta["distilled_from"]["members"] == 2
+    r = run_cli("distill", str(teacher), "--out", str(tmp_path / "other"), "--data", str(pull_small), "--steps", "4")
+    assert r.returncode == 2 and "another tasks" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "other" / "model").exists()
+
+
 def test_runs_from_before_the_new_fields_count_as_trained_with_their_defaults(tmp_path):
     """A finished run whose run.json predates ``augment_share`` and ``teacher`` is not retrained
     by the sweep, demo or studies (stages.trained_with), and shares a report row with a new one."""

@@ -33,21 +33,25 @@ def test_paired_difference_brackets_the_truth():
 
 
 def test_study_runs_end_to_end_and_reuses_finished_stages(tmp_path):
+    """On the demo's untrimmed data (--keep-idle-start), two of the variants (the suite's time):
+    DAgger, and the student that learns from the trimmed demonstrations the study converts."""
     study = _study()
     args = ["--demo", str(tmp_path / "demo"), "--out", str(tmp_path / "study"), "--episodes", "2",
-            "--val-episodes", "1", "--tiny",
-            "--variants", "student", "student-dagger"]  # two of the three: the suite's time
+            "--val-episodes", "1", "--tiny", "--keep-idle-start", "--variants", "student-dagger", "student-trimmed"]
     res = study.main(args)
-    assert res["chosen"] in study.VARIANTS and set(res["validation"]) == {"student", "student-dagger"}
+    assert res["chosen"] in study.VARIANTS and set(res["validation"]) == {"student-dagger", "student-trimmed"}
     manifest = json.loads((tmp_path / "demo" / "dataset" / "manifest.json").read_text())
-    assert res["drop_idle_start"] and manifest["dropped_idle_start"]["frames"] > 0  # the study's data is trimmed
+    assert not res["drop_idle_start"] and "dropped_idle_start" not in manifest  # the teacher's data as converted
+    trimmed = tmp_path / "study" / "data-trimmed"
+    assert json.loads((trimmed / "manifest.json").read_text())["dropped_idle_start"]["frames"] > 0
+    student = json.loads((tmp_path / "study" / "student-trimmed" / "model" / "model.json").read_text())
+    assert [d["path"] for d in student["datasets"]] == [str(trimmed)]  # its frames: the trimmed ones
+    assert student["distilled_from"]["members"] == 2
     assert not (tmp_path / "study" / "student-clean").exists()
     names = [r["policy"] for r in res["test"]]
     assert names == ["single", "ensemble2", res["chosen"]]
     assert all(r["episodes"] == 2 and r["latency_ms"] > 0 for r in res["test"])
     assert set(res["differences"]) == {f"{res['chosen']} - ensemble2", f"{res['chosen']} - single"}
-    student = json.loads((tmp_path / "study" / res["chosen"] / "model" / "model.json").read_text())
-    assert student["distilled_from"]["members"] == 2
     assert (tmp_path / "study" / "student-dagger" / "dagger" / "round_0.npz").exists()
     stages = (tmp_path / "study" / "timings.jsonl").read_text()
     study.main(args)  # everything is reused: no stage runs again

@@ -49,13 +49,23 @@ class DemoConfig:
     distillation study turns it on."""
 
 
+def conversion(cfg: DemoConfig, out: Path, drop_idle_start: bool):
+    """The ``ConvertConfig`` of the demo's demonstrations into ``out``: its control mode, points and
+    seed (``drop_idle_start`` as asked; the distillation study converts them both ways)."""
+    from bagbc.convert.convert import ConvertConfig
+    from bagbc.sim.observe import ObsConfig
+
+    return ConvertConfig(raw=Path(cfg.out) / "demos" / f"{cfg.env}.h5", out=out, control_mode=cfg.control_mode,
+                         obs=ObsConfig(points=cfg.points), seed=cfg.seed, overwrite=True,
+                         drop_idle_start=drop_idle_start)
+
+
 def demo(cfg: DemoConfig) -> dict:
     from bagbc.collect.collect import CollectConfig, collect
-    from bagbc.convert.convert import ConvertConfig, convert
+    from bagbc.convert.convert import convert
     from bagbc.evaluate.evaluate import EvalConfig
     from bagbc.progress import console
     from bagbc.report.report import ReportConfig, report
-    from bagbc.sim.observe import ObsConfig
     from bagbc.stages import evaluate_unless_done, train_unless_done
     from bagbc.train.config import TrainConfig
 
@@ -87,9 +97,7 @@ def demo(cfg: DemoConfig) -> dict:
     stage("1/5 collect", raw.exists(),
           lambda: collect(CollectConfig(env=cfg.env, episodes=cfg.demos, out=raw.parent, seed=cfg.seed)))
     stage("2/5 convert", (data / "manifest.json").exists(),
-          lambda: convert(ConvertConfig(raw=raw, out=data, control_mode=cfg.control_mode,
-                                        obs=ObsConfig(points=cfg.points), seed=cfg.seed, overwrite=True,
-                                        drop_idle_start=cfg.drop_idle_start)))
+          lambda: convert(conversion(cfg, data, cfg.drop_idle_start)))
     runs = {"single": 1, f"ensemble{cfg.members}": cfg.members}
     for name, members in runs.items():
         train_unless_done(TrainConfig(data=[data], out=out / "runs" / name, preset="cpu-small", steps=cfg.steps,

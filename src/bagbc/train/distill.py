@@ -9,7 +9,9 @@ What the student trains on:
 
 - the teacher's training frames: the datasets its run trained on (its run.json, else its model's
   meta), split into training and validation episodes as the teacher's run split them (same seed
-  and ``val_fraction``, unless given), so the validation frames are unseen by both;
+  and ``val_fraction``, unless given), so the validation frames are unseen by both; or, with
+  ``--data``, other datasets observed alike (the same demonstrations converted otherwise, e.g.
+  without their still leading frames), split the same way;
 - perturbed frames: in each batch, the last ``--augment-share`` of the samples (default half) go
   through the on-the-fly augmentation of the super-convergence paper (RGB channel permutation,
   colour jitter 0.025, xyz jitter 1 mm, :mod:`bagbc.train.augment`; ``--aug.*`` to change it), and
@@ -51,6 +53,11 @@ class DistillConfig:
     checkpoint or a model folder (datasets from its model.json, settings from --preset)."""
     out: Path = Path("runs/student")
     """The student's run folder (as ``bagbc train --out``)."""
+    data: list[Path] = field(default_factory=list)
+    """The frames the student learns from, each labelled by the teacher (default: the teacher's own
+    training datasets). Other datasets must be observed as the teacher's were (same tasks, control
+    mode, points, groups): e.g. the teacher's demonstrations converted with --drop-idle-start, so
+    that the student never sees the still leading frames a teacher's data taught it to stall on."""
     preset: str | None = None
     """The student's training preset (and so its model preset). Default: the teacher's, with its
     architecture overrides and optimisation settings, at --members."""
@@ -141,12 +148,13 @@ def student_config(cfg: DistillConfig) -> TrainConfig:
     else:
         base = TrainConfig()
     meta = json.loads((folder / "model.json").read_text())
-    data = [Path(d["path"]) for d in meta.get("datasets", [])] or list(base.data)
+    data = list(cfg.data) or [Path(d["path"]) for d in meta.get("datasets", [])] or list(base.data)
     if not data:
-        raise UserError(f"{folder} records no training datasets; cannot distil it")
+        raise UserError(f"{folder} records no training datasets; cannot distil it (give the student's with --data)")
     missing = [str(p) for p in data if not p.exists()]
     if missing:
-        raise UserError(f"the teacher's training data is gone: {', '.join(missing)}")
+        whose = "--data" if cfg.data else "the teacher's training data"
+        raise UserError(f"{whose} not found: {', '.join(missing)}")
     if cfg.preset is not None:  # another student: the preset's settings, not the teacher run's, but the
         # teacher's validation episodes held out alike (its resolved share, whatever the new preset's)
         resolved = (run or {}).get("resolved", {})

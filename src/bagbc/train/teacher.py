@@ -53,9 +53,9 @@ def load_teacher(path: Path, student_meta: dict, device) -> TeacherTarget:
         if not same:
             raise UserError(f"the teacher {folder} was trained with another {k} ({meta.get(k)!r}) than the "
                             f"student's data ({student_meta.get(k)!r}); distil it on its own datasets")
-    have = {d["task"]: d["content_hash"] for d in meta.get("datasets", [])}
-    for d in student_meta["datasets"]:
-        if d["task"] in have and have[d["task"]] != d["content_hash"]:
+    have = {str(Path(d["path"]).resolve()): d["content_hash"] for d in meta.get("datasets", [])}
+    for d in student_meta["datasets"]:  # the teacher's own data, re-made since: its labels are not the data's
+        if have.get(str(Path(d["path"]).resolve()), d["content_hash"]) != d["content_hash"]:
             raise UserError(f"{d['path']} changed since the teacher {folder} trained on it (content hash differs)")
     info = {"path": str(folder.resolve()), "members": teacher.cfg.members, "step": meta.get("step")}
     return TeacherTarget(teacher, info)
