@@ -8,6 +8,7 @@ cabinets. If this learner cannot clone the expert, a point-cloud learner will no
 
     python benchmarks/cabinet_state_gauge.py [--task drawer] [--demos 80] [--iters 10000] [--noise 0]
                                              [--standardise] [--episodes 20] [--splits train val]
+                                             [--max-steps N]
 
 Evaluation episode seeds 1000000.. (none in the demonstrations, which use 0..). Prints the
 successes per split, and by the target handle's height (below 0.15 m or not), with how the
@@ -39,20 +40,26 @@ def main() -> None:
     ap.add_argument("--standardise", action="store_true", help="standardise the state (default: raw)")
     ap.add_argument("--episodes", type=int, default=20)
     ap.add_argument("--splits", nargs="+", default=["train", "val"])
+    ap.add_argument("--max-steps", type=int, default=None,
+                    help="evaluation episodes' step limit (default: the task's, 400 drawer / 500 door steps)")
     args = ap.parse_args()
 
+    import bagbc.envs  # noqa: F401  (registers the cabinets)
     from bagbc.envs.cabinet_expert import CONTROL_MODE, CabinetScene, expert_action
     from bagbc.sim.make import make_env
     from bagbc.streams import action_noise_rng
 
+    import gymnasium as gym
+
     task = TASKS[args.task]
+    limit = gym.spec(task).max_episode_steps  # what the env registers (make_env's env.spec has none)
     torch.manual_seed(0)
     env = make_env(task, obs_mode="state", control_mode=CONTROL_MODE, env_kwargs={"split": "train"})
     states, actions, kept, seed, t0 = [], [], 0, 0, time.time()
     while kept < args.demos:
         obs, _ = env.reset(seed=seed)
         rng, scene, so, ac = action_noise_rng(seed), CabinetScene(env), [], []
-        for _ in range(env.spec.max_episode_steps):
+        for _ in range(limit):
             a = expert_action(scene.read())
             so.append(obs[0].numpy())
             ac.append(a)
@@ -87,7 +94,7 @@ def main() -> None:
             height = target(ev, 1_000_000 + i)["height"]
             obs, _ = ev.reset(seed=1_000_000 + i)
             u, dmin, fmax, closed = ev.unwrapped, 9.0, 0.0, False
-            for _ in range(ev.spec.max_episode_steps):
+            for _ in range(args.max_steps or limit):
                 with torch.no_grad():
                     obs, _, _, _, info = ev.step(net((obs - mu) / sd))
                 dist = float(torch.linalg.norm(u.agent.tcp.pose.p - u.handle_position(), axis=1)[0])
