@@ -8,7 +8,7 @@ cabinets. If this learner cannot clone the expert, a point-cloud learner will no
 
     python benchmarks/cabinet_state_gauge.py [--task drawer] [--demos 80] [--iters 10000] [--noise 0]
                                              [--standardise] [--episodes 20] [--splits train val]
-                                             [--max-steps N]
+                                             [--align-scale 1] [--max-steps N]
 
 Evaluation episode seeds 1000000.. (none in the demonstrations, which use 0..). Prints the
 successes per split, and by the target handle's height (below 0.15 m or not), with how the
@@ -40,11 +40,15 @@ def main() -> None:
     ap.add_argument("--standardise", action="store_true", help="standardise the state (default: raw)")
     ap.add_argument("--episodes", type=int, default=20)
     ap.add_argument("--splits", nargs="+", default=["train", "val"])
+    ap.add_argument("--align-scale", type=float, default=1.0,
+                    help="scale the expert's alignment tolerances (ALIGN_TOL, ROT_TOL) for its demonstrations: "
+                         "how sharply it moves in from the pre-grasp point as the tool lines up")
     ap.add_argument("--max-steps", type=int, default=None,
                     help="evaluation episodes' step limit (default: the task's, 400 drawer / 500 door steps)")
     args = ap.parse_args()
 
     import bagbc.envs  # noqa: F401  (registers the cabinets)
+    from bagbc.envs import cabinet_expert
     from bagbc.envs.cabinet_expert import CONTROL_MODE, CabinetScene, expert_action
     from bagbc.sim.make import make_env
     from bagbc.streams import action_noise_rng
@@ -52,6 +56,8 @@ def main() -> None:
     import gymnasium as gym
 
     task = TASKS[args.task]
+    cabinet_expert.ALIGN_TOL *= args.align_scale  # read by expert_action at every call
+    cabinet_expert.ROT_TOL *= args.align_scale
     limit = gym.spec(task).max_episode_steps  # what the env registers (make_env's env.spec has none)
     torch.manual_seed(0)
     env = make_env(task, obs_mode="state", control_mode=CONTROL_MODE, env_kwargs={"split": "train"})
