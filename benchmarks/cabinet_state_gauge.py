@@ -9,13 +9,21 @@ cabinets. If this learner cannot clone the expert, a point-cloud learner will no
     python benchmarks/cabinet_state_gauge.py [--task drawer] [--demos 80] [--iters 10000] [--noise 0]
                                              [--standardise] [--episodes 20] [--splits train val]
                                              [--align-scale 1] [--max-steps N]
+                                             [--dagger-rounds 0] [--dagger-episodes 20]
 
 Evaluation episode seeds 1000000.. (none in the demonstrations, which use 0..). Prints the
 successes per split, and by the target handle's height (below 0.15 m or not), with how the
 failures failed (``cabinet_failures.failure_mode``): opened the part 30% or more, short of
 success (partial); else never within 3 cm of the handle (far), there but never closed the gripper
-there (noclose), or closed there and opened the part < 30% (nopull). Where a point-cloud learner fails on low handles and this learner does not, the point
-cloud is short; where both do, the demonstrations are.
+there (noclose), or closed there and opened the part < 30% (nopull). Where a point-cloud learner
+fails on low handles and this learner does not, the point cloud is short; where both do, the
+demonstrations are.
+
+``--dagger-rounds R``: DAgger with the expert (it is a function of the state, so it can label any
+state): after the first training, R rounds of ``--dagger-episodes`` learner episodes on training
+cabinets (seeds 500000..), every visited state labelled with the expert's action and added to the
+frames, each round followed by ``--iters`` more training of the same net. Its control: the same
+total of iterations without DAgger (``--iters`` x (R + 1)).
 """
 
 from __future__ import annotations
@@ -43,6 +51,10 @@ def main() -> None:
     ap.add_argument("--align-scale", type=float, default=1.0,
                     help="scale the expert's alignment tolerances (ALIGN_TOL, ROT_TOL) for its demonstrations: "
                          "how sharply it moves in from the pre-grasp point as the tool lines up")
+    ap.add_argument("--dagger-rounds", type=int, default=0,
+                    help="DAgger with the expert: rounds of learner rollouts on training cabinets, each visited "
+                         "state labelled by the expert and added to the frames, then --iters more training")
+    ap.add_argument("--dagger-episodes", type=int, default=20, help="learner episodes per DAgger round")
     ap.add_argument("--max-steps", type=int, default=None,
                     help="evaluation episodes' step limit (default: the task's, 400 drawer / 500 door steps)")
     args = ap.parse_args()
@@ -86,13 +98,34 @@ def main() -> None:
     net = torch.nn.Sequential(torch.nn.Linear(S.shape[1], 256), torch.nn.ReLU(), torch.nn.Linear(256, 256),
                               torch.nn.ReLU(), torch.nn.Linear(256, A.shape[1]))
     opt = torch.optim.Adam(net.parameters(), lr=3e-4)
-    for _ in range(args.iters):
-        idx = torch.randint(0, len(S), (1024,))
-        loss = ((net((S[idx] - mu) / sd) - A[idx]) ** 2).mean()
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    print(f"final training loss {loss.item():.5f}, {time.time() - t0:.0f} s", flush=True)
+
+    def fit() -> float:
+        for _ in range(args.iters):
+            idx = torch.randint(0, len(S), (1024,))
+            loss = ((net((S[idx] - mu) / sd) - A[idx]) ** 2).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        return loss.item()
+
+    print(f"final training loss {fit():.5f}, {time.time() - t0:.0f} s", flush=True)
+    for r in range(args.dagger_rounds):  # the learner drives; the expert labels every state it visits
+        so, ac, won = [], [], 0
+        for i in range(args.dagger_episodes):
+            obs, _ = env.reset(seed=500_000 + r * args.dagger_episodes + i)  # apart from demos and evaluation
+            scene = CabinetScene(env)
+            for _ in range(limit):
+                so.append(obs[0].numpy())
+                ac.append(expert_action(scene.read()))
+                with torch.no_grad():
+                    obs, _, _, _, info = env.step(net((obs - mu) / sd))
+                if info["success"].item():
+                    break
+            won += bool(info["success"].item())
+        S, A = torch.cat([S, torch.tensor(np.array(so))]), torch.cat([A, torch.tensor(np.array(ac))])
+        loss = fit()  # the same net, trained on the frames so far for --iters more
+        print(f"dagger round {r}: {args.dagger_episodes} learner episodes ({won} successful), {len(so)} frames "
+              f"labelled by the expert, {len(S)} in all; training loss {loss:.5f}, {time.time() - t0:.0f} s", flush=True)
     for split in args.splits:
         ev = make_env(task, obs_mode="state", control_mode=CONTROL_MODE, env_kwargs={"split": split})
         modes = collections.defaultdict(list)  # handle height -> each episode's failure mode
