@@ -54,6 +54,33 @@ def failure_mode(success: bool, nearest: float, closed: bool, opened: float) -> 
     return "nopull" if closed else "noclose"
 
 
+def watch(env, obs, act, max_steps: int, until_success: bool = True, on_step=None) -> dict:
+    """One episode from ``obs`` (the reset's observation), ``act(obs)`` choosing each action, and what
+    :func:`failure_mode` needs: success (once), the closest approach to the handle (its distance and
+    the tool centre minus handle, world frame), whether the gripper closed within NEAR of the handle,
+    the largest open fraction, the steps, the mode. ``on_step(obs)``: called before each action."""
+    import torch
+
+    u = env.unwrapped
+    nearest, offset, closed, opened, success, steps = 9.0, None, False, 0.0, False, 0
+    for steps in range(1, max_steps + 1):
+        if on_step is not None:
+            on_step(obs)
+        with torch.no_grad():
+            obs, _, _, _, info = env.step(act(obs))
+        d = (u.agent.tcp.pose.p - u.handle_position())[0]
+        dist = float(torch.linalg.norm(d))
+        if dist < nearest:
+            nearest, offset = dist, d.cpu().numpy()
+        closed |= dist < NEAR and float(u.agent.robot.get_qpos()[0, -2:].mean()) < CLOSED
+        opened = max(opened, float(info["open_fraction"][0]))
+        success |= bool(info["success"].item())
+        if success and until_success:
+            break
+    return {"success": success, "nearest": nearest, "offset": offset, "closed": closed, "opened": opened,
+            "steps": steps, "mode": failure_mode(success, nearest, closed, opened)}
+
+
 def target(env, seed: int) -> dict:
     """The episode's cabinet and the attributes of its target part, after a reset at ``seed`` (read
     as the expert reads the scene)."""

@@ -26,34 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cabinet_failures import CLOSED, NEAR, TASKS, failure_mode, target
+from cabinet_failures import TASKS, target, watch
 from common import run_study
-
-
-def watch(policy, env, seed: int, max_steps: int, until_success: bool) -> dict:
-    """One episode of ``policy`` at ``seed``: success, the closest approach to the handle (its
-    distance and the tool centre minus handle, world frame), whether the gripper closed within NEAR
-    of the handle, the largest open fraction, the steps."""
-    import torch
-
-    obs, _ = env.reset(seed=seed)
-    policy.reset(obs, seed=seed)
-    u = env.unwrapped
-    nearest, offset, closed, opened, success, steps = 9.0, None, False, 0.0, False, 0
-    for steps in range(1, max_steps + 1):
-        with torch.no_grad():
-            obs, _, _, _, info = env.step(policy.act(obs))
-        d = (u.agent.tcp.pose.p - u.handle_position())[0]
-        dist = float(torch.linalg.norm(d))
-        if dist < nearest:
-            nearest, offset = dist, d.cpu().numpy()
-        closed |= dist < NEAR and float(u.agent.robot.get_qpos()[0, -2:].mean()) < CLOSED
-        opened = max(opened, float(info["open_fraction"][0]))
-        success |= bool(info["success"].item())
-        if success and until_success:
-            break
-    return {"success": success, "nearest": nearest, "offset": offset, "closed": closed, "opened": opened,
-            "steps": steps, "mode": failure_mode(success, nearest, closed, opened)}
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -86,8 +60,11 @@ def main(argv: list[str] | None = None) -> dict:
             env = policy.make_env(max_steps=int(res["max_steps"]), split=split)
             try:
                 for e in res["episodes"][:args.episodes]:
-                    t = target(env, int(e["seed"]))
-                    w = watch(policy, env, int(e["seed"]), int(res["max_steps"]), bool(res["until_success"]))
+                    seed = int(e["seed"])
+                    t = target(env, seed)
+                    obs, _ = env.reset(seed=seed)
+                    policy.reset(obs, seed=seed)  # the point sampling seeded as `bagbc eval` seeds it
+                    w = watch(env, obs, policy.act, int(res["max_steps"]), bool(res["until_success"]))
                     if w["success"] != bool(e["success_once"]):
                         raise UserError(f"{name} {split} seed {e['seed']}: the replay {'succeeded' if w['success'] else 'failed'}"
                                         f", results.json says it {'succeeded' if e['success_once'] else 'failed'}")

@@ -36,7 +36,7 @@ from collections import Counter
 import numpy as np
 import torch
 
-from cabinet_failures import CLOSED, NEAR, TASKS, failure_mode, target
+from cabinet_failures import TASKS, target, watch
 
 
 def main() -> None:
@@ -99,6 +99,9 @@ def main() -> None:
                               torch.nn.ReLU(), torch.nn.Linear(256, A.shape[1]))
     opt = torch.optim.Adam(net.parameters(), lr=3e-4)
 
+    def learner(obs):
+        return net((obs - mu) / sd)
+
     def fit() -> float:
         for _ in range(args.iters):
             idx = torch.randint(0, len(S), (1024,))
@@ -114,14 +117,12 @@ def main() -> None:
         for i in range(args.dagger_episodes):
             obs, _ = env.reset(seed=500_000 + r * args.dagger_episodes + i)  # apart from demos and evaluation
             scene = CabinetScene(env)
-            for _ in range(limit):
-                so.append(obs[0].numpy())
+
+            def label(o, scene=scene) -> None:
+                so.append(o[0].numpy())
                 ac.append(expert_action(scene.read()))
-                with torch.no_grad():
-                    obs, _, _, _, info = env.step(net((obs - mu) / sd))
-                if info["success"].item():
-                    break
-            won += bool(info["success"].item())
+
+            won += watch(env, obs, learner, limit, on_step=label)["success"]
         S, A = torch.cat([S, torch.tensor(np.array(so))]), torch.cat([A, torch.tensor(np.array(ac))])
         loss = fit()  # the same net, trained on the frames so far for --iters more
         print(f"dagger round {r}: {args.dagger_episodes} learner episodes ({won} successful), {len(so)} frames "
@@ -132,17 +133,7 @@ def main() -> None:
         for i in range(args.episodes):
             height = target(ev, 1_000_000 + i)["height"]
             obs, _ = ev.reset(seed=1_000_000 + i)
-            u, dmin, fmax, closed = ev.unwrapped, 9.0, 0.0, False
-            for _ in range(args.max_steps or limit):
-                with torch.no_grad():
-                    obs, _, _, _, info = ev.step(net((obs - mu) / sd))
-                dist = float(torch.linalg.norm(u.agent.tcp.pose.p - u.handle_position(), axis=1)[0])
-                dmin = min(dmin, dist)
-                fmax = max(fmax, float(info["open_fraction"][0]))
-                closed |= dist < NEAR and float(u.agent.robot.get_qpos()[0, -2:].mean()) < CLOSED
-                if info["success"].item():
-                    break
-            modes[height].append(failure_mode(bool(info["success"].item()), dmin, closed, fmax))
+            modes[height].append(watch(ev, obs, learner, args.max_steps or limit)["mode"])
         every = [m for ms in modes.values() for m in ms]
         print(f"{task} {split}: {every.count('ok')}/{args.episodes} ({dict(Counter(every))})", flush=True)
         for height in sorted(modes):

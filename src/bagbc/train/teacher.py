@@ -52,7 +52,7 @@ def load_teacher(path: Path, student_meta: dict, device) -> TeacherTarget:
             same = meta.get(k) == student_meta.get(k)
         if not same:
             raise UserError(f"the teacher {folder} was trained with another {k} ({meta.get(k)!r}) than the "
-                            f"student's data ({student_meta.get(k)!r}); distil it on its own datasets")
+                            f"student's data ({student_meta.get(k)!r}); distil it on its own datasets or --data observed as they were")
     have = {str(Path(d["path"]).resolve()): d["content_hash"] for d in meta.get("datasets", [])}
     for d in student_meta["datasets"]:  # the teacher's own data, re-made since: its labels are not the data's
         if have.get(str(Path(d["path"]).resolve()), d["content_hash"]) != d["content_hash"]:
