@@ -24,6 +24,17 @@ state): after the first training, R rounds of ``--dagger-episodes`` learner epis
 cabinets (seeds 500000..), every visited state labelled with the expert's action and added to the
 frames, each round followed by ``--iters`` more training of the same net. Its control: the same
 total of iterations without DAgger (``--iters`` x (R + 1)).
+
+``--expert-drives PART ...``: which part of the closed loop the learner fails at. Each PART is an
+evaluation of the same trained learner on the same episodes with the expert computing some of
+the action: ``none`` (the learner alone), ``gripper`` (the expert's gripper, the learner's arm),
+``rotation`` or ``translation`` (the expert's turn or move, the learner the rest), ``approach``
+(the expert until the tool is within NEAR of the handle, the learner from then on) and ``grasp``
+(the learner until then, the expert from then on).
+
+``--relative``: the state gains the handle's position relative to the tool (world frame, and in the
+tool's own frame): what the expert's law is a function of, given to the learner instead of left for
+it to compute from the absolute positions and the tool's quaternion.
 """
 
 from __future__ import annotations
@@ -36,7 +47,44 @@ from collections import Counter
 import numpy as np
 import torch
 
-from cabinet_failures import TASKS, target, watch
+from cabinet_failures import NEAR, TASKS, target, watch
+
+#: What the expert computes in an evaluation, as a mask of the action (translation 0-2, rotation 3-5,
+#: gripper 6), or a phase: the expert before the tool first comes within NEAR of the handle, or after.
+PARTS = {"none": [], "gripper": [6], "rotation": [3, 4, 5], "translation": [0, 1, 2],
+         "approach": "before", "grasp": "after"}
+
+
+def relative(env) -> np.ndarray:
+    """The handle minus the tool centre, in the world frame and in the tool's frame (6,)."""
+    from transforms3d.quaternions import quat2mat
+
+    u = env.unwrapped
+    d = (u.handle_position() - u.agent.tcp.pose.p)[0].cpu().numpy().astype(np.float64)
+    R = quat2mat(u.agent.tcp.pose.q[0].cpu().numpy())
+    return np.concatenate([d, R.T @ d]).astype(np.float32)
+
+
+def mixed(learner, expert_action, scene, part: str):
+    """``act(obs)`` for :func:`watch`: the learner's action with the expert's on ``PARTS[part]``."""
+    import torch
+
+    how, reached = PARTS[part], [False]
+
+    def act(obs):
+        a = learner(obs)
+        if not how:
+            return a
+        e = torch.as_tensor(expert_action(scene.read()))[None]
+        if isinstance(how, list):
+            a = a.clone()
+            a[:, how] = e[:, how]
+            return a
+        s = scene.read()
+        reached[0] |= float(np.linalg.norm(s["tcp_p"] - s["handle"])) < NEAR
+        return e if reached[0] == (how == "after") else a
+
+    return act
 
 
 def main() -> None:
@@ -55,6 +103,10 @@ def main() -> None:
                     help="DAgger with the expert: rounds of learner rollouts on training cabinets, each visited "
                          "state labelled by the expert and added to the frames, then --iters more training")
     ap.add_argument("--dagger-episodes", type=int, default=20, help="learner episodes per DAgger round")
+    ap.add_argument("--expert-drives", nargs="+", default=["none"], choices=list(PARTS),
+                    help="evaluations with the expert computing part of the action (see above)")
+    ap.add_argument("--relative", action="store_true",
+                    help="add the handle's position relative to the tool (world and tool frame) to the state")
     ap.add_argument("--max-steps", type=int, default=None,
                     help="evaluation episodes' step limit (default: the task's, 400 drawer / 500 door steps)")
     args = ap.parse_args()
@@ -71,6 +123,11 @@ def main() -> None:
     cabinet_expert.ALIGN_TOL *= args.align_scale  # read by expert_action at every call
     cabinet_expert.ROT_TOL *= args.align_scale
     limit = gym.spec(task).max_episode_steps  # what the env registers (make_env's env.spec has none)
+    def observed(env, obs) -> np.ndarray:
+        """The learner's input: the env's state vector, with --relative the handle relative to the tool."""
+        o = obs[0].cpu().numpy()
+        return np.concatenate([o, relative(env)]) if args.relative else o
+
     torch.manual_seed(0)
     env = make_env(task, obs_mode="state", control_mode=CONTROL_MODE, env_kwargs={"split": "train"})
     states, actions, kept, seed, t0 = [], [], 0, 0, time.time()
@@ -79,7 +136,7 @@ def main() -> None:
         rng, scene, so, ac = action_noise_rng(seed), CabinetScene(env), [], []
         for _ in range(limit):
             a = expert_action(scene.read())
-            so.append(obs[0].numpy())
+            so.append(observed(env, obs))
             ac.append(a)
             done = a.copy()
             if args.noise:
@@ -99,8 +156,8 @@ def main() -> None:
                               torch.nn.ReLU(), torch.nn.Linear(256, A.shape[1]))
     opt = torch.optim.Adam(net.parameters(), lr=3e-4)
 
-    def learner(obs):
-        return net((obs - mu) / sd)
+    def learner(obs, env):
+        return net((torch.as_tensor(observed(env, obs))[None] - mu) / sd)
 
     def fit() -> float:
         for _ in range(args.iters):
@@ -119,26 +176,39 @@ def main() -> None:
             scene = CabinetScene(env)
 
             def label(o, scene=scene) -> None:
-                so.append(o[0].numpy())
+                so.append(observed(env, o))
                 ac.append(expert_action(scene.read()))
 
-            won += watch(env, obs, learner, limit, on_step=label)["success"]
+            won += watch(env, obs, lambda o: learner(o, env), limit, on_step=label)["success"]
         S, A = torch.cat([S, torch.tensor(np.array(so))]), torch.cat([A, torch.tensor(np.array(ac))])
         loss = fit()  # the same net, trained on the frames so far for --iters more
         print(f"dagger round {r}: {args.dagger_episodes} learner episodes ({won} successful), {len(so)} frames "
               f"labelled by the expert, {len(S)} in all; training loss {loss:.5f}, {time.time() - t0:.0f} s", flush=True)
-    for split in args.splits:
-        ev = make_env(task, obs_mode="state", control_mode=CONTROL_MODE, env_kwargs={"split": split})
-        modes = collections.defaultdict(list)  # handle height -> each episode's failure mode
-        for i in range(args.episodes):
-            height = target(ev, 1_000_000 + i)["height"]
-            obs, _ = ev.reset(seed=1_000_000 + i)
-            modes[height].append(watch(ev, obs, learner, args.max_steps or limit)["mode"])
-        every = [m for ms in modes.values() for m in ms]
-        print(f"{task} {split}: {every.count('ok')}/{args.episodes} ({dict(Counter(every))})", flush=True)
-        for height in sorted(modes):
-            ms = modes[height]
-            print(f"  {height}: {ms.count('ok')}/{len(ms)} ({dict(Counter(ms))})", flush=True)
+    for part in args.expert_drives:
+        for split in args.splits:
+            evaluate(task, split, args.episodes, args.max_steps or limit, mixed_with=part, learner=learner)
+
+
+def evaluate(task: str, split: str, episodes: int, max_steps: int, mixed_with: str, learner) -> None:
+    """Roll the learner (with the expert on ``mixed_with``) out on ``episodes`` seeds 1000000.. of
+    ``split`` and print the successes and failure modes, in all and by handle height."""
+    from bagbc.envs.cabinet_expert import CONTROL_MODE, CabinetScene, expert_action
+    from bagbc.sim.make import make_env
+
+    ev = make_env(task, obs_mode="state", control_mode=CONTROL_MODE, env_kwargs={"split": split})
+    modes = collections.defaultdict(list)  # handle height -> each episode's failure mode
+    for i in range(episodes):
+        height = target(ev, 1_000_000 + i)["height"]
+        obs, _ = ev.reset(seed=1_000_000 + i)
+        act = mixed(lambda o: learner(o, ev), expert_action, CabinetScene(ev), mixed_with)
+        modes[height].append(watch(ev, obs, act, max_steps)["mode"])
+    every = [m for ms in modes.values() for m in ms]
+    who = "" if mixed_with == "none" else f" (expert drives: {mixed_with})"
+    print(f"{task} {split}{who}: {every.count('ok')}/{episodes} ({dict(Counter(every))})", flush=True)
+    for height in sorted(modes):
+        ms = modes[height]
+        print(f"  {height}: {ms.count('ok')}/{len(ms)} ({dict(Counter(ms))})", flush=True)
+
 
 if __name__ == "__main__":
     main()
