@@ -8,8 +8,9 @@ cabinets. If this learner cannot clone the expert, a point-cloud learner will no
 
     python benchmarks/cabinet_state_gauge.py [--task drawer] [--demos 80] [--iters 10000] [--noise 0]
                                              [--standardise] [--episodes 20] [--splits train val]
-                                             [--align-scale 1] [--max-steps N]
+                                             [--align-scale 1] [--max-steps N] [--seed 0]
                                              [--dagger-rounds 0] [--dagger-episodes 20]
+                                             [--expert-drives none ...] [--relative [both|world|tool]]
 
 Evaluation episode seeds 1000000.. (none in the demonstrations, which use 0..). Prints the
 successes per split, and by the target handle's height (below 0.15 m or not), with how the
@@ -32,8 +33,8 @@ the action: ``none`` (the learner alone), ``gripper`` (the expert's gripper, the
 (the expert until the tool is within NEAR of the handle, the learner from then on) and ``grasp``
 (the learner until then, the expert from then on).
 
-``--relative``: the state gains the handle's position relative to the tool (world frame, and in the
-tool's own frame): what the expert's law is a function of, given to the learner instead of left for
+``--relative [both|world|tool]``: the state gains the handle's position relative to the tool (in the
+world frame, in the tool's own frame, or both): what the expert's law is a function of, given to the learner instead of left for
 it to compute from the absolute positions and the tool's quaternion.
 """
 
@@ -105,8 +106,11 @@ def main() -> None:
     ap.add_argument("--dagger-episodes", type=int, default=20, help="learner episodes per DAgger round")
     ap.add_argument("--expert-drives", nargs="+", default=["none"], choices=list(PARTS),
                     help="evaluations with the expert computing part of the action (see above)")
-    ap.add_argument("--relative", action="store_true",
-                    help="add the handle's position relative to the tool (world and tool frame) to the state")
+    ap.add_argument("--relative", nargs="?", const="both", choices=["both", "world", "tool"], default=None,
+                    help="add the handle's position relative to the tool to the state: in the world frame, in the "
+                         "tool's frame, or both (the default of a bare --relative)")
+    ap.add_argument("--seed", type=int, default=0,
+                    help="training seed (torch: the net's initialisation and batches; the demonstrations do not change)")
     ap.add_argument("--max-steps", type=int, default=None,
                     help="evaluation episodes' step limit (default: the task's, 400 drawer / 500 door steps)")
     args = ap.parse_args()
@@ -126,9 +130,12 @@ def main() -> None:
     def observed(env, obs) -> np.ndarray:
         """The learner's input: the env's state vector, with --relative the handle relative to the tool."""
         o = obs[0].cpu().numpy()
-        return np.concatenate([o, relative(env)]) if args.relative else o
+        if not args.relative:
+            return o
+        r = relative(env)
+        return np.concatenate([o, {"both": r, "world": r[:3], "tool": r[3:]}[args.relative]])
 
-    torch.manual_seed(0)
+    torch.manual_seed(args.seed)  # here, where rows 11-21 of the README's diagnostics seeded it (as 0)
     env = make_env(task, obs_mode="state", control_mode=CONTROL_MODE, env_kwargs={"split": "train"})
     states, actions, kept, seed, t0 = [], [], 0, 0, time.time()
     while kept < args.demos:

@@ -61,6 +61,8 @@ class Recipe:
     """Std of the Gaussian noise added to the executed arm actions during collection (0: none)."""
     points: int = 512
     """Point budget per frame."""
+    frame: str = "world"
+    """The points' coordinates (bagbc convert --obs.frame): 'world', 'centred' or 'tool'."""
     preset: str = "cpu-small"
     """Training preset (bagbc train --preset)."""
     steps: int = 2500
@@ -233,7 +235,7 @@ def main(argv: list[str] | None = None) -> dict:
         timed(f"collect {task}", raw.exists(), lambda: collect(CollectConfig(
             env=task, episodes=recipe.demos, out=raw.parent, split="train", action_noise=recipe.action_noise)))
         timed(f"convert {task}", (data / "manifest.json").exists(), lambda: convert(ConvertConfig(
-            raw=raw, out=data, obs=ObsConfig(points=recipe.points), overwrite=True)))
+            raw=raw, out=data, obs=ObsConfig(points=recipe.points, frame=recipe.frame), overwrite=True)))
         held_out = {}  # split -> converted held-out demonstrations (the offline action error)
         for split in ("val", "test") if args.held_out else ():
             hraw = out / f"demos-{split}" / task / f"{task}.h5"
@@ -242,7 +244,7 @@ def main(argv: list[str] | None = None) -> dict:
                 timed(f"collect {task} {split} (held out)", hraw.exists(), lambda: collect(CollectConfig(
                     env=task, episodes=args.held_out, out=hraw.parent, split=split)))
                 timed(f"convert {task} {split} (held out)", (hdata / "manifest.json").exists(), lambda: convert(
-                    ConvertConfig(raw=hraw, out=hdata, obs=ObsConfig(points=recipe.points), overwrite=True)))
+                    ConvertConfig(raw=hraw, out=hdata, obs=ObsConfig(points=recipe.points, frame=recipe.frame), overwrite=True)))
                 held_out[split] = hdata
             except NotFinished:
                 pass

@@ -159,3 +159,45 @@ def test_action_noise_records_the_expert_and_executes_the_perturbed(tmp_path):
         assert np.abs(qa[robot][3] - qb[robot][3]).max() > 1e-4
     r = run_cli("convert", str(noisy), "--out", str(tmp_path / "ds"), "--control-mode", "pd_joint_delta_pos")
     assert r.returncode == 2 and "action noise" in r.stderr and not (tmp_path / "ds").exists()
+
+
+def test_to_tool_frame_on_a_constructed_pose():
+    from bagbc.sim.observe import to_tool_frame
+
+    # the tool at (1, 2, 3), turned a quarter turn about z: its x axis is the world's y
+    pose = torch.tensor([[1.0, 2.0, 3.0, np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4)]])
+    pts = torch.tensor([[[1.0, 2.0, 3.0], [1.0, 3.0, 3.0], [0.0, 2.0, 3.5]]])
+    got = to_tool_frame(pts, pose)[0]
+    assert torch.allclose(got, torch.tensor([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.5]]), atol=1e-6)
+
+
+def test_points_relative_to_the_tool_are_the_world_points_moved(tmp_path):
+    from bagbc.collect.collect import CollectConfig, collect
+    from bagbc.convert.convert import ConvertConfig, convert
+    from bagbc.data import Dataset
+    from bagbc.sim.observe import ObsConfig, to_tool_frame
+
+    raw = collect(CollectConfig(env="BagbcOpenDrawer-v1", episodes=1, out=tmp_path / "raw"))
+    world = Dataset(convert(ConvertConfig(raw=raw, out=tmp_path / "world", obs=ObsConfig(points=256))))
+    tool = Dataset(convert(ConvertConfig(raw=raw, out=tmp_path / "tool", obs=ObsConfig(points=256, frame="tool"))))
+    centred = Dataset(convert(ConvertConfig(raw=raw, out=tmp_path / "centred",
+                                            obs=ObsConfig(points=256, frame="centred"))))
+    assert tool.manifest["obs"]["frame"] == "tool" and world.obs.frame == "world"
+    rows = np.arange(world.num_frames)
+    w, t = world.read(rows), tool.read(rows)
+    assert (w["group"] == t["group"]).all()  # the same points, only their coordinates differ
+    start = 0
+    for key, width in world.manifest["state_layout"]:  # the tool pose as the state records it
+        if key == "extra/tcp_pose":
+            break
+        start += width
+    pose = torch.as_tensor(w["state"][:, start:start + 7])
+    expect = to_tool_frame(torch.as_tensor(w["xyz"]), pose).numpy()
+    valid = w["group"] != 255
+    assert np.abs(t["xyz"][valid] - expect[valid]).max() < 1e-4
+    shifted = w["xyz"] - w["state"][:, None, start:start + 3]
+    assert np.abs(centred.read(rows)["xyz"][valid] - shifted[valid]).max() < 1e-4
+    handle = t["group"][-1] == 0  # the episode ends holding the open drawer's handle: at the tool centre
+    assert np.linalg.norm(t["xyz"][-1][handle].mean(0)) < 0.05 < np.linalg.norm(w["xyz"][-1][handle].mean(0))
+    r = run_cli("train", "--data", str(tmp_path / "world"), str(tmp_path / "tool"), "--out", str(tmp_path / "run"))
+    assert r.returncode == 2 and "different frames" in r.stderr and "Traceback" not in r.stderr

@@ -105,3 +105,29 @@ def test_failure_modes_on_constructed_rollouts():
     assert failure_mode(False, 0.04, True, 0.1) == "far"
     assert failure_mode(False, 0.01, False, 0.1) == "noclose"
     assert failure_mode(False, 0.01, True, 0.1) == "nopull"
+
+
+def test_gauge_hands_the_chosen_part_of_the_action_to_the_expert():
+    sys.path.insert(0, str(SCRIPT.parent))
+    import numpy as np
+    import torch
+    from cabinet_failures import NEAR
+    from cabinet_state_gauge import mixed
+
+    class Scene:  # the tool 10 cm from the handle, then within NEAR of it, then away again
+        def __init__(self):
+            self.gaps = iter([0.1] * 2 + [NEAR / 2] * 2 + [0.1] * 2)  # two reads a step
+
+        def read(self):
+            return {"tcp_p": np.zeros(3), "handle": np.array([next(self.gaps), 0.0, 0.0])}
+
+    learner = lambda obs: torch.zeros(1, 7)  # noqa: E731
+    expert = lambda s: np.arange(1, 8, dtype=np.float32)  # noqa: E731
+    assert mixed(learner, expert, Scene(), "none")(None).eq(0).all()
+    got = mixed(learner, expert, Scene(), "translation")(None)[0]
+    assert got[:3].tolist() == [1, 2, 3] and got[3:].eq(0).all()
+    assert mixed(learner, expert, Scene(), "gripper")(None)[0].tolist() == [0] * 6 + [7]
+    for part, before, after in (("approach", 1, 0), ("grasp", 0, 1)):  # the phase switch latches
+        act = mixed(learner, expert, Scene(), part)
+        steps = [bool(act(None)[0, 0]) for _ in range(3)]
+        assert steps == [bool(before), bool(after), bool(after)], part

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from bagbc.errors import UserError
+from bagbc.sim.observe import obs_config
 
 
 def offline_results(model: Path, data: Path) -> Path:
@@ -49,6 +50,10 @@ def check_compatible(policy, ds) -> None:
         raise UserError(f"{ds.path} holds {trained[ds.obs_mode]}; the model was trained on "
                         f"{trained[policy.model.obs_mode]}: convert the demonstrations with --obs.mode "
                         f"{policy.model.obs_mode}, as its training data was")
+    frame = obs_config(meta["obs"]).frame if ds.obs_mode == "pointcloud" else None
+    if frame is not None and ds.obs.frame != frame:
+        raise UserError(f"{ds.path} gives its points in the {ds.obs.frame} frame, the model was trained on points in "
+                        f"the {frame} frame: convert the demonstrations with --obs.frame {frame}")
     if man.get("control_mode") != meta.get("control_mode"):
         raise UserError(f"{ds.path} is in control mode {man.get('control_mode')}, the model acts in "
                         f"{meta.get('control_mode')}: convert the demonstrations with --control-mode "

@@ -7,8 +7,9 @@ torch: on CPU for conversion and CPU evaluation, on CUDA under ManiSkill3's GPU 
 There are two observation modes (``ObsConfig.mode``; :data:`OBS_MODES` says which arrays a frame
 of each has). ``pointcloud`` (bagbc's own) is a frame, with P the point budget and S the state
 width:
-  xyz (P, 3) float32 world coordinates; rgb (P, 3) uint8; group (P,) uint8 (0..C-1 masks,
-  C background, 255 padding); state (S,) float32 (the agent state, :func:`state_layout`).
+  xyz (P, 3) float32 world coordinates (or relative to the tool: ``ObsConfig.frame``); rgb (P, 3)
+  uint8; group (P,) uint8 (0..C-1 masks, C background, 255 padding); state (S,) float32 (the agent
+  state, :func:`state_layout`).
 ``state`` is ManiSkill3's own state observation (``obs_mode="state"``: the flat vector its
 state-based baselines learn from, privileged: object poses and goals included), nothing else:
   state (S,) float32, in ManiSkill3's order (:func:`maniskill_state_layout` names its parts).
@@ -34,6 +35,8 @@ from bagbc.sim.groups import DROP, PAD, GroupSpec, build_lut
 
 #: The ways of choosing the points within each quota tier (``ObsConfig.sampling``).
 SAMPLINGS = ("random", "fps")
+#: The frames the points' coordinates may be given in (``ObsConfig.frame``).
+FRAMES = ("world", "centred", "tool")
 
 #: The observation modes (``ObsConfig.mode``) and the arrays a frame of each holds: what a dataset
 #: stores per frame besides the action, and what a model of that mode reads.
@@ -79,6 +82,14 @@ class ObsConfig:
     """Fraction of triangles kept by 'fast' rendering."""
     state_keys: tuple[str, ...] | None = None
     """Observation keys flattened into the agent state; None: agent/* and extra/* except is_grasped."""
+    frame: str = "world"
+    """The points' coordinates: 'world' (the challenge's), 'centred' (minus the tool centre's
+    position, world axes) or 'tool' (in the tool's own frame: also turned by the inverse of its
+    orientation). The task's observation must give the tool's pose (extra/tcp_pose, as the Panda
+    tasks' do). Why: on the privileged-state gauge (benchmarks/cabinet_state_gauge.py --relative,
+    doors, one training seed) the handle's position relative to the tool as an extra input let
+    the learner reach the handle in 34 of 40 training episodes against 21; see the README's
+    diagnostics for what it did to success."""
 
     @property
     def masked(self) -> int:
@@ -110,6 +121,8 @@ class ObsConfig:
             raise UserError("decimate_keep must be in (0, 1]")
         if self.sampling not in SAMPLINGS:
             raise UserError(f"--obs.sampling must be {' or '.join(SAMPLINGS)}, not {self.sampling!r}")
+        if self.frame not in FRAMES:
+            raise UserError(f"--obs.frame must be {' or '.join(FRAMES)}, not {self.frame!r}")
 
 
     def record(self) -> dict:
@@ -405,8 +418,36 @@ class Observer:
         xyz = torch.where(valid.unsqueeze(-1), xyz.gather(1, idx3), torch.zeros(()))
         rgb = torch.where(valid.unsqueeze(-1), rgb.gather(1, idx3), torch.zeros((), dtype=rgb.dtype))
         group = torch.where(valid, code.gather(1, index), torch.full_like(index, PAD)).to(torch.uint8)
+        if self.cfg.frame != "world":
+            pose = tcp_pose(obs)
+            moved = xyz - pose[:, None, :3] if self.cfg.frame == "centred" else to_tool_frame(xyz, pose)
+            xyz = torch.where(valid.unsqueeze(-1), moved, torch.zeros(()))
         state = flatten_state(obs, self.layout)
         return {"xyz": xyz, "rgb": rgb.to(torch.uint8), "group": group, "state": state}
+
+
+def tcp_pose(obs: dict) -> torch.Tensor:
+    """The tool centre's pose (B, 7: position, then quaternion w x y z) an observation gives."""
+    pose = obs.get("extra", {}).get("tcp_pose")
+    if pose is None:
+        from bagbc.errors import UserError
+
+        raise UserError("--obs.frame centred and tool need the tool centre's pose in the observation (extra/tcp_pose, "
+                        "as ManiSkill3's Panda tasks give it; with --obs.state-keys, keep it among them); this one "
+                        "has none: use --obs.frame world")
+    return torch.as_tensor(pose).float()
+
+
+def to_tool_frame(xyz: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
+    """Points (B, P, 3) in the world frame to the frame of ``pose`` (B, 7): R^T (x - p)."""
+    pose = pose.to(xyz.dtype)
+    w, x, y, z = pose[:, 3:].unbind(-1)
+    R = torch.stack([
+        torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+        torch.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+        torch.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+    ], -2)  # (B, 3, 3), columns: the tool's axes in the world frame
+    return torch.einsum("bpi,bij->bpj", xyz - pose[:, None, :3], R)
 
 
 class StateObserver:

@@ -56,6 +56,9 @@ def open_datasets(paths: list[Path]):
             raise UserError(f"datasets with different agent-state layouts: {first.path} and {ds.path}")
         if ds.points != first.points:
             raise UserError(f"datasets with different point budgets: {first.path} ({first.points}) and {ds.path} ({ds.points})")
+        if ds.obs.frame != first.obs.frame:
+            raise UserError(f"datasets with points in different frames: {first.path} ({first.obs.frame}) and "
+                            f"{ds.path} ({ds.obs.frame}); convert them alike (--obs.frame)")
         if ds.obs.sampling != first.obs.sampling:
             raise UserError(f"datasets with different point sampling: {first.path} ({first.obs.sampling}) and "
                             f"{ds.path} ({ds.obs.sampling}); evaluation observes every task as the first dataset")
