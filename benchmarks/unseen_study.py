@@ -164,6 +164,22 @@ def _offline_target(run: Path, data: Path, split: str) -> Path:
     return found[0]
 
 
+def same_recipe(data: Path, recipe: Recipe) -> None:
+    """A dataset the study finds already converted must be the recipe's: its point budget and frame
+    (a study re-run with another --points or --frame into the same OUT would otherwise train on the
+    old conversion)."""
+    from bagbc.errors import UserError
+    from bagbc.sim.observe import obs_config
+
+    manifest = data / "manifest.json"
+    if not manifest.exists():
+        return
+    obs = obs_config(json.loads(manifest.read_text())["obs"])
+    if (obs.points, obs.frame) != (recipe.points, recipe.frame):
+        raise UserError(f"{data} was converted with {obs.points} points in the {obs.frame} frame, the recipe asks "
+                        f"{recipe.points} in the {recipe.frame} frame: give another --out, or delete {data}")
+
+
 def task_entry(text: str) -> list[str]:
     """``--tasks``'s type: a short task name, or names joined by ``+`` (one multi-task learner)."""
     parts = text.split("+")
@@ -236,6 +252,7 @@ def main(argv: list[str] | None = None) -> dict:
             env=task, episodes=recipe.demos, out=raw.parent, split="train", action_noise=recipe.action_noise)))
         timed(f"convert {task}", (data / "manifest.json").exists(), lambda: convert(ConvertConfig(
             raw=raw, out=data, obs=ObsConfig(points=recipe.points, frame=recipe.frame), overwrite=True)))
+        same_recipe(data, recipe)
         held_out = {}  # split -> converted held-out demonstrations (the offline action error)
         for split in ("val", "test") if args.held_out else ():
             hraw = out / f"demos-{split}" / task / f"{task}.h5"
@@ -245,6 +262,7 @@ def main(argv: list[str] | None = None) -> dict:
                     env=task, episodes=args.held_out, out=hraw.parent, split=split)))
                 timed(f"convert {task} {split} (held out)", (hdata / "manifest.json").exists(), lambda: convert(
                     ConvertConfig(raw=hraw, out=hdata, obs=ObsConfig(points=recipe.points, frame=recipe.frame), overwrite=True)))
+                same_recipe(hdata, recipe)
                 held_out[split] = hdata
             except NotFinished:
                 pass

@@ -85,6 +85,11 @@ def test_study_runs_end_to_end_and_reuses_finished_stages(tmp_path):
     part = study.main(args[:args.index("--seeds") + 2] + ["1"] + args[args.index("--seeds") + 2:] + ["--table-only"])
     assert part["tasks"][labels[0]]["seeds_finished"] == [0]
     assert (tmp_path / "timings.jsonl").read_text().splitlines() == again
+    # another recipe's conversion in the same OUT: refused, not trained on
+    from bagbc.errors import UserError
+
+    with pytest.raises(UserError, match="in the world frame, the recipe asks 64 in the centred frame"):
+        study.main(args + ["--frame", "centred"])
     # a record without its data (a fresh clone's shipped runs): --table-only reads the runs' results
     import shutil
 
