@@ -198,6 +198,7 @@ def test_points_relative_to_the_tool_are_the_world_points_moved(tmp_path):
     shifted = w["xyz"] - w["state"][:, None, start:start + 3]
     assert np.abs(centred.read(rows)["xyz"][valid] - shifted[valid]).max() < 1e-4
     handle = t["group"][-1] == 0  # the episode ends holding the open drawer's handle: at the tool centre
-    assert np.linalg.norm(t["xyz"][-1][handle].mean(0)) < 0.05 < np.linalg.norm(w["xyz"][-1][handle].mean(0))
-    r = run_cli("train", "--data", str(tmp_path / "world"), str(tmp_path / "tool"), "--out", str(tmp_path / "run"))
+    nearest = lambda xyz: np.linalg.norm(xyz[-1][handle], axis=1).min()  # noqa: E731
+    assert nearest(t["xyz"]) < 0.03 and nearest(w["xyz"]) > 0.1
+    r = run_cli("train", "--data", str(tmp_path / "world"), "--data", str(tmp_path / "tool"), "--out", str(tmp_path / "run"))
     assert r.returncode == 2 and "different frames" in r.stderr and "Traceback" not in r.stderr
