@@ -33,9 +33,9 @@ the action: ``none`` (the learner alone), ``gripper`` (the expert's gripper, the
 (the expert until the tool is within NEAR of the handle, the learner from then on) and ``grasp``
 (the learner until then, the expert from then on).
 
-``--relative [both|world|tool]``: the state gains the handle's position relative to the tool (in the
-world frame, in the tool's own frame, or both): what the expert's law is a function of, given to the learner instead of left for
-it to compute from the absolute positions and the tool's quaternion.
+``--relative [both|world|tool]``: the state gains the handle's position relative to the tool (in
+the world frame, in the tool's own frame, or both): what the expert's law is a function of, given
+to the learner instead of left for it to compute from the absolute positions and the quaternion.
 """
 
 from __future__ import annotations
@@ -68,20 +68,18 @@ def relative(env) -> np.ndarray:
 
 def mixed(learner, expert_action, scene, part: str):
     """``act(obs)`` for :func:`watch`: the learner's action with the expert's on ``PARTS[part]``."""
-    import torch
-
     how, reached = PARTS[part], [False]
 
     def act(obs):
         a = learner(obs)
         if not how:
             return a
-        e = torch.as_tensor(expert_action(scene.read()))[None]
+        s = scene.read()
+        e = torch.as_tensor(expert_action(s))[None]
         if isinstance(how, list):
             a = a.clone()
             a[:, how] = e[:, how]
             return a
-        s = scene.read()
         reached[0] |= float(np.linalg.norm(s["tcp_p"] - s["handle"])) < NEAR
         return e if reached[0] == (how == "after") else a
 

@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from conftest import run_cli
+from conftest import TINY_MODEL, run_cli
 
 from bagbc.envs.cabinets import SPLIT_IDS, TEST_IDS, TRAIN_IDS, VAL_IDS, generate
 from bagbc.sim.quiet import quiet_maniskill
@@ -202,3 +202,8 @@ def test_points_relative_to_the_tool_are_the_world_points_moved(tmp_path):
     assert nearest(t["xyz"]) < 0.03 and nearest(w["xyz"]) > 0.1
     r = run_cli("train", "--data", str(tmp_path / "world"), "--data", str(tmp_path / "tool"), "--out", str(tmp_path / "run"))
     assert r.returncode == 2 and "different frames" in r.stderr and "Traceback" not in r.stderr
+    run = tmp_path / "tool-run"  # a model of tool-frame points, asked for its error on world-frame data
+    assert run_cli("train", "--data", str(tmp_path / "tool"), "--out", str(run), "--preset", "cpu-small",
+                   "--steps", "2", "--batch-size", "4", *TINY_MODEL).returncode == 0
+    r = run_cli("eval", str(run), "--offline", str(tmp_path / "world"))
+    assert r.returncode == 2 and "--obs.frame tool" in r.stderr and "Traceback" not in r.stderr

@@ -121,7 +121,7 @@ def test_gauge_hands_the_chosen_part_of_the_action_to_the_expert():
 
     class Scene:  # the tool 10 cm from the handle, then within NEAR of it, then away again
         def __init__(self):
-            self.gaps = iter([0.1] * 2 + [NEAR / 2] * 2 + [0.1] * 2)  # two reads a step
+            self.gaps = iter([0.1, NEAR / 2, 0.1])  # one read a step
 
         def read(self):
             return {"tcp_p": np.zeros(3), "handle": np.array([next(self.gaps), 0.0, 0.0])}

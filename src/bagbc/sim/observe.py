@@ -86,10 +86,11 @@ class ObsConfig:
     """The points' coordinates: 'world' (the challenge's), 'centred' (minus the tool centre's
     position, world axes) or 'tool' (in the tool's own frame: also turned by the inverse of its
     orientation). The task's observation must give the tool's pose (extra/tcp_pose, as the Panda
-    tasks' do). Why: on the privileged-state gauge (benchmarks/cabinet_state_gauge.py --relative,
-    doors, one training seed) the handle's position relative to the tool as an extra input let
-    the learner reach the handle in 34 of 40 training episodes against 21; see the README's
-    diagnostics for what it did to success."""
+    tasks' do). Why: on the privileged-state gauge (benchmarks/cabinet_state_gauge.py --relative
+    world, doors, three training seeds) the handle minus the tool centre as an input cut the
+    episodes that never reach the handle from 40 and 34 of 120 (training, validation) to 17 and
+    17, without more successes; centred points on doors: 0.30 against 0.21 of validation doors,
+    not resolved (README, diagnostics rows 21-23)."""
 
     @property
     def masked(self) -> int:
@@ -440,13 +441,10 @@ def tcp_pose(obs: dict) -> torch.Tensor:
 
 def to_tool_frame(xyz: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
     """Points (B, P, 3) in the world frame to the frame of ``pose`` (B, 7): R^T (x - p)."""
+    from mani_skill.utils.geometry.rotation_conversions import quaternion_to_matrix
+
     pose = pose.to(xyz.dtype)
-    w, x, y, z = pose[:, 3:].unbind(-1)
-    R = torch.stack([
-        torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-        torch.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-        torch.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)  # (B, 3, 3), columns: the tool's axes in the world frame
+    R = quaternion_to_matrix(pose[:, 3:])  # (B, 3, 3), columns: the tool's axes in the world frame
     return torch.einsum("bpi,bij->bpj", xyz - pose[:, None, :3], R)
 
 
