@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import sys
 import shutil
 
 from conftest import run_cli
@@ -338,3 +340,13 @@ def test_demo_refuses_a_dataset_converted_the_other_way(pick_dataset, tmp_path):
     r = run_cli("demo", "--out", str(tmp_path), "--drop-idle-start")
     _assert_clean_failure(r, None, "converted without --drop-idle-start")
     assert not (tmp_path / "demos").exists()  # refused before collecting anything
+
+
+def test_help_into_a_closed_pipe_gives_no_traceback():
+    """`bagbc convert --help | head`: a reader that leaves early; bagbc stops quietly (here the reader
+    leaves before bagbc writes anything, so the write always meets a closed pipe)."""
+    import subprocess
+
+    r = subprocess.run(f"{sys.executable} -m bagbc.cli convert --help | true", shell=True, capture_output=True,
+                       text=True, env={**os.environ, "COLUMNS": "80"})
+    assert "Traceback" not in r.stderr and "BrokenPipe" not in r.stderr, r.stderr

@@ -79,6 +79,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("bagbc: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `bagbc ... --help | head`: the reader left; no traceback, nothing more to write
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # the exit's flush must not fail again
+        return 141  # what a shell reports for a writer killed by SIGPIPE
 
 
 if __name__ == "__main__":
