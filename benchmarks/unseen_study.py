@@ -30,7 +30,10 @@ OUT (a fresh clone's shipped runs), it reads the finished runs' results as they 
 
     python benchmarks/unseen_study.py [--tasks drawer door chair bucket chair+bucket] [--out unseen-study] ...
 (``make cabinets``: drawer and door into cabinet-study/; ``make mobile-study``: chair, bucket and
-chair+bucket into mobile-study/). Writes OUT/table.md and OUT/study.json.
+chair+bucket into mobile-study/). Writes OUT/table.md and OUT/study.json. ``--search`` is the recipe
+search's half: single learners only, evaluated on training and validation objects only (the test
+objects never), written to OUT/search-table.md and OUT/search.json; the full study of the recipe
+chosen reuses its runs and evaluations.
 """
 
 from __future__ import annotations
@@ -118,35 +121,41 @@ def seed_se(runs: list[np.ndarray]) -> float:
 
 
 def summarise(results: dict[str, dict[str, list[np.ndarray]]], offline: dict[str, dict[str, list[float]]],
-              label: str, finished: list[int], rows: list[str], off_rows: list[str]) -> dict:
+              label: str, finished: list[int], rows: list[str], off_rows: list[str],
+              splits: tuple[str, ...] = SPLITS) -> dict:
     """One task's rows of the table (appended to ``rows`` / ``off_rows``) and its entry in study.json:
-    per learner kind and split the mean, s.e. and interval over seeds; the last kind minus the first
-    (ensemble - single) with the hierarchical bootstrap's 95% interval."""
+    per learner kind and split the mean, s.e. and interval over seeds; with two kinds, the last minus
+    the first (ensemble - single) with the hierarchical bootstrap's 95% interval; the score (mean of
+    train and test) only where the test split was evaluated."""
     task_out: dict = {}
     for kind in results:
         cells, task_out[kind] = [], {}
-        for split in SPLITS:
+        for split in splits:
             runs = results[kind][split]
             m, lo, hi = hierarchical_bootstrap(runs)
             se = seed_se(runs)
             task_out[kind][split] = {"mean": m, "se": se, "ci95": [lo, hi], "per_seed": [float(r.mean()) for r in runs]}
             cells.append(f"{m:.2f} ± {se:.2f}")
-        score = (task_out[kind]["train"]["mean"] + task_out[kind]["test"]["mean"]) / 2
-        rows.append(f"| {label} | {kind} | {len(finished)} | " + " | ".join(cells) + f" | {score:.2f} |")
+        score = f' {(task_out[kind]["train"]["mean"] + task_out[kind]["test"]["mean"]) / 2:.2f} |' \
+            if "test" in splits else ""
+        rows.append(f"| {label} | {kind} | {len(finished)} | " + " | ".join(cells) + " |" + score)
         for split, errs in offline[kind].items():
             e = np.array(errs)
             se = float(e.std(ddof=1) / np.sqrt(len(e))) if len(e) > 1 else None
             task_out[kind][f"offline_{split}"] = {"mean": float(e.mean()), "per_seed": [float(x) for x in e], "se": se}
             off_rows.append(f"| {label} | {kind} | {split} | {len(e)} | {e.mean():.5f}"
                             + (f" ± {se:.5f}" if se is not None else "") + " |")
+    task_out["seeds_finished"] = finished
+    if len(results) < 2:
+        return task_out
     single, ens = list(results)[0], list(results)[-1]
     diff_cells, task_out["difference"] = [], {}
-    for split in SPLITS:
+    for split in splits:
         d, lo, hi = hierarchical_bootstrap(results[ens][split], results[single][split], seed=1)
         task_out["difference"][split] = {"mean": d, "ci95": [lo, hi]}
         diff_cells.append(f"{d:+.2f} [{lo:+.2f}, {hi:+.2f}]")
-    rows.append(f"| {label} | ensemble − single (95% CI) | | " + " | ".join(diff_cells) + " | |")
-    task_out["seeds_finished"] = finished
+    rows.append(f"| {label} | ensemble − single (95% CI) | | " + " | ".join(diff_cells) + " |"
+                + (" |" if "test" in splits else ""))
     return task_out
 
 
@@ -206,6 +215,10 @@ def main(argv: list[str] | None = None) -> dict:
     for f in Recipe.__dataclass_fields__.values():
         if f.name != "extra":
             ap.add_argument(f"--{f.name.replace('_', '-')}", type=type(f.default), default=None, help=f"recipe: {f.name}")
+    ap.add_argument("--search", action="store_true",
+                    help="recipe search: single learners only, evaluated on the training and validation objects "
+                         "only (the test objects are never evaluated, so a recipe chosen on this table is chosen "
+                         "without them); the same runs are reused by the full study of that recipe")
     ap.add_argument("--tiny", action="store_true", help="a tiny model (for the test suite)")
     args = ap.parse_args(argv)
     os.environ.setdefault("BAGBC_PROGRESS", "0")
@@ -227,9 +240,11 @@ def main(argv: list[str] | None = None) -> dict:
     timed = Stages("study", out / "timings.jsonl", dry=args.table_only)
 
     study: dict = {"recipe": asdict(recipe) | {"extra": {k: str(v) for k, v in recipe.extra.items()}},
-                   "seeds": args.seeds, "episodes": args.episodes, "tasks": {}}
-    rows = ["| task | learner | seeds | success, train | success, val | success, test (unseen) | score |",
-            "|---|---|---|---|---|---|---|"]
+                   "seeds": args.seeds, "episodes": args.episodes, "search": args.search, "tasks": {}}
+    splits = ("train", "val") if args.search else SPLITS
+    rows = ["| task | learner | seeds | success, train | success, val |"
+            + ("" if args.search else " success, test (unseen) | score |"),
+            "|---|---|---|---|---|" + ("" if args.search else "---|---|")]
     off_rows = ["| task | learner | held-out demonstrations of | seeds | action error (MSE, env units) |",
                 "|---|---|---|---|---|"]
     prepared: dict[str, tuple[Path, dict[str, Path]]] = {}
@@ -254,14 +269,15 @@ def main(argv: list[str] | None = None) -> dict:
             raw=raw, out=data, obs=ObsConfig(points=recipe.points, frame=recipe.frame), overwrite=True)))
         same_recipe(data, recipe)
         held_out = {}  # split -> converted held-out demonstrations (the offline action error)
-        for split in ("val", "test") if args.held_out else ():
+        for split in [s for s in ("val", "test") if s in splits] if args.held_out else ():
             hraw = out / f"demos-{split}" / task / f"{task}.h5"
             hdata = out / f"data-{split}" / task
             try:
                 timed(f"collect {task} {split} (held out)", hraw.exists(), lambda: collect(CollectConfig(
                     env=task, episodes=args.held_out, out=hraw.parent, split=split)))
                 timed(f"convert {task} {split} (held out)", (hdata / "manifest.json").exists(), lambda: convert(
-                    ConvertConfig(raw=hraw, out=hdata, obs=ObsConfig(points=recipe.points, frame=recipe.frame), overwrite=True)))
+                    ConvertConfig(raw=hraw, out=hdata, obs=ObsConfig(points=recipe.points, frame=recipe.frame),
+                                  overwrite=True)))
                 same_recipe(hdata, recipe)
                 held_out[split] = hdata
             except NotFinished:
@@ -269,7 +285,7 @@ def main(argv: list[str] | None = None) -> dict:
         prepared[short] = data, held_out
         return prepared[short]
 
-    kinds = {"single": 1, f"ensemble{recipe.members}": recipe.members}
+    kinds = {"single": 1} if args.search else {"single": 1, f"ensemble{recipe.members}": recipe.members}
     for entry in args.tasks:
         name = "+".join(entry)
         try:
@@ -278,7 +294,7 @@ def main(argv: list[str] | None = None) -> dict:
             print(f"[study] {name}: not in the table ({e} has not finished)", flush=True)
             continue
         # (task, kind) -> split -> one 0/1 array per finished seed; the same for the offline error
-        results = {(t, k): {s: [] for s in SPLITS} for t in entry for k in kinds}
+        results = {(t, k): {s: [] for s in splits} for t in entry for k in kinds}
         offline = {(t, k): {s: [] for s in parts[t][1]} for t in entry for k in kinds}
         finished = []
         for seed in args.seeds:
@@ -297,7 +313,7 @@ def main(argv: list[str] | None = None) -> dict:
                         timed(f"train {name} {run.name}", is_trained(run), lambda: None)
                     for short in entry:
                         task, where = TASKS[short], "" if len(entry) == 1 else f" {short}"
-                        for split in SPLITS:
+                        for split in splits:
                             ecfg = EvalConfig(model=run, env=task, split=split, episodes=args.episodes, seeds=[0],
                                               max_steps=args.max_steps)
                             res = evaluate_unless_done(ecfg, runner=lambda n, done, fn, r=run, s=split: timed(
@@ -315,7 +331,7 @@ def main(argv: list[str] | None = None) -> dict:
             finished.append(seed)
             for short in entry:
                 for kind in kinds:
-                    for split in SPLITS:
+                    for split in splits:
                         results[short, kind][split].append(got[short, kind, split])
                     for split in parts[short][1]:
                         offline[short, kind][split].append(got[short, kind, "offline", split])
@@ -325,17 +341,21 @@ def main(argv: list[str] | None = None) -> dict:
         for short in entry:
             label = TASKS[short] if len(entry) == 1 else f"{TASKS[short]} (learnt with {name})"
             study["tasks"][label] = summarise({k: results[short, k] for k in kinds},
-                                              {k: offline[short, k] for k in kinds}, label, finished, rows, off_rows)
+                                              {k: offline[short, k] for k in kinds}, label, finished, rows, off_rows,
+                                              splits)
     footer = (f"\nSuccess: mean over the finished training seeds (column 'seeds', of {args.seeds}) of each run's "
               f"success on {args.episodes} episodes per split (episodes end at success) ± the standard error across "
-              "seeds (the binomial one with one seed). Difference: 95% interval of a hierarchical bootstrap (seeds "
-              "resampled, then episodes within each).\n")
+              "seeds (the binomial one with one seed). "
+              + ("Recipe search: single learners only, the test objects not evaluated.\n" if args.search else
+                 "Difference: 95% interval of a hierarchical bootstrap (seeds resampled, then episodes within each).\n"))
     if len(off_rows) > 2:
         footer += ("\nOffline (`bagbc eval --offline`, no simulation): squared action error against the expert on "
                    f"{args.held_out} held-out demonstrations per split, per episode, mean over seeds (± s.e. across "
                    "seeds).\n\n" + "\n".join(off_rows) + "\n")
-    (out / "table.md").write_text("\n".join(rows) + "\n" + footer)
-    (out / "study.json").write_text(json.dumps(study, indent=1))
+    # a search writes its own files: one into a full study's OUT leaves that study's table alone
+    name = "search" if args.search else "study"
+    (out / ("search-table.md" if args.search else "table.md")).write_text("\n".join(rows) + "\n" + footer)
+    (out / f"{name}.json").write_text(json.dumps(study, indent=1))
     print("\n".join(rows) + "\n" + footer)
     return study
 

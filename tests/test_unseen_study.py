@@ -49,7 +49,18 @@ def test_study_runs_end_to_end_and_reuses_finished_stages(tmp_path):
     args = ["--tasks", "drawer+door", "--out", str(tmp_path), "--seeds", "0", "--episodes", "1", "--demos", "1",
             "--points", "64", "--steps", "3", "--batch-size", "4", "--members", "2", "--max-steps", "4", "--tiny",
             "--held-out", "1"]
-    out = study.main(args)
+    # the recipe search's half first: single learners on training and validation objects, nothing on test
+    searched = study.main(args + ["--search"])
+    first = [json.loads(line)["stage"] for line in (tmp_path / "timings.jsonl").read_text().splitlines()]
+    learnt = [s for s in first if s.startswith(("train ", "eval ", "offline "))]
+    assert learnt and not [s for s in learnt if s.endswith(" test") or "ensemble" in s]
+    assert "eval drawer+door single-s0 door val" in learnt
+    for label in (f"{t} (learnt with drawer+door)" for t in ("BagbcOpenDrawer-v1", "BagbcOpenDoor-v1")):
+        assert set(searched["tasks"][label]) == {"single", "seeds_finished"}
+        assert set(searched["tasks"][label]["single"]) == {"train", "val", "offline_val"}
+    header = (tmp_path / "search-table.md").read_text().splitlines()[0]
+    assert "success, val" in header and "test" not in header and not (tmp_path / "table.md").exists()
+    out = study.main(args)  # the full study reuses the search's runs and evaluations
     labels = [f"{t} (learnt with drawer+door)" for t in ("BagbcOpenDrawer-v1", "BagbcOpenDoor-v1")]
     assert sorted(out["tasks"]) == sorted(labels)
     for label in labels:
