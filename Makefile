@@ -29,7 +29,8 @@ clean:
 
 cabinets: setup
 	scripts/system-deps.sh
-	$(BIN)/python benchmarks/unseen_study.py --tasks drawer door --out cabinet-study
+	# the recipe chosen on validation cabinets: points centred on the tool (README, diagnostics rows 22 and 25)
+	$(BIN)/python benchmarks/unseen_study.py --tasks drawer door --frame centred --out cabinet-study-centred
 
 mobile-study: setup
 	scripts/system-deps.sh

@@ -29,7 +29,7 @@ stages have all finished (while a study is still running, say); where a task's d
 OUT (a fresh clone's shipped runs), it reads the finished runs' results as they were recorded.
 
     python benchmarks/unseen_study.py [--tasks drawer door chair bucket chair+bucket] [--out unseen-study] ...
-(``make cabinets``: drawer and door into cabinet-study/; ``make mobile-study``: chair, bucket and
+(``make cabinets``: drawer and door, points centred on the tool, into cabinet-study-centred/; ``make mobile-study``: chair, bucket and
 chair+bucket into mobile-study/). Writes OUT/table.md and OUT/study.json. ``--search`` is the recipe
 search's half: single learners only, evaluated on training and validation objects only (the test
 objects never), written to OUT/search-table.md and OUT/search.json; the full study of the recipe
@@ -65,7 +65,11 @@ class Recipe:
     points: int = 512
     """Point budget per frame."""
     frame: str = "world"
-    """The points' coordinates (bagbc convert --obs.frame): 'world', 'centred' or 'tool'."""
+    """The points' coordinates (bagbc convert --obs.frame): 'world', 'centred' or 'tool'. The cabinets'
+    recipe is 'centred' (``make cabinets`` passes it), chosen on validation cabinets, single learner,
+    training seeds 0-2: drawers 0.58 against world's 0.38 (+0.20 [+0.04, +0.37]), doors 0.30 against
+    0.21 (+0.09 [-0.03, +0.22]). 'world' stays the default: the mobile robot's tasks have no single
+    tool centre (two arms) and were not searched."""
     preset: str = "cpu-small"
     """Training preset (bagbc train --preset)."""
     steps: int = 2500
