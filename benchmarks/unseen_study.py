@@ -357,9 +357,9 @@ def main(argv: list[str] | None = None) -> dict:
                    f"{args.held_out} held-out demonstrations per split, per episode, mean over seeds (± s.e. across "
                    "seeds).\n\n" + "\n".join(off_rows) + "\n")
     # a search writes its own files: one into a full study's OUT leaves that study's table alone
-    name = "search" if args.search else "study"
-    (out / ("search-table.md" if args.search else "table.md")).write_text("\n".join(rows) + "\n" + footer)
-    (out / f"{name}.json").write_text(json.dumps(study, indent=1))
+    table, record = ("search-table.md", "search.json") if args.search else ("table.md", "study.json")
+    (out / table).write_text("\n".join(rows) + "\n" + footer)
+    (out / record).write_text(json.dumps(study, indent=1))
     print("\n".join(rows) + "\n" + footer)
     return study
 
