@@ -33,7 +33,10 @@ OUT (a fresh clone's shipped runs), it reads the finished runs' results as they 
 chair+bucket into mobile-study/). Writes OUT/table.md and OUT/study.json. ``--search`` is the recipe
 search's half: single learners only, evaluated on training and validation objects only (the test
 objects never), written to OUT/search-table.md and OUT/search.json; the full study of the recipe
-chosen reuses its runs and evaluations.
+chosen reuses its runs and evaluations. ``--distill`` adds a third learner per seed, the student:
+``bagbc distill`` of that seed's ensemble into one learner of the single learner's size, evaluated
+alike, with student − ensemble and student − single; it writes OUT/distill-table.md and
+OUT/distill.json, so that a distillation of some seeds leaves the comparison's table of all alone.
 """
 
 from __future__ import annotations
@@ -52,6 +55,8 @@ from common import NotFinished, Stages, run_study
 TASKS = {"drawer": "BagbcOpenDrawer-v1", "door": "BagbcOpenDoor-v1",
          "chair": "BagbcPushChair-v1", "bucket": "BagbcMoveBucket-v1"}
 SPLITS = ("train", "val", "test")
+#: The learner kind ``--distill`` adds: one learner distilled from the same seed's ensemble.
+STUDENT = "student"
 
 
 @dataclass
@@ -152,14 +157,19 @@ def summarise(results: dict[str, dict[str, list[np.ndarray]]], offline: dict[str
     task_out["seeds_finished"] = finished
     if len(results) < 2:
         return task_out
-    single, ens = list(results)[0], list(results)[-1]
-    diff_cells, task_out["difference"] = [], {}
-    for split in splits:
-        d, lo, hi = hierarchical_bootstrap(results[ens][split], results[single][split], seed=1)
-        task_out["difference"][split] = {"mean": d, "ci95": [lo, hi]}
-        diff_cells.append(f"{d:+.2f} [{lo:+.2f}, {hi:+.2f}]")
-    rows.append(f"| {label} | ensemble − single (95% CI) | | " + " | ".join(diff_cells) + " |"
-                + (" |" if "test" in splits else ""))
+    single, ens = list(results)[:2]
+    pairs = [(ens, single, "difference")]  # study.json's "difference": ensemble - single
+    if STUDENT in results:  # the ensemble's student against its teacher and against the single learner
+        pairs += [(STUDENT, ens, f"{STUDENT} - {ens}"), (STUDENT, single, f"{STUDENT} - {single}")]
+    for a, b, key in pairs:
+        diff_cells, task_out[key] = [], {}
+        for split in splits:
+            d, lo, hi = hierarchical_bootstrap(results[a][split], results[b][split], seed=1)
+            task_out[key][split] = {"mean": d, "ci95": [lo, hi]}
+            diff_cells.append(f"{d:+.2f} [{lo:+.2f}, {hi:+.2f}]")
+        what = "ensemble − single" if key == "difference" else f"{a} − {b}"
+        rows.append(f"| {label} | {what} (95% CI) | | " + " | ".join(diff_cells) + " |"
+                    + (" |" if "test" in splits else ""))
     return task_out
 
 
@@ -223,8 +233,17 @@ def main(argv: list[str] | None = None) -> dict:
                     help="recipe search: single learners only, evaluated on the training and validation objects "
                          "only (the test objects are never evaluated, so a recipe chosen on this table is chosen "
                          "without them); the same runs are reused by the full study of that recipe")
+    ap.add_argument("--distill", action="store_true",
+                    help="also distil each seed's ensemble into one learner of the single learner's size (bagbc "
+                         "distill's defaults: half of each batch augmented, no DAgger), evaluated like the others; "
+                         "written to OUT/distill-table.md and OUT/distill.json with student − ensemble and "
+                         "student − single")
     ap.add_argument("--tiny", action="store_true", help="a tiny model (for the test suite)")
     args = ap.parse_args(argv)
+    if args.search and args.distill:
+        from bagbc.errors import UserError
+
+        raise UserError("--search trains single learners only; --distill needs the ensembles: give one of them")
     os.environ.setdefault("BAGBC_PROGRESS", "0")
 
     from bagbc.collect.collect import CollectConfig, collect
@@ -233,6 +252,7 @@ def main(argv: list[str] | None = None) -> dict:
     from bagbc.sim.observe import ObsConfig
     from bagbc.stages import evaluate_unless_done, is_trained, train_unless_done
     from bagbc.train.config import ModelOverrides, TrainConfig
+    from bagbc.train.distill import DistillConfig, student_config
 
     recipe = Recipe(**{k: getattr(args, k) for k in Recipe.__dataclass_fields__ if getattr(args, k, None) is not None})
     if args.tiny:
@@ -289,7 +309,10 @@ def main(argv: list[str] | None = None) -> dict:
         prepared[short] = data, held_out
         return prepared[short]
 
-    kinds = {"single": 1} if args.search else {"single": 1, f"ensemble{recipe.members}": recipe.members}
+    ens = f"ensemble{recipe.members}"
+    kinds = {"single": 1} if args.search else {"single": 1, ens: recipe.members}
+    if args.distill:
+        kinds[STUDENT] = 1
     for entry in args.tasks:
         name = "+".join(entry)
         try:
@@ -306,11 +329,18 @@ def main(argv: list[str] | None = None) -> dict:
             try:
                 for kind, members in kinds.items():
                     run = out / "runs" / name / f"{kind}-s{seed}"
-                    cfg = TrainConfig(data=[parts[t][0] for t in entry], out=run, preset=recipe.preset,
-                                      steps=recipe.steps, batch_size=recipe.batch_size, lr=recipe.lr, members=members,
-                                      seed=seed, log_every=100, checkpoint_every=max(500, recipe.steps // 4),
-                                      overwrite=True, **recipe.extra)
-                    if all((d / "manifest.json").exists() for d in cfg.data):
+                    data = [parts[t][0] for t in entry]
+                    have_data = all((d / "manifest.json").exists() for d in data)
+                    if kind == STUDENT and have_data:  # the same seed's ensemble (trained above) is the teacher
+                        cfg = student_config(DistillConfig(teacher=out / "runs" / name / f"{ens}-s{seed}", out=run,
+                                                           log_every=100, checkpoint_every=max(500, recipe.steps // 4),
+                                                           overwrite=True))
+                    else:
+                        cfg = TrainConfig(data=data, out=run, preset=recipe.preset, steps=recipe.steps,
+                                          batch_size=recipe.batch_size, lr=recipe.lr, members=members, seed=seed,
+                                          log_every=100, checkpoint_every=max(500, recipe.steps // 4),
+                                          overwrite=True, **recipe.extra)
+                    if have_data:
                         train_unless_done(cfg, replace=False,
                                           runner=lambda n, done, fn, r=run: timed(f"train {name} {r.name}", done, fn))
                     else:  # --table-only on a record without its data: a finished model is all there is to check
@@ -356,8 +386,13 @@ def main(argv: list[str] | None = None) -> dict:
         footer += ("\nOffline (`bagbc eval --offline`, no simulation): squared action error against the expert on "
                    f"{args.held_out} held-out demonstrations per split, per episode, mean over seeds (± s.e. across "
                    "seeds).\n\n" + "\n".join(off_rows) + "\n")
-    # a search writes its own files: one into a full study's OUT leaves that study's table alone
-    table, record = ("search-table.md", "search.json") if args.search else ("table.md", "study.json")
+    if args.distill:
+        footer += ("\nStudent: `bagbc distill` of the same seed's ensemble into one learner (the ensemble's "
+                   "preset and steps at one member; half of each batch augmented and labelled by the teacher).\n")
+    # a search or a distillation writes its own files: either into a full study's OUT leaves that study's table
+    # alone (a distillation of some seeds beside the comparison of all)
+    table, record = (("search-table.md", "search.json") if args.search else
+                     ("distill-table.md", "distill.json") if args.distill else ("table.md", "study.json"))
     (out / table).write_text("\n".join(rows) + "\n" + footer)
     (out / record).write_text(json.dumps(study, indent=1))
     print("\n".join(rows) + "\n" + footer)

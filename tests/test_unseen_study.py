@@ -90,8 +90,23 @@ def test_study_runs_end_to_end_and_reuses_finished_stages(tmp_path):
     assert sum(r["episodes"] for r in probe.values()) == 3  # one a split, each as results.json recorded it
     assert all(set(r["modes"]) <= {"ok", "partial", "far", "noclose", "nopull"} for r in probe.values())
     study.main(args)  # every stage is finished: nothing runs again
+    assert len((tmp_path / "timings.jsonl").read_text().splitlines()) == len(stages)
+    # --distill: the ensemble's student, evaluated alike, into its own files (the comparison's table stays)
+    distilled = study.main(args + ["--distill"])
+    added = [json.loads(line)["stage"] for line in (tmp_path / "timings.jsonl").read_text().splitlines()][len(stages):]
+    assert [s for s in added if s.startswith("train ")] == ["train drawer+door student-s0"]
+    assert sum(s.startswith("eval ") for s in added) == 6 and sum(s.startswith("offline ") for s in added) == 4
+    student = json.loads((tmp_path / "runs" / "drawer+door" / "student-s0" / "run.json").read_text())["config"]
+    assert Path(student["teacher"]).parent.name == "ensemble2-s0" and student["members"] == 1
+    for label in labels:
+        res = distilled["tasks"][label]
+        assert set(res["student - ensemble2"]) == set(res["student - single"]) == {"train", "val", "test"}
+        assert res["single"] == out["tasks"][label]["single"]  # the same runs, the same evaluations
+    assert "student − ensemble2" in (tmp_path / "distill-table.md").read_text()
+    assert "student" not in (tmp_path / "table.md").read_text()
     again = (tmp_path / "timings.jsonl").read_text().splitlines()
-    assert len(again) == len(stages)
+    with pytest.raises(Exception, match="--distill needs the ensembles"):
+        study.main(args + ["--distill", "--search"])
     # --table-only with a seed that never trained: nothing runs, the table holds the finished seed
     part = study.main(args[:args.index("--seeds") + 2] + ["1"] + args[args.index("--seeds") + 2:] + ["--table-only"])
     assert part["tasks"][labels[0]]["seeds_finished"] == [0]
@@ -109,6 +124,7 @@ def test_study_runs_end_to_end_and_reuses_finished_stages(tmp_path):
     record = study.main(args + ["--table-only"])
     for label in labels:
         assert record["tasks"][label] == out["tasks"][label]
+    assert study.main(args + ["--table-only", "--distill"])["tasks"][labels[0]] == distilled["tasks"][labels[0]]
     assert (tmp_path / "timings.jsonl").read_text().splitlines() == again
 
 
