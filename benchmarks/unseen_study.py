@@ -331,15 +331,13 @@ def main(argv: list[str] | None = None) -> dict:
                     run = out / "runs" / name / f"{kind}-s{seed}"
                     data = [parts[t][0] for t in entry]
                     have_data = all((d / "manifest.json").exists() for d in data)
+                    every = dict(out=run, log_every=100, checkpoint_every=max(500, recipe.steps // 4), overwrite=True)
                     if kind == STUDENT and have_data:  # the same seed's ensemble (trained above) is the teacher
-                        cfg = student_config(DistillConfig(teacher=out / "runs" / name / f"{ens}-s{seed}", out=run,
-                                                           log_every=100, checkpoint_every=max(500, recipe.steps // 4),
-                                                           overwrite=True))
+                        cfg = student_config(DistillConfig(teacher=out / "runs" / name / f"{ens}-s{seed}", **every))
                     else:
-                        cfg = TrainConfig(data=data, out=run, preset=recipe.preset, steps=recipe.steps,
+                        cfg = TrainConfig(data=data, preset=recipe.preset, steps=recipe.steps,
                                           batch_size=recipe.batch_size, lr=recipe.lr, members=members, seed=seed,
-                                          log_every=100, checkpoint_every=max(500, recipe.steps // 4),
-                                          overwrite=True, **recipe.extra)
+                                          **every, **recipe.extra)
                     if have_data:
                         train_unless_done(cfg, replace=False,
                                           runner=lambda n, done, fn, r=run: timed(f"train {name} {r.name}", done, fn))
