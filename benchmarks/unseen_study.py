@@ -13,7 +13,9 @@ command does the comparison:
    (bootstrap + feature diversity) with the same recipe; a joined entry trains on the union of its
    tasks' demonstrations;
 4. evaluate each on the training, validation and unseen test objects of each of its tasks (episodes
-   end at success), and offline (``bagbc eval --offline``): the action error on held-out expert
+   end at success; the limit is ``bagbc eval``'s, 1.2 x the longest demonstration, but never more
+   than the task's own: the chairs' longest demonstration, 193 steps, would give 240 of the
+   challenge's 200), and offline (``bagbc eval --offline``): the action error on held-out expert
    demonstrations of validation and test objects (``--held-out`` per split), a signal that costs no
    simulation;
 5. write the table: success per split as mean ± standard error, and the ensemble-minus-single
@@ -203,6 +205,25 @@ def same_recipe(data: Path, recipe: Recipe) -> None:
                         f"{recipe.points} in the {recipe.frame} frame: give another --out, or delete {data}")
 
 
+def step_limit(run: Path, task: str, given: int | None) -> int | None:
+    """The evaluation's episode limit: ``given`` (``--max-steps``) if set; else None (``bagbc eval``'s
+    default, 1.2 x the task's longest demonstration) where that is within the task's own limit (the
+    cabinets: 300 of 400 / 500), the task's limit where it is not (the chairs: 240 of 200)."""
+    if given is not None:
+        return given
+    model = run / "model" / "model.json"
+    if not model.exists():  # not trained yet: nothing to evaluate, and the default is all there is to say
+        return None
+    import gymnasium as gym
+
+    import bagbc.envs  # noqa: F401  (registers the tasks' envs and their limits)
+    from bagbc.policy import default_max_steps
+
+    limit = gym.spec(task).max_episode_steps
+    fitted = default_max_steps(json.loads(model.read_text()), task)
+    return None if limit is None or fitted <= limit else limit
+
+
 def task_entry(text: str) -> list[str]:
     """``--tasks``'s type: a short task name, or names joined by ``+`` (one multi-task learner)."""
     parts = text.split("+")
@@ -221,7 +242,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--out", type=Path, default=Path("unseen-study"))
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="training seeds")
     ap.add_argument("--episodes", type=int, default=40, help="evaluation episodes per split per seed")
-    ap.add_argument("--max-steps", type=int, default=None, help="episode limit (default: fit to the demonstrations)")
+    ap.add_argument("--max-steps", type=int, default=None,
+                    help="episode limit (default: 1.2 x the longest demonstration, at most the task's own limit)")
     ap.add_argument("--held-out", type=int, default=20,
                     help="expert demonstrations per validation / test split for the offline action error (0: none)")
     ap.add_argument("--table-only", action="store_true",
@@ -347,7 +369,7 @@ def main(argv: list[str] | None = None) -> dict:
                         task, where = TASKS[short], "" if len(entry) == 1 else f" {short}"
                         for split in splits:
                             ecfg = EvalConfig(model=run, env=task, split=split, episodes=args.episodes, seeds=[0],
-                                              max_steps=args.max_steps)
+                                              max_steps=step_limit(run, task, args.max_steps))
                             res = evaluate_unless_done(ecfg, runner=lambda n, done, fn, r=run, s=split: timed(
                                 f"eval {name} {r.name}{where} {s}", done, fn))
                             got[short, kind, split] = np.array([e["success_once"] for e in res["episodes"]], float)

@@ -43,6 +43,22 @@ def test_task_entries_are_names_or_joins():
             study.task_entry(bad)
 
 
+def test_evaluation_never_runs_past_the_tasks_own_step_limit(tmp_path):
+    study = _study()
+    run = tmp_path / "run"
+    (run / "model").mkdir(parents=True)
+
+    def longest(task, steps):
+        (run / "model" / "model.json").write_text(json.dumps({"demo_length": {task: {"max": steps, "mean": steps}}}))
+
+    longest("BagbcPushChair-v1", 193)  # bagbc eval's default would be 240 steps, the task's limit is 200
+    assert study.step_limit(run, "BagbcPushChair-v1", None) == 200
+    longest("BagbcOpenDrawer-v1", 250)  # 300 of the drawer's 400: bagbc eval's default ('auto') stands
+    assert study.step_limit(run, "BagbcOpenDrawer-v1", None) is None
+    assert study.step_limit(run, "BagbcPushChair-v1", 50) == 50  # --max-steps wins
+    assert study.step_limit(tmp_path / "untrained", "BagbcPushChair-v1", None) is None
+
+
 def test_study_runs_end_to_end_and_reuses_finished_stages(tmp_path):
     """A multi-task entry (the single-task one is the same path with one task), at a tiny size."""
     study = _study()
