@@ -93,6 +93,24 @@ def test_chairs_load_where_the_task_says_and_rest_still(chair_env, chair_id):
     assert torch.isfinite(u.chair.pose.raw_pose).all() and bool(u.evaluate()["static"][0])
 
 
+def test_the_chairs_privileged_state_gives_the_seat_and_where_the_expert_grips():
+    """State baselines (bagbc convert --obs.mode state) see what the expert's rule reads: the seat
+    turns on its swivel, so the chair's root pose does not say where the back is."""
+    from transforms3d.quaternions import quat2mat
+
+    from bagbc.envs.chair_expert import read_state
+
+    env = gym.make("BagbcPushChair-v1", obs_mode="state_dict", sim_backend="cpu")
+    obs, _ = env.reset(seed=3)
+    s = read_state(env)
+    extra = obs["extra"]
+    np.testing.assert_allclose(extra["chair_grip"][0].numpy(), s["grip"], atol=1e-4)
+    np.testing.assert_allclose(quat2mat(extra["seat_pose"][0, 3:].numpy())[:, 0], s["seat_x"], atol=1e-4)
+    swivel = float(yaw_of(extra["seat_pose"][0, 3:]) - yaw_of(extra["chair_pose"][0, 3:]))
+    assert abs((swivel + np.pi) % (2 * np.pi) - np.pi) > 0.05  # the seat is turned on its base
+    env.close()
+
+
 def test_chair_success_needs_target_upright_and_static(chair_env):
     u = chair_env.unwrapped
     u.object_ids = (3,)
@@ -146,6 +164,30 @@ def test_the_base_joints_move_the_base(chair_env):
     u.agent.set_control_mode("pd_joint_delta_pos")
     u.agent.controller.reset()
     assert [j.name for j in u.agent.robot.active_joints[:3]] == list(BASE_JOINTS)
+
+
+def test_action_noise_perturbs_every_joint_but_the_grippers(chair_env):
+    """DART's noise (bagbc collect --action-noise) on the mobile robot: the grippers sit at 7 and 15
+    of 20, not last as on the Panda; the base's yaw (last) is perturbed like any joint."""
+    from bagbc.collect.noise import ActionNoise, gripper_dims
+
+    assert gripper_dims(chair_env) == [7, 15]
+    executed = []
+
+    class Executed(gym.Wrapper):
+        def step(self, action):
+            executed.append(torch.as_tensor(action).clone().reshape(-1))
+            return self.env.step(action)
+
+    noisy = ActionNoise(Executed(chair_env), 0.3)
+    noisy.reset(seed=3)
+    a = HOLD.copy()
+    a[[7, 15]] = -0.2  # inside the action space, so a perturbation would show
+    noisy.step(torch.as_tensor(a)[None])
+    got = executed[0].numpy()
+    assert got[7] == np.float32(-0.2) and got[15] == np.float32(-0.2)
+    others = np.setdiff1d(np.arange(20), [7, 15])
+    assert (got[others] != a[others]).all()
 
 
 def test_push_chair_point_cloud_has_the_three_masks():

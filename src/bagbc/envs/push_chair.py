@@ -34,7 +34,7 @@ from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs import Articulation, Pose
 
 from bagbc.envs.chair_expert import CONTROL_MODE as EXPERT_CONTROL_MODE
-from bagbc.envs.chair_expert import solve_push_chair
+from bagbc.envs.chair_expert import back_grip_local, solve_push_chair
 from bagbc.envs.chairs import SPLIT_IDS, ChairSpec, base_boxes, generate, seat_boxes
 from bagbc.envs.mobile_scene import (BUILD_SPOTS, QZ, MobileDualArmEnv, add_boxes, box_quat, robot_behind, tilt_angle,
                                      yaw_quat)
@@ -141,6 +141,8 @@ class PushChairEnv(MobileDualArmEnv):
         self.chair_links = [link for art in chairs for link in art.links]
         self.target = build_target(self.scene)
         self.bagbc_object_id = [f"chair-{s.chair_id}" for s in self.specs]
+        #: where the chair expert grips (the top of its highest centred back panel), in the seat's frame
+        self.grip_local = torch.as_tensor(np.stack([back_grip_local(s) for s in self.specs]), dtype=torch.float32)
 
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
         with torch.device(self.device):
@@ -185,9 +187,17 @@ class PushChairEnv(MobileDualArmEnv):
     def _get_obs_extra(self, info: dict):
         obs = super()._get_obs_extra(info)
         if "state" in self.obs_mode:  # privileged state, for state-based baselines only
+            seat = self.seat_poses()
             obs.update(chair_pose=self.chair.pose.raw_pose, target_pos=self.target.pose.p,
-                       chair_vel=self.chair.root_linear_velocity)
+                       chair_vel=self.chair.root_linear_velocity, seat_pose=seat.raw_pose,
+                       chair_grip=(seat * Pose.create_from_pq(p=self.grip_local.to(seat.p.device))).p)
         return obs
+
+    def seat_poses(self) -> Pose:
+        """The seat link's pose in every sub-scene (it turns on the swivel, so the chair's root pose
+        does not give it)."""
+        raw = [next(link for link in art.links if link.name.endswith("seat")).pose.raw_pose for art in self.chairs]
+        return Pose.create_from_pq(p=torch.cat(raw)[:, :3], q=torch.cat(raw)[:, 3:])
 
     def compute_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):
         """For logging: approach the chair's back, then bring the chair to the target, upright."""
