@@ -5,17 +5,22 @@ the mobile tasks). This asks whether the demonstrations are the limit, as the ca
 (benchmarks/cabinet_state_gauge.py) did: ManiSkill3's state BC recipe (``bagbc train --preset
 state-mlp``: an MLP 256-256, Adam 3e-4, batch 1024, 10k iterations) on the privileged state
 (``bagbc convert --obs.mode state``: the robot's joints, both hands' poses, the chair's root pose
-and velocity, the seat's pose, the point the expert grips and the target: everything the
-expert's rule reads but the chair's shape), rolled out on training and validation chairs.
+and velocity, the seat's pose, the point the expert grips and the target, and what the expert's
+rule computes from them in the base's frame: the grip from the base and from the left tool, the
+chair's offset to the target: everything the rule reads but the chair's shape), rolled out on
+training and validation chairs.
 
     python benchmarks/chair_state_gauge.py [--out chair-gauge] [--raw DEMOS.h5] [--demos 100]
-                                           [--noise 0] [--iters 10000] [--seed 0] [--episodes 20]
+                                           [--noise 0] [--grasp-depth 0.03] [--iters 10000] [--seed 0]
+                                           [--episodes 20]
                                            [--splits train val] [--expert-drives none ...]
 
 Stages, each reused on a re-run: collect ``--demos`` expert demonstrations on training chairs
 (``bagbc collect``, ``--noise``: DART's std on the executed actions, grippers excluded; or take
-``--raw``, an existing collection such as the study's mobile-study/demos/...), convert them to
-states, train. Then each ``--expert-drives`` part is an evaluation of the same learner on the
+``--raw``, an existing collection such as the study's mobile-study/demos/...; ``--grasp-depth``:
+the expert's grip this far below the back's top edge, chair_expert.GRASP_DEPTH, for the collection
+and the evaluations' expert alike; a new value wants a new ``--out``), convert them to states,
+train. Then each ``--expert-drives`` part is an evaluation of the same learner on the
 same episodes (seeds 1000000..) with the expert computing part of each action: ``none`` (the
 learner alone), ``gripper`` (the expert's left gripper: when to close), ``arm`` (the expert's left
 arm), ``base`` (the expert's base velocities), ``approach`` (the expert until the hand first holds
@@ -54,6 +59,18 @@ def held(s: dict) -> bool:
     return bool(EMPTY_Q < s["finger"] < CLOSED_Q and np.linalg.norm(err) < 0.04)
 
 
+def mixed_action(learner: np.ndarray, expert, part: str, ever_held: bool) -> np.ndarray:
+    """The action of one step: the learner's (20,), with the expert's (``expert()``, computed only
+    when used) for the ``part`` (:data:`PARTS`); the phases switch at the first hold (``ever_held``)."""
+    mask = PARTS[part]
+    if mask == "before" and not ever_held or mask == "after" and ever_held:
+        return expert()
+    a = learner.copy()
+    if isinstance(mask, list) and mask:
+        a[mask] = expert()[mask]
+    return a
+
+
 def rollout(policy, env, seed: int, part: str, max_steps: int) -> dict:
     """One episode of the learner with the expert computing ``part`` of each action."""
     import torch
@@ -66,12 +83,7 @@ def rollout(policy, env, seed: int, part: str, max_steps: int) -> dict:
     for _ in range(max_steps):
         s = read_state(env)
         ever_held |= held(s)
-        a = policy.act(obs)[0].cpu().numpy().copy()
-        mask = PARTS[part]
-        if mask == "before" and not ever_held or mask == "after" and ever_held:
-            a = expert_action(s)
-        elif isinstance(mask, list) and mask:
-            a[mask] = expert_action(s)[mask]
+        a = mixed_action(policy.act(obs)[0].cpu().numpy(), lambda: expert_action(s), part, ever_held)
         closest = min(closest, float(np.linalg.norm(s["grip"] - np.array([0.0, 0.0, GRASP_DEPTH]) - s["tcp_p"])))
         empty_close |= s["finger"] <= EMPTY_Q
         obs, _, _, _, info = env.step(torch.as_tensor(a[None]))
@@ -88,6 +100,8 @@ def main() -> None:
     ap.add_argument("--raw", type=Path, default=None, help="an existing collection (.h5) instead of collecting")
     ap.add_argument("--demos", type=int, default=100)
     ap.add_argument("--noise", type=float, default=0.0, help="DART's std on the executed actions (collection)")
+    ap.add_argument("--grasp-depth", type=float, default=None,
+                    help="the expert's grip below the back's top edge (m; default chair_expert.GRASP_DEPTH)")
     ap.add_argument("--iters", type=int, default=10_000)
     ap.add_argument("--seed", type=int, default=0, help="training seed")
     ap.add_argument("--episodes", type=int, default=20)
@@ -106,6 +120,12 @@ def main() -> None:
     from bagbc.stages import train_unless_done
     from bagbc.train.config import TrainConfig
 
+    from bagbc.envs import chair_expert
+
+    if args.grasp_depth is not None:
+        if not 0.0 <= args.grasp_depth < 0.1:
+            raise UserError(f"--grasp-depth {args.grasp_depth}: give metres in [0, 0.1)")
+        chair_expert.GRASP_DEPTH = args.grasp_depth  # read at every call, so the expert's rule changes here
     if args.raw is not None and not args.raw.exists():
         raise UserError(f"--raw {args.raw}: no such file")
     out = args.out
@@ -129,7 +149,8 @@ def main() -> None:
             eps = [rollout(policy, env, 1_000_000 + i, part, args.max_steps) for i in range(args.episodes)]
             k = sum(e["success"] for e in eps)
             lo, hi = wilson_interval(k, len(eps))
-            line = dict(run=str(run), raw=str(raw), noise=args.noise, split=split, part=part, episodes=len(eps),
+            line = dict(run=str(run), raw=str(raw), noise=args.noise, grasp_depth=chair_expert.GRASP_DEPTH,
+                        split=split, part=part, episodes=len(eps),
                         successes=k, ci95=[lo, hi], held=sum(e["held"] for e in eps),
                         empty_close=sum(e["empty_close"] for e in eps),
                         closest_median=float(np.median([e["closest"] for e in eps])),

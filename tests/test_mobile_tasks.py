@@ -106,6 +106,11 @@ def test_the_chairs_privileged_state_gives_the_seat_and_where_the_expert_grips()
     extra = obs["extra"]
     np.testing.assert_allclose(extra["chair_grip"][0].numpy(), s["grip"], atol=1e-4)
     np.testing.assert_allclose(quat2mat(extra["seat_pose"][0, 3:].numpy())[:, 0], s["seat_x"], atol=1e-4)
+    c, sn = np.cos(s["base"][2]), np.sin(s["base"][2])
+    to_base = np.array([[c, sn], [-sn, c]])  # world xy -> the base's frame
+    np.testing.assert_allclose(extra["ego_grip_tcp"][0].numpy(),
+                               [*(to_base @ (s["grip"][:2] - s["tcp_p"][:2])), s["grip"][2] - s["tcp_p"][2]], atol=1e-4)
+    np.testing.assert_allclose(extra["ego_chair_target"][0].numpy(), to_base @ (s["target"] - s["chair"]), atol=1e-4)
     swivel = float(yaw_of(extra["seat_pose"][0, 3:]) - yaw_of(extra["chair_pose"][0, 3:]))
     assert abs((swivel + np.pi) % (2 * np.pi) - np.pi) > 0.05  # the seat is turned on its base
     env.close()

@@ -179,3 +179,30 @@ def test_gauge_hands_the_chosen_part_of_the_action_to_the_expert():
         act = mixed(learner, expert, Scene(), part)
         steps = [bool(act(None)[0, 0]) for _ in range(3)]
         assert steps == [bool(before), bool(after), bool(after)], part
+
+
+def test_chair_gauge_hands_the_chosen_part_to_the_expert_and_knows_a_hold():
+    sys.path.insert(0, str(SCRIPT.parent))
+    import numpy as np
+    from chair_state_gauge import held, mixed_action
+
+    learner, expert = np.zeros(20, np.float32), lambda: np.arange(1, 21, dtype=np.float32)
+    assert not mixed_action(learner, expert, "none", True).any()
+    assert np.flatnonzero(mixed_action(learner, expert, "gripper", False)).tolist() == [7]  # the left gripper
+    assert np.flatnonzero(mixed_action(learner, expert, "arm", False)).tolist() == list(range(7))
+    assert np.flatnonzero(mixed_action(learner, expert, "base", False)).tolist() == [17, 18, 19]
+    assert mixed_action(learner, expert, "approach", False).all() and not mixed_action(learner, expert, "approach",
+                                                                                        True).any()
+    assert not mixed_action(learner, expert, "carry", False).any() and mixed_action(learner, expert, "carry",
+                                                                                     True).all()
+    assert not learner.any()  # the learner's own action is left as it was
+    grip = np.array([1.0, 2.0, 0.9])
+    at = grip - np.array([0.0, 0.0, 0.03])  # the tool where the expert grips: 3 cm below the edge
+
+    def state(tool, finger):
+        return {"grip": grip, "tcp_p": tool, "finger": finger}
+
+    assert held(state(at, 0.03))  # closed on the back
+    assert not held(state(at, 0.002))  # closed on nothing
+    assert not held(state(at, 0.04))  # open
+    assert not held(state(at + np.array([0.05, 0.0, 0.0]), 0.03))  # closed 5 cm away

@@ -32,6 +32,7 @@ import sapien
 import torch
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs import Articulation, Pose
+from transforms3d.quaternions import quat2mat
 
 from bagbc.envs.chair_expert import CONTROL_MODE as EXPERT_CONTROL_MODE
 from bagbc.envs.chair_expert import back_grip_local, solve_push_chair
@@ -191,6 +192,23 @@ class PushChairEnv(MobileDualArmEnv):
             obs.update(chair_pose=self.chair.pose.raw_pose, target_pos=self.target.pose.p,
                        chair_vel=self.chair.root_linear_velocity, seat_pose=seat.raw_pose,
                        chair_grip=(seat * Pose.create_from_pq(p=self.grip_local.to(seat.p.device))).p)
+            # what the expert's rule computes from them, in the base's frame (the base's velocity
+            # actions are in it): the grip from the base and from the left tool, the chair's offset
+            # to the target and its velocity, the seat's heading; and the base's heading
+            base = self.agent.base_pose()
+            c, sn = torch.cos(base[:, 2]), torch.sin(base[:, 2])
+
+            def ego(v):  # world xy (B, 2) -> the base's frame
+                return torch.stack([c * v[:, 0] + sn * v[:, 1], -sn * v[:, 0] + c * v[:, 1]], 1)
+
+            grip, tcp = obs["chair_grip"], self.agent.tcps["left"].pose.p
+            seat_x = torch.as_tensor(np.stack([quat2mat(q)[:2, 0] for q in seat.q.cpu().numpy()]),
+                                     dtype=torch.float32, device=base.device)
+            obs.update(ego_grip_base=torch.cat([ego(grip[:, :2] - base[:, :2]), grip[:, 2:]], 1),
+                       ego_grip_tcp=torch.cat([ego(grip[:, :2] - tcp[:, :2]), grip[:, 2:] - tcp[:, 2:]], 1),
+                       ego_chair_target=ego(self.target.pose.p[:, :2] - self.chair.pose.p[:, :2]),
+                       ego_chair_vel=ego(self.chair.root_linear_velocity[:, :2]), ego_seat_x=ego(seat_x),
+                       base_yaw_cs=torch.stack([c, sn], 1))
         return obs
 
     def seat_poses(self) -> Pose:
