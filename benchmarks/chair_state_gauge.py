@@ -134,6 +134,10 @@ def main() -> None:
     raw = args.raw or out / "demos" / f"{TASK}.h5"
     timed("collect", raw.exists(), lambda: collect(CollectConfig(
         env=TASK, episodes=args.demos, out=raw.parent, split="train", action_noise=args.noise)))
+    if args.raw is None:  # a reused collection must be the one asked for
+        made = json.loads(raw.with_suffix(".json").read_text()).get("bagbc_collect", {}).get("action_noise", 0.0)
+        if made != args.noise:
+            raise UserError(f"{raw} was collected with --noise {made}, not {args.noise}: give another --out")
     data = out / "data"
     timed("convert", (data / "manifest.json").exists(), lambda: convert(ConvertConfig(
         raw=raw, out=data, obs=ObsConfig(mode="state"), overwrite=True)))
