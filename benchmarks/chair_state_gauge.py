@@ -51,12 +51,10 @@ PARTS = {"none": [], "gripper": [7], "arm": list(range(7)), "base": [17, 18, 19]
 
 
 def held(s: dict) -> bool:
-    """The expert's own test of a grasp (chair_expert.expert_action): fingers closed on something,
-    the tool within 4 cm of the grasp point."""
-    from bagbc.envs.chair_expert import CLOSED_Q, EMPTY_Q, GRASP_DEPTH
+    """The expert's own test of a grasp (chair_expert.is_holding)."""
+    from bagbc.envs.chair_expert import is_holding
 
-    err = s["grip"] - np.array([0.0, 0.0, GRASP_DEPTH]) - s["tcp_p"]
-    return bool(EMPTY_Q < s["finger"] < CLOSED_Q and np.linalg.norm(err) < 0.04)
+    return is_holding(s)
 
 
 def mixed_action(learner: np.ndarray, expert, part: str, ever_held: bool) -> np.ndarray:
@@ -75,7 +73,7 @@ def rollout(policy, env, seed: int, part: str, max_steps: int) -> dict:
     """One episode of the learner with the expert computing ``part`` of each action."""
     import torch
 
-    from bagbc.envs.chair_expert import EMPTY_Q, GRASP_DEPTH, expert_action, read_state
+    from bagbc.envs.chair_expert import EMPTY_Q, expert_action, grasp_error, read_state
 
     obs, _ = env.reset(seed=seed)
     policy.reset(obs, seed=seed)
@@ -84,7 +82,7 @@ def rollout(policy, env, seed: int, part: str, max_steps: int) -> dict:
         s = read_state(env)
         ever_held |= held(s)
         a = mixed_action(policy.act(obs)[0].cpu().numpy(), lambda: expert_action(s), part, ever_held)
-        closest = min(closest, float(np.linalg.norm(s["grip"] - np.array([0.0, 0.0, GRASP_DEPTH]) - s["tcp_p"])))
+        closest = min(closest, float(np.linalg.norm(grasp_error(s))))
         empty_close |= s["finger"] <= EMPTY_Q
         obs, _, _, _, info = env.step(torch.as_tensor(a[None]))
         if bool(info["success"].item()):
@@ -112,6 +110,7 @@ def main() -> None:
 
     import bagbc.envs  # noqa: F401  (registers the chairs)
     from bagbc import Policy
+    from bagbc.envs import chair_expert
     from bagbc.collect.collect import CollectConfig, collect
     from bagbc.convert.convert import ConvertConfig, convert
     from bagbc.errors import UserError
@@ -119,8 +118,6 @@ def main() -> None:
     from bagbc.sim.observe import ObsConfig
     from bagbc.stages import train_unless_done
     from bagbc.train.config import TrainConfig
-
-    from bagbc.envs import chair_expert
 
     if args.grasp_depth is not None:
         if not 0.0 <= args.grasp_depth < 0.1:

@@ -187,6 +187,16 @@ def start_action(s: dict, torso_lift: float) -> tuple[np.ndarray, np.ndarray, np
     return a, h, hp
 
 
+def grasp_error(s: dict) -> np.ndarray:
+    """Where the tool centre must go to grip (:data:`GRASP_DEPTH` below the grip point) minus where it is (3,)."""
+    return s["grip"] - np.array([0.0, 0.0, GRASP_DEPTH]) - s["tcp_p"]
+
+
+def is_holding(s: dict) -> bool:
+    """The fingers closed on something (the back), the tool within 4 cm of the grasp point."""
+    return bool(EMPTY_Q < s["finger"] < CLOSED_Q and np.linalg.norm(grasp_error(s)) < 0.04)
+
+
 def expert_action(s: dict) -> np.ndarray:
     """The expert's ``pd_joint_delta_pos`` action (20,) for one state read by :func:`read_state`."""
     chair, target, base = s["chair"], s["target"], s["base"]
@@ -204,8 +214,8 @@ def expert_action(s: dict) -> np.ndarray:
     approach = np.array([0.0, 0.0, -1.0])
     goal_R = np.stack([np.cross(closing, approach), closing, approach], axis=1)
     tcp = s["tcp_p"]
-    err = grasp - tcp
-    holding = EMPTY_Q < s["finger"] < CLOSED_Q and np.linalg.norm(err) < 0.04
+    err = grasp_error(s)
+    holding = is_holding(s)
     gripper = 1.0
     if holding or np.linalg.norm(err) < GRASP_TOL:
         goal, gripper = grasp, -1.0

@@ -31,8 +31,8 @@ import numpy as np
 import sapien
 import torch
 from mani_skill.utils.registration import register_env
+from mani_skill.utils.geometry.rotation_conversions import quaternion_to_matrix
 from mani_skill.utils.structs import Articulation, Pose
-from transforms3d.quaternions import quat2mat
 
 from bagbc.envs.chair_expert import CONTROL_MODE as EXPERT_CONTROL_MODE
 from bagbc.envs.chair_expert import back_grip_local, solve_push_chair
@@ -202,8 +202,7 @@ class PushChairEnv(MobileDualArmEnv):
                 return torch.stack([c * v[:, 0] + sn * v[:, 1], -sn * v[:, 0] + c * v[:, 1]], 1)
 
             grip, tcp = obs["chair_grip"], self.agent.tcps["left"].pose.p
-            seat_x = torch.as_tensor(np.stack([quat2mat(q)[:2, 0] for q in seat.q.cpu().numpy()]),
-                                     dtype=torch.float32, device=base.device)
+            seat_x = quaternion_to_matrix(seat.q)[:, :2, 0]
             obs.update(ego_grip_base=torch.cat([ego(grip[:, :2] - base[:, :2]), grip[:, 2:]], 1),
                        ego_grip_tcp=torch.cat([ego(grip[:, :2] - tcp[:, :2]), grip[:, 2:] - tcp[:, 2:]], 1),
                        ego_chair_target=ego(self.target.pose.p[:, :2] - self.chair.pose.p[:, :2]),
