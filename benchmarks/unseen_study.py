@@ -72,11 +72,11 @@ class Recipe:
     points: int = 512
     """Point budget per frame."""
     frame: str = "world"
-    """The points' coordinates (bagbc convert --obs.frame): 'world', 'centred' or 'tool'. The cabinets'
-    recipe is 'centred' (``make cabinets`` passes it), chosen on validation cabinets, single learner,
-    training seeds 0-2: drawers 0.58 against world's 0.38 (+0.20 [+0.04, +0.37]), doors 0.30 against
-    0.21 (+0.09 [-0.03, +0.22]). 'world' stays the default: the mobile robot's tasks have no single
-    tool centre (two arms) and were not searched."""
+    """The points' coordinates (bagbc convert --obs.frame): 'world', 'centred', 'tool' or 'base'. The
+    cabinets' recipe is 'centred' (``make cabinets`` passes it), chosen on validation cabinets, single
+    learner, training seeds 0-2: drawers 0.58 against world's 0.38 (+0.20 [+0.04, +0.37]), doors 0.30
+    against 0.21 (+0.09 [-0.03, +0.22]). 'world' stays the default: the mobile robot's tasks have no
+    single tool centre (two arms); 'base' is their analogue (points seen from the robot's base)."""
     preset: str = "cpu-small"
     """Training preset (bagbc train --preset)."""
     steps: int = 2500

@@ -213,6 +213,47 @@ def test_push_chair_point_cloud_has_the_three_masks():
         env.close()
 
 
+def test_points_in_the_base_frame_are_the_world_points_seen_from_the_base():
+    from bagbc.errors import UserError
+    from bagbc.sim.observe import ObsConfig, Observer
+    from bagbc.sim.scene import make_observed_env
+
+    task = get_task("BagbcPushChair-v1")
+    env, world = make_observed_env("BagbcPushChair-v1", ObsConfig(points=512), task.groups,
+                                   control_mode="pd_joint_delta_pos")
+    try:
+        base = Observer(env, ObsConfig(points=512, frame="base"), task.groups)
+        obs, _ = env.reset(seed=3)
+        a = HOLD.copy()
+        a[BASE] = [1.0, 0.5, 1.0]  # drive and turn, so that the base is neither at the origin nor square to it
+        for _ in range(8):
+            obs = env.step(a)[0]
+        world.reset(obs), base.reset(obs)
+        w = world.process(obs, torch.Generator().manual_seed(0))
+        b = base.process(obs, torch.Generator().manual_seed(0))
+        assert torch.equal(w["group"], b["group"]) and torch.equal(w["state"], b["state"])  # only xyz moves
+        x, y, yaw = (float(v) for v in env.unwrapped.agent.base_pose()[0])
+        assert abs(x) + abs(y) > 0.1 and abs(np.sin(yaw)) > 0.2
+        d = w["xyz"][0] - torch.tensor([x, y, 0.0])
+        c, s = np.cos(yaw), np.sin(yaw)  # the world turned back by the base's yaw
+        expect = torch.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], 1)
+        valid = w["group"][0] != 255
+        assert (b["xyz"][0][valid] - expect[valid]).abs().max() < 1e-4
+        assert (b["xyz"][0][~valid] == 0).all()
+        robot = b["xyz"][0][w["group"][0] == 2]  # the robot stands at the base frame's origin
+        seen = w["xyz"][0][w["group"][0] == 2][:, :2].mean(0)
+        assert robot[:, :2].mean(0).norm() < 0.4 and (seen - torch.tensor([x, y])).norm() < 0.4
+    finally:
+        env.close()
+    drawer, _ = make_observed_env("BagbcOpenDrawer-v1", ObsConfig(points=64), get_task("BagbcOpenDrawer-v1").groups,
+                                  control_mode=None)
+    try:
+        with pytest.raises(UserError, match="--obs.frame base needs a mobile robot"):
+            Observer(drawer, ObsConfig(points=64, frame="base"), get_task("BagbcOpenDrawer-v1").groups)
+    finally:
+        drawer.close()
+
+
 @pytest.fixture(scope="module")
 def bucket_env():
     env = gym.make("BagbcMoveBucket-v1", obs_mode="none", sim_backend="cpu")

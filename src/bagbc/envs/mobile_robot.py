@@ -282,14 +282,18 @@ class DualPandaMobile(BaseAgent):
                 named[f"{side}_{name}"] = q
         return torch.tensor([float(named[j.name]) for j in self.robot.active_joints], dtype=torch.float32)
 
+    @property
+    def base_qpos_index(self) -> list[int]:
+        """Where the base's x, y and yaw sit in the qpos (and so in an observation's agent/qpos)."""
+        return [int(self.robot.active_joints_map[name].active_index[0]) for name in BASE_JOINTS]
+
     def base_pose(self) -> torch.Tensor:
         """(B, 3): the base's x, y and yaw in the world (its joints' positions)."""
-        idx = [self.robot.active_joints_map[name].active_index[0] for name in BASE_JOINTS]
-        return self.robot.get_qpos()[:, idx]
+        return self.robot.get_qpos()[:, self.base_qpos_index]
 
     def is_static(self, threshold: float = 0.2, base_threshold: float = 0.05) -> torch.Tensor:
         qvel = self.robot.get_qvel()
-        idx = [self.robot.active_joints_map[name].active_index[0] for name in BASE_JOINTS]
+        idx = self.base_qpos_index
         rest = [i for i in range(qvel.shape[1]) if i not in idx]
         return (qvel[:, rest].abs() <= threshold).all(1) & (qvel[:, idx].abs() <= base_threshold).all(1)
 

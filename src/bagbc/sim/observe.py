@@ -7,9 +7,9 @@ torch: on CPU for conversion and CPU evaluation, on CUDA under ManiSkill3's GPU 
 There are two observation modes (``ObsConfig.mode``; :data:`OBS_MODES` says which arrays a frame
 of each has). ``pointcloud`` (bagbc's own) is a frame, with P the point budget and S the state
 width:
-  xyz (P, 3) float32 world coordinates (or relative to the tool: ``ObsConfig.frame``); rgb (P, 3)
-  uint8; group (P,) uint8 (0..C-1 masks, C background, 255 padding); state (S,) float32 (the agent
-  state, :func:`state_layout`).
+  xyz (P, 3) float32 world coordinates (or relative to the tool or a mobile base:
+  ``ObsConfig.frame``); rgb (P, 3) uint8; group (P,) uint8 (0..C-1 masks, C background, 255
+  padding); state (S,) float32 (the agent state, :func:`state_layout`).
 ``state`` is ManiSkill3's own state observation (``obs_mode="state"``: the flat vector its
 state-based baselines learn from, privileged: object poses and goals included), nothing else:
   state (S,) float32, in ManiSkill3's order (:func:`maniskill_state_layout` names its parts).
@@ -36,7 +36,7 @@ from bagbc.sim.groups import DROP, PAD, GroupSpec, build_lut
 #: The ways of choosing the points within each quota tier (``ObsConfig.sampling``).
 SAMPLINGS = ("random", "fps")
 #: The frames the points' coordinates may be given in (``ObsConfig.frame``).
-FRAMES = ("world", "centred", "tool")
+FRAMES = ("world", "centred", "tool", "base")
 
 #: The observation modes (``ObsConfig.mode``) and the arrays a frame of each holds: what a dataset
 #: stores per frame besides the action, and what a model of that mode reads.
@@ -84,9 +84,13 @@ class ObsConfig:
     """Observation keys flattened into the agent state; None: agent/* and extra/* except is_grasped."""
     frame: str = "world"
     """The points' coordinates: 'world' (the challenge's), 'centred' (minus the tool centre's
-    position, world axes) or 'tool' (in the tool's own frame: also turned by the inverse of its
-    orientation). The task's observation must give the tool's pose (extra/tcp_pose, as the Panda
-    tasks' do). Why: on the privileged-state gauge (benchmarks/cabinet_state_gauge.py --relative
+    position, world axes), 'tool' (in the tool's own frame: also turned by the inverse of its
+    orientation) or 'base' (a mobile robot's: minus its base's position on the floor, turned by
+    the inverse of its yaw, so that what the robot sees does not move as it drives; z stays the
+    height above the floor). 'centred' and 'tool' need the tool's pose in the observation
+    (extra/tcp_pose, as the Panda tasks' do), 'base' a robot with base joints (the chair and
+    bucket tasks'; read from agent/qpos). Only the points move: the agent state stays as the
+    task gives it. Why: on the privileged-state gauge (benchmarks/cabinet_state_gauge.py --relative
     world, doors, three training seeds) the handle minus the tool centre as an input cut the
     episodes that never reach the handle from 40 and 34 of 120 (training, validation) to 17 and
     17, without more successes; centred points on doors: 0.30 against 0.21 of validation doors,
@@ -379,6 +383,8 @@ class Observer:
         self.spec = spec
         self.layout: list[tuple[str, int]] | None = None
         self.lut: torch.Tensor | None = None
+        if cfg.frame == "base":
+            base_index(env)  # refuse a robot without a base before anything is rendered
 
     @staticmethod
     def _check(obs) -> None:
@@ -420,7 +426,7 @@ class Observer:
         rgb = torch.where(valid.unsqueeze(-1), rgb.gather(1, idx3), torch.zeros((), dtype=rgb.dtype))
         group = torch.where(valid, code.gather(1, index), torch.full_like(index, PAD)).to(torch.uint8)
         if self.cfg.frame != "world":
-            pose = tcp_pose(obs)
+            pose = base_pose(obs, self.env) if self.cfg.frame == "base" else tcp_pose(obs)
             moved = xyz - pose[:, None, :3] if self.cfg.frame == "centred" else to_tool_frame(xyz, pose)
             xyz = torch.where(valid.unsqueeze(-1), moved, torch.zeros(()))
         state = flatten_state(obs, self.layout)
@@ -437,6 +443,26 @@ def tcp_pose(obs: dict) -> torch.Tensor:
                         "as ManiSkill3's Panda tasks give it; with --obs.state-keys, keep it among them); this one "
                         "has none: use --obs.frame world")
     return torch.as_tensor(pose).float()
+
+
+def base_index(env) -> list[int]:
+    """Where a mobile robot's base x, y and yaw sit in agent/qpos (the robot's ``base_qpos_index``)."""
+    index = getattr(getattr(env.unwrapped, "agent", None), "base_qpos_index", None)
+    if index is None:
+        from bagbc.errors import UserError
+
+        name = env.unwrapped.spec.id if env.unwrapped.spec else "this task"
+        raise UserError(f"--obs.frame base needs a mobile robot (base joints in agent/qpos, as the chair and bucket "
+                        f"tasks' robot has); {name}'s robot has none: use --obs.frame world, centred or tool")
+    return index
+
+
+def base_pose(obs: dict, env) -> torch.Tensor:
+    """A mobile robot's base as a pose (B, 7): its x, y on the floor (z 0) and its yaw as a
+    quaternion (w x y z), read from the observation's agent/qpos (:func:`base_index`)."""
+    x, y, yaw = torch.as_tensor(obs["agent"]["qpos"]).float()[:, base_index(env)].unbind(1)
+    zero = torch.zeros_like(x)
+    return torch.stack([x, y, zero, torch.cos(yaw / 2), zero, zero, torch.sin(yaw / 2)], 1)
 
 
 def to_tool_frame(xyz: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
