@@ -116,6 +116,20 @@ def test_act_returns_mean_members_and_spread():
     assert (out["members"] >= -3).all() and (out["members"] <= 3).all()  # tanh scaled to the action range
 
 
+def test_an_action_that_barely_varies_is_scaled_by_a_floor_of_its_range():
+    from bagbc.model.base import ACTION_STD_FLOOR
+
+    m = Ensemble(ModelConfig(**TINY, members=1))
+    # an arm held still (std 1e-4, as the mobile robot's idle arm), a closed gripper (std 0), two moving joints
+    m.set_normalization(np.zeros(10), np.ones(10), np.zeros(4), [1e-4, 0.0, 0.3, 0.02], -np.ones(4), np.ones(4))
+    torch.testing.assert_close(m.action_std, torch.tensor([2 * ACTION_STD_FLOOR, 1.0, 0.3, 0.02]))
+    # an error of 0.01 on the still arm weighs as one standard deviation, not 100 of them
+    assert float(m.normalize_action(torch.tensor([0.01, 0.0, 0.0, 0.0]))[0]) == pytest.approx(1.0)
+    wide = Ensemble(ModelConfig(**TINY, members=1))  # the floor follows the range
+    wide.set_normalization(np.zeros(10), np.ones(10), np.zeros(4), [1e-4, 0.0, 0.3, 0.02], -np.ones(4) * 3, np.ones(4) * 3)
+    assert float(wide.action_std[0]) == pytest.approx(6 * ACTION_STD_FLOOR)
+
+
 def test_multitask_one_hot_changes_the_output():
     m = Ensemble(ModelConfig(**TINY, num_tasks=2)).eval()
     assert m.cfg.state_in == 12

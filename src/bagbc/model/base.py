@@ -20,6 +20,10 @@ import numpy as np
 import torch
 from torch import nn
 
+#: The least std an action dimension is scaled by, as a fraction of its range (high - low): 0.01
+#: for the [-1, 1] actions of every bagbc task (see ``set_normalization``).
+ACTION_STD_FLOOR = 0.005
+
 #: Buffers every member shares (the data's statistics and the env's action range).
 SHARED_BUFFERS = {"state_mean", "state_std", "action_mean", "action_std", "action_low", "action_high"}
 
@@ -69,16 +73,24 @@ class StackedModel(nn.Module):
         """Install dataset statistics; the action range is the env's, in the model's units.
 
         A dimension that never varies in the data (std ~ 0, e.g. a gripper kept closed) is left
-        unscaled (std 1): dividing by a tiny std would blow its range and its loss up.
+        unscaled (std 1): dividing by a tiny std would blow its range and its loss up. An action
+        dimension that barely varies is scaled by at least :data:`ACTION_STD_FLOOR` of its range:
+        the mobile robot's idle right arm (chairs, buckets) holds still with corrections of std
+        0.0001-0.0013 on three joints (range 2), which at the old floor of 0.001 weighed an error
+        of 0.01 there as 10 standard deviations, 100 in the loss: the chairs' point-cloud
+        learner ended its training at a loss of 0.35 against 0.08 on demonstrations under DART
+        noise (where the arm corrects the noise, std 0.05), and erred 0.059 against 0.0072 on the
+        same held-out validation demonstrations, 0.34 against 0.03 on the gripper alone.
         """
         t = lambda v: torch.as_tensor(np.asarray(v, dtype=np.float32))  # noqa: E731
 
-        def safe(std):
+        def safe(std, floor):
             std = t(std)
-            return torch.where(std < 1e-6, torch.ones_like(std), std.clamp(min=min_std))
+            return torch.where(std < 1e-6, torch.ones_like(std), torch.maximum(std, floor))
 
-        s_mean, s_std = t(state_mean), safe(state_std)
-        a_mean, a_std = t(action_mean), safe(action_std)
+        span = (t(action_high) - t(action_low)).abs()
+        s_mean, s_std = t(state_mean), safe(state_std, torch.tensor(min_std))
+        a_mean, a_std = t(action_mean), safe(action_std, (ACTION_STD_FLOOR * span).clamp(min=min_std))
         for name, value in (("state_input", self.cfg.state_input), ("loss", self.cfg.loss)):
             if value not in ("raw", "standardised"):
                 raise ValueError(f"{name} must be 'raw' or 'standardised', not {value!r}")
