@@ -70,6 +70,32 @@ def test_multitask_one_hot_and_balanced_sampling(pick_small, pull_small, tmp_pat
     assert (batch["task"] == 0).sum(1).tolist() == [8, 8]  # balanced across tasks, per member
 
 
+def test_tasks_with_other_mask_names_share_them_by_position(pick_small, pull_small, tmp_path):
+    """As the chair's (chair, target, robot) and the bucket's (bucket, platform, robot): one role
+    per position, each task's names kept for its own evaluation."""
+    from bagbc.data import Dataset
+    from bagbc.evaluate.offline import offline_error
+    from bagbc.policy import Policy
+
+    other = tmp_path / "renamed"
+    shutil.copytree(pull_small, other)
+    m = json.loads((other / "manifest.json").read_text())
+    m["group_names"] = ["puck", "goal_zone", "robot"]
+    (other / "manifest.json").write_text(json.dumps(m))
+    run = tmp_path / "mt"
+    r = run_cli(*_train_args([pick_small, other], run, "--steps", "5"))
+    assert r.returncode == 0, r.stderr
+    from bagbc.model.io import load_model
+
+    _, meta = load_model(run)
+    assert meta["group_names_by_task"] == {"PickCube-v1": ["cube", "goal", "robot"],
+                                           "PullCube-v1": ["puck", "goal_zone", "robot"]}
+    policy = Policy.load(run, device="cpu", task="PullCube-v1")
+    assert offline_error(policy, Dataset(other))["frames"] == Dataset(other).num_frames  # its own names pass
+    with pytest.raises(Exception, match="differ from the model's"):
+        offline_error(policy, Dataset(pull_small))  # PullCube's data under names the model did not learn for it
+
+
 def test_bootstrap_members_see_different_frames(pick_small):
     from bagbc.data import Dataset
     from bagbc.train.data import TaskStreams
@@ -177,14 +203,16 @@ def test_bad_training_input(pick_small, pull_small, pick_dataset, tmp_path):
     r = run_cli(*_train_args([bad], tmp_path / "c", "--steps", "5"))
     assert r.returncode == 2 and "NaN" in r.stderr
 
-    # a dataset whose groups differ from the others'
+    # a dataset with fewer groups than the others', or the same groups in another order
     other = tmp_path / "groups"
     shutil.copytree(pull_small, other)
     m = json.loads((other / "manifest.json").read_text())
-    m["group_names"] = ["peg", "robot"]
-    (other / "manifest.json").write_text(json.dumps(m))
-    r = run_cli(*_train_args([pick_small, other], tmp_path / "d", "--steps", "5"))
-    assert r.returncode == 2 and "segmentation groups" in r.stderr
+    for names, says in ((["peg", "robot"], "different numbers of segmentation groups"),
+                        (["robot", "goal", "cube"], "segmentation groups in another order")):
+        m["group_names"] = names
+        (other / "manifest.json").write_text(json.dumps(m))
+        r = run_cli(*_train_args([pick_small, other], tmp_path / "d", "--steps", "5"))
+        assert r.returncode == 2 and says in r.stderr and r.stderr.count("\n") == 1, r.stderr
 
     # an existing run folder
     r = run_cli(*_train_args([pick_small], run, "--steps", "5"))

@@ -58,9 +58,10 @@ def check_compatible(policy, ds) -> None:
         raise UserError(f"{ds.path} is in control mode {man.get('control_mode')}, the model acts in "
                         f"{meta.get('control_mode')}: convert the demonstrations with --control-mode "
                         f"{meta.get('control_mode')}")
-    if list(man.get("group_names") or []) != list(meta.get("group_names") or man.get("group_names") or []):
+    names = (meta.get("group_names_by_task") or {}).get(ds.task, meta.get("group_names"))
+    if list(man.get("group_names") or []) != list(names or man.get("group_names") or []):
         raise UserError(f"{ds.path}'s masks {man.get('group_names')} differ from the model's "
-                        f"{meta.get('group_names')}")
+                        f"{names} for {ds.task}")
     policy.check(ds.action_dim, man["state_layout"], man.get("control_mode"))
 
 

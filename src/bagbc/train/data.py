@@ -49,9 +49,7 @@ def open_datasets(paths: list[Path]):
                 f"{first.action_dim} actions in {first.manifest['control_mode']}, {ds.path} has "
                 f"{ds.action_dim} in {ds.manifest['control_mode']}"
             )
-        if ds.group_names != first.group_names:
-            raise UserError(f"datasets with different segmentation groups: {first.path} has {first.group_names}, "
-                            f"{ds.path} has {ds.group_names}")
+        check_group_roles(first, ds)
         if ds.manifest["state_layout"] != first.manifest["state_layout"]:
             raise UserError(f"datasets with different agent-state layouts: {first.path} and {ds.path}")
         if ds.points != first.points:
@@ -66,6 +64,22 @@ def open_datasets(paths: list[Path]):
     if len(set(tasks)) != len(tasks):
         raise UserError(f"two datasets of the same task ({', '.join(tasks)}): merge them at collection time instead")
     return datasets
+
+
+def check_group_roles(first, ds) -> None:
+    """A multi-task model reads its masks by position: the tasks' groups must be as many, and a name
+    both tasks use must sit at the same position. Different names at one position are one role
+    (the chair and the bucket, the chair's target and the bucket's platform; the task one-hot tells
+    the tasks apart); each task keeps its own names (the model's ``group_names_by_task``)."""
+    a, b = first.group_names, ds.group_names
+    if len(a) != len(b):
+        raise UserError(f"datasets with different numbers of segmentation groups: {first.path} has {a}, "
+                        f"{ds.path} has {b}; a multi-task model reads the masks by position")
+    for name in set(a) & set(b):
+        if a.index(name) != b.index(name):
+            raise UserError(f"datasets with segmentation groups in another order: {first.path} has {a}, "
+                            f"{ds.path} has {b} ({name!r} at positions {a.index(name)} and {b.index(name)}); "
+                            "a multi-task model reads the masks by position: convert them with the groups in one order")
 
 
 def _observed(ds) -> str:
@@ -109,6 +123,7 @@ def model_meta(datasets) -> dict:
         "group_spec": first["group_spec"],
         "group_specs": {ds.task: ds.manifest["group_spec"] for ds in datasets},  # each task's own patterns
         "group_names": first["group_names"],
+        "group_names_by_task": {ds.task: ds.group_names for ds in datasets},  # one role per position
         "state_layout": first["state_layout"],
         "cameras": first.get("cameras"),
         "action_low": first["action_low"],
