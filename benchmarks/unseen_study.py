@@ -77,8 +77,8 @@ class Recipe:
     learner, training seeds 0-2: drawers 0.58 against world's 0.38 (+0.20 [+0.04, +0.37]), doors 0.30
     against 0.21 (+0.09 [-0.03, +0.22]). 'world' stays the default: the mobile robot's tasks have no
     single tool centre (two arms); their analogue, 'base' (points seen from the robot's base), did no
-    better on validation chairs under DART noise 0.1 (training seed 0: 1/40 training and 0/40
-    validation chairs against the world frame's 4/40 and 3/40), so it was not chosen."""
+    better on validation chairs under DART noise 0.1 (training seeds 0 and 1: 3/80 validation
+    chairs against the world frame's 4/80), so it was not chosen."""
     preset: str = "cpu-small"
     """Training preset (bagbc train --preset)."""
     steps: int = 2500

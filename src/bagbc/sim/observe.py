@@ -94,8 +94,8 @@ class ObsConfig:
     world, doors, three training seeds) the handle minus the tool centre as an input cut the
     episodes that never reach the handle from 40 and 34 of 120 (training, validation) to 17 and
     17, without more successes; centred points on doors: 0.30 against 0.21 of validation doors,
-    not resolved (README, diagnostics rows 21-23). 'base' on chairs (DART 0.1, training seed 0):
-    0/40 validation chairs against the world frame's 3/40 (README, the chairs' section)."""
+    not resolved (README, diagnostics rows 21-23). 'base' on chairs (DART 0.1, training seeds 0, 1):
+    3/80 validation chairs against the world frame's 4/80 (README, the chairs' section)."""
 
     @property
     def masked(self) -> int:
