@@ -384,8 +384,9 @@ class Observer:
         self.spec = spec
         self.layout: list[tuple[str, int]] | None = None
         self.lut: torch.Tensor | None = None
-        if cfg.frame == "base":
-            base_index(env)  # refuse a robot without a base before anything is rendered
+        # where the base sits in agent/qpos, looked up once; a robot without a base is refused here,
+        # before anything is rendered
+        self.base_index = base_index(env) if cfg.frame == "base" else None
 
     @staticmethod
     def _check(obs) -> None:
@@ -427,7 +428,7 @@ class Observer:
         rgb = torch.where(valid.unsqueeze(-1), rgb.gather(1, idx3), torch.zeros((), dtype=rgb.dtype))
         group = torch.where(valid, code.gather(1, index), torch.full_like(index, PAD)).to(torch.uint8)
         if self.cfg.frame != "world":
-            pose = base_pose(obs, self.env) if self.cfg.frame == "base" else tcp_pose(obs)
+            pose = base_pose(obs, self.base_index) if self.cfg.frame == "base" else tcp_pose(obs)
             moved = xyz - pose[:, None, :3] if self.cfg.frame == "centred" else to_tool_frame(xyz, pose)
             xyz = torch.where(valid.unsqueeze(-1), moved, torch.zeros(()))
         state = flatten_state(obs, self.layout)
@@ -458,10 +459,10 @@ def base_index(env) -> list[int]:
     return index
 
 
-def base_pose(obs: dict, env) -> torch.Tensor:
+def base_pose(obs: dict, index: list[int]) -> torch.Tensor:
     """A mobile robot's base as a pose (B, 7): its x, y on the floor (z 0) and its yaw as a
-    quaternion (w x y z), read from the observation's agent/qpos (:func:`base_index`)."""
-    x, y, yaw = torch.as_tensor(obs["agent"]["qpos"]).float()[:, base_index(env)].unbind(1)
+    quaternion (w x y z), read from the observation's agent/qpos at ``index`` (:func:`base_index`)."""
+    x, y, yaw = torch.as_tensor(obs["agent"]["qpos"]).float()[:, index].unbind(1)
     zero = torch.zeros_like(x)
     return torch.stack([x, y, zero, torch.cos(yaw / 2), zero, zero, torch.sin(yaw / 2)], 1)
 
