@@ -14,6 +14,7 @@ training and validation chairs.
                                            [--noise 0] [--grasp-depth 0.03] [--iters 10000] [--seed 0]
                                            [--episodes 20]
                                            [--splits train val] [--expert-drives none ...]
+    python benchmarks/chair_state_gauge.py --policy RUN [--out chair-gauge] [--episodes 20] ...
 
 Stages, each reused on a re-run: collect ``--demos`` expert demonstrations on training chairs
 (``bagbc collect``, ``--noise``: DART's std on the executed actions, grippers excluded; or take
@@ -25,6 +26,11 @@ same episodes (seeds 1000000..) with the expert computing part of each action: `
 learner alone), ``gripper`` (the expert's left gripper: when to close), ``arm`` (the expert's left
 arm), ``base`` (the expert's base velocities), ``approach`` (the expert until the hand first holds
 the back, the learner from then on) or ``carry`` (the learner until then, the expert after).
+
+``--policy RUN`` skips the collection, conversion and training and gauges that trained run instead
+(any chair learner: a point-cloud one of the study's, say, mobile-study/runs/chair/single-s0), on the
+same episodes with the same parts and counts, so that its failures are told apart from the state
+learner's.
 
 Prints, per split and part: successes (Wilson 95% interval), episodes in which the hand ever held
 the back (the expert's own test: fingers closed on something, the tool within 4 cm of the grip),
@@ -92,41 +98,16 @@ def rollout(policy, env, seed: int, part: str, max_steps: int) -> dict:
                 closest=closest, empty_close=bool(empty_close))
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", type=Path, default=Path("chair-gauge"))
-    ap.add_argument("--raw", type=Path, default=None, help="an existing collection (.h5) instead of collecting")
-    ap.add_argument("--demos", type=int, default=100)
-    ap.add_argument("--noise", type=float, default=0.0, help="DART's std on the executed actions (collection)")
-    ap.add_argument("--grasp-depth", type=float, default=None,
-                    help="the expert's grip below the back's top edge (m; default chair_expert.GRASP_DEPTH)")
-    ap.add_argument("--iters", type=int, default=10_000)
-    ap.add_argument("--seed", type=int, default=0, help="training seed")
-    ap.add_argument("--episodes", type=int, default=20)
-    ap.add_argument("--max-steps", type=int, default=200, help="the task's own limit")
-    ap.add_argument("--splits", nargs="+", default=["train", "val"], choices=["train", "val", "test"])
-    ap.add_argument("--expert-drives", nargs="+", default=["none"], choices=list(PARTS))
-    args = ap.parse_args()
-
-    import bagbc.envs  # noqa: F401  (registers the chairs)
-    from bagbc import Policy
-    from bagbc.envs import chair_expert
+def train_state_learner(args, out: Path) -> Path:
+    """Collect (or take ``--raw``), convert to states and train the privileged-state learner, each
+    stage reused on a re-run; the run's folder."""
     from bagbc.collect.collect import CollectConfig, collect
     from bagbc.convert.convert import ConvertConfig, convert
     from bagbc.errors import UserError
-    from bagbc.evaluate.evaluate import wilson_interval
     from bagbc.sim.observe import ObsConfig
     from bagbc.stages import train_unless_done
     from bagbc.train.config import TrainConfig
 
-    if args.grasp_depth is not None:
-        if not 0.0 <= args.grasp_depth < 0.1:
-            raise UserError(f"--grasp-depth {args.grasp_depth}: give metres in [0, 0.1)")
-        chair_expert.GRASP_DEPTH = args.grasp_depth  # read at every call, so the expert's rule changes here
-    if args.raw is not None and not args.raw.exists():
-        raise UserError(f"--raw {args.raw}: no such file")
-    out = args.out
-    out.mkdir(parents=True, exist_ok=True)
     timed = Stages("gauge", out / "timings.jsonl")
     raw = args.raw or out / "demos" / f"{TASK}.h5"
     timed("collect", raw.exists(), lambda: collect(CollectConfig(
@@ -141,8 +122,49 @@ def main() -> None:
     run = out / f"run-s{args.seed}"
     cfg = TrainConfig(data=[data], preset="state-mlp", steps=args.iters, seed=args.seed, out=run, overwrite=True)
     train_unless_done(cfg, replace=False, runner=lambda n, done, fn: timed("train", done, fn))
+    return run
 
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, default=Path("chair-gauge"))
+    ap.add_argument("--raw", type=Path, default=None, help="an existing collection (.h5) instead of collecting")
+    ap.add_argument("--demos", type=int, default=100)
+    ap.add_argument("--noise", type=float, default=0.0, help="DART's std on the executed actions (collection)")
+    ap.add_argument("--grasp-depth", type=float, default=None,
+                    help="the expert's grip below the back's top edge (m; default chair_expert.GRASP_DEPTH)")
+    ap.add_argument("--policy", type=Path, default=None,
+                    help="gauge this trained chair run (a folder bagbc train wrote) instead of training one")
+    ap.add_argument("--iters", type=int, default=10_000)
+    ap.add_argument("--seed", type=int, default=0, help="training seed")
+    ap.add_argument("--episodes", type=int, default=20)
+    ap.add_argument("--max-steps", type=int, default=200, help="the task's own limit")
+    ap.add_argument("--splits", nargs="+", default=["train", "val"], choices=["train", "val", "test"])
+    ap.add_argument("--expert-drives", nargs="+", default=["none"], choices=list(PARTS))
+    args = ap.parse_args()
+
+    import bagbc.envs  # noqa: F401  (registers the chairs)
+    from bagbc import Policy
+    from bagbc.envs import chair_expert
+    from bagbc.errors import UserError
+    from bagbc.evaluate.evaluate import wilson_interval
+
+    if args.grasp_depth is not None:
+        if not 0.0 <= args.grasp_depth < 0.1:
+            raise UserError(f"--grasp-depth {args.grasp_depth}: give metres in [0, 0.1)")
+        chair_expert.GRASP_DEPTH = args.grasp_depth  # read at every call, so the expert's rule changes here
+    if args.raw is not None and not args.raw.exists():
+        raise UserError(f"--raw {args.raw}: no such file")
+    if args.policy is not None and args.raw is not None:
+        raise UserError("--policy gauges a trained run, --raw trains one: give one of them")
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    run = args.policy if args.policy is not None else train_state_learner(args, out)
     policy = Policy.load(run, device="cpu")
+    if TASK not in policy.tasks:
+        raise UserError(f"--policy {run}: a policy of {', '.join(policy.tasks)}, not of {TASK}")
+    policy.set_task(TASK)  # a multi-task learner (chair+bucket) acts for the chairs
+    raw = args.raw or (None if args.policy is not None else out / "demos" / f"{TASK}.h5")
     for split in args.splits:
         env = policy.make_env(max_steps=args.max_steps, split=split)
         for part in args.expert_drives:

@@ -71,6 +71,8 @@ class Recipe:
     """Std of the Gaussian noise added to the executed arm actions during collection (0: none)."""
     points: int = 512
     """Point budget per frame."""
+    per_group: int = 50
+    """Points guaranteed to each mask (bagbc convert --obs.per-group; the challenge baseline's 50)."""
     frame: str = "world"
     """The points' coordinates (bagbc convert --obs.frame): 'world', 'centred', 'tool' or 'base'. The
     cabinets' recipe is 'centred' (``make cabinets`` passes it), chosen on validation cabinets, single
@@ -79,6 +81,9 @@ class Recipe:
     single tool centre (two arms); their analogue, 'base' (points seen from the robot's base), did no
     better on validation chairs under DART noise 0.1 (training seeds 0 and 1: 3/80 validation
     chairs against the world frame's 4/80), so it was not chosen."""
+    tool: str = "tcp_pose"
+    """Whose pose the 'centred' and 'tool' frames take (bagbc convert --obs.tool): the Panda's
+    tcp_pose, the mobile robot's left_tcp_pose (the hand that grips a chair) or right_tcp_pose."""
     preset: str = "cpu-small"
     """Training preset (bagbc train --preset)."""
     steps: int = 2500
@@ -94,6 +99,16 @@ class Recipe:
     """Members of the bagged ensemble."""
     extra: dict = field(default_factory=dict)
     """Further TrainConfig fields."""
+
+    def obs(self):
+        """How the study's demonstrations are converted (bagbc convert's --obs)."""
+        from bagbc.sim.observe import ObsConfig
+
+        return ObsConfig(points=self.points, per_group=self.per_group, frame=self.frame, tool=self.tool)
+
+
+#: The recipe's conversion settings, which a dataset found already converted must match.
+RECIPE_OBS = ("points", "per_group", "frame", "tool")
 
 
 def hierarchical_bootstrap(runs_a: list[np.ndarray], runs_b: list[np.ndarray] | None = None, n: int = 10000,
@@ -192,19 +207,21 @@ def _offline_target(run: Path, data: Path, split: str) -> Path:
 
 
 def same_recipe(data: Path, recipe: Recipe) -> None:
-    """A dataset the study finds already converted must be the recipe's: its point budget and frame
-    (a study re-run with another --points or --frame into the same OUT would otherwise train on the
-    old conversion)."""
+    """A dataset the study finds already converted must be the recipe's (:data:`RECIPE_OBS`: a study
+    re-run with another --points, --per-group, --frame or --tool into the same OUT would otherwise
+    train on the old conversion)."""
     from bagbc.errors import UserError
     from bagbc.sim.observe import obs_config
 
     manifest = data / "manifest.json"
     if not manifest.exists():
         return
-    obs = obs_config(json.loads(manifest.read_text())["obs"])
-    if (obs.points, obs.frame) != (recipe.points, recipe.frame):
-        raise UserError(f"{data} was converted with {obs.points} points in the {obs.frame} frame, the recipe asks "
-                        f"{recipe.points} in the {recipe.frame} frame: give another --out, or delete {data}")
+    got, want = obs_config(json.loads(manifest.read_text())["obs"]), recipe.obs()
+    differ = [k for k in RECIPE_OBS if getattr(got, k) != getattr(want, k)]
+    if differ:
+        said = lambda obs: ", ".join(f"{k.replace('_', '-')} {getattr(obs, k)}" for k in differ)  # noqa: E731
+        raise UserError(f"{data} was converted with {said(got)}, the recipe asks {said(want)}: give another --out, "
+                        f"or delete {data}")
 
 
 def step_limit(run: Path, task: str, given: int | None) -> int | None:
@@ -273,7 +290,6 @@ def main(argv: list[str] | None = None) -> dict:
     from bagbc.collect.collect import CollectConfig, collect
     from bagbc.convert.convert import ConvertConfig, convert
     from bagbc.evaluate.evaluate import EvalConfig, evaluate
-    from bagbc.sim.observe import ObsConfig
     from bagbc.stages import evaluate_unless_done, is_trained, train_unless_done
     from bagbc.train.config import ModelOverrides, TrainConfig
     from bagbc.train.distill import DistillConfig, student_config
@@ -314,7 +330,7 @@ def main(argv: list[str] | None = None) -> dict:
         timed(f"collect {task}", raw.exists(), lambda: collect(CollectConfig(
             env=task, episodes=recipe.demos, out=raw.parent, split="train", action_noise=recipe.action_noise)))
         timed(f"convert {task}", (data / "manifest.json").exists(), lambda: convert(ConvertConfig(
-            raw=raw, out=data, obs=ObsConfig(points=recipe.points, frame=recipe.frame), overwrite=True)))
+            raw=raw, out=data, obs=recipe.obs(), overwrite=True)))
         same_recipe(data, recipe)
         held_out = {}  # split -> converted held-out demonstrations (the offline action error)
         for split in [s for s in ("val", "test") if s in splits] if args.held_out else ():
@@ -324,7 +340,7 @@ def main(argv: list[str] | None = None) -> dict:
                 timed(f"collect {task} {split} (held out)", hraw.exists(), lambda: collect(CollectConfig(
                     env=task, episodes=args.held_out, out=hraw.parent, split=split)))
                 timed(f"convert {task} {split} (held out)", (hdata / "manifest.json").exists(), lambda: convert(
-                    ConvertConfig(raw=hraw, out=hdata, obs=ObsConfig(points=recipe.points, frame=recipe.frame),
+                    ConvertConfig(raw=hraw, out=hdata, obs=recipe.obs(),
                                   overwrite=True)))
                 same_recipe(hdata, recipe)
                 held_out[split] = hdata

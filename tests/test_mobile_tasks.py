@@ -213,7 +213,7 @@ def test_push_chair_point_cloud_has_the_three_masks():
         env.close()
 
 
-def test_points_in_the_base_frame_are_the_world_points_seen_from_the_base():
+def test_points_seen_from_the_base_or_a_hand_are_the_world_points_moved():
     from bagbc.errors import UserError
     from bagbc.sim.observe import ObsConfig, Observer
     from bagbc.sim.scene import make_observed_env
@@ -243,8 +243,23 @@ def test_points_in_the_base_frame_are_the_world_points_seen_from_the_base():
         robot = b["xyz"][0][w["group"][0] == 2]  # the robot stands at the base frame's origin
         seen = w["xyz"][0][w["group"][0] == 2][:, :2].mean(0)
         assert robot[:, :2].mean(0).norm() < 0.4 and (seen - torch.tensor([x, y])).norm() < 0.4
+        # centred on the left hand (the chair's gripping hand): the world points minus its position
+        hand = Observer(env, ObsConfig(points=512, frame="centred", tool="left_tcp_pose"), task.groups)
+        hand.reset(obs)
+        h = hand.process(obs, torch.Generator().manual_seed(0))
+        assert torch.equal(w["group"], h["group"]) and torch.equal(w["state"], h["state"])
+        left = torch.as_tensor(obs["extra"]["left_tcp_pose"])[0, :3]
+        right = torch.as_tensor(obs["extra"]["right_tcp_pose"])[0, :3]
+        assert (left - right).norm() > 0.1  # the two hands are told apart
+        assert (h["xyz"][0][valid] - (w["xyz"][0][valid] - left)).abs().max() < 1e-5
+        with pytest.raises(UserError, match="has none, but has left_tcp_pose, right_tcp_pose: give one as --obs.tool"):
+            centred = Observer(env, ObsConfig(points=512, frame="centred"), task.groups)
+            centred.reset(obs)
+            centred.process(obs)
     finally:
         env.close()
+    with pytest.raises(UserError, match="--obs.tool left_tcp_pose says whose pose"):
+        ObsConfig(points=64, tool="left_tcp_pose").validate()
     drawer, _ = make_observed_env("BagbcOpenDrawer-v1", ObsConfig(points=64), get_task("BagbcOpenDrawer-v1").groups,
                                   control_mode=None)
     try:

@@ -206,3 +206,16 @@ def test_chair_gauge_hands_the_chosen_part_to_the_expert_and_knows_a_hold():
     assert not held(state(at, 0.002))  # closed on nothing
     assert not held(state(at, 0.04))  # open
     assert not held(state(at + np.array([0.05, 0.0, 0.0]), 0.03))  # closed 5 cm away
+
+
+def test_a_dataset_converted_otherwise_than_the_recipe_is_refused(tmp_path):
+    study = _study()
+    from bagbc.errors import UserError
+    from bagbc.sim.observe import ObsConfig
+
+    (tmp_path / "manifest.json").write_text(json.dumps({"obs": ObsConfig(points=64, per_group=50).record()}))
+    study.same_recipe(tmp_path, study.Recipe(points=64))  # the recipe's own conversion is reused
+    with pytest.raises(UserError, match="converted with per-group 50, the recipe asks per-group 200"):
+        study.same_recipe(tmp_path, study.Recipe(points=64, per_group=200))
+    with pytest.raises(UserError, match="frame world, tool tcp_pose, the recipe asks frame centred, tool left_tcp_pose"):
+        study.same_recipe(tmp_path, study.Recipe(points=64, frame="centred", tool="left_tcp_pose"))

@@ -88,7 +88,7 @@ class ObsConfig:
     orientation) or 'base' (a mobile robot's: minus its base's position on the floor, turned by
     the inverse of its yaw, so that what the robot sees does not move as it drives; z stays the
     height above the floor). 'centred' and 'tool' need the tool's pose in the observation
-    (extra/tcp_pose, as the Panda tasks' do), 'base' a robot with base joints (the chair and
+    (extra/tcp_pose, as the Panda tasks' do; another with ``tool``), 'base' a robot with base joints (the chair and
     bucket tasks'; read from agent/qpos). Only the points move: the agent state stays as the
     task gives it. Why: on the privileged-state gauge (benchmarks/cabinet_state_gauge.py --relative
     world, doors, three training seeds) the handle minus the tool centre as an input cut the
@@ -96,6 +96,11 @@ class ObsConfig:
     17, without more successes; centred points on doors: 0.30 against 0.21 of validation doors,
     not resolved (README, diagnostics rows 21-23). 'base' on chairs (DART 0.1, training seeds 0, 1):
     3/80 validation chairs against the world frame's 4/80 (README, the chairs' section)."""
+    tool: str = "tcp_pose"
+    """Whose pose 'centred' and 'tool' take as the tool's: the observation's extra/TOOL, a pose
+    (position, quaternion w x y z). 'tcp_pose' is the Panda tasks' tool centre; the mobile
+    robot has two hands, 'left_tcp_pose' (the one that grips the chair's back) and
+    'right_tcp_pose'."""
 
     @property
     def masked(self) -> int:
@@ -129,7 +134,10 @@ class ObsConfig:
             raise UserError(f"--obs.sampling must be {' or '.join(SAMPLINGS)}, not {self.sampling!r}")
         if self.frame not in FRAMES:
             raise UserError(f"--obs.frame must be {' or '.join(FRAMES)}, not {self.frame!r}")
-
+        if self.tool != ObsConfig.tool and self.frame not in ("centred", "tool"):
+            raise UserError(f"--obs.tool {self.tool} says whose pose --obs.frame centred or tool takes; with --obs.frame "
+                            f"{self.frame} no tool pose moves the points: leave --obs.tool out, or give --obs.frame "
+                            "centred or tool")
 
     def record(self) -> dict:
         """What a dataset manifest (and so a model) records under "obs": every setting of a point
@@ -428,22 +436,26 @@ class Observer:
         rgb = torch.where(valid.unsqueeze(-1), rgb.gather(1, idx3), torch.zeros((), dtype=rgb.dtype))
         group = torch.where(valid, code.gather(1, index), torch.full_like(index, PAD)).to(torch.uint8)
         if self.cfg.frame != "world":
-            pose = base_pose(obs, self.base_index) if self.cfg.frame == "base" else tcp_pose(obs)
+            pose = base_pose(obs, self.base_index) if self.cfg.frame == "base" else tool_pose(obs, self.cfg.tool)
             moved = xyz - pose[:, None, :3] if self.cfg.frame == "centred" else to_tool_frame(xyz, pose)
             xyz = torch.where(valid.unsqueeze(-1), moved, torch.zeros(()))
         state = flatten_state(obs, self.layout)
         return {"xyz": xyz, "rgb": rgb.to(torch.uint8), "group": group, "state": state}
 
 
-def tcp_pose(obs: dict) -> torch.Tensor:
-    """The tool centre's pose (B, 7: position, then quaternion w x y z) an observation gives."""
-    pose = obs.get("extra", {}).get("tcp_pose")
+def tool_pose(obs: dict, tool: str = "tcp_pose") -> torch.Tensor:
+    """The tool's pose (B, 7: position, then quaternion w x y z) an observation gives: extra/``tool``."""
+    extra = obs.get("extra", {})
+    pose = extra.get(tool)
     if pose is None:
         from bagbc.errors import UserError
 
-        raise UserError("--obs.frame centred and tool need the tool centre's pose in the observation (extra/tcp_pose, "
-                        "as ManiSkill3's Panda tasks give it; with --obs.state-keys, keep it among them); this one "
-                        "has none: use --obs.frame world")
+        poses = [k for k, v in extra.items() if k.endswith("pose") and getattr(v, "shape", (0,))[-1:] == (7,)]
+        raise UserError(f"--obs.frame centred and tool need the tool's pose in the observation (extra/{tool}"
+                        + (", as ManiSkill3's Panda tasks give it" if tool == "tcp_pose" else "")
+                        + "; with --obs.state-keys, keep it among them); this one has "
+                        + (f"none, but has {', '.join(poses)}: give one as --obs.tool" if poses
+                           else "no pose there: use --obs.frame world"))
     return torch.as_tensor(pose).float()
 
 
