@@ -130,7 +130,7 @@ def test_study_runs_end_to_end_and_reuses_finished_stages(tmp_path):
     # another recipe's conversion in the same OUT: refused, not trained on
     from bagbc.errors import UserError
 
-    with pytest.raises(UserError, match="in the world frame, the recipe asks 64 in the centred frame"):
+    with pytest.raises(UserError, match="converted with frame world, the recipe asks frame centred: give another --out"):
         study.main(args + ["--frame", "centred"])
     # a record without its data (a fresh clone's shipped runs): --table-only reads the runs' results
     import shutil
