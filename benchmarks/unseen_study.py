@@ -72,7 +72,9 @@ class Recipe:
     points: int = 512
     """Point budget per frame."""
     per_group: int = 50
-    """Points guaranteed to each mask (bagbc convert --obs.per-group; the challenge baseline's 50)."""
+    """Points guaranteed to each mask (bagbc convert --obs.per-group; the challenge baseline's 50). 200
+    gives a chair 200 of 512 points instead of 57 and did no better (training seed 0: 0/40 validation
+    chairs against 2/40; README, the chairs' section)."""
     frame: str = "world"
     """The points' coordinates (bagbc convert --obs.frame): 'world', 'centred', 'tool' or 'base'. The
     cabinets' recipe is 'centred' (``make cabinets`` passes it), chosen on validation cabinets, single
@@ -83,7 +85,8 @@ class Recipe:
     chairs against the world frame's 4/80), so it was not chosen."""
     tool: str = "tcp_pose"
     """Whose pose the 'centred' and 'tool' frames take (bagbc convert --obs.tool): the Panda's
-    tcp_pose, the mobile robot's left_tcp_pose (the hand that grips a chair) or right_tcp_pose."""
+    tcp_pose, the mobile robot's left_tcp_pose (the hand that grips a chair) or right_tcp_pose.
+    Chairs centred on the left hand, 200 per mask: 0/40 validation chairs, training seed 0."""
     preset: str = "cpu-small"
     """Training preset (bagbc train --preset)."""
     steps: int = 2500
