@@ -98,9 +98,9 @@ def rollout(policy, env, seed: int, part: str, max_steps: int) -> dict:
                 closest=closest, empty_close=bool(empty_close))
 
 
-def train_state_learner(args, out: Path) -> Path:
+def train_state_learner(args, out: Path) -> tuple[Path, Path]:
     """Collect (or take ``--raw``), convert to states and train the privileged-state learner, each
-    stage reused on a re-run; the run's folder."""
+    stage reused on a re-run; the run's folder and the demonstrations it learnt from."""
     from bagbc.collect.collect import CollectConfig, collect
     from bagbc.convert.convert import ConvertConfig, convert
     from bagbc.errors import UserError
@@ -122,7 +122,7 @@ def train_state_learner(args, out: Path) -> Path:
     run = out / f"run-s{args.seed}"
     cfg = TrainConfig(data=[data], preset="state-mlp", steps=args.iters, seed=args.seed, out=run, overwrite=True)
     train_unless_done(cfg, replace=False, runner=lambda n, done, fn: timed("train", done, fn))
-    return run
+    return run, raw
 
 
 def main() -> None:
@@ -159,12 +159,11 @@ def main() -> None:
         raise UserError("--policy gauges a trained run, --raw trains one: give one of them")
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
-    run = args.policy if args.policy is not None else train_state_learner(args, out)
+    run, raw = (args.policy, None) if args.policy is not None else train_state_learner(args, out)
     policy = Policy.load(run, device="cpu")
     if TASK not in policy.tasks:
         raise UserError(f"--policy {run}: a policy of {', '.join(policy.tasks)}, not of {TASK}")
     policy.set_task(TASK)  # a multi-task learner (chair+bucket) acts for the chairs
-    raw = args.raw or (None if args.policy is not None else out / "demos" / f"{TASK}.h5")
     for split in args.splits:
         env = policy.make_env(max_steps=args.max_steps, split=split)
         for part in args.expert_drives:
