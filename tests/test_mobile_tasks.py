@@ -213,6 +213,40 @@ def test_push_chair_point_cloud_has_the_three_masks():
         env.close()
 
 
+def test_privileged_puts_the_chairs_state_beside_the_points():
+    """``privileged=True`` (a gauge's env kwarg) adds to a point-cloud observation's agent state
+    exactly what a state observation adds; without it the points are all there is of the chair."""
+    from bagbc.sim.observe import ObsConfig
+    from bagbc.sim.scene import make_observed_env
+
+    task = get_task("BagbcPushChair-v1")
+    widths = {}
+    for privileged in (False, True):
+        env, observer = make_observed_env("BagbcPushChair-v1", ObsConfig(points=256), task.groups,
+                                          control_mode="pd_joint_delta_pos", env_kwargs=dict(privileged=privileged))
+        try:
+            obs, _ = env.reset(seed=3)
+            observer.reset(obs)
+            frame = observer.process(obs)
+            layout = dict(observer.layout)
+            widths[privileged] = frame["state"].shape[1]
+            assert ("extra/ego_grip_tcp" in layout) is privileged
+            if privileged:
+                names = [k for k, _ in observer.layout]
+                at = sum(w for k, w in observer.layout[:names.index("extra/ego_grip_tcp")])
+                got = frame["state"][0, at:at + 3].cpu().numpy()
+        finally:
+            env.close()
+    ref = gym.make("BagbcPushChair-v1", obs_mode="state_dict", sim_backend="cpu")
+    try:
+        want = ref.reset(seed=3)[0]["extra"]
+        extra_width = sum(int(np.prod(v.shape[1:])) for k, v in want.items()) - 14  # less both hands' poses
+        assert widths[True] - widths[False] == extra_width
+        np.testing.assert_allclose(got, want["ego_grip_tcp"][0].numpy(), atol=1e-4)
+    finally:
+        ref.close()
+
+
 def test_points_seen_from_the_base_or_a_hand_are_the_world_points_moved():
     from bagbc.errors import UserError
     from bagbc.sim.observe import ObsConfig, Observer

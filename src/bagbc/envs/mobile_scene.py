@@ -80,15 +80,26 @@ class MobileDualArmEnv(BaseEnv):
     split_ids: dict[str, tuple[int, ...]] = {}
 
     def __init__(self, *args, robot_uids=ROBOT_UID, split: str = "train", object_ids=None,
-                 reconfiguration_freq=None, num_envs=1, **kwargs):
+                 reconfiguration_freq=None, num_envs=1, privileged: bool = False, **kwargs):
+        """``privileged``: the task's privileged state (what state observations add: the object's
+        pose, the target, what the expert reads) in every observation mode, in extra/*, so that a
+        point-cloud learner can be given it as agent state: a gauge of whether the points or the
+        learner are the limit (benchmarks/chair_state_gauge.py). Not for a policy meant to be
+        deployed: a real robot has no such state."""
         if split not in self.split_ids:
             raise ValueError(f"split must be one of {list(self.split_ids)}, not {split!r}")
         self.split = split
+        self.privileged = bool(privileged)
         self.object_ids = tuple(object_ids) if object_ids is not None else self.split_ids[split]
         if reconfiguration_freq is None:  # a new object every episode (one env); fixed per env when batched
             reconfiguration_freq = 1 if num_envs == 1 else 0
         super().__init__(*args, robot_uids=robot_uids, reconfiguration_freq=reconfiguration_freq,
                          num_envs=num_envs, **kwargs)
+
+    @property
+    def privileged_obs(self) -> bool:
+        """Whether extra/* holds the privileged state: state observations, or ``privileged=True``."""
+        return self.privileged or "state" in self.obs_mode
 
     @property
     def _default_sensor_configs(self):

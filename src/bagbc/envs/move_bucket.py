@@ -186,7 +186,7 @@ class MoveBucketEnv(MobileDualArmEnv):
 
     def _get_obs_extra(self, info: dict):
         obs = super()._get_obs_extra(info)
-        if "state" in self.obs_mode:  # privileged state, for state-based baselines only
+        if self.privileged_obs:  # privileged state: state baselines, or privileged=True (a gauge)
             obs.update(bucket_pose=self.bucket.pose.raw_pose, ball_pos=self.ball.pose.p,
                        platform_pose=self.platform.pose.raw_pose)
         return obs

@@ -9,7 +9,8 @@ within +-0.1 pi of the line through both), facing the chair within +-0.05 pi, ar
 Success: the chair's base within 0.15 m of the target (xy), tilted less than 0.05 pi, and static
 (linear speed < 0.1 m/s, angular < 0.2 rad/s). 200 steps. Masks: chair, target, robot.
 The observation holds the agent state and both hands' poses; where the chair and the target are
-must be read from the point cloud (state observations add them, for state baselines only).
+must be read from the point cloud (state observations add them, for state baselines; so does
+``privileged=True``, for a gauge).
 
 Measured on this 2-core machine, niced (``nice -n 19``) while a training study ran on both cores,
 ``pd_joint_delta_pos``, point clouds through ``bagbc.sim.scene.make_observed_env`` (one 128x128
@@ -187,7 +188,7 @@ class PushChairEnv(MobileDualArmEnv):
 
     def _get_obs_extra(self, info: dict):
         obs = super()._get_obs_extra(info)
-        if "state" in self.obs_mode:  # privileged state, for state-based baselines only
+        if self.privileged_obs:  # privileged state: state baselines, or privileged=True (a gauge)
             seat = self.seat_poses()
             obs.update(chair_pose=self.chair.pose.raw_pose, target_pos=self.target.pose.p,
                        chair_vel=self.chair.root_linear_velocity, seat_pose=seat.raw_pose,
