@@ -230,19 +230,18 @@ def same_recipe(data: Path, recipe: Recipe) -> None:
 def step_limit(run: Path, task: str, given: int | None) -> int | None:
     """The evaluation's episode limit: ``given`` (``--max-steps``) if set; else None (``bagbc eval``'s
     default, 1.2 x the task's longest demonstration) where that is within the task's own limit (the
-    cabinets: 300 of 400 / 500), the task's limit where it is not (the chairs: 240 of 200)."""
+    cabinets: 300 of 400 / 500), the task's limit where it is not (the chairs: 240 of 200). The same
+    limit as ``bagbc eval``'s default, named as the study's earlier evaluations were, so they are reused."""
     if given is not None:
         return given
     model = run / "model" / "model.json"
     if not model.exists():  # not trained yet: nothing to evaluate, and the default is all there is to say
         return None
-    import gymnasium as gym
+    from bagbc.policy import fitted_max_steps
+    from bagbc.tasks import get_task
 
-    import bagbc.envs  # noqa: F401  (registers the tasks' envs and their limits)
-    from bagbc.policy import default_max_steps
-
-    limit = gym.spec(task).max_episode_steps
-    fitted = default_max_steps(json.loads(model.read_text()), task)
+    limit = get_task(task).step_limit
+    fitted = fitted_max_steps(json.loads(model.read_text()), task)
     return None if limit is None or fitted <= limit else limit
 
 

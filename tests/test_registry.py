@@ -65,3 +65,19 @@ def test_a_toy_task_collects_converts_trains_and_evaluates(tmp_path):
     res = evaluate(EvalConfig(model=run, episodes=1, max_steps=3))
     split = res["summary"]["splits"]["all"]
     assert split["episodes"] == 1 and list(split["objects"]) == ["toy-cube"]
+
+
+def test_evaluations_default_never_runs_past_the_tasks_own_limit():
+    from bagbc.policy import default_max_steps
+
+    longest = lambda task, steps: {"demo_length": {task: {"max": steps}}}  # noqa: E731
+    # the chairs' longest demonstration, 193 steps: 1.2 x would be 240, the challenge allows 200
+    assert get_task("BagbcPushChair-v1").step_limit == 200
+    assert default_max_steps(longest("BagbcPushChair-v1", 193), "BagbcPushChair-v1") == 200
+    assert default_max_steps(longest("BagbcPushChair-v1", 120), "BagbcPushChair-v1") == 150
+    assert default_max_steps(longest("BagbcMoveBucket-v1", 199), "BagbcMoveBucket-v1") == 200
+    assert default_max_steps(longest("BagbcOpenDrawer-v1", 250), "BagbcOpenDrawer-v1") == 300
+    # a task without a declared limit follows its demonstrations alone (PushCube-v1 registers 50)
+    assert get_task("PushCube-v1").step_limit is None
+    assert default_max_steps(longest("PushCube-v1", 99), "PushCube-v1") == 120
+    assert default_max_steps({}, "PushCube-v1") == 100

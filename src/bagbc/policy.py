@@ -103,11 +103,19 @@ class PolicyObserver:
 
 
 def default_max_steps(meta: dict, task: str) -> int:
-    """The default step limit: 1.2 x the task's longest demonstration, rounded up to 10 (100 if unknown)."""
+    """The default step limit: 1.2 x the task's longest demonstration, rounded up to 10 (100 if
+    unknown), and never more than the task's own limit (``TaskSpec.step_limit``: the chairs' 193-step
+    demonstration gives 240, the challenge allows 200)."""
+    from bagbc.tasks import get_task
+
+    fitted, limit = fitted_max_steps(meta, task), get_task(task).step_limit
+    return fitted if limit is None else min(fitted, limit)
+
+
+def fitted_max_steps(meta: dict, task: str) -> int:
+    """1.2 x the task's longest demonstration, rounded up to 10 (100 if unknown), whatever the task allows."""
     demo = (meta.get("demo_length") or {}).get(task, {}).get("max")
-    if not demo:
-        return 100
-    return int(math.ceil(1.2 * demo / 10.0) * 10)
+    return int(math.ceil(1.2 * demo / 10.0) * 10) if demo else 100
 
 
 def check_layout(layout, meta: dict, env_id: str) -> None:
@@ -171,7 +179,8 @@ class Policy:
 
     @property
     def max_steps(self) -> int:
-        """``bagbc eval``'s default step limit for this task (1.2 x the longest demonstration)."""
+        """``bagbc eval``'s default step limit for this task (1.2 x the longest demonstration, at most the
+        task's own limit)."""
         return default_max_steps(self.meta, self._task)
 
     # -- the env ----------------------------------------------------------------------------------

@@ -6,7 +6,9 @@ A declaration says everything bagbc's stages need to know of a task:
 - ``expert``: ``solve(env, seed) -> result``, the scripted demonstrator ``bagbc collect`` drives;
 - ``groups``: the :class:`~bagbc.sim.groups.GroupSpec`, which entities form each point-cloud mask;
 - ``splits``: the object splits (training / unseen objects) the env takes as ``split=...``;
-- ``object_name``: how an episode names its object (for per-object results), default the env id.
+- ``object_name``: how an episode names its object (for per-object results), default the env id;
+- ``step_limit``: the task's own episode limit (the challenge's 200 steps for chairs and buckets),
+  which evaluation's default never runs past; None where the demonstrations alone set it.
 
 bagbc's own tasks declare theirs beside their env class (``@register_task(...)`` above
 ``@register_env(...)``, see :mod:`bagbc.envs.open_cabinet`); ManiSkill3's tasks get theirs from one
@@ -44,6 +46,12 @@ class TaskSpec:
     """Object splits the env accepts as ``split=...`` (empty: the task has none)."""
     object_name: Callable | None = field(default=None, compare=False)
     """``object_name(env) -> str``: the object of the env's current episode (None: the env id)."""
+    step_limit: int | None = None
+    """The task's own episode limit: ``bagbc eval``'s default (1.2 x the longest demonstration) is
+    capped at it, so that a success counts only within the task's steps (the chairs' longest
+    demonstration, 193 steps, would give 240 of the challenge's 200). None: no cap; ManiSkill3's
+    stock tasks have none here, since their registered limits (PushCube-v1: 50) are shorter than
+    what bagbc's experts take (50-99 steps on PushCube)."""
 
     def episode_object(self, env) -> str:
         """The name of the object in ``env``'s current episode."""
@@ -56,10 +64,11 @@ _TASKS: dict[str, TaskSpec] = {}
 
 
 def register_task(env_id: str, *, expert: Callable | None = None, groups: GroupSpec = FALLBACK_GROUPS,
-                  splits=(), object_name: Callable | None = None, expert_control_mode: str = "pd_joint_pos"):
+                  splits=(), object_name: Callable | None = None, expert_control_mode: str = "pd_joint_pos",
+                  step_limit: int | None = None):
     """Declare a task. Registers at once, and returns a class decorator that leaves the class as
     it is, so a declaration can sit above an env class (or stand alone, as in a table)."""
-    _TASKS[env_id] = TaskSpec(env_id, expert, expert_control_mode, groups, tuple(splits), object_name)
+    _TASKS[env_id] = TaskSpec(env_id, expert, expert_control_mode, groups, tuple(splits), object_name, step_limit)
 
     def keep(cls):
         return cls

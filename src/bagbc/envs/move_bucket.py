@@ -104,14 +104,17 @@ def bucket_object(env) -> str:
     return env.unwrapped.bagbc_object_id[0]
 
 
+#: The challenge's episode limit: the env's and evaluation's (see TaskSpec.step_limit).
+STEP_LIMIT = 200
+
 #: The challenge's three masks: the bucket (body and handle), the platform, the robot.
 BUCKET_GROUPS = GroupSpec(("bucket", "platform", "robot"), (("@attr:bucket_links",), ("platform",), ROBOT))
 
 
 @register_task("BagbcMoveBucket-v1", expert=solve_move_bucket, expert_control_mode=EXPERT_CONTROL_MODE,
                groups=BUCKET_GROUPS, splits=tuple(SPLIT_IDS),
-               object_name=bucket_object)
-@register_env("BagbcMoveBucket-v1", max_episode_steps=200)
+               object_name=bucket_object, step_limit=STEP_LIMIT)
+@register_env("BagbcMoveBucket-v1", max_episode_steps=STEP_LIMIT)
 class MoveBucketEnv(MobileDualArmEnv):
     """Move the bucket, its ball inside, onto the platform (see the module doc)."""
 

@@ -247,14 +247,21 @@ class _CabinetEnv(BaseEnv):
 CABINET_GROUPS = GroupSpec(("handle", "target", "robot"), (("@attr:target_handle",), ("@attr:target_link",), ROBOT))
 
 
+#: The episode limits, the env's and evaluation's (TaskSpec.step_limit): more than the challenge's
+#: 200 steps, room for bagbc's expert (evaluation's default on the drawer study's demonstrations:
+#: 300 steps, README).
+DRAWER_STEPS = 400
+DOOR_STEPS = 500
+
+
 def cabinet_object(env) -> str:
     """The episode's cabinet, e.g. 'drawer-3' (the first sub-scene's, with several)."""
     return env.unwrapped.bagbc_object_id[0]
 
 
 @register_task("BagbcOpenDrawer-v1", expert=solve_cabinet, expert_control_mode=EXPERT_CONTROL_MODE,
-               groups=CABINET_GROUPS, splits=tuple(SPLIT_IDS), object_name=cabinet_object)
-@register_env("BagbcOpenDrawer-v1", max_episode_steps=400)
+               groups=CABINET_GROUPS, splits=tuple(SPLIT_IDS), object_name=cabinet_object, step_limit=DRAWER_STEPS)
+@register_env("BagbcOpenDrawer-v1", max_episode_steps=DRAWER_STEPS)
 class OpenDrawerEnv(_CabinetEnv):
     """Open the target drawer of a procedural cabinet to 90% of its travel."""
 
@@ -262,8 +269,8 @@ class OpenDrawerEnv(_CabinetEnv):
 
 
 @register_task("BagbcOpenDoor-v1", expert=solve_cabinet, expert_control_mode=EXPERT_CONTROL_MODE,
-               groups=CABINET_GROUPS, splits=tuple(SPLIT_IDS), object_name=cabinet_object)
-@register_env("BagbcOpenDoor-v1", max_episode_steps=500)
+               groups=CABINET_GROUPS, splits=tuple(SPLIT_IDS), object_name=cabinet_object, step_limit=DOOR_STEPS)
+@register_env("BagbcOpenDoor-v1", max_episode_steps=DOOR_STEPS)
 class OpenDoorEnv(_CabinetEnv):
     """Open the target door of a procedural cabinet to 90% of its swing."""
 

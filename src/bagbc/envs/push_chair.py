@@ -120,13 +120,16 @@ def chair_object(env) -> str:
     return env.unwrapped.bagbc_object_id[0]
 
 
+#: The challenge's episode limit: the env's and evaluation's (see TaskSpec.step_limit).
+STEP_LIMIT = 200
+
 #: The challenge's three masks: the chair (all its links), the target marker, the robot.
 CHAIR_GROUPS = GroupSpec(("chair", "target", "robot"), (("@attr:chair_links",), ("target",), ROBOT))
 
 
 @register_task("BagbcPushChair-v1", expert=solve_push_chair, expert_control_mode=EXPERT_CONTROL_MODE, groups=CHAIR_GROUPS, splits=tuple(SPLIT_IDS),
-               object_name=chair_object)
-@register_env("BagbcPushChair-v1", max_episode_steps=200)
+               object_name=chair_object, step_limit=STEP_LIMIT)
+@register_env("BagbcPushChair-v1", max_episode_steps=STEP_LIMIT)
 class PushChairEnv(MobileDualArmEnv):
     """Push the swivel chair onto the target marker (see the module doc)."""
 

@@ -37,7 +37,8 @@ class EvalConfig:
     seeds: list[int] = field(default_factory=lambda: [0])
     """Evaluation seeds (rounds); results are reported as mean ± std over them."""
     max_steps: int | None = None
-    """Step limit per episode (default: 1.2 x the longest demonstration, rounded up to 10)."""
+    """Step limit per episode (default: 1.2 x the longest demonstration, rounded up to 10, at most the
+    task's own limit: 200 steps for chairs and buckets)."""
     until_success: bool = True
     """End an episode at its first success (the challenge's measure, success once); off: run every
     episode to the step limit, so that success at the end is meaningful too."""

@@ -190,7 +190,8 @@ class TrainConfig:
     dagger_rounds: tyro.conf.Suppress[int] = 1
     """Distillation: DAgger rounds (round 0 rolls the teacher out, later ones the student)."""
     dagger_max_steps: tyro.conf.Suppress[int | None] = None
-    """Distillation: step limit of a DAgger episode (default: evaluation's, 1.2 x the longest demonstration)."""
+    """Distillation: step limit of a DAgger episode (default: evaluation's, 1.2 x the longest demonstration,
+    at most the task's own limit)."""
     config: Path | None = None
     """Start from a saved run's config (RUN/run.json or RUN): rerun it, or change it with the options
     given here, which override the saved ones (e.g. --config runs/a/run.json --out runs/b --seed 1)."""

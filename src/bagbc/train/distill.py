@@ -82,7 +82,8 @@ class DistillConfig:
     """DAgger rounds: the steps are split into this many segments; before each, its episodes are
     rolled out (round 0 by the teacher, later rounds by the student trained so far)."""
     dagger_max_steps: int | None = None
-    """Step limit of a DAgger episode (default: evaluation's, 1.2 x the longest demonstration)."""
+    """Step limit of a DAgger episode (default: evaluation's, 1.2 x the longest demonstration, at most the
+    task's own limit)."""
     model: ModelOverrides = field(default_factory=ModelOverrides)
     """Architecture overrides of the student."""
     seed: int | None = None
