@@ -84,6 +84,8 @@ def test_a_demonstration_goes_through_the_whole_flow(tmp_path, env_id):
     assert r.returncode == 0, r.stdout + r.stderr
     index = json.loads((raw / f"{env_id}.json").read_text())
     assert len(index["episodes"]) == 1 and index["bagbc_collect"]["expert_control_mode"] == "pd_joint_delta_pos"
+    # the expert gets the task's own 200 steps, not the 500 a task without a declared limit gets
+    assert index["env_info"]["max_episode_steps"] == get_task(env_id).step_limit == 200
     ds = tmp_path / "ds"
     r = run_cli("convert", str(raw / f"{env_id}.h5"), "--out", str(ds), "--obs.points", "128", "--obs.camera", "32",
                 "32")

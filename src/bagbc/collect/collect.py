@@ -22,6 +22,9 @@ from pathlib import Path
 
 from bagbc.errors import UserError
 
+#: A demonstration's step limit where the task declares none (TaskSpec.step_limit): ManiSkill3's
+#: planners need more than some tasks' registered 50 (PushCube-v1's expert takes 50-99 steps).
+UNDECLARED_STEPS = 500
 
 @dataclass
 class CollectConfig:
@@ -37,8 +40,10 @@ class CollectConfig:
     """First episode seed; seeds that fail are skipped and the next one tried."""
     procs: int = 1
     """Parallel worker processes (each its own CPU simulator)."""
-    max_episode_steps: int = 500
-    """Step limit per demonstration (the planners need more than some tasks' default 50)."""
+    max_episode_steps: int | None = None
+    """Step limit per demonstration (default: the task's own limit where it declares one, 200 for chairs
+    and buckets, so that a kept demonstration is a success by the task's rules; else
+    :data:`UNDECLARED_STEPS`, 500)."""
     max_attempts: int | None = None
     """Stop after this many seeds in all (default: 3 x episodes + 10)."""
     split: str | None = None
@@ -151,7 +156,7 @@ def collect(cfg: CollectConfig) -> Path:
     if cfg.max_attempts is not None and cfg.max_attempts < cfg.episodes and not cfg.allow_fewer:
         raise UserError(f"--max-attempts {cfg.max_attempts} cannot give {cfg.episodes} demonstrations; "
                         "raise it, or pass --allow-fewer")
-    if cfg.max_episode_steps < 1:
+    if cfg.max_episode_steps is not None and cfg.max_episode_steps < 1:
         raise UserError("--max-episode-steps must be at least 1")
     check_env_id(cfg.env)
     quiet_maniskill()
@@ -186,6 +191,7 @@ def collect(cfg: CollectConfig) -> Path:
     tmp = out_dir / f".bagbc-collect-{cfg.env}-{os.getpid()}-{int(time.time() * 1000)}"
     tmp.mkdir()
     procs = min(cfg.procs, cfg.episodes)
+    steps = cfg.max_episode_steps or spec.step_limit or UNDECLARED_STEPS
     attempts_total = cfg.max_attempts or 3 * cfg.episodes + 10
     jobs = []
     for i in range(procs):
@@ -198,7 +204,7 @@ def collect(cfg: CollectConfig) -> Path:
                 quota=quota,
                 max_attempts=max(1, attempts_total // procs),
                 part=str(tmp / f"part{i}.h5"),
-                max_episode_steps=cfg.max_episode_steps,
+                max_episode_steps=steps,
                 env_kwargs=env_kwargs,
                 action_noise=cfg.action_noise,
             )
