@@ -118,13 +118,12 @@ def main() -> None:
     from bagbc.envs.cabinet_expert import CONTROL_MODE, CabinetScene, expert_action
     from bagbc.sim.make import make_env
     from bagbc.streams import action_noise_rng
-
-    import gymnasium as gym
+    from bagbc.tasks import get_task
 
     task = TASKS[args.task]
     cabinet_expert.ALIGN_TOL *= args.align_scale  # read by expert_action at every call
     cabinet_expert.ROT_TOL *= args.align_scale
-    limit = gym.spec(task).max_episode_steps  # what the env registers (make_env's env.spec has none)
+    limit = get_task(task).step_limit  # the task's own limit, declared once with its class (400 / 500)
     def observed(env, obs) -> np.ndarray:
         """The learner's input: the env's state vector, with --relative the handle relative to the tool."""
         o = obs[0].cpu().numpy()
