@@ -26,6 +26,7 @@ from bagbc.errors import UserError
 #: planners need more than some tasks' registered 50 (PushCube-v1's expert takes 50-99 steps).
 UNDECLARED_STEPS = 500
 
+
 @dataclass
 class CollectConfig:
     """Collect expert demonstrations (ManiSkill3 .h5 + .json)."""
