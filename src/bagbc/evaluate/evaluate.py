@@ -310,21 +310,32 @@ def _save_video(frames: list, path: Path) -> None:
 
 
 def results_folder(cfg: EvalConfig, env_id: str) -> Path:
-    """Where ``bagbc eval`` writes results.json (and videos): --out, else
-    MODEL/eval/<:func:`eval_name` of the settings>, so that each evaluation keeps its own results."""
-    return Path(cfg.out or Path(cfg.model) / "eval" / eval_name(env_id, cfg.split, cfg.episodes, list(cfg.seeds),
-                                                                 cfg.max_steps, cfg.until_success))
+    """Where ``bagbc eval`` writes results.json (and videos): --out, else the model's evaluation
+    folder (:func:`bagbc.model.io.eval_home`) / <:func:`eval_name` of the settings>, so that each
+    evaluation keeps its own results."""
+    if cfg.out is not None:
+        return Path(cfg.out)
+    from bagbc.model.io import eval_home, find_model_folder
+
+    return eval_home(find_model_folder(cfg.model)) / eval_name(env_id, cfg.split, cfg.episodes, list(cfg.seeds),
+                                                               cfg.max_steps, cfg.until_success)
 
 
 def reusable_results(cfg: EvalConfig, env_id: str) -> dict | None:
-    """The existing results of an evaluation with these settings (None: there are none, or
-    --overwrite); results of other settings where these would go are refused."""
+    """The existing results of an evaluation with these settings of this very model (its weights'
+    hash), None when there are none or with --overwrite. Results of other settings where these
+    would go are refused; results of another model are refused under --out and replaced in the
+    model's own evaluation folder (the run trained on since)."""
+    from bagbc.model.io import find_model_folder, weights_hash
+
     path = results_folder(cfg, env_id) / "results.json"
     if not path.exists():
         return None
     try:
         res = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
+        if not isinstance(res, dict):
+            res = None
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
         res = None
     if cfg.overwrite:
         return None
@@ -335,7 +346,23 @@ def reusable_results(cfg: EvalConfig, env_id: str) -> dict | None:
         diff = "; ".join(f"{k}: there {have[k]!r}, asked {want[k]!r}" for k in want if want[k] != have[k])
         raise UserError(f"{path} holds an evaluation with other settings ({diff}); choose another --out "
                         "or pass --overwrite to replace it")
-    return res
+    return res if same_model(res, weights_hash(find_model_folder(cfg.model)), path, cfg.out is not None) else None
+
+
+def same_model(res: dict, here: str, path: Path, explicit_out: bool) -> bool:
+    """Whether results measured the model whose weights hash to ``here``. Another model's results
+    are refused under an explicit --out; in the model's own evaluation folder they are of an earlier
+    state of it (a run trained on since) and are measured again."""
+    if res.get("model_sha256") == here:
+        return True
+    was = str(res.get("model_sha256") or "unrecorded")[:12]
+    if explicit_out:
+        raise UserError(f"{path} holds the evaluation of another model ({res.get('model', '?')}, weights {was}; "
+                        f"this one {here[:12]}); choose another --out or pass --overwrite to replace it")
+    from bagbc.progress import console
+
+    console.print(f"{path} measured another state of this model (weights {was}, now {here[:12]}): evaluating again")
+    return False
 
 
 def _write_json_atomic(path: Path, obj) -> None:
@@ -344,23 +371,43 @@ def _write_json_atomic(path: Path, obj) -> None:
     os.replace(tmp, path)
 
 
+def _default_env(folder: Path) -> str:
+    """The model's task, read from its model.json (a multi-task model needs --env)."""
+    from bagbc.model.io import read_meta
+
+    tasks = read_meta(folder).get("tasks") or []
+    if len(tasks) != 1:
+        raise UserError(f"a multi-task model: choose --env from {', '.join(map(str, tasks))}")
+    return tasks[0]
+
+
 def evaluate(cfg: EvalConfig) -> dict:
+    """``bagbc eval``: the evaluation of these settings, reused when its results exist for this very
+    model; the results folder is locked while it is written (one writer per folder)."""
+    from bagbc.lock import folder_lock
     from bagbc.model.io import find_model_folder
-    from bagbc.policy import Policy
-    from bagbc.progress import console
 
     check_args(cfg)  # before loading the model
     folder = find_model_folder(cfg.model)
     if cfg.offline is not None:
-        return evaluate_offline(cfg, folder)
-    policy = Policy.load(folder, cfg.device)
-    model, meta = policy.model, policy.meta
-    env_id = cfg.env
-    if env_id is None:
-        if len(meta["tasks"]) > 1:
-            raise UserError(f"a multi-task model: choose --env from {', '.join(meta['tasks'])}")
-        env_id = meta["tasks"][0]
+        from bagbc.evaluate.offline import offline_results
+
+        out = Path(cfg.out) if cfg.out else offline_results(folder, cfg.offline).parent
+        with folder_lock(out, "bagbc eval"):
+            return evaluate_offline(cfg, folder)
+    env_id = cfg.env or _default_env(folder)
     out = results_folder(cfg, env_id)
+    with folder_lock(out, "bagbc eval"):
+        return _evaluate_in(cfg, folder, env_id, out)
+
+
+def _evaluate_in(cfg: EvalConfig, folder: Path, env_id: str, out: Path) -> dict:
+    from bagbc.model.io import weights_hash
+    from bagbc.policy import Policy
+    from bagbc.progress import console
+
+    policy = Policy.load(folder, cfg.device)
+    model = policy.model
     title = (f"{env_id}: {model.cfg.members}-member policy, {cfg.episodes} episodes x {len(cfg.seeds)} seed(s), "
              "limit {} steps")
     old = reusable_results(cfg, env_id)
@@ -380,7 +427,8 @@ def evaluate(cfg: EvalConfig) -> dict:
         if created is not None:  # leave no empty folder behind
             shutil.rmtree(created, ignore_errors=True)
         raise
-    res.update(model=str(folder.resolve()), config={k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()},
+    res.update(model=str(folder.resolve()), model_sha256=weights_hash(folder), model_step=policy.meta.get("step"),
+               config={k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()},
                wall_seconds=time.time() - t0)
     _write_json_atomic(out / "results.json", res)
     print_table(res["summary"], title.format(res["max_steps"]), model.cfg.members)
@@ -393,6 +441,7 @@ def evaluate_offline(cfg: EvalConfig, folder: Path) -> dict:
     """``bagbc eval MODEL --offline DATASET`` (see :mod:`bagbc.evaluate.offline`)."""
     from bagbc.data.dataset import Dataset
     from bagbc.evaluate.offline import offline_error, offline_results, summary_lines
+    from bagbc.model.io import weights_hash
     from bagbc.policy import Policy
     from bagbc.progress import console
 
@@ -401,17 +450,25 @@ def evaluate_offline(cfg: EvalConfig, folder: Path) -> dict:
     meta = policy.meta
     if ds.task not in meta["tasks"]:
         raise UserError(f"{cfg.offline} holds {ds.task} demonstrations; the model acts on {', '.join(meta['tasks'])}")
-    path = Path(cfg.out) / "results.json" if cfg.out else offline_results(cfg.model, cfg.offline)
+    path = Path(cfg.out) / "results.json" if cfg.out else offline_results(folder, cfg.offline)
     out = path.parent
+    here = weights_hash(folder)
     if path.exists() and not cfg.overwrite:
-        res = json.loads(path.read_text())
-        console.print("\n".join(summary_lines(res)))
-        console.print(f"reusing the offline evaluation of this dataset (pass --overwrite to run it again); results -> {path}")
-        return res
+        try:
+            res = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+            raise UserError(f"{path} is unreadable; pass --overwrite to evaluate again") from None
+        if not isinstance(res, dict):
+            raise UserError(f"{path} is not a results file; pass --overwrite to evaluate again")
+        if same_model(res, here, path, cfg.out is not None):
+            console.print("\n".join(summary_lines(res)))
+            console.print(f"reusing the offline evaluation of this dataset (pass --overwrite to run it again); "
+                          f"results -> {path}")
+            return res
     policy = Policy(policy.model, meta, task=ds.task, device=policy.device)
     t0 = time.time()
     res = offline_error(policy, ds)
-    res.update(model=str(folder.resolve()), offline=True, wall_seconds=time.time() - t0)
+    res.update(model=str(folder.resolve()), model_sha256=here, offline=True, wall_seconds=time.time() - t0)
     out.mkdir(parents=True, exist_ok=True)
     _write_json_atomic(path, res)
     console.print("\n".join(summary_lines(res)))

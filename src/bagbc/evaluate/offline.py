@@ -28,17 +28,22 @@ from bagbc.sim.observe import obs_config
 
 def offline_results(model: Path, data: Path) -> Path:
     """Where ``bagbc eval MODEL --offline DATA`` keeps its results by default:
-    ``MODEL/eval/offline-<dataset folder>-<first 8 of its content hash>/results.json``."""
+    ``<the model's evaluation folder>/offline-<dataset folder>-<first 8 of its content hash>/results.json``."""
     from bagbc.data.format import recorded_content_hash
 
+    from bagbc.model.io import eval_home, find_model_folder
+
     tag = (recorded_content_hash(data) or hashlib.sha256(str(Path(data).resolve()).encode()).hexdigest())[:8]
-    return Path(model) / "eval" / f"offline-{Path(data).resolve().name}-{tag}" / "results.json"
+    home = eval_home(find_model_folder(model))
+    return home / f"offline-{Path(data).resolve().name}-{tag}" / "results.json"
 
 
 def recorded_offline_results(model: Path, data: Path, split: str) -> list[Path]:
     """The results :func:`offline_results` placed for a dataset at ``data``'s folder name whose
     episodes were of ``split``, found without the dataset (its content hash names the folder)."""
-    found = sorted(Path(model).glob(f"eval/offline-{Path(data).name}-*/results.json"))
+    from bagbc.model.io import eval_home, find_model_folder
+
+    found = sorted(eval_home(find_model_folder(model)).glob(f"offline-{Path(data).name}-*/results.json"))
     return [p for p in found if json.loads(p.read_text()).get("split") == split]
 
 

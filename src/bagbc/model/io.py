@@ -60,6 +60,44 @@ def find_model_folder(path: Path) -> Path:
     raise UserError(f"{path} holds no bagbc model (no {WEIGHTS} in it, in model/, or in a checkpoint)")
 
 
+def weights_hash(folder: Path) -> str:
+    """The sha256 of a model folder's weights file: the identity of what an evaluation measured."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(Path(folder) / WEIGHTS, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def eval_home(folder: Path) -> Path:
+    """Where the evaluations of the model in ``folder`` live by default: never inside something that
+    is replaced or rotated (a model folder is replaced when saved again, a checkpoint is rotated).
+    RUN/model -> RUN/eval; RUN/checkpoints/step_N/model -> RUN/eval/step_N; RUN/best -> RUN/eval/best;
+    a model folder on its own -> FOLDER/eval."""
+    folder = Path(folder)
+    if folder.parent.name.startswith("step_") and folder.parent.parent.name == "checkpoints":
+        return folder.parent.parent.parent / "eval" / folder.parent.name
+    if folder.name == "model":
+        return folder.parent / "eval"
+    if (folder.parent / "run.json").exists():
+        return folder.parent / "eval" / folder.name
+    return folder / "eval"
+
+
+def read_meta(folder: Path) -> dict:
+    """A model folder's model.json, checked to be a JSON object."""
+    path = Path(folder) / META
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise UserError(f"{path} is unreadable ({type(e).__name__}); the model folder is damaged") from None
+    if not isinstance(meta, dict):
+        raise UserError(f"{path} is not a JSON object; the model folder is damaged")
+    return meta
+
+
 def load_model(path: Path, device: str | torch.device = "cpu") -> tuple[StackedModel, dict]:
     """The model (of the family its config names) and its meta."""
     from safetensors.torch import load_file

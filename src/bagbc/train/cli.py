@@ -13,13 +13,16 @@ def train(cfg: TrainConfig) -> Path:
         from bagbc.train.config import apply_saved_config
 
         cfg = apply_saved_config(cfg)
-    if cfg.ray is not None:
-        from bagbc.scale.ray_train import train_on_ray
+    from bagbc.lock import folder_lock
 
-        return train_on_ray(cfg)
-    from bagbc.train.run import train_here
+    with folder_lock(cfg.resume if cfg.resume is not None else cfg.out, "bagbc train"):
+        if cfg.ray is not None:
+            from bagbc.scale.ray_train import train_on_ray
 
-    return train_here(cfg)
+            return train_on_ray(cfg)
+        from bagbc.train.run import train_here
+
+        return train_here(cfg)
 
 
 from bagbc.train.distill import COMMANDS as _DISTILL  # noqa: E402

@@ -78,8 +78,8 @@ def prepare_run(cfg: TrainConfig) -> tuple[TrainConfig, Path, bool]:
             if not was_given(path):
                 continue
             v, have = _at(given, path), _at(saved, path)
-            if k == "data" and v:
-                v = [str(Path(p).resolve()) for p in v]
+            if k == "data":  # the data is checked by content (its hashes), not by path: see _resume
+                continue
             if v != have:
                 diffs.append(f"{path}: run has {have!r}, given {v!r}")
     if diffs:
@@ -90,6 +90,8 @@ def prepare_run(cfg: TrainConfig) -> tuple[TrainConfig, Path, bool]:
             continue
         if was_given(k) or k not in saved:  # else the run's own value (its --log-every, ...)
             setattr(merged, k, getattr(cfg, k))
+    if was_given("data"):
+        merged.data = cfg.data
     merged.resume, merged.out = run, run
     check_arguments(merged)
     return merged, run, True
@@ -114,6 +116,12 @@ def _resume(learner, run: Path, meta: dict, device) -> int:
     saved_model, saved_meta, state = load_checkpoint(ck, device)
     if saved_model.cfg != learner.model.cfg:
         raise UserError(f"{run}: its checkpoint's model differs from this config's")
+    trained_on = [d.get("content_hash") for d in saved_meta.get("datasets", [])]
+    given = [d["content_hash"] for d in meta["datasets"]]
+    if trained_on != given:
+        raise UserError(f"{run} was trained on other data (content hashes "
+                        f"{', '.join(str(h)[:12] for h in trained_on)}; given {', '.join(h[:12] for h in given)}): "
+                        "resume with the data it was trained on (a moved copy is fine), or train a new run")
     if saved_meta.get("group_names") != meta["group_names"]:
         raise UserError(f"the datasets' groups {meta['group_names']} differ from the run's {saved_meta.get('group_names')}")
     learner.load_trainer_state(saved_model.state_dict(), state)

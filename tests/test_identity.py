@@ -1,0 +1,149 @@
+"""Results that know what made them: an evaluation tied to its model's weights, a run tied to its
+data, results never inside what is rotated, one writer per folder."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from conftest import TINY_MODEL, run_cli
+
+EVAL = ["--episodes", "1", "--max-steps", "3"]
+NAME = "PickCube-v1-all-1ep-seeds0-3-steps-once"
+
+
+def _train(data, out, *extra):
+    r = run_cli("train", "--data", str(data), "--out", str(out), "--preset", "cpu-small", "--batch-size", "8",
+                "--steps", "20", "--checkpoint-every", "10", "--keep", "2", "--val-fraction", "0", *TINY_MODEL,
+                *extra)
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+def _as_if_killed_at_step_10(run):
+    """What a run killed between its checkpoints at steps 10 and 20 leaves: no final model, the
+    checkpoint of step 10 its latest."""
+    ck = run / "checkpoints"
+    shutil.rmtree(run / "model")
+    shutil.rmtree(ck / "step_0000020")
+    (ck / "latest").write_text("step_0000010")
+
+
+@pytest.fixture(scope="module")
+def stopped(pick_small, tmp_path_factory):
+    """A run trained to step 20 that keeps its checkpoints of steps 10 and 20; the tests make copies
+    of it stopped at step 10."""
+    base = tmp_path_factory.mktemp("identity")
+    return _train(pick_small, base / "run")
+
+
+def _stopped_copy(stopped, dest):
+    shutil.copytree(stopped, dest)
+    _as_if_killed_at_step_10(dest)
+    return dest
+
+
+def test_an_evaluation_is_never_reused_for_another_state_of_its_model(stopped, tmp_path):
+    run = _stopped_copy(stopped, tmp_path / "run")
+    assert run_cli("eval", str(run), *EVAL).returncode == 0
+    early = run / "eval" / "step_0000010" / NAME / "results.json"
+    res10 = json.loads(early.read_text())
+    assert res10["model_step"] == 10 and len(res10["model_sha256"]) == 64
+    r = run_cli("train", "--resume", str(run), "--keep", "1")
+    assert r.returncode == 0, r.stderr
+    assert not (run / "checkpoints" / "step_0000010").exists()  # rotated away by --keep 1 ...
+    assert json.loads(early.read_text()) == res10  # ... and its evaluation kept
+    r = run_cli("eval", str(run), *EVAL)
+    assert r.returncode == 0 and "reusing" not in r.stdout + r.stderr
+    final = json.loads((run / "eval" / NAME / "results.json").read_text())
+    assert final["model_step"] == 20 and final["model_sha256"] != res10["model_sha256"]
+    # results in the model's own folder recorded for other weights are measured again
+    path = run / "eval" / NAME / "results.json"
+    path.write_text(json.dumps({**final, "model_sha256": "0" * 64}))
+    r = run_cli("eval", str(run), *EVAL)
+    assert r.returncode == 0 and "evaluating again" in r.stdout + r.stderr
+    assert json.loads(path.read_text())["model_sha256"] == final["model_sha256"]
+
+
+def test_a_shared_out_folder_refuses_another_models_results(stopped, tmp_path):
+    a = stopped
+    b = _stopped_copy(stopped, tmp_path / "b")  # its latest checkpoint: other weights than a's final model
+    shared = tmp_path / "shared"
+    assert run_cli("eval", str(a), *EVAL, "--out", str(shared)).returncode == 0
+    before = (shared / "results.json").read_text()
+    r = run_cli("eval", str(b), *EVAL, "--out", str(shared))
+    assert r.returncode == 2 and "another model" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert (shared / "results.json").read_text() == before
+    assert run_cli("eval", str(a), *EVAL, "--out", str(shared)).returncode == 0  # the same model: reused
+    r = run_cli("eval", str(b), *EVAL, "--out", str(shared), "--overwrite")
+    assert r.returncode == 0, r.stderr
+    assert json.loads((shared / "results.json").read_text())["model_step"] == 10
+
+
+def test_resume_refuses_other_data_at_the_same_path(stopped, pick_raw, pick_small, tmp_path):
+    from bagbc.convert.convert import ConvertConfig, convert
+    from bagbc.sim.observe import ObsConfig
+
+    data = tmp_path / "data"
+    shutil.copytree(pick_small, data)
+    run = _train(data, tmp_path / "run")
+    _as_if_killed_at_step_10(run)
+    shutil.rmtree(data)  # another conversion (fewer episodes) where the data was
+    convert(ConvertConfig(raw=pick_raw, out=data, control_mode="pd_ee_delta_pos", max_episodes=2,
+                          obs=ObsConfig(points=256, camera=(64, 64))))
+    r = run_cli("train", "--resume", str(run))
+    assert r.returncode == 2 and "trained on other data" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert not (run / "model").exists()
+    hashes = [d["content_hash"] for d in json.loads((run / "run.json").read_text())["datasets"]]
+    # a moved copy of the data it was trained on resumes
+    moved = tmp_path / "moved"
+    shutil.copytree(pick_small, moved)
+    r = run_cli("train", "--resume", str(run), "--data", str(moved))
+    assert r.returncode == 0, r.stderr
+    assert [d["content_hash"] for d in json.loads((run / "run.json").read_text())["datasets"]] == hashes
+
+
+HOLD = """
+import sys, time
+from pathlib import Path
+from bagbc.lock import folder_lock
+with folder_lock(Path(sys.argv[1]), "a test holder"):
+    print("held", flush=True)
+    time.sleep(120)
+"""
+
+
+def _holder(folder):
+    p = subprocess.Popen([sys.executable, "-c", HOLD, str(folder)], stdout=subprocess.PIPE, text=True)
+    assert p.stdout.readline().strip() == "held"
+    return p
+
+
+def test_a_second_writer_of_a_folder_is_refused_with_the_first_ones_pid(stopped, pick_small, tmp_path):
+    out = tmp_path / "cc"
+    holder = _holder(out)
+    try:
+        r = run_cli("train", "--data", str(pick_small), "--out", str(out), "--steps", "2", *TINY_MODEL)
+        assert r.returncode == 2 and f"pid {holder.pid}" in r.stderr and "Traceback" not in r.stderr, r.stderr
+        assert not out.exists()
+        shared = tmp_path / "shared"
+        h2 = _holder(shared)
+        try:
+            r = run_cli("eval", str(stopped), *EVAL, "--out", str(shared))
+            assert r.returncode == 2 and f"pid {h2.pid}" in r.stderr, r.stderr
+            assert not (shared / "results.json").exists()
+        finally:
+            h2.kill()
+    finally:
+        holder.send_signal(signal.SIGKILL)  # the kernel releases the lock of a killed process
+        holder.wait()
+    time.sleep(0.1)
+    r = run_cli("train", "--data", str(pick_small), "--out", str(out), "--steps", "2", "--batch-size", "8",
+                *TINY_MODEL)
+    assert r.returncode == 0, r.stderr
+    assert not (tmp_path / ".cc.lock").exists()  # a lock released on exit leaves no file behind
