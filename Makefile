@@ -2,7 +2,7 @@
 VENV    ?= .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.bagbc-installed
-EXTRAS  ?= ray,wandb
+EXTRAS  ?= ray,wandb,stats
 
 .PHONY: setup test demo bench clean cabinets mobile-study
 

@@ -147,7 +147,7 @@ def main() -> None:
     from bagbc import Policy
     from bagbc.envs import chair_expert
     from bagbc.errors import UserError
-    from bagbc.evaluate.evaluate import wilson_interval
+    from bagbc.stats import wilson_interval
 
     if args.grasp_depth is not None:
         if not 0.0 <= args.grasp_depth < 0.1:

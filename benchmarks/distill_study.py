@@ -105,7 +105,8 @@ def main(argv: list[str] | None = None) -> dict:
     os.environ.setdefault("BAGBC_PROGRESS", "0")
 
     from bagbc.demo import DemoConfig, demo
-    from bagbc.evaluate.evaluate import EvalConfig, wilson_interval
+    from bagbc.evaluate.evaluate import EvalConfig
+    from bagbc.stats import wilson_interval
     from bagbc.stages import evaluate_unless_done, train_unless_done
     from bagbc.train.distill import DistillConfig, student_config
 

@@ -30,9 +30,10 @@ def test_generation_is_deterministic_and_varied():
 
 def test_splits_are_fixed_and_disjoint():
     assert set(TRAIN_IDS).isdisjoint(TEST_IDS)
-    assert set(VAL_IDS).isdisjoint(TRAIN_IDS) and set(VAL_IDS).isdisjoint(TEST_IDS) and len(VAL_IDS) == 10
-    assert len(TEST_IDS) == 10 and len(TRAIN_IDS) >= 30
-    assert SPLIT_IDS["test"] == tuple(range(1000, 1010))
+    assert set(VAL_IDS).isdisjoint(TRAIN_IDS) and set(VAL_IDS).isdisjoint(TEST_IDS) and len(VAL_IDS) == 50
+    assert len(TEST_IDS) == 50 and len(TRAIN_IDS) >= 30
+    # the ten test and validation cabinets of earlier studies stay a subset, for comparison
+    assert SPLIT_IDS["test"][:10] == tuple(range(1000, 1010)) and SPLIT_IDS["val"][:10] == tuple(range(2000, 2010))
 
 
 @pytest.mark.parametrize("env_id,kind", [("BagbcOpenDrawer-v1", "drawer"), ("BagbcOpenDoor-v1", "door")])
@@ -92,6 +93,28 @@ def test_splits_draw_their_own_cabinets():
         seen[split] = ids
         env.close()
     assert seen["train"] <= set(TRAIN_IDS) and seen["test"] <= set(TEST_IDS)
+
+
+def test_balanced_episodes_name_their_object_and_keep_the_seeds_start():
+    """Episode i of a balanced split runs object i mod K; the rest of its start (target part, pose
+    jitter) is the episode seed's, exactly as when the object is drawn."""
+    from bagbc.envs.objects import OBJECT_OPTION
+    from bagbc.evaluate.evaluate import balanced_objects
+
+    env = gym.make("BagbcOpenDrawer-v1", obs_mode="none", sim_backend="cpu", split="val")
+    u = env.unwrapped
+    k = len(VAL_IDS)
+    for i in [0, 1, k - 1, k, k + 3]:
+        env.reset(seed=100 + i, options={OBJECT_OPTION: balanced_objects(k + 4)[i]})
+        assert u.specs[0].cabinet_id == VAL_IDS[i % k]
+    env.reset(seed=7)
+    drawn, state = u.specs[0].cabinet_id, u.get_state_dict()
+    env.reset(seed=7, options={OBJECT_OPTION: VAL_IDS.index(drawn)})
+    again = u.get_state_dict()
+    for key in ("actors", "articulations"):
+        for name, v in state[key].items():
+            assert torch.equal(v, again[key][name]), name
+    env.close()
 
 
 @pytest.mark.parametrize("env_id", ["BagbcOpenDrawer-v1", "BagbcOpenDoor-v1"])

@@ -8,7 +8,8 @@ import os
 
 from conftest import run_cli
 
-from bagbc.evaluate.evaluate import binomial_se, eval_name, summarize, wilson_interval
+from bagbc.evaluate.evaluate import eval_name, summarize
+from bagbc.stats import binomial_se, wilson_interval
 
 
 def _run(path, seed, evals, members=1):

@@ -25,8 +25,8 @@ from bagbc.streams import cabinet_rng
 
 TRAIN_COUNT = 40
 TRAIN_IDS: tuple[int, ...] = tuple(range(TRAIN_COUNT))
-TEST_IDS: tuple[int, ...] = tuple(range(1000, 1010))
-VAL_IDS: tuple[int, ...] = tuple(range(2000, 2010))
+TEST_IDS: tuple[int, ...] = tuple(range(1000, 1050))
+VAL_IDS: tuple[int, ...] = tuple(range(2000, 2050))
 SPLIT_IDS = {"train": TRAIN_IDS, "val": VAL_IDS, "test": TEST_IDS}
 
 WALL = 0.012  # body wall thickness (m)

@@ -25,8 +25,8 @@ from bagbc.envs.shapes import Box
 from bagbc.streams import chair_rng
 
 TRAIN_IDS: tuple[int, ...] = tuple(range(40))
-VAL_IDS: tuple[int, ...] = tuple(range(2000, 2010))
-TEST_IDS: tuple[int, ...] = tuple(range(1000, 1010))
+VAL_IDS: tuple[int, ...] = tuple(range(2000, 2050))
+TEST_IDS: tuple[int, ...] = tuple(range(1000, 1050))
 SPLIT_IDS = {"train": TRAIN_IDS, "val": VAL_IDS, "test": TEST_IDS}
 
 BACK_SHAPES = ("rect", "curved", "headrest", "tapered")

@@ -31,6 +31,7 @@ import torch
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs import Articulation, Pose
 
+from bagbc.envs.objects import episode_objects
 from bagbc.envs.bucket_expert import CONTROL_MODE as EXPERT_CONTROL_MODE
 from bagbc.envs.bucket_expert import solve_move_bucket
 from bagbc.envs.buckets import (BALL_MASS, BALL_RADIUS, PLATFORM_HALF, SPLIT_IDS, BucketSpec, body_boxes, generate, handle_boxes,
@@ -121,7 +122,7 @@ class MoveBucketEnv(MobileDualArmEnv):
     split_ids = SPLIT_IDS
 
     def _load_objects(self, options: dict):
-        ids = self._batched_episode_rng.choice(np.array(self.object_ids))
+        ids = episode_objects(self._batched_episode_rng, self.object_ids, options)
         self.specs: list[BucketSpec] = [generate(int(i)) for i in ids]
         self.buckets = [build_bucket(self.scene, spec, f"bucket{i}", i) for i, spec in enumerate(self.specs)]
         self.bucket = Articulation.merge(self.buckets, name="bucket")

@@ -22,6 +22,7 @@ from mani_skill.utils.registration import register_env
 from mani_skill.utils.scene_builder.table import TableSceneBuilder
 from mani_skill.utils.structs import Articulation, Link, Pose
 
+from bagbc.envs.objects import episode_objects
 from bagbc.envs.cabinet_expert import CONTROL_MODE as EXPERT_CONTROL_MODE
 from bagbc.envs.cabinet_expert import solve_cabinet
 from bagbc.envs.cabinets import FRONT, SPLIT_IDS, WALL, CabinetSpec, generate, handle_center
@@ -171,7 +172,7 @@ class _CabinetEnv(BaseEnv):
         self.table_scene = TableSceneBuilder(self, robot_init_qpos_noise=self.robot_init_qpos_noise)
         self.table_scene.build()
         rng = self._batched_episode_rng
-        ids = rng.choice(np.array(self.cabinet_ids))
+        ids = episode_objects(rng, self.cabinet_ids, options)
         picks = rng.randint(0, 2**31)
         self.specs: list[CabinetSpec] = [generate(int(i), self.kind) for i in ids]
         cabinets, targets, handles = [], [], []

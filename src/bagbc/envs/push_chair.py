@@ -35,6 +35,7 @@ from mani_skill.utils.registration import register_env
 from mani_skill.utils.geometry.rotation_conversions import quaternion_to_matrix
 from mani_skill.utils.structs import Articulation, Pose
 
+from bagbc.envs.objects import episode_objects
 from bagbc.envs.chair_expert import CONTROL_MODE as EXPERT_CONTROL_MODE
 from bagbc.envs.chair_expert import back_grip_local, solve_push_chair
 from bagbc.envs.chairs import SPLIT_IDS, ChairSpec, base_boxes, generate, seat_boxes
@@ -136,7 +137,7 @@ class PushChairEnv(MobileDualArmEnv):
     split_ids = SPLIT_IDS
 
     def _load_objects(self, options: dict):
-        ids = self._batched_episode_rng.choice(np.array(self.object_ids))
+        ids = episode_objects(self._batched_episode_rng, self.object_ids, options)
         self.specs: list[ChairSpec] = [generate(int(i)) for i in ids]
         chairs = [build_chair(self.scene, spec, f"chair{i}", i) for i, spec in enumerate(self.specs)]
         self.chairs = chairs

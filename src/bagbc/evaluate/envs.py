@@ -39,8 +39,12 @@ class LocalEnv:
         self.task = get_task(spec.env_id)
         self.render_on = render
 
-    def reset(self, seed: int) -> dict:
-        obs, _ = self.env.reset(seed=int(seed))
+    def reset(self, seed: int, object_index: int | None = None) -> dict:
+        """A new episode from ``seed``; ``object_index`` names its object (balanced evaluation)."""
+        from bagbc.envs.objects import OBJECT_OPTION
+
+        options = None if object_index is None else {OBJECT_OPTION: int(object_index)}
+        obs, _ = self.env.reset(seed=int(seed), options=options)
         self.observer.reset(obs, seed)
         frame = _frame_numpy(self.observer(obs))
         base = self.env.unwrapped
@@ -75,7 +79,7 @@ def _worker(spec: EnvSpec, render: bool, conn, threads: int) -> None:
         while True:
             cmd, arg = conn.recv()
             if cmd == "reset":
-                conn.send(("ok", env.reset(arg)))
+                conn.send(("ok", env.reset(*arg)))
             elif cmd == "step":
                 conn.send(("ok", env.step(arg)))
             elif cmd == "close":
@@ -117,10 +121,10 @@ class ProcessEnvs:
             raise RuntimeError(f"evaluation worker failed: {val}")
         return val
 
-    def reset(self, i: int, seed: int) -> dict:
+    def reset(self, i: int, seed: int, object_index: int | None = None) -> dict:
         if self.local is not None:
-            return self.local.reset(seed)
-        self.conns[i].send(("reset", seed))
+            return self.local.reset(seed, object_index)
+        self.conns[i].send(("reset", (seed, object_index)))
         return self._recv(self.conns[i])
 
     def step(self, actions: dict[int, np.ndarray]) -> dict[int, dict]:

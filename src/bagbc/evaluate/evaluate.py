@@ -15,6 +15,7 @@ import numpy as np
 import tyro
 
 from bagbc.errors import UserError
+from bagbc.stats import binomial_se, object_mean, wilson_interval
 from bagbc.policy import default_max_steps  # noqa: F401  (evaluation's default step limit)
 
 #: Evaluation episode seeds live far from collection's (which start at 0): round r, episode i.
@@ -42,6 +43,10 @@ class EvalConfig:
     until_success: bool = True
     """End an episode at its first success (the challenge's measure, success once); off: run every
     episode to the step limit, so that success at the end is meaningful too."""
+    balanced: bool = False
+    """Objects balanced: episode i of a split runs object i mod K of its K objects (its start from
+    the episode seed), so every object gets the same episodes and every policy evaluated so sees
+    exactly the same ones (what a paired comparison needs). Off: each episode draws its object."""
     num_envs: int = 1
     """Parallel environments (CPU: worker processes)."""
     video: int = 0
@@ -62,6 +67,12 @@ class EvalConfig:
     held-out demonstrations of validation or test objects: ``bagbc collect --split val``, then
     ``bagbc convert`` as the training data was). Seconds instead of minutes, but open-loop: it is
     reported beside success rates, never instead of them. Results: MODEL/eval/offline-<dataset>-<hash>/."""
+
+
+def balanced_objects(episodes: int) -> list[int]:
+    """Balanced evaluation's object of each episode of a split, by index: episode i runs object
+    i mod K (the env takes the index modulo its K objects), the same for every policy and round."""
+    return list(range(episodes))
 
 
 def episode_seeds(rounds: list[int], episodes: int) -> dict[int, list[int]]:
@@ -92,7 +103,7 @@ def check_args(cfg: "EvalConfig") -> None:
 
 
 #: The settings that make an evaluation's results what they are (its folder name and identity).
-RESULT_SETTINGS = ("env_id", "split", "rounds", "episodes_per_round", "max_steps", "until_success")
+RESULT_SETTINGS = ("env_id", "split", "rounds", "episodes_per_round", "max_steps", "until_success", "balanced")
 
 
 def _seed_text(seeds: list[int]) -> str:
@@ -103,13 +114,14 @@ def _seed_text(seeds: list[int]) -> str:
 
 
 def eval_name(env_id: str, split: str, episodes: int, seeds: list[int], max_steps: int | None,
-              until_success: bool) -> str:
+              until_success: bool, balanced: bool = False) -> str:
     """An evaluation's folder name, made of its settings, e.g.
     ``PickCube-v1-all-50ep-seeds0-auto-steps-once`` (``auto``: the model's default step limit;
-    ``once``: episodes end at their first success, ``full``: they run to the limit)."""
+    ``once``: episodes end at their first success, ``full``: they run to the limit; ``-balanced``:
+    objects balanced over the episodes)."""
     steps = "auto" if max_steps is None else str(max_steps)
     return (f"{env_id}-{split}-{episodes}ep-seeds{_seed_text(seeds)}-{steps}-steps-"
-            f"{'once' if until_success else 'full'}")
+            f"{'once' if until_success else 'full'}{'-balanced' if balanced else ''}")
 
 
 def result_settings(res: dict) -> dict:
@@ -118,12 +130,12 @@ def result_settings(res: dict) -> dict:
     return {"env_id": res.get("env_id"), "split": res.get("split"), "rounds": list(res.get("rounds", [])),
             "episodes_per_round": res.get("episodes_per_round"),
             "max_steps": cfg.get("max_steps", res.get("max_steps")),
-            "until_success": res.get("until_success", True)}
+            "until_success": res.get("until_success", True), "balanced": bool(res.get("balanced", False))}
 
 
 def requested_settings(cfg: "EvalConfig", env_id: str) -> dict:
     return {"env_id": env_id, "split": cfg.split, "rounds": list(cfg.seeds), "episodes_per_round": cfg.episodes,
-            "max_steps": cfg.max_steps, "until_success": cfg.until_success}
+            "max_steps": cfg.max_steps, "until_success": cfg.until_success, "balanced": cfg.balanced}
 
 
 def check_seeds(meta: dict, task: str, seeds: dict[int, list[int]], allow: bool) -> None:
@@ -132,26 +144,6 @@ def check_seeds(meta: dict, task: str, seeds: dict[int, list[int]], allow: bool)
     if overlap and not allow:
         raise UserError(f"{len(overlap)} evaluation episode seed(s) appear in the training data "
                         f"(e.g. {overlap[:3]}); pick other --seeds, or --allow-seed-overlap for a non-honest check")
-
-
-def binomial_se(successes: int, n: int) -> float:
-    """Standard error of a success rate measured on n independent episodes."""
-    if n == 0:
-        return float("nan")
-    p = successes / n
-    return math.sqrt(p * (1 - p) / n)
-
-
-def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """The Wilson score interval (95% by default) of a success rate: unlike p ± 1.96 s.e. it stays
-    inside [0, 1] and is not empty at 0 or n successes."""
-    if n == 0:
-        return float("nan"), float("nan")
-    p = successes / n
-    den = 1 + z * z / n
-    mid = (p + z * z / (2 * n)) / den
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return max(0.0, mid - half), min(1.0, mid + half)
 
 
 def summarize(episodes: list[dict]) -> dict:
@@ -178,12 +170,17 @@ def summarize(episodes: list[dict]) -> dict:
         eps = [e for e in episodes if e["split"] == split]
         rounds = sorted({e["round"] for e in eps})
         per_round = [agg([e for e in eps if e["round"] == r])["success_once"] for r in rounds]
+        objects = {o: agg([e for e in eps if e["object"] == o]) for o in sorted({e["object"] for e in eps})}
+        by_object = object_mean([[bool(e["success_once"]) for e in eps]], [e["object"] for e in eps])
         out["splits"][split] = {
             **agg(eps),
             "success_by_round": per_round,
             "success_mean": float(np.mean(per_round)),
             "success_std": float(np.std(per_round)),
-            "objects": {o: agg([e for e in eps if e["object"] == o]) for o in sorted({e["object"] for e in eps})},
+            "objects": objects,
+            # the object is the unit of generalisation: each object weighs the same
+            "success_object_mean": by_object.value,
+            "success_object_ci95": [by_object.low, by_object.high],
             "warning": failure_warning(eps),
         }
     # disagreement as a warning: the members' spread (per episode: max, mean) vs failure, as AUROCs
@@ -211,6 +208,10 @@ def print_table(summary: dict, title: str, members: int = 1) -> None:
         t.add_row(f"[bold]{split}", "[bold]all", str(s["episodes"]),
                   f"[bold]{s['success_once']:.2f} ± {s['success_se']:.2f} [{lo:.2f}, {hi:.2f}]",
                   f"{s['success_at_end']:.2f}", f"{s['return']:.1f}", f"{s['length']:.0f}", f"{s['disagreement']:.3f}")
+        if "success_object_mean" in s and len(s["objects"]) > 1:
+            olo, ohi = s["success_object_ci95"]
+            t.add_row(f"[bold]{split}", f"[bold]mean of {len(s['objects'])} objects", str(s["episodes"]),
+                      f"[bold]{s['success_object_mean']:.2f} [{olo:.2f}, {ohi:.2f}]", "", "", "", "")
     console.print(t)
     if members > 1:
         from bagbc.evaluate.warning import warning_line
@@ -218,7 +219,8 @@ def print_table(summary: dict, title: str, members: int = 1) -> None:
         console.print(warning_line(summary.get("warning")))
     if "challenge_score" in summary:
         console.print(f"challenge score (mean of train and test success): {summary['challenge_score']:.3f}")
-    console.print("s.e.: binomial standard error over all episodes; CI: Wilson 95% interval")
+    console.print("s.e.: binomial standard error over all episodes; CI: Wilson 95% interval; mean of objects: "
+                  "each object weighted equally, 95% bootstrap interval over objects (bagbc.stats)")
 
 
 def _prepare_out(out: Path) -> Path:
@@ -235,7 +237,8 @@ def _prepare_out(out: Path) -> Path:
 def evaluate_model(policy, env_id: str, split: str, episodes: int, rounds: list[int],
                    max_steps: int | None = None, num_envs: int = 1, video: int = 0,
                    video_dir: Path | None = None, allow_seed_overlap: bool = False,
-                   label: str = "eval", ray_address: str | None = None, until_success: bool = True) -> dict:
+                   label: str = "eval", ray_address: str | None = None, until_success: bool = True,
+                   balanced: bool = False) -> dict:
     """The whole evaluation of a :class:`bagbc.policy.Policy` on ``env_id`` (one of its tasks, which
     it is set to); returns the results dict (also what results.json holds)."""
     from bagbc.evaluate.rollout import run_episodes
@@ -275,16 +278,17 @@ def evaluate_model(policy, env_id: str, split: str, episodes: int, rounds: list[
 
         for sp in splits:
             spec = policy.env_spec(steps, split=None if sp == "all" else sp)
+            objects = balanced_objects(episodes) if balanced and sp != "all" else None
             for r in rounds:
                 if ray_address is not None:
                     from bagbc.scale.ray_eval import run_episodes_on_ray
 
-                    eps, tm = run_episodes_on_ray(ray_address, policy, spec, seeds[r],
-                                                  on_episode=on_episode, until_success=until_success)
+                    eps, tm = run_episodes_on_ray(ray_address, policy, spec, seeds[r], on_episode=on_episode,
+                                                  until_success=until_success, objects=objects)
                 else:
                     eps, tm = run_episodes(policy, spec, seeds[r], num_envs,
                                            video_first=video if r == rounds[0] else 0, on_episode=on_episode,
-                                           until_success=until_success)
+                                           until_success=until_success, objects=objects)
                 for e in eps:
                     e.update(split=sp, round=r)
                     frames = e.pop("video", None)
@@ -297,7 +301,7 @@ def evaluate_model(policy, env_id: str, split: str, episodes: int, rounds: list[
     obs = meta.get("obs") or {}  # how the env rendered its point clouds, as the data was made; None: states
     render = obs.get("render", "fast") if obs.get("mode", "pointcloud") == "pointcloud" else None
     return {"env_id": env_id, "task": task, "split": split, "max_steps": steps, "num_envs": num_envs,
-            "until_success": until_success, "render": render,
+            "until_success": until_success, "balanced": bool(balanced), "render": render,
             "rounds": rounds, "episodes_per_round": episodes, "summary": summarize(all_eps), "timing": timing,
             "members": model.cfg.members, "episodes": all_eps}
 
@@ -318,7 +322,7 @@ def results_folder(cfg: EvalConfig, env_id: str) -> Path:
     from bagbc.model.io import eval_home, find_model_folder
 
     return eval_home(find_model_folder(cfg.model)) / eval_name(env_id, cfg.split, cfg.episodes, list(cfg.seeds),
-                                                               cfg.max_steps, cfg.until_success)
+                                                               cfg.max_steps, cfg.until_success, cfg.balanced)
 
 
 def reusable_results(cfg: EvalConfig, env_id: str) -> dict | None:
@@ -422,7 +426,7 @@ def _evaluate_in(cfg: EvalConfig, folder: Path, env_id: str, out: Path) -> dict:
     try:
         res = evaluate_model(policy, env_id, cfg.split, cfg.episodes, list(cfg.seeds), cfg.max_steps,
                              cfg.num_envs, cfg.video, out / "videos", cfg.allow_seed_overlap,
-                             ray_address=cfg.ray, until_success=cfg.until_success)
+                             ray_address=cfg.ray, until_success=cfg.until_success, balanced=cfg.balanced)
     except BaseException:
         if created is not None:  # leave no empty folder behind
             shutil.rmtree(created, ignore_errors=True)

@@ -24,13 +24,17 @@ def run_episodes(
     video_first: int = 0,
     on_episode: Callable[[dict], None] | None = None,
     until_success: bool = False,
+    objects: list[int] | None = None,
 ) -> tuple[list[dict], dict]:
     """Returns (one dict per episode in seed order, timing). With ``until_success`` an episode ends
     at its first success (success once is then final; the rest of the episode would cost render
-    time and change nothing the challenge counts)."""
+    time and change nothing the challenge counts). ``objects``: per episode, the index of its object
+    in the split (balanced evaluation); None: the env draws it from the episode seed."""
     num_envs = max(1, min(num_envs, len(seeds)))
+    if objects is not None and len(objects) != len(seeds):
+        raise ValueError("objects must name one object per episode seed")
     envs = ProcessEnvs(spec, num_envs, render_first=min(video_first, num_envs) if video_first else 0)
-    pending = list(enumerate(seeds))
+    pending = [(k, s, None if objects is None else objects[k]) for k, s in enumerate(seeds)]
     active: dict[int, dict] = {}
     frames: dict[int, dict] = {}
     results: dict[int, dict] = {}
@@ -39,8 +43,8 @@ def run_episodes(
     t0 = time.perf_counter()
 
     def start(i: int) -> None:
-        k, seed = pending.pop(0)
-        out = envs.reset(i, seed)
+        k, seed, obj = pending.pop(0)
+        out = envs.reset(i, seed, obj)
         policy.check(out["action_dim"], out["layout"], out["control_mode"])
         frames[i] = out["frame"]
         active[i] = {"index": k, "seed": int(seed), "object": out["object"], "return": 0.0, "length": 0,

@@ -101,7 +101,7 @@ def choose_evals(run: dict, pattern: str | None = None) -> dict[tuple[str, str],
 def success_stats(s: dict) -> tuple[float, float, tuple[float, float], int]:
     """(rate, binomial s.e., Wilson 95% interval, episodes) of a summary entry; older results.json
     files without ``success_se``/``success_ci95`` get them from successes and episodes."""
-    from bagbc.evaluate.evaluate import binomial_se, wilson_interval
+    from bagbc.stats import binomial_se, wilson_interval
 
     n = int(s["episodes"])
     k = int(s.get("successes", round(s["success_once"] * n)))

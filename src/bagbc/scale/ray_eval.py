@@ -6,7 +6,7 @@ import numpy as np
 
 
 def _episodes(state: dict, cfg_dict: dict, meta: dict, task: str, spec, seeds: list[int], threads: int,
-              until_success: bool = False):
+              until_success: bool = False, objects: list[int] | None = None):
     import torch
 
     from bagbc.evaluate.rollout import run_episodes
@@ -16,20 +16,22 @@ def _episodes(state: dict, cfg_dict: dict, meta: dict, task: str, spec, seeds: l
     torch.set_num_threads(threads)
     model = make_model(ModelConfig.from_dict(cfg_dict))
     model.load_state_dict(state)
-    return run_episodes(Policy(model, meta, task, "cpu"), spec, seeds, num_envs=1, until_success=until_success)
+    return run_episodes(Policy(model, meta, task, "cpu"), spec, seeds, num_envs=1, until_success=until_success,
+                        objects=objects)
 
 
-def run_episodes_on_ray(address: str, policy, spec, seeds: list[int], on_episode=None, until_success: bool = False):
+def run_episodes_on_ray(address: str, policy, spec, seeds: list[int], on_episode=None, until_success: bool = False,
+                        objects: list[int] | None = None):
     from bagbc.scale.cluster import ray_init
 
     ray = ray_init(address)
     workers = max(1, min(len(seeds), int(ray.cluster_resources().get("CPU", 1))))
-    chunks = [list(c) for c in np.array_split(np.asarray(seeds), workers) if len(c)]
+    chunks = [list(c) for c in np.array_split(np.arange(len(seeds)), workers) if len(c)]
     model = policy.model
     state = ray.put({k: v.cpu() for k, v in model.state_dict().items()})
     remote = ray.remote(num_cpus=1, max_retries=2)(_episodes)
-    refs = [remote.remote(state, model.cfg.to_dict(), policy.meta, policy.task, spec, [int(s) for s in c], 1,
-                          until_success)
+    refs = [remote.remote(state, model.cfg.to_dict(), policy.meta, policy.task, spec, [int(seeds[i]) for i in c], 1,
+                          until_success, None if objects is None else [int(objects[i]) for i in c])
             for c in chunks]
     episodes, timing = [], {"env_steps": 0, "seconds": 0.0, "policy_seconds": 0.0}
     for ref in refs:

@@ -1,0 +1,90 @@
+"""bagbc.stats on constructed outcomes with known answers, and against scipy and rliable where they
+compute the same thing."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bagbc import stats
+
+
+def _objects(k: int, per: int) -> list[str]:
+    return [f"o{i % k}" for i in range(k * per)]  # balanced: episode i runs object i mod k
+
+
+def test_wilson_matches_scipy():
+    from scipy.stats import binomtest
+
+    for k, n in [(0, 10), (3, 10), (10, 10), (17, 40), (1, 200)]:
+        ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+        lo, hi = stats.wilson_interval(k, n)
+        assert lo == pytest.approx(ci.low, abs=1e-6) and hi == pytest.approx(ci.high, abs=1e-6)
+    assert stats.binomial_se(5, 20) == pytest.approx(np.sqrt(0.25 * 0.75 / 20))
+
+
+def test_object_mean_weighs_every_object_the_same():
+    # object a: 1 episode, a success; object b: 9 episodes, none: episodes say 0.1, objects 0.5
+    objects = ["a"] + ["b"] * 9
+    est = stats.object_mean([[1] + [0] * 9], objects, resamples=2000)
+    assert est.value == pytest.approx(0.5)
+    assert est.low <= 0.5 <= est.high and est.low == 0.0 and est.high == 1.0  # two objects: 0, 0.5 or 1
+
+
+def test_paired_difference_of_identical_arms_is_centred_on_zero():
+    rng = np.random.default_rng(1)
+    objects = _objects(50, 4)
+    p = rng.uniform(0, 1, 50)[np.arange(200) % 50]
+    a = (rng.uniform(size=(5, 200)) < p).astype(float)
+    est = stats.paired_difference(a, a.copy(), objects, resamples=4000)
+    assert est.value == 0.0
+    assert est.low < 0 < est.high and abs(est.low + est.high) < 0.02  # symmetric about 0
+    assert est.high - est.low < 0.16
+
+
+def test_paired_difference_covers_a_known_shift_and_is_narrower_than_unpaired():
+    rng = np.random.default_rng(2)
+    k, per, seeds = 50, 4, 5
+    objects = _objects(k, per)
+    obj = np.arange(k * per) % k
+    p = rng.uniform(0.1, 0.7, k)[obj]
+    u = rng.uniform(size=(seeds, k * per))  # the same episodes (same draws) for both arms ...
+    b = (u < p).astype(float)
+    a = (u < p + 0.2).astype(float)  # ... and arm a succeeds 0.2 more often on each of them
+    shift = a.mean() - b.mean()
+    assert 0.15 < shift < 0.25
+    paired = stats.paired_difference(a, b, objects, resamples=4000)
+    assert paired.value == pytest.approx(shift)
+    assert paired.low <= shift <= paired.high and paired.low > 0
+    unpaired = stats.unpaired_difference(a, objects, b, objects, resamples=4000)
+    assert unpaired.value == pytest.approx(shift)
+    assert (paired.high - paired.low) < 0.8 * (unpaired.high - unpaired.low)  # the objects' spread cancels
+    assert "paired" in paired.method and "objects" in paired.method
+
+
+def test_paired_counts_and_mcnemar_against_scipy():
+    from scipy.stats import binomtest
+
+    a = np.array([[1, 1, 0, 0, 1, 1, 1, 0]])
+    b = np.array([[1, 0, 0, 1, 0, 0, 1, 0]])
+    c = stats.paired_counts(a, b)
+    assert (c["only_a"], c["only_b"], c["both"], c["neither"], c["pairs"]) == (3, 1, 2, 2, 8)
+    assert c["mcnemar_exact_p"] == pytest.approx(binomtest(3, 4, 0.5).pvalue)
+
+
+def test_probability_of_improvement_matches_rliable():
+    rlm = pytest.importorskip("rliable.metrics", reason="the bagbc[stats] extra is not installed (make test installs it)")
+    rng = np.random.default_rng(3)
+    ra, rb = rng.uniform(size=(5, 20)).round(1), rng.uniform(size=(4, 20)).round(1)  # ties included
+    assert stats._poi(ra, rb) == pytest.approx(rlm.probability_of_improvement(ra, rb))
+    # through per-object rates from outcomes: a always succeeds, b never -> P = 1
+    objects = _objects(10, 2)
+    est = stats.probability_of_improvement(np.ones((3, 20)), np.zeros((3, 20)), objects, resamples=200)
+    assert est.value == pytest.approx(1.0) and est.low == pytest.approx(1.0)
+    same = stats.probability_of_improvement(np.ones((3, 20)), np.ones((3, 20)), objects, resamples=200)
+    assert same.value == pytest.approx(0.5)
+
+
+def test_bad_shapes_are_refused():
+    with pytest.raises(ValueError, match="one object per episode"):
+        stats.object_mean([[1, 0, 1]], ["a", "b"])
