@@ -25,6 +25,7 @@ def train(cfg: TrainConfig) -> Path:
         return train_here(cfg)
 
 
+from bagbc.train.assemble import COMMANDS as _ASSEMBLE  # noqa: E402
 from bagbc.train.distill import COMMANDS as _DISTILL  # noqa: E402
 
-COMMANDS = {"train": (TrainConfig, train), **_DISTILL}
+COMMANDS = {"train": (TrainConfig, train), **_DISTILL, **_ASSEMBLE}
