@@ -1,6 +1,6 @@
 """The ``bagbc`` command line: one subcommand per stage of the flow.
 
-    collect -> convert -> inspect -> train -> eval -> report
+    collect -> convert -> inspect -> train -> assemble -> eval -> report; study runs them all
 
 Every subcommand takes a dataclass of arguments (see ``bagbc SUBCOMMAND --help``). A mistake in
 the input prints one line, ``bagbc: error: ...``, and exits with status 2.
@@ -25,7 +25,7 @@ def _commands() -> dict[str, tuple[type, Callable]]:
         "inspect": (InspectConfig, inspect),
     }
     for extra in ("bagbc.model.info", "bagbc.train.cli", "bagbc.evaluate.cli", "bagbc.report.cli", "bagbc.demo",
-                  "bagbc.scale.cli"):
+                  "bagbc.scale.cli", "bagbc.experiments.cli"):
         try:
             mod = __import__(extra, fromlist=["COMMANDS"])
         except ModuleNotFoundError as e:

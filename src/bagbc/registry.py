@@ -5,7 +5,8 @@ A declaration says everything bagbc's stages need to know of a task:
 
 - ``expert``: ``solve(env, seed) -> result``, the scripted demonstrator ``bagbc collect`` drives;
 - ``groups``: the :class:`~bagbc.sim.groups.GroupSpec`, which entities form each point-cloud mask;
-- ``splits``: the object splits (training / unseen objects) the env takes as ``split=...``;
+- ``splits``: the object splits (training / unseen objects) the env takes as ``split=...``, or a
+  dict of each split's object ids (what balanced evaluation assigns episode by episode);
 - ``object_name``: how an episode names its object (for per-object results), default the env id;
 - ``step_limit``: the task's own episode limit (the challenge's 200 steps for chairs and buckets),
   which evaluation's default never runs past; None where the demonstrations alone set it.
@@ -53,6 +54,13 @@ class TaskSpec:
     stock tasks have none here, since their registered limits (PushCube-v1: 50) are shorter than
     what bagbc's experts take (50-99 steps on PushCube)."""
 
+    split_ids: dict = field(default_factory=dict, compare=False)
+    """Each split's object ids (procedural tasks), in the order balanced evaluation assigns them."""
+
+    def objects(self, split: str) -> tuple:
+        """The object ids of ``split`` (empty where the task does not declare them)."""
+        return tuple(self.split_ids.get(split, ()))
+
     def episode_object(self, env) -> str:
         """The name of the object in ``env``'s current episode."""
         if self.object_name is None:
@@ -68,7 +76,9 @@ def register_task(env_id: str, *, expert: Callable | None = None, groups: GroupS
                   step_limit: int | None = None):
     """Declare a task. Registers at once, and returns a class decorator that leaves the class as
     it is, so a declaration can sit above an env class (or stand alone, as in a table)."""
-    _TASKS[env_id] = TaskSpec(env_id, expert, expert_control_mode, groups, tuple(splits), object_name, step_limit)
+    ids = {k: tuple(v) for k, v in splits.items()} if isinstance(splits, dict) else {}
+    _TASKS[env_id] = TaskSpec(env_id, expert, expert_control_mode, groups, tuple(splits), object_name, step_limit,
+                              split_ids=ids)
 
     def keep(cls):
         return cls

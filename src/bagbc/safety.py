@@ -63,3 +63,13 @@ def remove_stale(folder: Path, prefix: str, max_age_without_pid: float = 3600.0)
             shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
             removed.append(p)
     return removed
+
+
+def safe_component(name: str, what: str) -> str:
+    """``name`` when it is usable as one path component (a folder named by a label); a UserError
+    otherwise (empty, '.', '..', a separator, or a leading '-'), so that no label reaches outside
+    the folder it names something in."""
+    if (not isinstance(name, str) or not name or name in (".", "..") or "/" in name or "\\" in name
+            or "\0" in name or name.startswith("-")):
+        raise UserError(f"{what} {name!r} cannot name a folder: use letters, digits, '-', '_' or '.'")
+    return name

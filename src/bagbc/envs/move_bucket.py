@@ -113,7 +113,7 @@ BUCKET_GROUPS = GroupSpec(("bucket", "platform", "robot"), (("@attr:bucket_links
 
 
 @register_task("BagbcMoveBucket-v1", expert=solve_move_bucket, expert_control_mode=EXPERT_CONTROL_MODE,
-               groups=BUCKET_GROUPS, splits=tuple(SPLIT_IDS),
+               groups=BUCKET_GROUPS, splits=SPLIT_IDS,
                object_name=bucket_object, step_limit=STEP_LIMIT)
 @register_env("BagbcMoveBucket-v1", max_episode_steps=STEP_LIMIT)
 class MoveBucketEnv(MobileDualArmEnv):

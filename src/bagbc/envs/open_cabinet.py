@@ -261,7 +261,7 @@ def cabinet_object(env) -> str:
 
 
 @register_task("BagbcOpenDrawer-v1", expert=solve_cabinet, expert_control_mode=EXPERT_CONTROL_MODE,
-               groups=CABINET_GROUPS, splits=tuple(SPLIT_IDS), object_name=cabinet_object, step_limit=DRAWER_STEPS)
+               groups=CABINET_GROUPS, splits=SPLIT_IDS, object_name=cabinet_object, step_limit=DRAWER_STEPS)
 @register_env("BagbcOpenDrawer-v1", max_episode_steps=DRAWER_STEPS)
 class OpenDrawerEnv(_CabinetEnv):
     """Open the target drawer of a procedural cabinet to 90% of its travel."""
@@ -270,7 +270,7 @@ class OpenDrawerEnv(_CabinetEnv):
 
 
 @register_task("BagbcOpenDoor-v1", expert=solve_cabinet, expert_control_mode=EXPERT_CONTROL_MODE,
-               groups=CABINET_GROUPS, splits=tuple(SPLIT_IDS), object_name=cabinet_object, step_limit=DOOR_STEPS)
+               groups=CABINET_GROUPS, splits=SPLIT_IDS, object_name=cabinet_object, step_limit=DOOR_STEPS)
 @register_env("BagbcOpenDoor-v1", max_episode_steps=DOOR_STEPS)
 class OpenDoorEnv(_CabinetEnv):
     """Open the target door of a procedural cabinet to 90% of its swing."""

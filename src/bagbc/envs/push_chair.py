@@ -128,7 +128,7 @@ STEP_LIMIT = 200
 CHAIR_GROUPS = GroupSpec(("chair", "target", "robot"), (("@attr:chair_links",), ("target",), ROBOT))
 
 
-@register_task("BagbcPushChair-v1", expert=solve_push_chair, expert_control_mode=EXPERT_CONTROL_MODE, groups=CHAIR_GROUPS, splits=tuple(SPLIT_IDS),
+@register_task("BagbcPushChair-v1", expert=solve_push_chair, expert_control_mode=EXPERT_CONTROL_MODE, groups=CHAIR_GROUPS, splits=SPLIT_IDS,
                object_name=chair_object, step_limit=STEP_LIMIT)
 @register_env("BagbcPushChair-v1", max_episode_steps=STEP_LIMIT)
 class PushChairEnv(MobileDualArmEnv):

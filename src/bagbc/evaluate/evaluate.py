@@ -47,6 +47,9 @@ class EvalConfig:
     """Objects balanced: episode i of a split runs object i mod K of its K objects (its start from
     the episode seed), so every object gets the same episodes and every policy evaluated so sees
     exactly the same ones (what a paired comparison needs). Off: each episode draws its object."""
+    objects: int | None = None
+    """With --balanced: only the first N objects of each split (episode i runs object i mod N); a
+    smaller, cheaper sample of the split's objects. Default: all of them."""
     num_envs: int = 1
     """Parallel environments (CPU: worker processes)."""
     video: int = 0
@@ -69,10 +72,11 @@ class EvalConfig:
     reported beside success rates, never instead of them. Results: MODEL/eval/offline-<dataset>-<hash>/."""
 
 
-def balanced_objects(episodes: int) -> list[int]:
+def balanced_objects(episodes: int, objects: int | None = None) -> list[int]:
     """Balanced evaluation's object of each episode of a split, by index: episode i runs object
-    i mod K (the env takes the index modulo its K objects), the same for every policy and round."""
-    return list(range(episodes))
+    i mod N of the split's first N objects (all K of them by default: the env takes the index
+    modulo K), the same for every policy and round."""
+    return [i % objects if objects else i for i in range(episodes)]
 
 
 def episode_seeds(rounds: list[int], episodes: int) -> dict[int, list[int]]:
@@ -100,10 +104,13 @@ def check_args(cfg: "EvalConfig") -> None:
         raise UserError("--num-envs must be at least 1")
     if cfg.video < 0:
         raise UserError("--video must be 0 or more")
+    if cfg.objects is not None and (cfg.objects < 1 or not cfg.balanced):
+        raise UserError("--objects N needs --balanced and N >= 1 (the first N objects of each split)")
 
 
 #: The settings that make an evaluation's results what they are (its folder name and identity).
-RESULT_SETTINGS = ("env_id", "split", "rounds", "episodes_per_round", "max_steps", "until_success", "balanced")
+RESULT_SETTINGS = ("env_id", "split", "rounds", "episodes_per_round", "max_steps", "until_success", "balanced",
+                   "objects")
 
 
 def _seed_text(seeds: list[int]) -> str:
@@ -114,14 +121,15 @@ def _seed_text(seeds: list[int]) -> str:
 
 
 def eval_name(env_id: str, split: str, episodes: int, seeds: list[int], max_steps: int | None,
-              until_success: bool, balanced: bool = False) -> str:
+              until_success: bool, balanced: bool = False, objects: int | None = None) -> str:
     """An evaluation's folder name, made of its settings, e.g.
     ``PickCube-v1-all-50ep-seeds0-auto-steps-once`` (``auto``: the model's default step limit;
     ``once``: episodes end at their first success, ``full``: they run to the limit; ``-balanced``:
     objects balanced over the episodes)."""
     steps = "auto" if max_steps is None else str(max_steps)
     return (f"{env_id}-{split}-{episodes}ep-seeds{_seed_text(seeds)}-{steps}-steps-"
-            f"{'once' if until_success else 'full'}{'-balanced' if balanced else ''}")
+            f"{'once' if until_success else 'full'}{'-balanced' if balanced else ''}"
+            f"{f'-{objects}objects' if objects else ''}")
 
 
 def result_settings(res: dict) -> dict:
@@ -130,12 +138,14 @@ def result_settings(res: dict) -> dict:
     return {"env_id": res.get("env_id"), "split": res.get("split"), "rounds": list(res.get("rounds", [])),
             "episodes_per_round": res.get("episodes_per_round"),
             "max_steps": cfg.get("max_steps", res.get("max_steps")),
-            "until_success": res.get("until_success", True), "balanced": bool(res.get("balanced", False))}
+            "until_success": res.get("until_success", True), "balanced": bool(res.get("balanced", False)),
+            "objects": res.get("objects")}
 
 
 def requested_settings(cfg: "EvalConfig", env_id: str) -> dict:
     return {"env_id": env_id, "split": cfg.split, "rounds": list(cfg.seeds), "episodes_per_round": cfg.episodes,
-            "max_steps": cfg.max_steps, "until_success": cfg.until_success, "balanced": cfg.balanced}
+            "max_steps": cfg.max_steps, "until_success": cfg.until_success, "balanced": cfg.balanced,
+            "objects": cfg.objects}
 
 
 def check_seeds(meta: dict, task: str, seeds: dict[int, list[int]], allow: bool) -> None:
@@ -238,7 +248,7 @@ def evaluate_model(policy, env_id: str, split: str, episodes: int, rounds: list[
                    max_steps: int | None = None, num_envs: int = 1, video: int = 0,
                    video_dir: Path | None = None, allow_seed_overlap: bool = False,
                    label: str = "eval", ray_address: str | None = None, until_success: bool = True,
-                   balanced: bool = False) -> dict:
+                   balanced: bool = False, objects: int | None = None) -> dict:
     """The whole evaluation of a :class:`bagbc.policy.Policy` on ``env_id`` (one of its tasks, which
     it is set to); returns the results dict (also what results.json holds)."""
     from bagbc.evaluate.rollout import run_episodes
@@ -278,17 +288,20 @@ def evaluate_model(policy, env_id: str, split: str, episodes: int, rounds: list[
 
         for sp in splits:
             spec = policy.env_spec(steps, split=None if sp == "all" else sp)
-            objects = balanced_objects(episodes) if balanced and sp != "all" else None
+            known = get_task(env_id).objects(sp)
+            if objects and known and objects > len(known):
+                raise UserError(f"--objects {objects}: the {sp} split of {env_id} has only {len(known)} objects")
+            assigned = balanced_objects(episodes, objects) if balanced and sp != "all" else None
             for r in rounds:
                 if ray_address is not None:
                     from bagbc.scale.ray_eval import run_episodes_on_ray
 
                     eps, tm = run_episodes_on_ray(ray_address, policy, spec, seeds[r], on_episode=on_episode,
-                                                  until_success=until_success, objects=objects)
+                                                  until_success=until_success, objects=assigned)
                 else:
                     eps, tm = run_episodes(policy, spec, seeds[r], num_envs,
                                            video_first=video if r == rounds[0] else 0, on_episode=on_episode,
-                                           until_success=until_success, objects=objects)
+                                           until_success=until_success, objects=assigned)
                 for e in eps:
                     e.update(split=sp, round=r)
                     frames = e.pop("video", None)
@@ -301,7 +314,7 @@ def evaluate_model(policy, env_id: str, split: str, episodes: int, rounds: list[
     obs = meta.get("obs") or {}  # how the env rendered its point clouds, as the data was made; None: states
     render = obs.get("render", "fast") if obs.get("mode", "pointcloud") == "pointcloud" else None
     return {"env_id": env_id, "task": task, "split": split, "max_steps": steps, "num_envs": num_envs,
-            "until_success": until_success, "balanced": bool(balanced), "render": render,
+            "until_success": until_success, "balanced": bool(balanced), "objects": objects, "render": render,
             "rounds": rounds, "episodes_per_round": episodes, "summary": summarize(all_eps), "timing": timing,
             "members": model.cfg.members, "episodes": all_eps}
 
@@ -322,7 +335,8 @@ def results_folder(cfg: EvalConfig, env_id: str) -> Path:
     from bagbc.model.io import eval_home, find_model_folder
 
     return eval_home(find_model_folder(cfg.model)) / eval_name(env_id, cfg.split, cfg.episodes, list(cfg.seeds),
-                                                               cfg.max_steps, cfg.until_success, cfg.balanced)
+                                                               cfg.max_steps, cfg.until_success, cfg.balanced,
+                                                               cfg.objects)
 
 
 def reusable_results(cfg: EvalConfig, env_id: str) -> dict | None:
@@ -426,7 +440,8 @@ def _evaluate_in(cfg: EvalConfig, folder: Path, env_id: str, out: Path) -> dict:
     try:
         res = evaluate_model(policy, env_id, cfg.split, cfg.episodes, list(cfg.seeds), cfg.max_steps,
                              cfg.num_envs, cfg.video, out / "videos", cfg.allow_seed_overlap,
-                             ray_address=cfg.ray, until_success=cfg.until_success, balanced=cfg.balanced)
+                             ray_address=cfg.ray, until_success=cfg.until_success, balanced=cfg.balanced,
+                             objects=cfg.objects)
     except BaseException:
         if created is not None:  # leave no empty folder behind
             shutil.rmtree(created, ignore_errors=True)

@@ -96,18 +96,48 @@ def assemble(cfg: AssembleConfig) -> Path:
 
 
 def _write(cfg: AssembleConfig, out: Path) -> Path:
-    from bagbc.model.io import save_model
     from bagbc.progress import console
 
     sources = [_source(p) for p in cfg.runs]
     _check_sources(sources)
     models = [m for _, m, _, _ in sources]
     model = type(models[0]).assemble(models)
-    meta = {k: v for k, v in sources[0][2].items() if k not in ("model_config", "step", "best")}
     record = [{"path": str(f.resolve()), "model_sha256": sha, "members": m.cfg.members, "seed": m.cfg.seed,
                "member_offset": m.cfg.member_offset, "step": me.get("step")}
               for f, m, me, sha in sources]
+    save_assembly(model, sources[0][2], record, out)
+    console.print(f"assembled {model.cfg.members} members of {len(sources)} runs -> {out / 'model'}")
+    return out
+
+
+def first_members(run: Path, members: int, out: Path) -> Path:
+    """The ensemble of the first ``members`` members of ``run``'s model, written to ``out`` as an
+    assembly (a study's arm: M = 1, 3, 5 ... of one trained pool)."""
+    folder, model, meta, sha = _source(run)
+    if not 1 <= members <= model.cfg.members:
+        raise UserError(f"{run} has {model.cfg.members} members; cannot take {members}")
+    part = type(model).assemble([model.member(j) for j in range(members)]) if members < model.cfg.members else model
+    record = [{"path": str(folder.resolve()), "model_sha256": sha, "members": model.cfg.members,
+               "taken": list(range(members)), "seed": model.cfg.seed, "step": meta.get("step")}]
+    save_assembly(part, meta, record, out)
+    return out
+
+
+def assembly_sources(out: Path) -> list[dict] | None:
+    """The sources recorded in an assembly (None: no readable assembly there)."""
+    try:
+        return json.loads((Path(out) / ASSEMBLY).read_text())["sources"]
+    except (OSError, json.JSONDecodeError, KeyError, TypeError):
+        return None
+
+
+def save_assembly(model, meta: dict, record: list[dict], out: Path) -> None:
+    """Write ``out``/model and ``out``/assembly.json atomically (a temporary folder, then a rename)."""
+    from bagbc.model.io import save_model
+
+    meta = {k: v for k, v in meta.items() if k not in ("model_config", "step", "best", "assembled_from")}
     meta["assembled_from"] = record
+    out = Path(out)
     tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
@@ -116,8 +146,6 @@ def _write(cfg: AssembleConfig, out: Path) -> Path:
     if out.exists():
         shutil.rmtree(out)
     os.replace(tmp, out)
-    console.print(f"assembled {model.cfg.members} members of {len(sources)} runs -> {out / 'model'}")
-    return out
 
 
 COMMANDS = {"assemble": (AssembleConfig, assemble)}

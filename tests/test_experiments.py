@@ -1,0 +1,90 @@
+"""The experiments layer: a declared study run end to end at a tiny size, its stages reused, its
+page regenerated from its record."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+import yaml
+from conftest import run_cli
+
+TINY = Path(__file__).resolve().parent.parent / "experiments" / "tiny-bagging.yaml"
+
+
+@pytest.fixture(scope="module")
+def tiny_study(tmp_path_factory):
+    out = tmp_path_factory.mktemp("study") / "tiny"
+    r = run_cli("study", "run", str(TINY), "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    return out, r.stdout + r.stderr
+
+
+def test_a_study_runs_end_to_end_and_every_arm_sees_the_same_episodes(tiny_study):
+    out, log = tiny_study
+    study = json.loads((out / "study.json").read_text())
+    cells = study["tasks"]["drawer"]["arms"]
+    assert set(cells) == {"single", "deep2", "bag3"}
+    objects = {arm: sorted(c["val"]["per_object"]) for arm, c in cells.items()}
+    assert all(o == ["drawer-2000", "drawer-2001", "drawer-2002"] for o in objects.values())  # 3 objects, 2 each
+    for c in cells.values():
+        assert c["val"]["seeds"] == [0, 1] and c["val"]["episodes_per_seed"] == 6
+    for arm in ("single", "deep2", "bag3"):
+        res = json.loads(next((out / "arms" / "drawer" / f"{arm}-s0" / "eval").glob("*/results.json")).read_text())
+        assert [e["object"] for e in res["episodes"]] == [f"drawer-{2000 + i % 3}" for i in range(6)]
+        assert res["balanced"] and res["objects"] == 3
+    # the arms are the pools' first members: deep2's members are the plain pool's run, single its first
+    assert json.loads((out / "arms/drawer/deep2-s0/assembly.json").read_text())["members"] == 2
+    assert json.loads((out / "arms/drawer/single-s0/assembly.json").read_text())["sources"][0]["taken"] == [0]
+    p = study["primary"]
+    assert (p["arm"], p["reference"], p["split"]) == ("bag3", "single", "val") and "paired" in p["method"]
+    assert study["timings_seconds"]["train"] > 0 and study["timings_seconds"]["eval"] > 0
+    assert "eval drawer bag3-s1 val:" in log  # each stage timed
+
+
+def test_a_rerun_reuses_every_stage_and_the_page_regenerates_identically(tiny_study, tmp_path):
+    out, _ = tiny_study
+    before = (out / "study.json").read_text()
+    r = run_cli("study", "run", str(TINY), "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    log = r.stdout + r.stderr
+    assert " ...\n" not in log.replace("reusing", "")  # no stage ran again
+    assert log.count("reusing the finished stage") >= 2 + 4 + 6 + 6
+    page = tmp_path / "page.md"
+    r = run_cli("study", "report", str(out), "--page", str(page))
+    assert r.returncode == 0, r.stderr
+    text = page.read_text()
+    assert "bag3 − single, val objects of drawer" in text and "| drawer-2002 |" in text
+    assert json.loads((out / "study.json").read_text())["tasks"] == json.loads(before)["tasks"]
+    # from a copy of the record alone (study-config.json, study.json), the same page
+    rec = tmp_path / "record"
+    rec.mkdir()
+    for f in ("study-config.json", "study.json"):
+        shutil.copy(out / f, rec / f)
+    r = run_cli("study", "report", str(rec), "--page", str(tmp_path / "again.md"))
+    assert r.returncode == 0 and (tmp_path / "again.md").read_text() == text
+
+
+def test_a_study_refuses_bad_configs_and_another_study_in_its_folder(tiny_study, tmp_path):
+    out, _ = tiny_study
+    cfg = yaml.safe_load(TINY.read_text())
+
+    def fails(change, needle, where=None):
+        c = json.loads(json.dumps(cfg))
+        change(c)
+        path = tmp_path / "s.yaml"
+        path.write_text(yaml.safe_dump(c))
+        r = run_cli("study", "run", str(path), "--out", str(where or tmp_path / "o"))
+        assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+    fails(lambda c: c["arms"].append({"name": "big", "pool": "bag", "members": 9}), "which trains 3")
+    fails(lambda c: c["arms"].append({"name": "x", "pool": "nope", "members": 1}), "unknown pool")
+    fails(lambda c: c.update(primary={"task": "drawer", "arm": "bag3", "reference": "single", "split": "test"}),
+          "not evaluated")
+    fails(lambda c: c["recipe"].update(steps="many"), "expected int")
+    fails(lambda c: c.update(colour="red"), "unknown field")
+    fails(lambda c: c["arms"][0].update(name=".."), "cannot name a folder")
+    fails(lambda c: c["recipe"].update(steps=5), "another config", where=out)
+    assert not (tmp_path / "o").exists()
