@@ -4,7 +4,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.bagbc-installed
 EXTRAS  ?= ray,wandb,stats
 
-.PHONY: setup test demo bench clean cabinets mobile-study
+.PHONY: setup test demo bench clean
 
 $(STAMP): pyproject.toml scripts/install.sh scripts/system-deps.sh
 	BAGBC_EXTRAS=$(EXTRAS) VENV=$(VENV) scripts/install.sh
@@ -27,11 +27,3 @@ bench: setup
 clean:
 	rm -rf $(VENV) bench-out demo-out
 
-cabinets: setup
-	scripts/system-deps.sh
-	# the recipe chosen on validation cabinets: points centred on the tool (README, diagnostics rows 22 and 25)
-	$(BIN)/python benchmarks/unseen_study.py --tasks drawer door --frame centred --out cabinet-study-centred
-
-mobile-study: setup
-	scripts/system-deps.sh
-	$(BIN)/python benchmarks/unseen_study.py --tasks chair bucket chair+bucket --out mobile-study
