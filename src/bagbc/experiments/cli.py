@@ -27,6 +27,12 @@ class StudyCommand:
     """run: start nothing; tabulate the training seeds whose stages have all finished."""
     page: Path | None = None
     """report: also write the results page here (e.g. docs/results/bagging.md)."""
+    plan: bool = False
+    """run: start nothing; print what the study costs (members, episodes, hours at the rates below)."""
+    member_minutes: float = 7.0
+    """--plan: minutes to train one member (cpu-small, 2500 steps x 128 on 2 CPU cores: 6.5-8.8)."""
+    episode_seconds: float = 6.5
+    """--plan: seconds per evaluation episode (cabinets on 2 CPU cores: about 6.5)."""
 
 
 def study(cfg: StudyCommand) -> Path:
@@ -39,6 +45,14 @@ def study(cfg: StudyCommand) -> Path:
         if cfg.page is not None:
             raise UserError("--page belongs to `bagbc study report`")
         sc = load_study(cfg.target)
+        if cfg.plan:
+            from bagbc.experiments.runner import plan
+
+            c = plan(sc, cfg.member_minutes, cfg.episode_seconds)
+            console.print(f"{sc.name}: {c['members']} members to train ({c['train_hours']:.1f} h at "
+                          f"{c['member_minutes']:g} min each), {c['episodes']} episodes to evaluate "
+                          f"({c['eval_hours']:.1f} h at {c['episode_seconds']:g} s each): {c['hours']:.1f} h in all")
+            return Path(cfg.target)
         out = cfg.out or Path("studies") / sc.name
         record = run_study(sc, out, dry=cfg.table_only, command=f"bagbc study run {cfg.target} --out {out}")
     else:

@@ -76,6 +76,9 @@ class Pool:
     """This pool's batch per member (None: the recipe's)."""
     head_dropout: float | None = None
     """This pool's head dropout (None: the recipe's)."""
+    trained: str | None = None
+    """Runs trained elsewhere instead of training here: a path template with {task} and {seed}
+    (e.g. results/cabinets/runs/{task}/single-s{seed}); relative to the working folder."""
 
 
 @dataclass

@@ -92,19 +92,23 @@ def train_config(cfg: StudyConfig, pool, data: Path, run: Path, seed: int):
     from bagbc.train.config import ModelOverrides, TrainConfig
 
     r = cfg.recipe
-    extra = {}
-    if r.tiny:
-        extra["model"] = ModelOverrides(pn_hidden=16, embed_dim=16, heads=1, head_dim=16, mlp_dim=32, blocks=1,
-                                        head_hidden=16)
     dropout = pool.head_dropout if pool.head_dropout is not None else r.head_dropout
-    if dropout is not None:
-        extra["head_dropout"] = dropout
+    model = dict(pn_hidden=16, embed_dim=16, heads=1, head_dim=16, mlp_dim=32, blocks=1, head_hidden=16) \
+        if r.tiny else {}
+    extra = {"model": ModelOverrides(**model, head_dropout=dropout)} if model or dropout is not None else {}
     steps = pool.steps or r.steps
     return TrainConfig(data=[data], out=run, preset=r.preset, steps=steps,
                        batch_size=pool.batch_size or r.batch_size, lr=pool.lr or r.lr, members=pool.members,
                        bootstrap=pool.bootstrap, feature_diversity=pool.feature_diversity, seed=seed,
                        log_every=max(1, min(100, steps)), checkpoint_every=max(1, min(500, steps // 4 or 1)),
                        overwrite=True, **extra)
+
+
+def pool_run(out: Path, pool, task: str, seed: int) -> Path:
+    """The run of ``pool`` for ``task`` and ``seed``: trained by the study, or elsewhere."""
+    if pool.trained is not None:
+        return Path(pool.trained.format(task=task, seed=seed))
+    return out / "runs" / task / f"{pool.name}-s{seed}"
 
 
 def make_arm(run: Path, members: int, out: Path, stages: Stages, label: str) -> Path:
@@ -156,7 +160,8 @@ def run_study(cfg: StudyConfig, out: Path, dry: bool = False, command: str = "")
         for task in cfg.tasks:
             env = cfg.env_id(task)
             try:
-                data = prepare_data(cfg, out, task, stages) if not dry else out / "data" / env
+                needs_data = any(p.trained is None for p in cfg.pools)
+                data = prepare_data(cfg, out, task, stages) if needs_data and not dry else out / "data" / env
             except NotFinished as e:
                 print(f"[{cfg.name}] {task}: not in the table ({e} has not finished)", flush=True)
                 continue
@@ -164,11 +169,15 @@ def run_study(cfg: StudyConfig, out: Path, dry: bool = False, command: str = "")
                 got = {}
                 try:
                     for pool in cfg.pools:
-                        run = out / "runs" / task / f"{pool.name}-s{seed}"
+                        run = pool_run(out, pool, task, seed)
+                        if pool.trained is not None:
+                            if not (run / "model").exists():
+                                raise UserError(f"pool {pool.name}: {run} holds no trained model")
+                            continue
                         train_unless_done(train_config(cfg, pool, data, run, seed), replace=False,
                                           runner=lambda n, done, fn, r=run: stages(f"train {task} {r.name}", done, fn))
                     for arm in cfg.arms:
-                        run = out / "runs" / task / f"{arm.pool}-s{seed}"
+                        run = pool_run(out, cfg.pool(arm.pool), task, seed)
                         folder = make_arm(run, arm.members, out / "arms" / task / f"{arm.name}-s{seed}", stages,
                                           f"{task} {arm.name}-s{seed}")
                         for split in cfg.evaluation.splits:
@@ -247,3 +256,20 @@ def load_record(out: Path) -> tuple[StudyConfig, dict]:
     except (OSError, json.JSONDecodeError) as e:
         raise UserError(f"{out}: the study's record is unreadable ({type(e).__name__})") from None
     return cfg, study
+
+
+def plan(cfg: StudyConfig, member_minutes: float, episode_seconds: float) -> dict:
+    """What the study costs before it runs: members to train, episodes to evaluate, and the hours
+    they take at the given rates (a member's training, an episode's evaluation)."""
+    from bagbc.tasks import get_task
+
+    members = sum(p.members for p in cfg.pools if p.trained is None) * len(cfg.seeds) * len(cfg.tasks)
+    episodes = 0
+    for task in cfg.tasks:
+        for split in cfg.evaluation.splits:
+            k = cfg.evaluation.objects.get(split) or len(get_task(cfg.env_id(task)).objects(split)) or 1
+            episodes += k * int(cfg.evaluation.episodes_per_object[split]) * len(cfg.arms) * len(cfg.seeds)
+    train_h, eval_h = members * member_minutes / 60, episodes * episode_seconds / 3600
+    return {"members": members, "episodes": episodes, "train_hours": train_h, "eval_hours": eval_h,
+            "hours": train_h + eval_h, "member_minutes": member_minutes, "episode_seconds": episode_seconds}
+

@@ -1,0 +1,29 @@
+# Does bagging help on unseen objects? The headline comparison of the ensemble paper's method
+# against one learner, designed to settle it: five training seeds, 50 validation and 50 test
+# cabinets per task, every policy on the same balanced episodes, the primary endpoint declared
+# here before the run. Every member of a pool trains with the same recipe (the cabinet study's,
+# chosen on validation cabinets); an arm is its pool's first M members, so M = 1, 3 and 5 of the
+# bagged pool cost one training.
+#   bagbc study run experiments/bagging.yaml --plan      # what it costs on this machine
+#   bagbc study run experiments/bagging.yaml             # studies/bagging/, resumable
+#   bagbc study report studies/bagging --page docs/results/bagging.md
+name: bagging
+question: >-
+  On cabinets it never saw, does a bagged ensemble with feature diversity (the ensemble paper's
+  method) succeed more often than one learner trained on the same 100 demonstrations?
+tasks: [drawer, door]
+seeds: [0, 1, 2, 3, 4]
+data: {demos: 100, points: 512, per_group: 50, frame: centred}
+recipe: {preset: cpu-small, steps: 2500, batch_size: 128, lr: 0.002}
+pools:
+  - {name: single, members: 1, bootstrap: false, feature_diversity: false}
+  - {name: bagF, members: 5, bootstrap: true, feature_diversity: true}
+arms:
+  - {name: single, pool: single, members: 1}
+  - {name: bagF1, pool: bagF, members: 1}
+  - {name: bagF3, pool: bagF, members: 3}
+  - {name: bagF5, pool: bagF, members: 5}
+primary: {task: drawer, arm: bagF5, reference: single, split: test}
+evaluation:
+  splits: [val, test]
+  episodes_per_object: {val: 1, test: 2}
