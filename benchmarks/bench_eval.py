@@ -110,13 +110,13 @@ def policy_path(episodes: int = 6, max_steps: int = 60, rounds: int = 2) -> None
 
 def env_restart(rounds: int = 3) -> None:
     """Making an observed env after the previous one was closed and collected (every evaluation,
-    conversion and test does it): with bagbc's held render system (bagbc.sim.make) vs released, so
+    conversion and test does it): with bagbc's held render system (bagbc.envs.make) vs released, so
     that SAPIEN starts its renderer again. Mean seconds to make and reset, the first env aside."""
     import gc
 
-    import bagbc.sim.make as make
+    import bagbc.envs.make as make
     from bagbc.sim.observe import ObsConfig
-    from bagbc.sim.scene import make_observed_env
+    from bagbc.envs.scene import make_observed_env
 
     times = {}
     for name, release in (("held", False), ("released", True)):
@@ -148,7 +148,7 @@ def main() -> None:
     from bagbc.tasks import get_task
     from bagbc.sim.observe import ObsConfig
     from bagbc.sim.quiet import quiet_maniskill
-    from bagbc.sim.scene import make_observed_env
+    from bagbc.envs.scene import make_observed_env
 
     quiet_maniskill()
     # -- the env alone: ManiSkill3's default point-cloud set-up vs bagbc's -----------------------

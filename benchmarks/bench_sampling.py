@@ -26,7 +26,7 @@ def _observations(env_id: str, n: int):
 
     from bagbc.sim.observe import ObsConfig
     from bagbc.sim.quiet import quiet_maniskill
-    from bagbc.sim.scene import make_observed_env
+    from bagbc.envs.scene import make_observed_env
     from bagbc.tasks import get_task
 
     quiet_maniskill()

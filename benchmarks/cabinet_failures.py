@@ -111,7 +111,7 @@ def main(argv: list[str] | None = None) -> dict:
     import h5py
 
     from bagbc.errors import UserError
-    from bagbc.sim.make import make_env
+    from bagbc.envs.make import make_env
     from bagbc.sim.quiet import quiet_maniskill
 
     quiet_maniskill()

@@ -116,7 +116,7 @@ def main() -> None:
     import bagbc.envs  # noqa: F401  (registers the cabinets)
     from bagbc.envs import cabinet_expert
     from bagbc.envs.cabinet_expert import CONTROL_MODE, CabinetScene, expert_action
-    from bagbc.sim.make import make_env
+    from bagbc.envs.make import make_env
     from bagbc.streams import action_noise_rng
     from bagbc.tasks import get_task
 
@@ -197,7 +197,7 @@ def evaluate(task: str, split: str, episodes: int, max_steps: int, mixed_with: s
     """Roll the learner (with the expert on ``mixed_with``) out on ``episodes`` seeds 1000000.. of
     ``split`` and print the successes and failure modes, in all and by handle height."""
     from bagbc.envs.cabinet_expert import CONTROL_MODE, CabinetScene, expert_action
-    from bagbc.sim.make import make_env
+    from bagbc.envs.make import make_env
 
     ev = make_env(task, obs_mode="state", control_mode=CONTROL_MODE, env_kwargs={"split": split})
     modes = collections.defaultdict(list)  # handle height -> each episode's failure mode

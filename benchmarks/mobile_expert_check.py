@@ -44,7 +44,7 @@ def main() -> None:
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args()
 
-    from bagbc.sim.make import make_env
+    from bagbc.envs.make import make_env
     from bagbc.tasks import get_task
 
     for short in args.tasks:

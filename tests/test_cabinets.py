@@ -132,7 +132,7 @@ def test_expert_solves_train_and_test_cabinets(env_id, tmp_path):
 def test_expert_opens_right_hinged_doors():
     """Training seeds 1, 3 and 6 are right-hinged doors on which the expert's first grasp ran the
     wrist into its joint limits (door 54-68% open, never 90%); the half-turned grasp opens them."""
-    from bagbc.sim.make import make_env
+    from bagbc.envs.make import make_env
     from bagbc.tasks import get_task
 
     task = get_task("BagbcOpenDoor-v1")

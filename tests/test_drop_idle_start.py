@@ -75,7 +75,7 @@ def test_drop_idle_start_needs_a_delta_control_mode(push_raw, workdir):
 
 def test_arm_dims_leave_out_the_gripper():
     from bagbc.convert.convert import arm_action_dims
-    from bagbc.sim.make import make_env
+    from bagbc.envs.make import make_env
 
     env = make_env("PushCube-v1", control_mode="pd_ee_delta_pos")
     try:

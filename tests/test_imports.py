@@ -88,3 +88,43 @@ def test_the_walk_sees_local_imports():
     graph, _ = _graph()
     assert "bagbc.scale.ray_train" in graph["bagbc.train.cli"]  # imported inside train()
     assert "bagbc.registry" in graph["bagbc.envs.open_cabinet"]
+
+
+#: bagbc's layers, lowest first (the README's layout): a module imports only from its own layer or
+#: below. A subcommand's module (``*.cli``) is the command layer: it chooses backends (Ray) and
+#: passes them down, so nothing below it imports ``scale``.
+LAYERS = [
+    {"errors", "streams", "safety", "lock", "progress", "logs", "given", "device", "stats"},
+    {"sim"},
+    {"registry", "envs", "tasks"},
+    {"collect", "convert", "data"},
+    {"model"},
+    {"policy"},
+    {"evaluate"},
+    {"train"},
+    {"stages"},
+    {"report"},
+    {"scale"},
+    {"experiments", "demo"},
+    {"cli"},
+]
+
+
+def _layer(module: str) -> int:
+    parts = module.split(".")
+    if len(parts) > 2 and parts[-1] == "cli":
+        return len(LAYERS) - 1
+    top = parts[1] if len(parts) > 1 else "cli"
+    found = [i for i, layer in enumerate(LAYERS) if top in layer]
+    assert found, f"{module} belongs to no declared layer: add its package to LAYERS"
+    return found[0]
+
+
+def test_imports_run_only_down_the_layers():
+    mods = _modules()
+    up = []
+    for name, path in sorted(mods.items()):
+        for dep, _ in _imports(name, path, set(mods)):
+            if dep != "bagbc" and _layer(dep) > _layer(name):
+                up.append(f"{name} -> {dep}")
+    assert not up, "imports that run back up the layers: " + "; ".join(up)

@@ -197,7 +197,7 @@ def test_action_noise_perturbs_every_joint_but_the_grippers(chair_env):
 
 def test_push_chair_point_cloud_has_the_three_masks():
     from bagbc.sim.observe import ObsConfig
-    from bagbc.sim.scene import make_observed_env
+    from bagbc.envs.scene import make_observed_env
 
     task = get_task("BagbcPushChair-v1")
     env, observer = make_observed_env("BagbcPushChair-v1", ObsConfig(points=512), task.groups,
@@ -217,7 +217,7 @@ def test_privileged_puts_the_chairs_state_beside_the_points():
     """``privileged=True`` (a gauge's env kwarg) adds to a point-cloud observation's agent state
     exactly what a state observation adds; without it the points are all there is of the chair."""
     from bagbc.sim.observe import ObsConfig
-    from bagbc.sim.scene import make_observed_env
+    from bagbc.envs.scene import make_observed_env
 
     task = get_task("BagbcPushChair-v1")
     widths = {}
@@ -250,7 +250,7 @@ def test_privileged_puts_the_chairs_state_beside_the_points():
 def test_points_seen_from_the_base_or_a_hand_are_the_world_points_moved():
     from bagbc.errors import UserError
     from bagbc.sim.observe import ObsConfig, Observer
-    from bagbc.sim.scene import make_observed_env
+    from bagbc.envs.scene import make_observed_env
 
     task = get_task("BagbcPushChair-v1")
     env, world = make_observed_env("BagbcPushChair-v1", ObsConfig(points=512), task.groups,
@@ -388,7 +388,7 @@ def test_bucket_success_needs_ball_platform_upright_and_static(bucket_env):
 
 def test_move_bucket_point_cloud_has_the_three_masks():
     from bagbc.sim.observe import ObsConfig
-    from bagbc.sim.scene import make_observed_env
+    from bagbc.envs.scene import make_observed_env
 
     task = get_task("BagbcMoveBucket-v1")
     env, observer = make_observed_env("BagbcMoveBucket-v1", ObsConfig(points=512), task.groups,

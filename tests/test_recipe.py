@@ -134,10 +134,10 @@ def test_multitask_batches_balanced_or_pooled():
     assert "balanced sampling, the super-convergence paper" not in src
 
 
-def test_readme_does_not_credit_the_super_convergence_paper_with_unsourced_numbers():
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    assert "max lr 2e-3, weight decay 0.01: the super-convergence paper's" not in readme
-    assert "#### Where each setting comes from" in readme
+def test_docs_do_not_credit_the_super_convergence_paper_with_unsourced_numbers():
+    guide = (Path(__file__).resolve().parents[1] / "docs" / "training.md").read_text()
+    assert "max lr 2e-3, weight decay 0.01: the super-convergence paper's" not in guide
+    assert "## Where each setting comes from" in guide and "S names none" in guide
 
 
 def test_train_with_raw_loss_pooled_tasks_and_separate_validation(pick_small, pull_small, tmp_path):

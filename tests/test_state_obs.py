@@ -51,7 +51,7 @@ def test_state_frames_are_maniskill3s_state_observation(pick_raw, state_ds, tmp_
 
     from bagbc.convert.raw import RawTrajectory
     from bagbc.data import Dataset
-    from bagbc.sim.make import recorded_env_kwargs
+    from bagbc.envs.make import recorded_env_kwargs
 
     ds = Dataset(state_ds)
     m = ds.manifest

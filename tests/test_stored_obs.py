@@ -119,7 +119,7 @@ def test_stored_frames_are_those_rendered_in_full_from_the_same_states(pick_raw,
 
 
 def test_a_model_of_stored_obs_evaluates_with_full_rendering(stored_ds, tmp_path, monkeypatch):
-    import bagbc.sim.scene as scene
+    import bagbc.envs.scene as scene
 
     run = tmp_path / "run"
     r = run_cli("train", "--data", str(stored_ds), "--out", str(run), "--preset", "cpu-small", "--batch-size", "16",

@@ -18,7 +18,8 @@ from bagbc.errors import UserError
 
 @dataclass
 class DemoConfig:
-    """Run the whole flow end to end on the default task, sized for a 2-core CPU (35 minutes measured there; README)."""
+    """Run the whole flow end to end on the default task (PushCube: collect, convert, train a single
+    learner and a 3-member ensemble, evaluate both), sized for a 2-core CPU: about 20-25 minutes."""
 
     env: str = "PushCube-v1"
     """Task (an env id with an expert)."""

@@ -52,7 +52,7 @@ def open_env(spec: EnvSpec, num_envs: int = 1, sim_backend: str = "cpu", render:
     from bagbc.sim.groups import GroupSpec
     from bagbc.sim.observe import obs_config
     from bagbc.sim.quiet import quiet_maniskill
-    from bagbc.sim.scene import make_observed_env
+    from bagbc.envs.scene import make_observed_env
 
     quiet_maniskill()
     obs = obs_config(spec.obs)  # point clouds or states; the point budget, quotas, sampling, camera, ...

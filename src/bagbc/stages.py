@@ -77,13 +77,17 @@ def trained_with(run: Path, cfg) -> bool:
     return settings_differ(run, cfg) == []
 
 
-def train_unless_done(cfg, name: str = "train", runner: Runner = _run_unless_done, replace: bool = True) -> Path:
+def train_unless_done(cfg, name: str = "train", runner: Runner = _run_unless_done, replace: bool = True,
+                      train=None) -> Path:
     """Train ``cfg`` (a TrainConfig) unless its run folder holds a final model trained with the
     same settings; returns the run folder. A finished run of other settings is replaced when
     ``cfg.overwrite`` and ``replace`` (a sweep's changed cell), else refused: ``replace=False``
-    keeps a long study's finished runs from being deleted by a changed recipe or code."""
+    keeps a long study's finished runs from being deleted by a changed recipe or code. ``train``:
+    the backend (default: this process; a sweep on Ray passes Ray's)."""
     from bagbc.errors import UserError
-    from bagbc.train.cli import train
+
+    if train is None:
+        train = local_train
 
     differ = settings_differ(cfg.out, cfg)
     if differ and not replace:
@@ -91,6 +95,15 @@ def train_unless_done(cfg, name: str = "train", runner: Runner = _run_unless_don
                         "use another output folder, or delete that run to retrain it")
     runner(name, differ == [], lambda: train(_resumed(cfg) or cfg))
     return Path(cfg.out)
+
+
+def local_train(cfg) -> Path:
+    """Train in this process, holding the run folder's lock (as ``bagbc train`` does)."""
+    from bagbc.lock import folder_lock
+    from bagbc.train.run import train_here
+
+    with folder_lock(cfg.resume if cfg.resume is not None else cfg.out, "bagbc train"):
+        return train_here(cfg)
 
 
 def _resumed(cfg):

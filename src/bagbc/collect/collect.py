@@ -82,7 +82,7 @@ def _worker(args: dict, queue) -> None:
         quiet_maniskill()
         from mani_skill.utils.wrappers.record import RecordEpisode
 
-        from bagbc.sim.make import make_env
+        from bagbc.envs.make import make_env
         from bagbc.tasks import get_task
 
         task = get_task(args["env_id"])
@@ -144,7 +144,7 @@ def _remove_if_empty_tree(top: Path, tmp: Path) -> None:
 
 def collect(cfg: CollectConfig) -> Path:
     from bagbc.progress import console, progress
-    from bagbc.sim.make import check_env_id
+    from bagbc.envs.make import check_env_id
     from bagbc.sim.quiet import quiet_maniskill
     from bagbc.tasks import expert_env_ids, get_task, split_env_ids
 

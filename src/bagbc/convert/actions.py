@@ -94,7 +94,7 @@ class ActionConverter:
     """Two state-only CPU envs: the original control mode and the target one."""
 
     def __init__(self, env_id: str, source: str, target: str, env_kwargs: dict, max_episode_steps: int | None):
-        from bagbc.sim.make import make_env, recorded_env_kwargs
+        from bagbc.envs.make import make_env, recorded_env_kwargs
 
         kw = recorded_env_kwargs(env_kwargs)
         self.source, self.target = source, target

@@ -103,9 +103,9 @@ class EpisodeRenderer:
         from bagbc.convert.actions import ActionConverter
         from bagbc.convert.raw import RawTrajectory
         from bagbc.sim.groups import GroupSpec
-        from bagbc.sim.make import recorded_env_kwargs
+        from bagbc.envs.make import recorded_env_kwargs
         from bagbc.sim.quiet import quiet_maniskill
-        from bagbc.sim.scene import make_observed_env
+        from bagbc.envs.scene import make_observed_env
         from bagbc.tasks import get_task
 
         quiet_maniskill()
@@ -286,7 +286,7 @@ def convert(cfg: ConvertConfig) -> Path:
     from bagbc.data.format import DatasetWriter, file_sha256
     from bagbc.progress import console, progress
     from bagbc.registry import user_groups
-    from bagbc.sim.make import check_env_id
+    from bagbc.envs.make import check_env_id
     from bagbc.sim.quiet import quiet_maniskill
     from bagbc.sim.usergroups import check_nonempty, merge_matches, user_group_spec
     from bagbc.tasks import get_task
@@ -337,7 +337,7 @@ def convert(cfg: ConvertConfig) -> Path:
                         "(or another delta mode)")
     worker_args = (str(cfg.raw), target, obs_cfg, spec_dict, cfg.seed, cfg.use_stored_obs, cfg.drop_idle_start)
     main = EpisodeRenderer(*worker_args)
-    from bagbc.sim.make import supported_control_modes
+    from bagbc.envs.make import supported_control_modes
 
     if cfg.use_stored_obs:
         from bagbc.convert.stored import check_cameras

@@ -117,7 +117,7 @@ def summary(ds) -> str:
 def inspect_env(cfg: InspectConfig) -> None:
     """``bagbc inspect --env ENV``: the masks and what they match in the env's scene."""
     from bagbc.registry import user_groups
-    from bagbc.sim.make import make_env
+    from bagbc.envs.make import make_env
     from bagbc.sim.quiet import quiet_maniskill
     from bagbc.sim.usergroups import check_nonempty, group_matches, user_group_spec
     from bagbc.tasks import get_task

@@ -12,7 +12,7 @@ platform's centre (xy) and resting on its top, tilted less than 0.1 pi, and stat
 the ball is background. The observation holds the agent state and both hands' poses.
 
 Measured on this 2-core machine, niced (``nice -n 19``) while a training study ran on both cores,
-``pd_joint_delta_pos``, point clouds through ``bagbc.sim.scene.make_observed_env`` (one 128x128
+``pd_joint_delta_pos``, point clouds through ``bagbc.envs.scene.make_observed_env`` (one 128x128
 head camera, 1200 points, bagbc's fast rendering; benchmarks/bench_mobile.py): 45-71 env steps/s
 over three runs at load averages 4.5-5.4. At seed 0 the 1200 points hold ~60 bucket, 125-150
 platform, ~990 robot and 10 ball (background) points. The buckets (60 ids; body 0.63-2.0 kg, handle 0.05-0.2 kg) rest

@@ -13,7 +13,7 @@ must be read from the point cloud (state observations add them, for state baseli
 ``privileged=True``, for a gauge).
 
 Measured on this 2-core machine, niced (``nice -n 19``) while a training study ran on both cores,
-``pd_joint_delta_pos``, point clouds through ``bagbc.sim.scene.make_observed_env`` (one 128x128
+``pd_joint_delta_pos``, point clouds through ``bagbc.envs.scene.make_observed_env`` (one 128x128
 head camera, 1200 points, the observer's downsampling included; benchmarks/bench_mobile.py):
 41-75 env steps/s with bagbc's fast rendering (the default) over three runs at load averages
 4-5.4 (the figure follows the study's load), 12.6 with the stock meshes (``render="full"``).

@@ -247,13 +247,15 @@ def _prepare_out(out: Path) -> Path:
 def evaluate_model(policy, env_id: str, split: str, episodes: int, rounds: list[int],
                    max_steps: int | None = None, num_envs: int = 1, video: int = 0,
                    video_dir: Path | None = None, allow_seed_overlap: bool = False,
-                   label: str = "eval", ray_address: str | None = None, until_success: bool = True,
+                   label: str = "eval", runner=None, until_success: bool = True,
                    balanced: bool = False, objects: int | None = None) -> dict:
     """The whole evaluation of a :class:`bagbc.policy.Policy` on ``env_id`` (one of its tasks, which
-    it is set to); returns the results dict (also what results.json holds)."""
+    it is set to); returns the results dict (also what results.json holds). ``runner``: the episodes'
+    backend, ``runner(policy, spec, seeds, on_episode=, until_success=, objects=) -> (episodes,
+    timing)`` (None: local env processes, :func:`bagbc.evaluate.rollout.run_episodes`)."""
     from bagbc.evaluate.rollout import run_episodes
     from bagbc.progress import progress
-    from bagbc.sim.make import check_env_id
+    from bagbc.envs.make import check_env_id
     from bagbc.tasks import get_task, split_env_ids
 
     check_env_id(env_id)
@@ -293,11 +295,9 @@ def evaluate_model(policy, env_id: str, split: str, episodes: int, rounds: list[
                 raise UserError(f"--objects {objects}: the {sp} split of {env_id} has only {len(known)} objects")
             assigned = balanced_objects(episodes, objects) if balanced and sp != "all" else None
             for r in rounds:
-                if ray_address is not None:
-                    from bagbc.scale.ray_eval import run_episodes_on_ray
-
-                    eps, tm = run_episodes_on_ray(ray_address, policy, spec, seeds[r], on_episode=on_episode,
-                                                  until_success=until_success, objects=assigned)
+                if runner is not None:  # another backend, chosen by the command layer (Ray)
+                    eps, tm = runner(policy, spec, seeds[r], on_episode=on_episode, until_success=until_success,
+                                     objects=assigned)
                 else:
                     eps, tm = run_episodes(policy, spec, seeds[r], num_envs,
                                            video_first=video if r == rounds[0] else 0, on_episode=on_episode,
@@ -399,7 +399,7 @@ def _default_env(folder: Path) -> str:
     return tasks[0]
 
 
-def evaluate(cfg: EvalConfig) -> dict:
+def evaluate(cfg: EvalConfig, runner=None) -> dict:
     """``bagbc eval``: the evaluation of these settings, reused when its results exist for this very
     model; the results folder is locked while it is written (one writer per folder)."""
     from bagbc.lock import folder_lock
@@ -416,10 +416,10 @@ def evaluate(cfg: EvalConfig) -> dict:
     env_id = cfg.env or _default_env(folder)
     out = results_folder(cfg, env_id)
     with folder_lock(out, "bagbc eval"):
-        return _evaluate_in(cfg, folder, env_id, out)
+        return _evaluate_in(cfg, folder, env_id, out, runner)
 
 
-def _evaluate_in(cfg: EvalConfig, folder: Path, env_id: str, out: Path) -> dict:
+def _evaluate_in(cfg: EvalConfig, folder: Path, env_id: str, out: Path, runner=None) -> dict:
     from bagbc.model.io import weights_hash
     from bagbc.policy import Policy
     from bagbc.progress import console
@@ -440,7 +440,7 @@ def _evaluate_in(cfg: EvalConfig, folder: Path, env_id: str, out: Path) -> dict:
     try:
         res = evaluate_model(policy, env_id, cfg.split, cfg.episodes, list(cfg.seeds), cfg.max_steps,
                              cfg.num_envs, cfg.video, out / "videos", cfg.allow_seed_overlap,
-                             ray_address=cfg.ray, until_success=cfg.until_success, balanced=cfg.balanced,
+                             runner=runner, until_success=cfg.until_success, balanced=cfg.balanced,
                              objects=cfg.objects)
     except BaseException:
         if created is not None:  # leave no empty folder behind

@@ -152,8 +152,7 @@ def run_study(cfg: StudyConfig, out: Path, dry: bool = False, command: str = "")
     from bagbc.tasks import get_task
 
     out = Path(out)
-    if not dry:
-        _check_config(cfg, out)
+    _check_config(cfg, out)
     stages = Stages(cfg.name, out / "timings.jsonl", dry=dry)
     outcomes: dict = {}
     with folder_lock(out, "bagbc study run"):
@@ -199,6 +198,7 @@ def run_study(cfg: StudyConfig, out: Path, dry: bool = False, command: str = "")
                          "length": int(e["length"])} for e in eps]
         study = tabulate(cfg, outcomes, _timings(out / "timings.jsonl"))
         study["provenance"] = _old_provenance(out) if dry else provenance(command)
+        study["plan"] = plan(cfg, PLAN_RATES["member_minutes"], PLAN_RATES["episode_seconds"])
         tmp = out / f".study.json.tmp-{os.getpid()}"
         tmp.write_text(json.dumps(study, indent=1))
         os.replace(tmp, out / "study.json")
@@ -256,6 +256,11 @@ def load_record(out: Path) -> tuple[StudyConfig, dict]:
     except (OSError, json.JSONDecodeError) as e:
         raise UserError(f"{out}: the study's record is unreadable ({type(e).__name__})") from None
     return cfg, study
+
+
+#: The rates a plan is made at by default: a cpu-small member's 2500 x 128 steps and a cabinet
+#: episode on a 2-core CPU (the cabinet study's timings.jsonl: 6.5-8.8 min a member, ~6.5 s an episode).
+PLAN_RATES = {"member_minutes": 7.0, "episode_seconds": 6.5}
 
 
 def plan(cfg: StudyConfig, member_minutes: float, episode_seconds: float) -> dict:

@@ -57,6 +57,17 @@ def study_page(study: dict) -> str:
               f"- Δ: arm − {ref} on the same episodes, paired bootstrap (objects resampled once for both arms, "
               "then each arm's seeds); McNemar: episodes only the arm / only the reference succeeded on, exact "
               "p; P(>): probability of improvement (rliable), stratified bootstrap", ""]
+    pools = {q["name"]: q for q in cfg["pools"]}
+    r = cfg["recipe"]
+    lines += ["| arm | its pool's first M members | bootstrap | F | steps | batch | lr | trained |",
+              "|---|---|---|---|---|---|---|---|"]
+    for a in cfg["arms"]:
+        q = pools[a["pool"]]
+        lines.append(f"| {a['name']} | {a['members']} of {q['name']} ({q['members']}) | "
+                     f"{'✓' if q['bootstrap'] else '✗'} | {'✓' if q['feature_diversity'] else '✗'} | "
+                     f"{q.get('steps') or r['steps']} | {q.get('batch_size') or r['batch_size']} | "
+                     f"{q.get('lr') or r['lr']} | {'`' + q['trained'] + '`' if q.get('trained') else 'here'} |")
+    lines.append("")
     p = study.get("primary")
     ep = cfg["primary"]
     lines += ["## Primary endpoint (declared before the run)", "",
@@ -84,6 +95,12 @@ def study_page(study: dict) -> str:
     sources = sorted({r["source"] for r in cfg.get("paper", [])})
     if sources:
         lines += ["Paper column: " + "; ".join(sources) + ".", ""]
+    pl = study.get("plan")
+    if pl:
+        lines += ["## Cost", "",
+                  f"{pl['members']} members to train and {pl['episodes']} episodes to evaluate: about "
+                  f"{pl['hours']:.1f} hours on a 2-core CPU ({pl['member_minutes']:g} min a member, "
+                  f"{pl['episode_seconds']:g} s an episode; `bagbc study run CONFIG --plan`).", ""]
     tm = study.get("timings_seconds", {})
     if tm:
         lines += ["## Stage times (this machine, summed over the study's sittings)", "",
@@ -107,3 +124,43 @@ def _objects_table(task: str, t: dict, splits: list[str]) -> list[str]:
                                                 for a in arms) + " |")
         out += ["", "</details>", ""]
     return out
+
+
+#: The challenge's four tasks, in its table's order, as the study records name them.
+CHALLENGE_TASKS = ("BagbcOpenDrawer-v1", "BagbcOpenDoor-v1", "BagbcPushChair-v1", "BagbcMoveBucket-v1")
+
+#: The ensemble paper's own entry in the challenge (its Table 1: train / test success, and the score).
+PAPER_ENTRY = {"BagbcOpenDrawer-v1": (0.840, 0.184), "BagbcOpenDoor-v1": (0.764, 0.160),
+               "BagbcPushChair-v1": (0.400, 0.252), "BagbcMoveBucket-v1": (0.320, 0.336)}
+PAPER_SCORE = 0.407
+
+
+def headline(records: list[dict], arms: tuple[str, str] = ("single", "ensemble3")) -> str:
+    """The four tasks' train / unseen-test success of the single learner and the bagged ensemble,
+    each with its 95% interval over training seeds, from study records (the unseen-object study's
+    study.json), beside the ensemble paper's entry; and the challenge's four-task score."""
+    tasks: dict = {}
+    for rec in records:
+        for name, t in rec["tasks"].items():
+            if name in CHALLENGE_TASKS:
+                tasks[name] = t
+    lines = ["| task | seeds | " + " | ".join(f"{a}, train | {a}, unseen" for a in arms)
+             + " | the ensemble paper, train / test |", "|---|---|" + "---|---|" * len(arms) + "---|"]
+    scores = {a: [] for a in arms}
+    for name in CHALLENGE_TASKS:
+        if name not in tasks:
+            continue
+        t = tasks[name]
+        cells = []
+        for a in arms:
+            tr, te = t[a]["train"], t[a]["test"]
+            cells += [f"{tr['mean']:.2f} [{tr['ci95'][0]:.2f}, {tr['ci95'][1]:.2f}]",
+                      f"{te['mean']:.2f} [{te['ci95'][0]:.2f}, {te['ci95'][1]:.2f}]"]
+            scores[a].append((tr["mean"] + te["mean"]) / 2)
+        p = PAPER_ENTRY[name]
+        lines.append(f"| {name} | {len(t['seeds_finished'])} | " + " | ".join(cells) + f" | {p[0]:.3f} / {p[1]:.3f} |")
+    n = len(scores[arms[0]])
+    cells = [c for a in arms for c in (f"{sum(scores[a]) / n:.3f}" if n else "–", "")]
+    lines.append(f"| score (mean of train and unseen over the {n} tasks) | | " + " | ".join(cells)
+                 + f" | {PAPER_SCORE:.3f} |")
+    return "\n".join(lines)

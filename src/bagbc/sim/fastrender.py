@@ -7,7 +7,7 @@ objects a policy cares about hold a few hundred. Measured on PickCube-v1 (128x12
 ``min_triangles`` decimated to 10% and the ground's visual removed. The robot's points move by
 at most ~2 mm (p95) and its colours by ~4/255: the point clouds stay faithful.
 
-Conversion and evaluation both call :func:`lighten_scene` through :func:`bagbc.sim.make.make_env`
+Conversion and evaluation both call :func:`lighten_scene` through :func:`bagbc.envs.make.make_env`
 with the render mode recorded in the dataset manifest, so the policy is trained and evaluated on
 identically rendered clouds.
 """

@@ -21,9 +21,7 @@ def recorded_env_kwargs(env_kwargs: dict) -> dict:
 def registered_env_ids() -> list[str]:
     quiet_maniskill()
     import gymnasium as gym
-    import mani_skill.envs  # noqa: F401  (registers the ManiSkill3 tasks)
-
-    import bagbc.envs  # noqa: F401  (registers bagbc's own tasks)
+    import mani_skill.envs  # noqa: F401  (registers the ManiSkill3 tasks; bagbc's are registered by this package)
 
     return sorted(k for k in gym.registry.keys())
 

@@ -7,7 +7,7 @@ import gymnasium as gym
 
 from bagbc.sim.fastrender import lighten_scene
 from bagbc.sim.groups import GroupSpec
-from bagbc.sim.make import make_env
+from bagbc.envs.make import make_env
 from bagbc.sim.observe import ObsConfig, Observer, StateObserver
 
 

@@ -1,0 +1,65 @@
+"""The repository holds code and small results: binaries only under results/, results/ within its
+budget, every results page and the README's headline regenerated identically from the records."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+from conftest import run_cli
+
+ROOT = Path(__file__).resolve().parents[1]
+BINARY = (".h5", ".hdf5", ".safetensors", ".pt", ".npy", ".npz")
+BUDGET_MB = 25
+
+
+def _tracked() -> list[str]:
+    r = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip("not a git checkout")
+    return r.stdout.splitlines()
+
+
+def test_binaries_live_only_under_results_and_results_fit_the_budget():
+    files = _tracked()
+    stray = [f for f in files if f.endswith(BINARY) and not f.startswith("results/")]
+    assert not stray, f"tracked binaries outside results/: {stray[:5]}"
+    assert not [f for f in files if f.endswith(".h5")], "raw demonstrations or datasets are tracked"
+    assert not [f for f in files if f.endswith("trainer.pt") or "/checkpoints/" in f], "trainer state is tracked"
+    size = sum((ROOT / f).stat().st_size for f in files if f.startswith("results/") and (ROOT / f).exists())
+    assert size <= BUDGET_MB * 2**20, f"results/ holds {size / 2**20:.1f} MB, over {BUDGET_MB} MB"
+
+
+def test_nothing_tracked_is_ignored():
+    r = subprocess.run(["git", "ls-files", "--cached", "--ignored", "--exclude-standard"], cwd=ROOT,
+                       capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.strip() == "", f"force-added past .gitignore: {r.stdout.split()[:5]}"
+
+
+def _pages() -> list[Path]:
+    return sorted(p for p in (ROOT / "docs" / "results").glob("*.md")
+                  if (ROOT / "results" / p.stem / "study-config.json").exists())
+
+
+def test_every_results_page_regenerates_identically_from_its_record(tmp_path):
+    pages = _pages()
+    assert {p.stem for p in pages} >= {"bagging", "bagging-grid"}
+    for page in pages:
+        rec = tmp_path / page.stem
+        shutil.copytree(ROOT / "results" / page.stem, rec)
+        r = run_cli("study", "report", str(rec), "--page", str(tmp_path / page.name))
+        assert r.returncode == 0, r.stderr
+        assert (tmp_path / page.name).read_text() == page.read_text(), f"{page} is not what its record gives"
+
+
+def test_the_readme_headline_is_the_records_table():
+    from bagbc.report.page import headline
+    import json
+
+    text = (ROOT / "README.md").read_text()
+    block = text.split("<!-- headline -->\n", 1)[1].split("<!-- /headline -->", 1)[0].strip()
+    records = [json.loads((ROOT / "results" / n / "study.json").read_text()) for n in ("cabinets", "mobile")]
+    assert block == headline(records)
+    assert len(text.splitlines()) <= 250
