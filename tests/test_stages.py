@@ -24,8 +24,8 @@ def _saved(cfg: TrainConfig) -> dict:
 
 
 def test_a_run_from_before_a_new_nested_field_is_reused(tmp_path):
-    """Session 4's cabinet study lost a finished learner this way: its run.json predated
-    ``model.mlp_hidden`` (a field inside ``model``), so it compared unequal and was retrained."""
+    """A run.json that predates a field inside ``model`` (``model.mlp_hidden``) must not compare
+    unequal and get a finished learner retrained."""
     cfg = TrainConfig(data=[tmp_path / "d"], out=tmp_path / "run", steps=7, model=ModelOverrides(embed_dim=16))
     old = _saved(cfg)
     del old["model"]["mlp_hidden"], old["wandb"]

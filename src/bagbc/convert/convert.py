@@ -89,9 +89,8 @@ class ConvertConfig:
     component within 1e-3 of zero; delta or velocity control modes only). ManiSkill3's PushCube
     motion-planning expert holds the arm still for the first 7 steps of every episode (149 of 149
     demonstrations in pd_ee_delta_pos, actions exactly 0) while the gripper closes: frames that
-    label the start pose 'do nothing'. Learners cloned with them stall at the start pose in closed
-    loop (a single learner in 17 of 50 episodes, its distilled student in 31 of 50; README,
-    distillation). The kept frames are the untrimmed conversion's, point sampling included; the
+    label the start pose 'do nothing', which learners cloned with them repeat in closed loop. The
+    kept frames are the untrimmed conversion's, point sampling included; the
     manifest records how many were dropped."""
 
 

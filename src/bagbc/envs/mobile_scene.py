@@ -85,10 +85,7 @@ class MobileDualArmEnv(BaseEnv):
         pose, the target, what the expert reads) in every observation mode, in extra/*, so that a
         point-cloud learner can be given it as agent state: a gauge of whether the points or the
         learner are the limit (benchmarks/chair_state_gauge.py). Not for a policy meant to be
-        deployed: a real robot has no such state. Measured on chairs (400 demonstrations under DART
-        noise 0.1, the study's 2500 steps, training seed 0): given it, the point-cloud learner
-        pushes 5/40 training and 9/40 validation chairs, against 1/40 and 1/40 without, and about
-        what the state learner does on the same budget (README, the chairs' section)."""
+        deployed: a real robot has no such state."""
         if split not in self.split_ids:
             raise ValueError(f"split must be one of {list(self.split_ids)}, not {split!r}")
         self.split = split

@@ -249,8 +249,7 @@ CABINET_GROUPS = GroupSpec(("handle", "target", "robot"), (("@attr:target_handle
 
 
 #: The episode limits, the env's and evaluation's (TaskSpec.step_limit): more than the challenge's
-#: 200 steps, room for bagbc's expert (evaluation's default on the drawer study's demonstrations:
-#: 300 steps, README).
+#: 200 steps, room for bagbc's expert, whose demonstrations take up to ~250 (drawers) steps.
 DRAWER_STEPS = 400
 DOOR_STEPS = 500
 

@@ -133,8 +133,8 @@ PRESETS: dict[str, dict] = {
     # state 38, action 13, C = 3 against the paper's 15,115,303 (see `bagbc info --preset large`).
     "large": dict(pn_hidden=512, embed_dim=512, heads=8, head_dim=32, mlp_dim=1024, head_hidden=512),
     # Sized for CPU runs on a 2-core machine.
-    # bagbc's own, not a paper's: it keeps dropout on the attention probabilities only (as it had
-    # when the README's demo and cabinet figures were measured, so that `make demo` still gives them).
+    # bagbc's own, not a paper's: dropout on the attention probabilities only, and head dropout
+    # (pinned: the shipped results/ policies and the demo's figures were trained with exactly this).
     "small": dict(pn_hidden=64, embed_dim=64, heads=2, head_dim=32, mlp_dim=128, blocks=2, head_hidden=128,
                   head_dropout=0.15, xyz_scale=10.0, attn_out_dropout=0.0),
     # ManiSkill3's state BC baseline (examples/baselines/bc/bc.py, its Actor): ManiSkill3's state

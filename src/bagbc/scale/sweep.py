@@ -65,11 +65,8 @@ class SweepConfig:
     """Override the evaluation episodes per seed (and per split). The ready-made grids default to
     their paper's count: ensemble-table2/-table3 200 episodes per cell on the training objects (the
     ensemble paper §3.3), superconvergence-table1 10 per training object (the super-convergence
-    paper Table 1). On this project's 2-core CPU, at the README's measured ~58 evaluation env
-    steps/s (small policy, one env), an episode that runs to a drawer's 400-step limit takes ~7 s
-    (a door's 500, ~9 s): 200 episodes up to ~23 min per cell, so a ready-made grid's evaluations
-    alone take up to ~3 h (table2, table3; more for the 20-member cells) and ~3 h
-    (superconvergence-table1: 4 cells x 400 episodes of the 40 training cabinets), before training. Pass --episodes for a smaller look."""
+    paper Table 1). On a 2-core CPU a cabinet episode takes several seconds, so a ready-made
+    grid's evaluations alone take hours: pass --episodes for a smaller look."""
     dry_run: bool = False
     """Print the cells and exit."""
 

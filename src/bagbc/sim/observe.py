@@ -90,12 +90,7 @@ class ObsConfig:
     height above the floor). 'centred' and 'tool' need the tool's pose in the observation
     (extra/tcp_pose, as the Panda tasks' do; another with ``tool``), 'base' a robot with base joints (the chair and
     bucket tasks'; read from agent/qpos). Only the points move: the agent state stays as the
-    task gives it. Why: on the privileged-state gauge (benchmarks/cabinet_state_gauge.py --relative
-    world, doors, three training seeds) the handle minus the tool centre as an input cut the
-    episodes that never reach the handle from 40 and 34 of 120 (training, validation) to 17 and
-    17, without more successes; centred points on doors: 0.30 against 0.21 of validation doors,
-    not resolved (README, diagnostics rows 21-23). 'base' on chairs (DART 0.1, training seeds 0, 1):
-    3/80 validation chairs against the world frame's 4/80 (README, the chairs' section)."""
+    task gives it. 'centred' is the cabinets' recipe, chosen on validation cabinets (results/cabinets/search.json)."""
     tool: str = "tcp_pose"
     """Whose pose 'centred' and 'tool' take as the tool's: the observation's extra/TOOL, a pose
     (position, quaternion w x y z). 'tcp_pose' is the Panda tasks' tool centre; the mobile

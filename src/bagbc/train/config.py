@@ -22,8 +22,7 @@ from bagbc.train.augment import AugmentConfig
 PAPER_DATA = dict(loss="raw", state_input="raw", val_fraction=0.0, task_sampling="pooled")
 
 #: Training presets: the model preset and the optimisation of each paper setting. Where each
-#: setting comes from (paper, ManiSkill-Learn, bagbc): the README's table "Where each setting
-#: comes from".
+#: setting comes from (paper, ManiSkill-Learn, bagbc): docs/training.md.
 TRAIN_PRESETS: dict[str, dict] = {
     # ManiSkill-Learn's challenge baseline: Adam lr 3e-4 (wd 5e-6), batch 128, 150k steps.
     "baseline": dict(model="baseline", optimizer="adam", schedule="constant", lr=3e-4, weight_decay=5e-6,
