@@ -147,3 +147,98 @@ def test_a_second_writer_of_a_folder_is_refused_with_the_first_ones_pid(stopped,
                 *TINY_MODEL)
     assert r.returncode == 0, r.stderr
     assert not (tmp_path / ".cc.lock").exists()  # a lock released on exit leaves no file behind
+
+
+def test_overwrite_never_deletes_the_run_a_config_comes_from(stopped, tmp_path):
+    run = tmp_path / "r"
+    shutil.copytree(stopped, run)
+    r = run_cli("train", "--config", str(run / "run.json"), "--out", str(run), "--overwrite")
+    assert r.returncode == 2 and "input" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert (run / "model" / "model.safetensors").exists()
+
+
+def test_a_sweep_label_cannot_reach_outside_its_folder(pick_small, tmp_path):
+    victim = tmp_path / "victim"
+    (victim / "keep").mkdir(parents=True)
+    grid = tmp_path / "grid.yaml"
+    grid.write_text("name: g\nbase: {steps: 2}\ncells:\n  - {label: '..', seed: 1}\n")
+    r = run_cli("sweep", str(grid), "--data", str(pick_small), "--out", str(victim / "sw"), "--dry-run")
+    assert r.returncode == 2 and "cannot name a folder" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert (victim / "keep").exists()
+
+
+def test_collect_keeps_no_demonstration_longer_than_the_limit(tmp_path):
+    r = run_cli("collect", "--env", "PushCube-v1", "--episodes", "1", "--max-episode-steps", "5",
+                "--max-attempts", "2", "--out", str(tmp_path / "d"))
+    assert r.returncode == 2 and "no successful demonstrations" in r.stderr, r.stderr
+    assert not list(tmp_path.glob("d/*.h5"))
+
+
+def test_a_changed_stats_json_is_refused(pick_small, tmp_path):
+    data = tmp_path / "data"
+    shutil.copytree(pick_small, data)
+    stats = json.loads((data / "stats.json").read_text())
+    stats["action"]["mean"] = [m + 100 for m in stats["action"]["mean"]]
+    (data / "stats.json").write_text(json.dumps(stats))
+    r = run_cli("train", "--data", str(data), "--out", str(tmp_path / "run"), "--steps", "2", *TINY_MODEL)
+    assert r.returncode == 2 and "stats.json does not match" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_a_run_stopped_before_its_first_checkpoint_restarts_with_the_same_command(pick_small, tmp_path):
+    run = tmp_path / "run"
+    args = ["train", "--data", str(pick_small), "--out", str(run), "--steps", "2", "--batch-size", "8",
+            "--val-fraction", "0", *TINY_MODEL]
+    assert run_cli(*args).returncode == 0
+    # what kill -9 before the first checkpoint leaves: run.json and metrics, nothing else
+    shutil.rmtree(run / "model")
+    shutil.rmtree(run / "checkpoints")
+    r = run_cli(*args)
+    assert r.returncode == 0 and "starting it again" in r.stdout + r.stderr, r.stderr
+    shutil.rmtree(run / "model")
+    shutil.rmtree(run / "checkpoints")
+    r = run_cli("train", "--resume", str(run))
+    assert r.returncode == 0 and "from step 0" in r.stdout + r.stderr, r.stderr
+    assert (run / "model" / "model.safetensors").exists()
+
+
+def test_resume_falls_back_to_the_newest_complete_checkpoint(stopped, tmp_path):
+    run = _stopped_copy(stopped, tmp_path / "run")
+    (run / "checkpoints" / "latest").unlink()
+    r = run_cli("train", "--resume", str(run))
+    assert r.returncode == 0 and "newest complete one, step_0000010" in " ".join((r.stdout + r.stderr).split()), r.stderr
+
+
+def test_sigterm_ends_a_training_like_ctrl_c(pick_small, tmp_path):
+    run = tmp_path / "run"
+    p = subprocess.Popen([sys.executable, "-m", "bagbc.cli", "train", "--data", str(pick_small), "--out", str(run),
+                          "--steps", "100000", "--batch-size", "8", *TINY_MODEL], stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while not (run / "metrics.jsonl").exists() and time.time() < deadline:
+        time.sleep(0.5)
+    p.send_signal(signal.SIGTERM)
+    err = p.communicate(timeout=60)[1]
+    assert p.returncode == 130 and "interrupted" in err and "Traceback" not in err, err
+    r = run_cli("train", "--data", str(pick_small), "--out", str(run), "--steps", "2", "--batch-size", "8",
+                *TINY_MODEL)
+    assert r.returncode == 0, r.stderr  # nothing left that blocks the retry
+
+
+def test_report_refuses_one_run_twice(stopped):
+    r = run_cli("report", str(stopped), str(stopped) + "/", "--out", str(stopped.parent / "rep"))
+    assert r.returncode == 2 and "given twice" in r.stderr, r.stderr
+
+
+def test_policy_refuses_non_finite_observations(stopped, pick_small):
+    import torch
+
+    from bagbc.data.dataset import Dataset
+    from bagbc.errors import UserError
+    from bagbc.policy import Policy
+
+    policy = Policy.load(stopped)
+    frames = {k: torch.from_numpy(v) for k, v in Dataset(pick_small).read([0, 1]).items()}
+    assert torch.isfinite(policy.act_frames(frames)["action"]).all()
+    frames["state"] = frames["state"].clone()
+    frames["state"][0, 0] = float("nan")
+    with pytest.raises(UserError, match="NaN"):
+        policy.act_frames(frames)

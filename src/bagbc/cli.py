@@ -48,10 +48,23 @@ def one_line(message: str, limit: int = 400) -> str:
     return text + (f" (and {len(lines) - 2} more lines)" if len(lines) > 2 else "")
 
 
+def _sigterm_as_interrupt() -> None:
+    """SIGTERM (a scheduler's stop, ``kill``) ends a command as Ctrl-C does: its clean-up runs."""
+    import signal
+    import threading
+
+    def stop(signum, frame):
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, stop)
+
+
 def main(argv: list[str] | None = None) -> int:
     import tyro
 
     argv = sys.argv[1:] if argv is None else argv
+    _sigterm_as_interrupt()
     cmds = _commands()
     if argv and argv[0] == "collect" and "--list" in argv:
         from bagbc.tasks import expert_env_ids

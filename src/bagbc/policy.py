@@ -257,6 +257,12 @@ class Policy:
         if width != cfg.state_dim:
             raise UserError(f"the policy was trained on {trained} with a state of {cfg.state_dim} entries; these "
                             f"frames' state has {width}: observe as the model's data did (Policy.make_env)")
+        for key in ("state", "xyz"):
+            v = frames.get(key)
+            if v is not None and torch.is_floating_point(torch.as_tensor(v)) and \
+                    not bool(torch.isfinite(torch.as_tensor(v)).all()):
+                raise UserError(f"the observation's {key} holds NaN or infinite values: the policy acts only on "
+                                "finite observations (is the env's state valid?)")
 
     def act_frames(self, frames: dict) -> dict[str, torch.Tensor]:
         """Act on a batch of frames: ``{"action" (B,A), "members" (M,B,A), "spread" (B,A)}``, on

@@ -123,6 +123,9 @@ def _worker(args: dict, queue) -> None:
                 res = -1
                 queue.put(("note", seed, f"{type(e).__name__}: {e}"))
             ok = res != -1 and bool(res[-1]["success"].item())
+            # experts drive past truncation: a demonstration longer than the limit is not kept
+            if ok and args["max_episode_steps"] is not None:
+                ok = int(env.unwrapped.elapsed_steps.max()) <= args["max_episode_steps"]
             env.flush_trajectory(save=ok)
             kept += ok
             queue.put(("ok" if ok else "fail", seed, None))

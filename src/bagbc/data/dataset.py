@@ -26,7 +26,9 @@ def _cache_key(data: Path, content_hash: str) -> str:
     import hashlib
 
     st = data.stat()
-    ident = f"{data.resolve()}|{st.st_size}|{st.st_mtime_ns}|{content_hash}"
+    stats = data.parent / "stats.json"
+    stats_hash = hashlib.sha256(stats.read_bytes()).hexdigest() if stats.exists() else ""
+    ident = f"{data.resolve()}|{st.st_size}|{st.st_mtime_ns}|{content_hash}|{stats_hash}"
     return hashlib.sha256(ident.encode()).hexdigest()[:32]
 
 
@@ -117,6 +119,12 @@ class Dataset:
         if got != want:
             raise UserError(f"{self.path}: its arrays do not match the manifest's content hash (changed or corrupt "
                             "after conversion); convert it again")
+        from bagbc.data.format import stats_mismatch
+
+        bad = stats_mismatch(self.stats, {k: self.frames(k) for k in ("state", "action")})
+        if bad:
+            raise UserError(f"{self.path}/stats.json does not match the dataset's arrays ({bad}): it was changed "
+                            "after conversion; convert the dataset again")
         try:
             mark.parent.mkdir(parents=True, exist_ok=True)
             tmp = mark.with_name(f".{key}.{os.getpid()}")
@@ -130,10 +138,10 @@ class Dataset:
         """A warning when recorded actions leave the env's action bounds (the policy's tanh head
         cannot reach them: a corrupt or foreign dataset)."""
         lo, hi = self.manifest.get("action_low"), self.manifest.get("action_high")
-        a = self.stats.get("action", {})
-        if not lo or not hi or "min" not in a:
+        if not lo or not hi or not self.num_frames:
             return None
-        lo, hi, amin, amax = map(np.asarray, (lo, hi, a["min"], a["max"]))
+        actions = np.asarray(self.frames("action"))  # the arrays themselves, not what stats.json says
+        lo, hi, amin, amax = map(np.asarray, (lo, hi, actions.min(0), actions.max(0)))
         tol = 1e-4 * np.maximum(1.0, hi - lo)
         bad = np.nonzero((amin < lo - tol) | (amax > hi + tol))[0]
         if not len(bad):

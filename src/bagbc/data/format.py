@@ -128,6 +128,28 @@ class _Moments:
         return {"mean": mean.tolist(), "std": np.sqrt(var).tolist(), "min": self.min.tolist(), "max": self.max.tolist()}
 
 
+def array_stats(x: np.ndarray) -> dict:
+    """The statistics stats.json records for one per-frame array (mean, std, min, max per column)."""
+    m = _Moments(x.shape[1] if x.ndim > 1 else 1)
+    if len(x):
+        m.add(x.reshape(len(x), -1))
+    return m.to_dict()
+
+
+def stats_mismatch(stats: dict, arrays: dict) -> str | None:
+    """The first statistic of stats.json that the arrays do not give (None: they agree)."""
+    for key, x in arrays.items():
+        want, got = stats.get(key), array_stats(np.asarray(x))
+        if not isinstance(want, dict):
+            return f"{key}: missing"
+        for s in ("mean", "std", "min", "max"):
+            w = np.asarray(want.get(s, []), dtype=float)
+            g = np.asarray(got[s], dtype=float)
+            if w.shape != g.shape or not np.allclose(w, g, rtol=1e-4, atol=1e-5):
+                return f"{key} {s}"
+    return None
+
+
 class DatasetWriter:
     """Appends whole episodes; ``finish(manifest)`` writes stats and manifest and renames.
     ``obs_mode``: the frames' (see :func:`point_keys`); a state dataset has no points (``points``

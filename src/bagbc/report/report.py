@@ -286,8 +286,8 @@ def comparison_table(runs: list[dict]) -> str:
             vals = [g["chosen"][key]["summary"]["splits"][key[1]] for g in group if key in g["chosen"]]
             if not vals:
                 cells.append("–")
-            elif len(group) == 1:
-                cells.append(_fmt(vals[0]))
+            elif len(vals) == 1:  # one run, or one seed of a group evaluated: no spread across seeds to give
+                cells.append(_fmt(vals[0]) + ("" if len(group) == 1 else f" (1 of {len(group)} seeds evaluated)"))
             else:
                 rates = np.array([v["success_once"] for v in vals])
                 se = rates.std(ddof=1) / np.sqrt(len(rates)) if len(rates) > 1 else float("nan")
@@ -320,6 +320,12 @@ def sources(runs: list[dict]) -> list[str]:
 def report(cfg: ReportConfig) -> Path:
     if not cfg.runs:
         raise UserError("give at least one run folder")
+    seen: dict = {}
+    for p in cfg.runs:
+        key = Path(p).expanduser().resolve()
+        if key in seen:
+            raise UserError(f"{p} is given twice (as {seen[key]}): a run would count as two seeds")
+        seen[key] = p
     runs = [load_run(p) for p in cfg.runs]
     for r in runs:
         r["chosen"] = choose_evals(r, cfg.eval)

@@ -39,6 +39,7 @@ from typing import Annotated
 import tyro
 
 from bagbc.errors import UserError
+from bagbc.safety import safe_component
 
 GRIDS = Path(__file__).resolve().parent / "grids"
 
@@ -132,7 +133,7 @@ def _listed_cells(grid: dict) -> list[tuple[str, dict]]:
         for k, v in cell.items():
             _set(cfg, k, v)
         label = label or "-".join(f"{k.split('.')[-1]}={v}" for k, v in cell.items()) or "base"
-        out.append((str(label).replace("/", "_"), cfg))
+        out.append((safe_component(str(label).replace("/", "_"), "a cell label"), cfg))
     return out
 
 

@@ -48,12 +48,29 @@ def save_checkpoint(run: Path, step: int, model, optimizer, scheduler, meta: dic
     return final
 
 
+def _complete(p: Path) -> bool:
+    return (p / "trainer.pt").exists() and (p / "model" / "model.safetensors").exists()
+
+
 def latest_checkpoint(run: Path) -> Path | None:
-    latest = Path(run) / "checkpoints" / "latest"
-    if not latest.exists():
-        return None
-    p = latest.parent / latest.read_text().strip()
-    return p if (p / "trainer.pt").exists() else None
+    """The checkpoint ``latest`` names; where that pointer is lost or names an incomplete one, the
+    newest complete checkpoint (a run killed between writing a checkpoint and its pointer)."""
+    ckdir = Path(run) / "checkpoints"
+    latest = ckdir / "latest"
+    try:
+        p = ckdir / latest.read_text().strip()
+        if _complete(p):
+            return p
+    except OSError:
+        pass
+    found = sorted(p for p in ckdir.glob("step_*") if p.is_dir() and _complete(p)) if ckdir.is_dir() else []
+    if found:
+        from bagbc.progress import console
+
+        console.print(f"{latest} is missing or names no complete checkpoint: using the newest complete one, "
+                      f"{found[-1].name}")
+        return found[-1]
+    return None
 
 
 def load_checkpoint(ck: Path, device) -> tuple:

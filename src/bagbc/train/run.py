@@ -37,9 +37,17 @@ def prepare_run(cfg: TrainConfig) -> tuple[TrainConfig, Path, bool]:
     check_arguments(cfg)
     if cfg.resume is None:
         run = Path(cfg.out)
-        refuse_overlap(run, list(cfg.data) + ([cfg.teacher] if cfg.teacher is not None else []))
+        inputs = list(cfg.data) + [p for p in (cfg.teacher, cfg.config) if p is not None]
+        if cfg.config is not None and Path(cfg.config).name == "run.json":
+            inputs.append(Path(cfg.config).parent)  # the saved run itself (its evaluations, its model)
+        refuse_overlap(run, inputs)
         if run.exists() and not run.is_dir():
             raise UserError(f"--out {run} is a file, not a run folder; choose another --out")
+        if run.exists() and any(run.iterdir()) and not cfg.overwrite and _stopped_before_first_checkpoint(run):
+            from bagbc.progress import console
+
+            console.print(f"{run} holds a run stopped before its first checkpoint: starting it again")
+            shutil.rmtree(run)
         if run.exists() and any(run.iterdir()):
             if not cfg.overwrite:
                 raise UserError(f"{run} exists; choose another --out, pass --overwrite, or --resume {run}")
@@ -97,6 +105,15 @@ def prepare_run(cfg: TrainConfig) -> tuple[TrainConfig, Path, bool]:
     return merged, run, True
 
 
+def _stopped_before_first_checkpoint(run: Path) -> bool:
+    """A run folder with nothing worth keeping: a run's files, no checkpoint, no model, no evaluation."""
+    from bagbc.train.checkpoint import latest_checkpoint
+
+    names = {p.name for p in run.iterdir()}
+    return (bool(names & {"run.json", "metrics.jsonl", "tb"}) and not names & {"model", "eval", BEST}
+            and not any((run / "checkpoints").glob("step_*")) and latest_checkpoint(run) is None)
+
+
 def _at(d: dict, path: str):
     for k in path.split("."):
         if not isinstance(d, dict) or k not in d:
@@ -111,8 +128,9 @@ def _resume(learner, run: Path, meta: dict, device) -> int:
     from bagbc.train.checkpoint import latest_checkpoint, load_checkpoint
 
     ck = latest_checkpoint(run)
-    if ck is None:
-        raise UserError(f"{run} has no complete checkpoint to resume from")
+    if ck is None:  # stopped before its first checkpoint: the resumption is the start
+        console.print(f"{run} has no checkpoint yet: starting it from step 0")
+        return 0
     saved_model, saved_meta, state = load_checkpoint(ck, device)
     if saved_model.cfg != learner.model.cfg:
         raise UserError(f"{run}: its checkpoint's model differs from this config's")
