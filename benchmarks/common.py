@@ -50,35 +50,7 @@ def max_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-class NotFinished(Exception):
-    """A stage a study needs has not run (raised instead of running it, for ``--table-only``)."""
-
-
-class Stages:
-    """A study's stages: ``stages(name, done, fn)`` runs ``fn`` unless ``done``, prints its wall
-    time as ``[prefix] name: N min`` and appends ``{"stage", "seconds"}`` to ``log`` (one JSON line
-    a stage, so a study spread over sittings keeps every stage's time). ``dry``: run nothing, raise
-    :class:`NotFinished` for a stage that is not done."""
-
-    def __init__(self, prefix: str, log: Path, dry: bool = False):
-        self.prefix, self.log, self.dry = prefix, Path(log), dry
-
-    def __call__(self, name: str, done: bool, fn) -> None:
-        import json
-
-        if done:
-            if not self.dry:
-                print(f"[{self.prefix}] {name}: reusing the finished stage", flush=True)
-            return
-        if self.dry:
-            raise NotFinished(name)
-        print(f"[{self.prefix}] {name} ...", flush=True)
-        t0 = time.time()
-        fn()
-        dt = time.time() - t0
-        print(f"[{self.prefix}] {name}: {dt / 60:.1f} min", flush=True)
-        with open(self.log, "a") as f:
-            f.write(json.dumps({"stage": name, "seconds": dt}) + "\n")
+from bagbc.experiments.runner import NotFinished, Stages  # noqa: E402,F401  (the studies' stages: one place)
 
 
 def bench_args(doc: str, parts: list[str] | None = None):

@@ -53,6 +53,8 @@ import numpy as np
 
 from common import NotFinished, Stages, run_study
 
+from bagbc.experiments.config import DataSpec
+
 #: The tasks with object splits, by the short name ``--tasks`` takes.
 TASKS = {"drawer": "BagbcOpenDrawer-v1", "door": "BagbcOpenDoor-v1",
          "chair": "BagbcPushChair-v1", "bucket": "BagbcMoveBucket-v1"}
@@ -62,31 +64,13 @@ STUDENT = "student"
 
 
 @dataclass
-class Recipe:
-    """How every learner of the study is trained (one recipe for single learners and ensembles)."""
+class Recipe(DataSpec):
+    """How every learner of the study is trained (one recipe for single learners and ensembles):
+    the demonstrations and their conversion (:class:`bagbc.experiments.config.DataSpec`), then
+    the training."""
 
-    demos: int = 100
-    """Expert demonstrations per task, on training cabinets."""
-    action_noise: float = 0.0
-    """Std of the Gaussian noise added to the executed arm actions during collection (0: none)."""
-    points: int = 512
-    """Point budget per frame."""
-    per_group: int = 50
-    """Points guaranteed to each mask (bagbc convert --obs.per-group; the challenge baseline's 50). 200
-    gives a chair 200 of 512 points instead of 57 and did no better (training seed 0: 0/40 validation
-    chairs against 2/40; README, the chairs' section)."""
     frame: str = "world"
-    """The points' coordinates (bagbc convert --obs.frame): 'world', 'centred', 'tool' or 'base'. The
-    cabinets' recipe is 'centred' (``make cabinets`` passes it), chosen on validation cabinets, single
-    learner, training seeds 0-2: drawers 0.58 against world's 0.38 (+0.20 [+0.04, +0.37]), doors 0.30
-    against 0.21 (+0.09 [-0.03, +0.22]). 'world' stays the default: the mobile robot's tasks have no
-    single tool centre (two arms); their analogue, 'base' (points seen from the robot's base), did no
-    better on validation chairs under DART noise 0.1 (training seeds 0 and 1: 3/80 validation
-    chairs against the world frame's 4/80), so it was not chosen."""
-    tool: str = "tcp_pose"
-    """Whose pose the 'centred' and 'tool' frames take (bagbc convert --obs.tool): the Panda's
-    tcp_pose, the mobile robot's left_tcp_pose (the hand that grips a chair) or right_tcp_pose.
-    Chairs centred on the left hand, 200 per mask: 0/40 validation chairs, training seed 0."""
+    """The points' coordinates; 'centred' is the cabinets' recipe (the Makefile's studies pass it)."""
     preset: str = "cpu-small"
     """Training preset (bagbc train --preset)."""
     steps: int = 2500
