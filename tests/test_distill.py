@@ -31,7 +31,8 @@ def test_auroc_on_constructed_inputs():
 
 
 def test_report_plots_spread_of_successful_and_failed_episodes(tmp_path):
-    from bagbc.evaluate.evaluate import eval_name, summarize
+    from bagbc.evaluate.results import eval_name
+    from bagbc.evaluate.summary import summarize
 
     run = tmp_path / "ens"
     run.mkdir()

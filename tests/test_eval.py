@@ -174,7 +174,8 @@ def test_demo_runs_end_to_end_at_tiny_size(tmp_path):
 
 
 def test_success_intervals_are_binomial_and_wilson():
-    from bagbc.evaluate.evaluate import binomial_se, summarize, wilson_interval
+    from bagbc.evaluate.summary import summarize
+    from bagbc.stats import binomial_se, wilson_interval
 
     assert binomial_se(5, 20) == pytest.approx((0.25 * 0.75 / 20) ** 0.5)
     lo, hi = wilson_interval(0, 40)

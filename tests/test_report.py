@@ -8,7 +8,8 @@ import os
 
 from conftest import run_cli
 
-from bagbc.evaluate.evaluate import eval_name, summarize
+from bagbc.evaluate.results import eval_name
+from bagbc.evaluate.summary import summarize
 from bagbc.stats import binomial_se, wilson_interval
 
 

@@ -2,7 +2,7 @@
 
 A run is done when its final model exists (``RUN/model/model.safetensors``); an evaluation when
 the ``results.json`` of the same settings does (its folder is named by them, see
-:func:`bagbc.evaluate.evaluate.eval_name`). ``runner(name, done, fn)`` decides how a stage runs (the demo prints
+:func:`bagbc.evaluate.results.eval_name`). ``runner(name, done, fn)`` decides how a stage runs (the demo prints
 and times it; the default just calls ``fn`` unless ``done``).
 """
 
@@ -122,7 +122,8 @@ def _resumed(cfg):
 
 def evaluate_unless_done(cfg, name: str = "evaluate", runner: Runner = _run_unless_done) -> dict:
     """Evaluate ``cfg`` (an EvalConfig, with its env given) unless its results exist; returns the results."""
-    from bagbc.evaluate.evaluate import evaluate, results_folder, reusable_results
+    from bagbc.evaluate.evaluate import evaluate
+    from bagbc.evaluate.results import results_folder, reusable_results
 
     if cfg.env is None:
         raise ValueError("evaluate_unless_done needs the EvalConfig's env")

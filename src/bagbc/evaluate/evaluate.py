@@ -1,10 +1,12 @@
-"""``bagbc eval``: success rates in the simulator, on training objects and on unseen ones."""
+"""``bagbc eval``: success rates in the simulator, on training objects and on unseen ones.
+
+The evaluation's settings and episodes are here; where its results are kept and reused is
+:mod:`bagbc.evaluate.results`, its summary :mod:`bagbc.evaluate.summary`, the stepping of envs the
+rollout engine :mod:`bagbc.evaluate.rollout`."""
 
 from __future__ import annotations
 
 import json
-import math
-import os
 import shutil
 import time
 from dataclasses import asdict, dataclass, field
@@ -15,8 +17,9 @@ import numpy as np
 import tyro
 
 from bagbc.errors import UserError
-from bagbc.stats import binomial_se, object_mean, wilson_interval
-from bagbc.policy import default_max_steps  # noqa: F401  (evaluation's default step limit)
+from bagbc.evaluate.results import prepare_out, results_folder, reusable_results, same_model, write_json_atomic
+from bagbc.evaluate.summary import print_table, summarize
+from bagbc.policy import default_max_steps
 
 #: Evaluation episode seeds live far from collection's (which start at 0): round r, episode i.
 EVAL_SEED_BASE = 1_000_000
@@ -108,140 +111,12 @@ def check_args(cfg: "EvalConfig") -> None:
         raise UserError("--objects N needs --balanced and N >= 1 (the first N objects of each split)")
 
 
-#: The settings that make an evaluation's results what they are (its folder name and identity).
-RESULT_SETTINGS = ("env_id", "split", "rounds", "episodes_per_round", "max_steps", "until_success", "balanced",
-                   "objects")
-
-
-def _seed_text(seeds: list[int]) -> str:
-    s = list(seeds)
-    if len(s) > 2 and s == list(range(s[0], s[0] + len(s))):
-        return f"{s[0]}-{s[-1]}"
-    return "_".join(map(str, s))
-
-
-def eval_name(env_id: str, split: str, episodes: int, seeds: list[int], max_steps: int | None,
-              until_success: bool, balanced: bool = False, objects: int | None = None) -> str:
-    """An evaluation's folder name, made of its settings, e.g.
-    ``PickCube-v1-all-50ep-seeds0-auto-steps-once`` (``auto``: the model's default step limit;
-    ``once``: episodes end at their first success, ``full``: they run to the limit; ``-balanced``:
-    objects balanced over the episodes)."""
-    steps = "auto" if max_steps is None else str(max_steps)
-    return (f"{env_id}-{split}-{episodes}ep-seeds{_seed_text(seeds)}-{steps}-steps-"
-            f"{'once' if until_success else 'full'}{'-balanced' if balanced else ''}"
-            f"{f'-{objects}objects' if objects else ''}")
-
-
-def result_settings(res: dict) -> dict:
-    """The identifying settings of a results.json (as requested: an unset step limit stays None)."""
-    cfg = res.get("config", {})
-    return {"env_id": res.get("env_id"), "split": res.get("split"), "rounds": list(res.get("rounds", [])),
-            "episodes_per_round": res.get("episodes_per_round"),
-            "max_steps": cfg.get("max_steps", res.get("max_steps")),
-            "until_success": res.get("until_success", True), "balanced": bool(res.get("balanced", False)),
-            "objects": res.get("objects")}
-
-
-def requested_settings(cfg: "EvalConfig", env_id: str) -> dict:
-    return {"env_id": env_id, "split": cfg.split, "rounds": list(cfg.seeds), "episodes_per_round": cfg.episodes,
-            "max_steps": cfg.max_steps, "until_success": cfg.until_success, "balanced": cfg.balanced,
-            "objects": cfg.objects}
-
-
 def check_seeds(meta: dict, task: str, seeds: dict[int, list[int]], allow: bool) -> None:
     train = set(meta.get("train_seeds", {}).get(task, []))
     overlap = sorted(train & {s for v in seeds.values() for s in v})
     if overlap and not allow:
         raise UserError(f"{len(overlap)} evaluation episode seed(s) appear in the training data "
                         f"(e.g. {overlap[:3]}); pick other --seeds, or --allow-seed-overlap for a non-honest check")
-
-
-def summarize(episodes: list[dict]) -> dict:
-    """Per split, per object and per seed round; mean ± std over rounds, binomial s.e. and a
-    Wilson 95% interval over all episodes."""
-    def agg(eps):
-        k = int(sum(bool(e["success_once"]) for e in eps))
-        return {
-            "episodes": len(eps),
-            "successes": k,
-            "success_se": binomial_se(k, len(eps)),
-            "success_ci95": list(wilson_interval(k, len(eps))),
-            "success_once": float(np.mean([e["success_once"] for e in eps])) if eps else float("nan"),
-            "success_at_end": float(np.mean([e["success_at_end"] for e in eps])) if eps else float("nan"),
-            "return": float(np.mean([e["return"] for e in eps])) if eps else float("nan"),
-            "length": float(np.mean([e["length"] for e in eps])) if eps else float("nan"),
-            "disagreement": float(np.mean([e["disagreement"] for e in eps])) if eps else float("nan"),
-        }
-
-    from bagbc.evaluate.warning import failure_warning
-
-    out: dict = {"splits": {}}
-    for split in sorted({e["split"] for e in episodes}):
-        eps = [e for e in episodes if e["split"] == split]
-        rounds = sorted({e["round"] for e in eps})
-        per_round = [agg([e for e in eps if e["round"] == r])["success_once"] for r in rounds]
-        objects = {o: agg([e for e in eps if e["object"] == o]) for o in sorted({e["object"] for e in eps})}
-        by_object = object_mean([[bool(e["success_once"]) for e in eps]], [e["object"] for e in eps])
-        out["splits"][split] = {
-            **agg(eps),
-            "success_by_round": per_round,
-            "success_mean": float(np.mean(per_round)),
-            "success_std": float(np.std(per_round)),
-            "objects": objects,
-            # the object is the unit of generalisation: each object weighs the same
-            "success_object_mean": by_object.value,
-            "success_object_ci95": [by_object.low, by_object.high],
-            "warning": failure_warning(eps),
-        }
-    # disagreement as a warning: the members' spread (per episode: max, mean) vs failure, as AUROCs
-    out["warning"] = failure_warning(episodes)
-    s = out["splits"]
-    if "train" in s and "test" in s:  # the challenge's score: training and unseen objects alike
-        out["challenge_score"] = (s["train"]["success_mean"] + s["test"]["success_mean"]) / 2
-    return out
-
-
-def print_table(summary: dict, title: str, members: int = 1) -> None:
-    from rich.table import Table
-
-    from bagbc.progress import console
-
-    t = Table(title=title)
-    for col in ("split", "object", "episodes", "success (once) ± s.e. [95% CI]", "success (end)", "return", "length", "disagreement"):
-        t.add_column(col, justify="right" if col not in ("split", "object") else "left")
-    for split, s in summary["splits"].items():
-        for obj, o in s["objects"].items():
-            t.add_row(split, obj, str(o["episodes"]), f"{o['success_once']:.2f} ± {o['success_se']:.2f}",
-                      f"{o['success_at_end']:.2f}",
-                      f"{o['return']:.1f}", f"{o['length']:.0f}", f"{o['disagreement']:.3f}")
-        lo, hi = s["success_ci95"]
-        t.add_row(f"[bold]{split}", "[bold]all", str(s["episodes"]),
-                  f"[bold]{s['success_once']:.2f} ± {s['success_se']:.2f} [{lo:.2f}, {hi:.2f}]",
-                  f"{s['success_at_end']:.2f}", f"{s['return']:.1f}", f"{s['length']:.0f}", f"{s['disagreement']:.3f}")
-        if "success_object_mean" in s and len(s["objects"]) > 1:
-            olo, ohi = s["success_object_ci95"]
-            t.add_row(f"[bold]{split}", f"[bold]mean of {len(s['objects'])} objects", str(s["episodes"]),
-                      f"[bold]{s['success_object_mean']:.2f} [{olo:.2f}, {ohi:.2f}]", "", "", "", "")
-    console.print(t)
-    if members > 1:
-        from bagbc.evaluate.warning import warning_line
-
-        console.print(warning_line(summary.get("warning")))
-    if "challenge_score" in summary:
-        console.print(f"challenge score (mean of train and test success): {summary['challenge_score']:.3f}")
-    console.print("s.e.: binomial standard error over all episodes; CI: Wilson 95% interval; mean of objects: "
-                  "each object weighted equally, 95% bootstrap interval over objects (bagbc.stats)")
-
-
-def _prepare_out(out: Path) -> Path:
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".write-test"
-        probe.write_text("ok")
-        probe.unlink()
-    except OSError as e:
-        raise UserError(f"cannot write to {out}: {e.strerror}") from None
-    return out
 
 
 def evaluate_model(policy, env_id: str, split: str, episodes: int, rounds: list[int],
@@ -326,69 +201,6 @@ def _save_video(frames: list, path: Path) -> None:
     imageio.mimsave(str(path), [np.asarray(f, dtype=np.uint8) for f in frames], fps=20)
 
 
-def results_folder(cfg: EvalConfig, env_id: str) -> Path:
-    """Where ``bagbc eval`` writes results.json (and videos): --out, else the model's evaluation
-    folder (:func:`bagbc.model.io.eval_home`) / <:func:`eval_name` of the settings>, so that each
-    evaluation keeps its own results."""
-    if cfg.out is not None:
-        return Path(cfg.out)
-    from bagbc.model.io import eval_home, find_model_folder
-
-    return eval_home(find_model_folder(cfg.model)) / eval_name(env_id, cfg.split, cfg.episodes, list(cfg.seeds),
-                                                               cfg.max_steps, cfg.until_success, cfg.balanced,
-                                                               cfg.objects)
-
-
-def reusable_results(cfg: EvalConfig, env_id: str) -> dict | None:
-    """The existing results of an evaluation with these settings of this very model (its weights'
-    hash), None when there are none or with --overwrite. Results of other settings where these
-    would go are refused; results of another model are refused under --out and replaced in the
-    model's own evaluation folder (the run trained on since)."""
-    from bagbc.model.io import find_model_folder, weights_hash
-
-    path = results_folder(cfg, env_id) / "results.json"
-    if not path.exists():
-        return None
-    try:
-        res = json.loads(path.read_text())
-        if not isinstance(res, dict):
-            res = None
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
-        res = None
-    if cfg.overwrite:
-        return None
-    if res is None:
-        raise UserError(f"{path} is unreadable; pass --overwrite to evaluate again")
-    want, have = requested_settings(cfg, env_id), result_settings(res)
-    if want != have:
-        diff = "; ".join(f"{k}: there {have[k]!r}, asked {want[k]!r}" for k in want if want[k] != have[k])
-        raise UserError(f"{path} holds an evaluation with other settings ({diff}); choose another --out "
-                        "or pass --overwrite to replace it")
-    return res if same_model(res, weights_hash(find_model_folder(cfg.model)), path, cfg.out is not None) else None
-
-
-def same_model(res: dict, here: str, path: Path, explicit_out: bool) -> bool:
-    """Whether results measured the model whose weights hash to ``here``. Another model's results
-    are refused under an explicit --out; in the model's own evaluation folder they are of an earlier
-    state of it (a run trained on since) and are measured again."""
-    if res.get("model_sha256") == here:
-        return True
-    was = str(res.get("model_sha256") or "unrecorded")[:12]
-    if explicit_out:
-        raise UserError(f"{path} holds the evaluation of another model ({res.get('model', '?')}, weights {was}; "
-                        f"this one {here[:12]}); choose another --out or pass --overwrite to replace it")
-    from bagbc.progress import console
-
-    console.print(f"{path} measured another state of this model (weights {was}, now {here[:12]}): evaluating again")
-    return False
-
-
-def _write_json_atomic(path: Path, obj) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(obj, indent=1))
-    os.replace(tmp, path)
-
-
 def _default_env(folder: Path) -> str:
     """The model's task, read from its model.json (a multi-task model needs --env)."""
     from bagbc.model.io import read_meta
@@ -435,7 +247,7 @@ def _evaluate_in(cfg: EvalConfig, folder: Path, env_id: str, out: Path, runner=N
                       f"results -> {out / 'results.json'}")
         return old
     created = next((p for p in reversed([out, *out.parents]) if not p.exists()), None)
-    _prepare_out(out)
+    prepare_out(out)
     t0 = time.time()
     try:
         res = evaluate_model(policy, env_id, cfg.split, cfg.episodes, list(cfg.seeds), cfg.max_steps,
@@ -449,7 +261,7 @@ def _evaluate_in(cfg: EvalConfig, folder: Path, env_id: str, out: Path, runner=N
     res.update(model=str(folder.resolve()), model_sha256=weights_hash(folder), model_step=policy.meta.get("step"),
                config={k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()},
                wall_seconds=time.time() - t0)
-    _write_json_atomic(out / "results.json", res)
+    write_json_atomic(out / "results.json", res)
     print_table(res["summary"], title.format(res["max_steps"]), model.cfg.members)
     rendering = f" ({res['render']} rendering)" if res.get("render") else ""
     console.print(f"{res['timing']['steps_per_s']:.1f} env steps/s{rendering}; results -> {out / 'results.json'}")
@@ -489,7 +301,7 @@ def evaluate_offline(cfg: EvalConfig, folder: Path) -> dict:
     res = offline_error(policy, ds)
     res.update(model=str(folder.resolve()), model_sha256=here, offline=True, wall_seconds=time.time() - t0)
     out.mkdir(parents=True, exist_ok=True)
-    _write_json_atomic(path, res)
+    write_json_atomic(path, res)
     console.print("\n".join(summary_lines(res)))
     console.print(f"{res['frames'] / max(res['wall_seconds'], 1e-9):.0f} frames/s; results -> {path}")
     return res
