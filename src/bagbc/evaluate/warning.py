@@ -37,16 +37,31 @@ def auroc(scores, labels) -> float | None:
     return float(u / (n_pos * n_neg))
 
 
-def failure_warning(episodes: list[dict]) -> dict:
+#: The fixed horizon of the length-free warning: the spread over every episode's first K steps.
+HORIZON = 20
+
+
+def failure_warning(episodes: list[dict], horizon: int = HORIZON) -> dict:
     """Per-episode max and mean spread vs failure, as AUROCs, over the episodes that carry a
-    per-step ``spread`` (results from before it was kept carry none and are left out)."""
+    per-step ``spread`` (results from before it was kept carry none and are left out).
+
+    Whole-episode scores are confounded by length: failures run to the step limit, successes stop
+    early, so the episode's length alone separates them (``auroc_length``, its AUROC). The
+    length-free score is the mean spread over the first ``horizon`` steps, on the episodes that
+    lasted that long (``episodes_at_horizon``; one that succeeded sooner is left out)."""
     eps = [e for e in episodes if isinstance(e.get("spread"), list) and e["spread"]]
     failed = [not bool(e["success_once"]) for e in eps]
+    long = [e for e in eps if len(e["spread"]) >= horizon]
     return {
         "episodes": len(eps),
         "failures": int(sum(failed)),
         "auroc_max_spread": auroc([max(e["spread"]) for e in eps], failed) if eps else None,
         "auroc_mean_spread": auroc([float(np.mean(e["spread"])) for e in eps], failed) if eps else None,
+        "auroc_length": auroc([len(e["spread"]) for e in eps], failed) if eps else None,
+        "horizon": horizon,
+        "episodes_at_horizon": len(long),
+        "auroc_first_steps_spread": auroc([float(np.mean(e["spread"][:horizon])) for e in long],
+                                          [not bool(e["success_once"]) for e in long]) if long else None,
     }
 
 
@@ -56,6 +71,9 @@ def warning_line(w: dict | None) -> str:
         return "disagreement as a warning: no per-step spread in these results"
     fmt = lambda v: "n/a" if v is None else f"{v:.3f}"  # noqa: E731
     note = "" if w["auroc_max_spread"] is not None else " (undefined: needs both failed and successful episodes)"
+    fixed = (f"; length-free, the mean spread over the first {w['horizon']} steps "
+             f"({w['episodes_at_horizon']} episodes lasted that long): {fmt(w['auroc_first_steps_spread'])}, "
+             f"against the episode length's own {fmt(w['auroc_length'])}") if "horizon" in w else ""
     return (f"disagreement as a warning ({w['failures']} failed of {w['episodes']} episodes): AUROC of the "
             f"episode's max spread for failure {fmt(w['auroc_max_spread'])}, of its mean spread "
-            f"{fmt(w['auroc_mean_spread'])}{note}")
+            f"{fmt(w['auroc_mean_spread'])}{note}{fixed}")

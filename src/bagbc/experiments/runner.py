@@ -195,7 +195,7 @@ def run_study(cfg: StudyConfig, out: Path, dry: bool = False, command: str = "")
                 for (arm, split), eps in got.items():
                     outcomes.setdefault(task, {}).setdefault(arm, {}).setdefault(split, {})[seed] = [
                         {"seed": e["seed"], "object": e["object"], "success": bool(e["success_once"]),
-                         "length": int(e["length"])} for e in eps]
+                         "length": int(e["length"]), "spread": e.get("spread")} for e in eps]
         study = tabulate(cfg, outcomes, _timings(out / "timings.jsonl"))
         study["provenance"] = _old_provenance(out) if dry else provenance(command)
         study["plan"] = plan(cfg, PLAN_RATES["member_minutes"], PLAN_RATES["episode_seconds"])

@@ -35,7 +35,19 @@ def _cell(by_seed: dict) -> dict:
             "success": est.as_dict(), "success_episodes": float(x.mean()),
             "per_object": {n: float(v) for n, v in zip(names, rates.mean(axis=0))},
             "outcomes": {str(s): "".join("1" if e["success"] else "0" for e in by_seed[s]) for s in seeds},
-            "mean_length": float(np.mean([e["length"] for s in seeds for e in by_seed[s]]))}
+            "mean_length": float(np.mean([e["length"] for s in seeds for e in by_seed[s]])),
+            "warning": _warning([e for s in seeds for e in by_seed[s]])}
+
+
+def _warning(episodes: list[dict]) -> dict | None:
+    """The members' spread as a warning of failure (bagbc.evaluate.warning), episodes pooled over
+    seeds; None for a single learner (its spread is 0)."""
+    from bagbc.evaluate.warning import failure_warning
+
+    eps = [{"spread": e["spread"], "success_once": e["success"]} for e in episodes if e.get("spread")]
+    if not eps or max(max(e["spread"]) for e in eps) == 0:
+        return None
+    return failure_warning(eps)
 
 
 def _compare(a: dict, b: dict) -> dict | None:

@@ -92,6 +92,7 @@ def study_page(study: dict) -> str:
                              f"{_paper(cfg, arm, task, split)} |")
             lines.append("")
         lines += _objects_table(task, t, ev["splits"])
+        lines += _warning_table(task, t, ev["splits"])
     sources = sorted({r["source"] for r in cfg.get("paper", [])})
     if sources:
         lines += ["Paper column: " + "; ".join(sources) + ".", ""]
@@ -107,6 +108,30 @@ def study_page(study: dict) -> str:
                   "| stage | minutes |", "|---|---|"]
         lines += [f"| {k} | {v / 60:.1f} |" for k, v in tm.items()] + [""]
     return "\n".join(lines)
+
+
+def _warning_table(task: str, t: dict, splits: list[str]) -> list[str]:
+    """The members' spread as a warning of failure (AUROCs), whole-episode against fixed-horizon."""
+    rows = []
+    for split in splits:
+        for arm, cells in t["arms"].items():
+            w = cells.get(split, {}).get("warning")
+            if not w:
+                continue
+            f = lambda v: "–" if v is None else f"{v:.2f}"  # noqa: E731
+            rows.append(f"| {split} | {arm} | {w['failures']} of {w['episodes']} | {f(w['auroc_mean_spread'])} | "
+                        f"{f(w['auroc_length'])} | {f(w['auroc_first_steps_spread'])} ({w['episodes_at_horizon']} "
+                        f"episodes) |")
+    if not rows:
+        return []
+    h = t["arms"][next(a for a in t["arms"] for s in splits if t["arms"][a].get(s, {}).get("warning"))]
+    k = next(c["warning"]["horizon"] for c in h.values() if c.get("warning"))
+    return [f"### {task}: the members' disagreement as a warning of failure (AUROC)", "",
+            "Whole-episode spread is confounded by length (failures run to the step limit); the "
+            f"episode's length alone is the second column; the length-free score is the spread over the first {k} "
+            "steps of the episodes that lasted that long.", "",
+            "| split | arm | failed | mean spread, whole episode | length alone | "
+            f"mean spread, first {k} steps |", "|---|---|---|---|---|---|", *rows, ""]
 
 
 def _objects_table(task: str, t: dict, splits: list[str]) -> list[str]:
