@@ -105,7 +105,7 @@ LAYERS = [
     {"stages"},
     {"report"},
     {"scale"},
-    {"experiments", "demo"},
+    {"experiments", "demo", "doctor"},
     {"cli"},
 ]
 
