@@ -15,11 +15,9 @@ fi
 pip_q() { "$VENV/bin/pip" install -q "$@" 2>&1 | grep -v "is ignored: it is neither" || true; }
 
 if ! "$VENV/bin/python" -c "import torch" 2>/dev/null; then
-  if command -v nvidia-smi >/dev/null 2>&1 && nvidia-smi -L >/dev/null 2>&1; then
-    pip_q torch                # a GPU machine: the normal (CUDA) wheel
-  else
-    pip_q "torch==2.13.0"      # no GPU: the CPU wheel (2.13.0+cpu) where the index has it
-  fi
+  # the same torch on every machine (pyproject pins the range): the package index gives the CUDA
+  # build on a GPU machine's platform and the CPU build (2.13.0+cpu) where it serves one
+  pip_q "torch==2.13.0"
 fi
 pip_q -e ".[test${BAGBC_EXTRAS:+,$BAGBC_EXTRAS}]"
 "$VENV/bin/python" -c "import bagbc, torch, mani_skill, mplib, numpy; assert numpy.__version__ < '2', numpy.__version__" \
