@@ -15,8 +15,8 @@ CASES = [
     (dict(ICD="0", MESA="22.3.6", ROOT="1", OS="debian-12"), "install: add bookworm-backports"),
     (dict(ICD="0", MESA="", ROOT="1", OS="debian-13", CANDIDATE="25.0.7"), "install: apt-get update"),
     (dict(ICD="0", MESA="", ROOT="1", OS="ubuntu-24.04", CANDIDATE="24.0.5"), "explain: ubuntu-24.04's packages offer"),
-    (dict(ICD="0", MESA="", ROOT="1", OS="ubuntu-22.04", CANDIDATE="23.2.1"), "older than the 24.3"),
-    (dict(ICD="0", MESA="", ROOT="0", OS="debian-12"), "ask an administrator to run: add bookworm-backports"),
+    (dict(ICD="0", MESA="", ROOT="1", OS="ubuntu-22.04", CANDIDATE="23.2.1"), "explain: ubuntu-22.04's packages offer mesa-vulkan-drivers '23.2.1', older than the 24.3"),
+    (dict(ICD="0", MESA="", ROOT="0", OS="debian-12"), "explain: bagbc needs a Vulkan driver (found mesa-vulkan-drivers 'none', no GPU driver); ask an administrator"),
 ]
 
 
