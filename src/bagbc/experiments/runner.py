@@ -145,11 +145,8 @@ def _check_config(cfg: StudyConfig, out: Path) -> None:
 def run_study(cfg: StudyConfig, out: Path, dry: bool = False, command: str = "") -> dict:
     """Run (or, with ``dry``, only tabulate what has finished) the study into ``out``; returns study.json.
     ``command``: how it was started, for the record."""
-    from bagbc.evaluate.evaluate import EvalConfig
     from bagbc.experiments.tables import tabulate
     from bagbc.lock import folder_lock
-    from bagbc.stages import evaluate_unless_done, train_unless_done
-    from bagbc.tasks import get_task
 
     out = Path(out)
     _check_config(cfg, out)
@@ -157,38 +154,16 @@ def run_study(cfg: StudyConfig, out: Path, dry: bool = False, command: str = "")
     outcomes: dict = {}
     with folder_lock(out, "bagbc study run"):
         for task in cfg.tasks:
-            env = cfg.env_id(task)
             try:
                 needs_data = any(p.trained is None for p in cfg.pools)
-                data = prepare_data(cfg, out, task, stages) if needs_data and not dry else out / "data" / env
+                data = prepare_data(cfg, out, task, stages) if needs_data and not dry else None
             except NotFinished as e:
                 print(f"[{cfg.name}] {task}: not in the table ({e} has not finished)", flush=True)
                 continue
             for seed in cfg.seeds:
-                got = {}
                 try:
-                    for pool in cfg.pools:
-                        run = pool_run(out, pool, task, seed)
-                        if pool.trained is not None:
-                            if not (run / "model").exists():
-                                raise UserError(f"pool {pool.name}: {run} holds no trained model")
-                            continue
-                        train_unless_done(train_config(cfg, pool, data, run, seed), replace=False,
-                                          runner=lambda n, done, fn, r=run: stages(f"train {task} {r.name}", done, fn))
-                    for arm in cfg.arms:
-                        run = pool_run(out, cfg.pool(arm.pool), task, seed)
-                        folder = make_arm(run, arm.members, out / "arms" / task / f"{arm.name}-s{seed}", stages,
-                                          f"{task} {arm.name}-s{seed}")
-                        for split in cfg.evaluation.splits:
-                            n = cfg.evaluation.objects.get(split)
-                            k = n or len(get_task(env).objects(split)) or 1
-                            ecfg = EvalConfig(model=folder, env=env, split=split, seeds=[0],
-                                              episodes=k * int(cfg.evaluation.episodes_per_object[split]),
-                                              balanced=cfg.evaluation.balanced, objects=n,
-                                              max_steps=cfg.evaluation.max_steps)
-                            res = evaluate_unless_done(ecfg, runner=lambda n, done, fn, a=folder.name, s=split: stages(
-                                f"eval {task} {a} {s}", done, fn))
-                            got[arm.name, split] = res["episodes"]
+                    train_pools(cfg, out, task, seed, data, stages)
+                    got = evaluate_arms(cfg, out, task, seed, stages)
                 except NotFinished as e:
                     print(f"[{cfg.name}] {task} seed {seed}: not in the table ({e} has not finished)", flush=True)
                     continue
@@ -203,6 +178,47 @@ def run_study(cfg: StudyConfig, out: Path, dry: bool = False, command: str = "")
         tmp.write_text(json.dumps(study, indent=1))
         os.replace(tmp, out / "study.json")
     return study
+
+
+def train_pools(cfg: StudyConfig, out: Path, task: str, seed: int, data: Path | None, stages: Stages) -> None:
+    """Every pool's run for one task and training seed, trained unless done (or found elsewhere)."""
+    from bagbc.stages import train_unless_done
+
+    for pool in cfg.pools:
+        run = pool_run(out, pool, task, seed)
+        if pool.trained is not None:
+            if not (run / "model").exists():
+                raise UserError(f"pool {pool.name}: {run} holds no trained model")
+            continue
+        if data is None:  # a dry run: only a finished model counts
+            stages(f"train {task} {run.name}", (run / "model").exists(), lambda: None)
+            continue
+        train_unless_done(train_config(cfg, pool, data, run, seed), replace=False,
+                          runner=lambda n, done, fn, r=run: stages(f"train {task} {r.name}", done, fn))
+
+
+def evaluate_arms(cfg: StudyConfig, out: Path, task: str, seed: int, stages: Stages) -> dict:
+    """Every arm of one task and training seed, assembled and evaluated on every split unless done;
+    returns (arm, split) -> the evaluation's episodes."""
+    from bagbc.evaluate.evaluate import EvalConfig
+    from bagbc.stages import evaluate_unless_done
+    from bagbc.tasks import get_task
+
+    env, got = cfg.env_id(task), {}
+    for arm in cfg.arms:
+        run = pool_run(out, cfg.pool(arm.pool), task, seed)
+        folder = make_arm(run, arm.members, out / "arms" / task / f"{arm.name}-s{seed}", stages,
+                          f"{task} {arm.name}-s{seed}")
+        for split in cfg.evaluation.splits:
+            n = cfg.evaluation.objects.get(split)
+            k = n or len(get_task(env).objects(split)) or 1
+            ecfg = EvalConfig(model=folder, env=env, split=split, seeds=[0],
+                              episodes=k * int(cfg.evaluation.episodes_per_object[split]),
+                              balanced=cfg.evaluation.balanced, objects=n, max_steps=cfg.evaluation.max_steps)
+            res = evaluate_unless_done(ecfg, runner=lambda n, done, fn, a=folder.name, s=split: stages(
+                f"eval {task} {a} {s}", done, fn))
+            got[arm.name, split] = res["episodes"]
+    return got
 
 
 def provenance(command: str) -> dict:

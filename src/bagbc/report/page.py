@@ -44,6 +44,59 @@ def study_page(study: dict) -> str:
     if prov:
         lines += [f"- command: `{prov.get('command', '?')}`", f"- commit: {prov.get('commit', '?')}",
                   f"- machine: {prov.get('machine', '?')}", f"- date: {prov.get('date', '?')}", ""]
+    lines += _design(cfg, ref)
+    p = study.get("primary")
+    ep = cfg["primary"]
+    lines += ["## Primary endpoint (declared before the run)", "",
+              f"{ep['arm']} − {ep['reference']}, {ep['split']} objects of {ep['task']}: "
+              + (f"**{_diff(p)}** (seeds {p['seeds'][0]} vs {p['seeds'][1]})" if p else "not finished yet"), ""]
+    for task, t in study["tasks"].items():
+        lines += _task_tables(cfg, task, t, arms, ref)
+    sources = sorted({r["source"] for r in cfg.get("paper", [])})
+    if sources:
+        lines += ["Paper column: " + "; ".join(sources) + ".", ""]
+    pl = study.get("plan")
+    if pl:
+        lines += ["## Cost", "",
+                  f"{pl['members']} members to train and {pl['episodes']} episodes to evaluate: about "
+                  f"{pl['hours']:.1f} hours on a 2-core CPU ({pl['member_minutes']:g} min a member, "
+                  f"{pl['episode_seconds']:g} s an episode; `bagbc study run CONFIG --plan`).", ""]
+    tm = study.get("timings_seconds", {})
+    if tm:
+        lines += ["## Stage times (this machine, summed over the study's sittings)", "",
+                  "| stage | minutes |", "|---|---|"]
+        lines += [f"| {k} | {v / 60:.1f} |" for k, v in tm.items()] + [""]
+    return "\n".join(lines)
+
+
+def _task_tables(cfg: dict, task: str, t: dict, arms: dict, ref: str) -> list[str]:
+    """One task's tables: per split every arm against the reference, per object, the warning."""
+    ev, lines = cfg["evaluation"], []
+    for split in ev["splits"]:
+        have = [a for a in t["arms"] if split in t["arms"][a]]
+        if not have:
+            continue
+        lines += [f"## {task}, {split} objects", "",
+                  "| arm | M | bootstrap | F | seeds | success | Δ vs " + ref + " | McNemar (arm / ref, p) "
+                  "| P(>) | paper |", "|---|---|---|---|---|---|---|---|---|---|"]
+        for arm in have:
+            c = t["arms"][arm][split]
+            d = t["vs_reference"].get(arm, {}).get(split)
+            m, b, f = arms.get(arm, ("?", "?", "?"))
+            mc = (f"{d['counts']['only_a']} / {d['counts']['only_b']}, {d['counts']['mcnemar_exact_p']:.2f}"
+                  if d else "")
+            lines.append(f"| {arm} | {m} | {b} | {f} | {len(c['seeds'])} | {_pct(c['success'])} | "
+                         f"{_diff(d['paired']) if d else ''} | {mc} | {_pct(d['p_improvement']) if d else ''} | "
+                         f"{_paper(cfg, arm, task, split)} |")
+        lines.append("")
+    lines += _objects_table(task, t, ev["splits"])
+    lines += _warning_table(task, t, ev["splits"])
+    return lines
+
+
+def _design(cfg: dict, ref: str) -> list[str]:
+    """The study's design: data, recipe, evaluation, how figures are computed, the arms."""
+    lines: list[str] = []
     ev = cfg["evaluation"]
     lines += ["## Design", "",
               f"- tasks: {', '.join(cfg['tasks'])}; training seeds {cfg['seeds']}; {cfg['data']['demos']} "
@@ -68,46 +121,7 @@ def study_page(study: dict) -> str:
                      f"{q.get('steps') or r['steps']} | {q.get('batch_size') or r['batch_size']} | "
                      f"{q.get('lr') or r['lr']} | {'`' + q['trained'] + '`' if q.get('trained') else 'here'} |")
     lines.append("")
-    p = study.get("primary")
-    ep = cfg["primary"]
-    lines += ["## Primary endpoint (declared before the run)", "",
-              f"{ep['arm']} − {ep['reference']}, {ep['split']} objects of {ep['task']}: "
-              + (f"**{_diff(p)}** (seeds {p['seeds'][0]} vs {p['seeds'][1]})" if p else "not finished yet"), ""]
-    for task, t in study["tasks"].items():
-        for split in ev["splits"]:
-            have = [a for a in t["arms"] if split in t["arms"][a]]
-            if not have:
-                continue
-            lines += [f"## {task}, {split} objects", "",
-                      "| arm | M | bootstrap | F | seeds | success | Δ vs " + ref + " | McNemar (arm / ref, p) "
-                      "| P(>) | paper |", "|---|---|---|---|---|---|---|---|---|---|"]
-            for arm in have:
-                c = t["arms"][arm][split]
-                d = t["vs_reference"].get(arm, {}).get(split)
-                m, b, f = arms.get(arm, ("?", "?", "?"))
-                mc = (f"{d['counts']['only_a']} / {d['counts']['only_b']}, {d['counts']['mcnemar_exact_p']:.2f}"
-                      if d else "")
-                lines.append(f"| {arm} | {m} | {b} | {f} | {len(c['seeds'])} | {_pct(c['success'])} | "
-                             f"{_diff(d['paired']) if d else ''} | {mc} | {_pct(d['p_improvement']) if d else ''} | "
-                             f"{_paper(cfg, arm, task, split)} |")
-            lines.append("")
-        lines += _objects_table(task, t, ev["splits"])
-        lines += _warning_table(task, t, ev["splits"])
-    sources = sorted({r["source"] for r in cfg.get("paper", [])})
-    if sources:
-        lines += ["Paper column: " + "; ".join(sources) + ".", ""]
-    pl = study.get("plan")
-    if pl:
-        lines += ["## Cost", "",
-                  f"{pl['members']} members to train and {pl['episodes']} episodes to evaluate: about "
-                  f"{pl['hours']:.1f} hours on a 2-core CPU ({pl['member_minutes']:g} min a member, "
-                  f"{pl['episode_seconds']:g} s an episode; `bagbc study run CONFIG --plan`).", ""]
-    tm = study.get("timings_seconds", {})
-    if tm:
-        lines += ["## Stage times (this machine, summed over the study's sittings)", "",
-                  "| stage | minutes |", "|---|---|"]
-        lines += [f"| {k} | {v / 60:.1f} |" for k, v in tm.items()] + [""]
-    return "\n".join(lines)
+    return lines
 
 
 def _warning_table(task: str, t: dict, splits: list[str]) -> list[str]:
