@@ -1,0 +1,103 @@
+"""The ``bagbc`` command line: one subcommand per stage of the flow.
+
+    collect -> convert -> inspect -> train -> assemble -> eval -> report; study runs them all
+
+Every subcommand takes a dataclass of arguments (see ``bagbc SUBCOMMAND --help``). A mistake in
+the input prints one line, ``bagbc: error: ...``, and exits with status 2.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Callable
+
+from bagbc.errors import UserError
+
+
+def _commands() -> dict[str, tuple[type, Callable]]:
+    from bagbc.collect.collect import CollectConfig, collect
+    from bagbc.convert.convert import ConvertConfig, convert
+    from bagbc.data.summary import InspectConfig, inspect
+
+    cmds: dict[str, tuple[type, Callable]] = {
+        "collect": (CollectConfig, collect),
+        "convert": (ConvertConfig, convert),
+        "inspect": (InspectConfig, inspect),
+    }
+    for extra in ("bagbc.model.info", "bagbc.train.cli", "bagbc.evaluate.cli", "bagbc.report.cli", "bagbc.demo",
+                  "bagbc.scale.cli", "bagbc.experiments.cli", "bagbc.doctor"):
+        try:
+            mod = __import__(extra, fromlist=["COMMANDS"])
+        except ModuleNotFoundError as e:
+            if e.name and e.name.startswith("bagbc"):
+                continue
+            raise
+        cmds.update(mod.COMMANDS)
+    return cmds
+
+
+def one_line(message: str, limit: int = 400) -> str:
+    """A message on one line: a multi-line one (a library's report) keeps its first lines, joined,
+    and says how many more there were."""
+    lines = [l.strip() for l in message.splitlines() if l.strip()]
+    if len(lines) <= 1:
+        return lines[0] if lines else message
+    text = " ".join(lines[:2])
+    if len(text) > limit:
+        text = text[:limit] + "..."
+    return text + (f" (and {len(lines) - 2} more lines)" if len(lines) > 2 else "")
+
+
+def _sigterm_as_interrupt() -> None:
+    """SIGTERM (a scheduler's stop, ``kill``) ends a command as Ctrl-C does: its clean-up runs."""
+    import signal
+    import threading
+
+    def stop(signum, frame):
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, stop)
+
+
+def main(argv: list[str] | None = None) -> int:
+    import tyro
+
+    argv = sys.argv[1:] if argv is None else argv
+    _sigterm_as_interrupt()
+    cmds = _commands()
+    if argv and argv[0] == "collect" and "--list" in argv:
+        from bagbc.tasks import expert_env_ids
+
+        print("\n".join(expert_env_ids()))
+        return 0
+    try:
+        cfg = tyro.extras.subcommand_cli_from_dict(
+            {name: cls for name, (cls, _) in cmds.items()},
+            args=argv,
+            prog="bagbc",
+            description=__doc__,
+        )
+        from bagbc.given import mark_given
+
+        mark_given(cfg, argv[1:])  # which options were typed (resume refuses a typed value that differs)
+        for cls, fn in cmds.values():
+            if type(cfg) is cls:
+                fn(cfg)
+                return 0
+        raise AssertionError("unreachable: no handler for the parsed config")
+    except UserError as e:
+        print(f"bagbc: error: {one_line(str(e))}", file=sys.stderr)
+        return e.exit_code
+    except KeyboardInterrupt:
+        print("bagbc: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # `bagbc ... --help | head`: the reader left; no traceback, nothing more to write
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # the exit's flush must not fail again
+        return 141  # what a shell reports for a writer killed by SIGPIPE
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Collecting expert demonstrations in ManiSkill3's trajectory format."""

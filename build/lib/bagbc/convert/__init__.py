@@ -1,0 +1,1 @@
+"""Turning raw trajectories into point-cloud datasets."""

@@ -1,0 +1,93 @@
+"""Making ManiSkill3 envs the way every bagbc stage needs them."""
+
+from __future__ import annotations
+
+import difflib
+from typing import Any
+
+from bagbc.errors import UserError
+from bagbc.sim.quiet import quiet_maniskill
+
+
+#: Recorded env kwargs that bagbc sets itself when it rebuilds an env (replay, conversion, evaluation).
+SET_BY_BAGBC = ("obs_mode", "control_mode", "sim_backend", "render_mode", "num_envs", "sensor_configs")
+
+
+def recorded_env_kwargs(env_kwargs: dict) -> dict:
+    """A recording's env kwargs less the ones bagbc sets itself."""
+    return {k: v for k, v in env_kwargs.items() if k not in SET_BY_BAGBC}
+
+
+def registered_env_ids() -> list[str]:
+    quiet_maniskill()
+    import gymnasium as gym
+    import mani_skill.envs  # noqa: F401  (registers the ManiSkill3 tasks; bagbc's are registered by this package)
+
+    return sorted(k for k in gym.registry.keys())
+
+
+def check_env_id(env_id: str) -> None:
+    ids = registered_env_ids()
+    if env_id not in ids:
+        close = difflib.get_close_matches(env_id, ids, n=3)
+        hint = f" Did you mean {', '.join(close)}?" if close else ""
+        raise UserError(f"unknown env id '{env_id}'.{hint}")
+
+
+#: The render system of the newest env bagbc made. While one render system exists, SAPIEN keeps its
+#: renderer (the device and its compiled shaders); when the last one goes, the next env starts the
+#: renderer again (lavapipe compiles its shaders). Measured on this 2-core CPU (``python
+#: benchmarks/bench_eval.py env_restart``): making and resetting a PushCube point-cloud env after
+#: the previous one was closed and collected, 0.22 s with this reference held vs 4.79 s without.
+#: Every evaluation, conversion and test makes envs.
+_LIVE_RENDER_SYSTEM = None
+
+
+def _keep_renderer(env) -> None:
+    global _LIVE_RENDER_SYSTEM
+    for sub in getattr(getattr(env.unwrapped, "scene", None), "sub_scenes", None) or []:
+        system = getattr(sub, "render_system", None)
+        if system is not None:
+            _LIVE_RENDER_SYSTEM = system
+            return
+
+
+def make_env(
+    env_id: str,
+    *,
+    obs_mode: str = "none",
+    control_mode: str | None = None,
+    num_envs: int = 1,
+    sim_backend: str = "cpu",
+    max_episode_steps: int | None = None,
+    camera: tuple[int, int] | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+    render_mode: str | None = None,
+):
+    """gym.make with bagbc's conventions; raises UserError for an unknown id or control mode."""
+    check_env_id(env_id)
+    import gymnasium as gym
+
+    kwargs: dict[str, Any] = dict(env_kwargs or {})
+    kwargs.update(obs_mode=obs_mode, num_envs=num_envs, sim_backend=sim_backend)
+    if control_mode is not None:
+        kwargs["control_mode"] = control_mode
+    if max_episode_steps is not None:
+        kwargs["max_episode_steps"] = max_episode_steps
+    if render_mode is not None:
+        kwargs["render_mode"] = render_mode
+    if camera is not None:
+        kwargs["sensor_configs"] = dict(width=int(camera[0]), height=int(camera[1]))
+    try:
+        env = gym.make(env_id, **kwargs)
+    except AssertionError as e:  # ManiSkill3 asserts on a control mode the robot lacks
+        msg = str(e)
+        if "control_mode" in msg.lower() or "control mode" in msg.lower() or (control_mode and control_mode in msg):
+            raise UserError(f"{env_id} does not support control mode '{control_mode}': {msg}") from None
+        raise
+    _keep_renderer(env)
+    return env
+
+
+def supported_control_modes(env) -> list[str]:
+    return list(env.unwrapped.agent.supported_control_modes)

@@ -1,0 +1,1 @@
+"""Evaluation: roll policies out in the simulator and measure success."""

@@ -1,0 +1,307 @@
+"""``bagbc eval``: success rates in the simulator, on training objects and on unseen ones.
+
+The evaluation's settings and episodes are here; where its results are kept and reused is
+:mod:`bagbc.evaluate.results`, its summary :mod:`bagbc.evaluate.summary`, the stepping of envs the
+rollout engine :mod:`bagbc.evaluate.rollout`."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Annotated, Literal
+
+import numpy as np
+import tyro
+
+from bagbc.errors import UserError
+from bagbc.evaluate.results import prepare_out, results_folder, reusable_results, same_model, write_json_atomic
+from bagbc.evaluate.summary import print_table, summarize
+from bagbc.policy import default_max_steps
+
+#: Evaluation episode seeds live far from collection's (which start at 0): round r, episode i.
+EVAL_SEED_BASE = 1_000_000
+
+
+@dataclass
+class EvalConfig:
+    """Roll a trained policy out in ManiSkill3 and measure its success."""
+
+    model: Annotated[Path, tyro.conf.Positional]
+    """A run folder, a checkpoint folder, or a model folder."""
+    env: str | None = None
+    """Env id to evaluate on (default: the model's task; required for multi-task models)."""
+    split: Literal["train", "val", "test", "all"] = "all"
+    """Objects to evaluate on, for tasks with object splits (bagbc's cabinets): training, validation
+    (for choosing a recipe), unseen test objects, or all of the task's splits."""
+    episodes: int = 50
+    """Episodes per evaluation seed (and per split)."""
+    seeds: list[int] = field(default_factory=lambda: [0])
+    """Evaluation seeds (rounds); results are reported as mean ± std over them."""
+    max_steps: int | None = None
+    """Step limit per episode (default: 1.2 x the longest demonstration, rounded up to 10, at most the
+    task's own limit: 200 steps for chairs and buckets)."""
+    until_success: bool = True
+    """End an episode at its first success (the challenge's measure, success once); off: run every
+    episode to the step limit, so that success at the end is meaningful too."""
+    balanced: bool = False
+    """Objects balanced: episode i of a split runs object i mod K of its K objects (its start from
+    the episode seed), so every object gets the same episodes and every policy evaluated so sees
+    exactly the same ones (what a paired comparison needs). Off: each episode draws its object."""
+    objects: int | None = None
+    """With --balanced: only the first N objects of each split (episode i runs object i mod N); a
+    smaller, cheaper sample of the split's objects. Default: all of them."""
+    num_envs: int = 1
+    """Parallel environments (CPU: worker processes)."""
+    video: int = 0
+    """Save mp4 videos of the first K episodes."""
+    out: Path | None = None
+    """Output folder (default: MODEL/eval/<name of the settings>, see :func:`eval_name`)."""
+    overwrite: bool = False
+    """Re-run an evaluation whose results exist with the same settings (without it they are reused),
+    or replace results made with other settings in --out."""
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    """Where the policy runs."""
+    allow_seed_overlap: bool = False
+    """Evaluate even if an episode seed appears in the training data (not an honest test)."""
+    ray: str | None = None
+    """Spread the episodes over Ray workers: 'local' or a cluster address."""
+    offline: Path | None = None
+    """No simulation: the policy's action error on every frame of this converted dataset (e.g.
+    held-out demonstrations of validation or test objects: ``bagbc collect --split val``, then
+    ``bagbc convert`` as the training data was). Seconds instead of minutes, but open-loop: it is
+    reported beside success rates, never instead of them. Results: MODEL/eval/offline-<dataset>-<hash>/."""
+
+
+def balanced_objects(episodes: int, objects: int | None = None) -> list[int]:
+    """Balanced evaluation's object of each episode of a split, by index: episode i runs object
+    i mod N of the split's first N objects (all K of them by default: the env takes the index
+    modulo K), the same for every policy and round."""
+    return [i % objects if objects else i for i in range(episodes)]
+
+
+def episode_seeds(rounds: list[int], episodes: int) -> dict[int, list[int]]:
+    return {r: [EVAL_SEED_BASE * (r + 1) + i for i in range(episodes)] for r in rounds}
+
+
+def check_episodes(episodes: int) -> None:
+    if episodes < 1:
+        raise UserError("--episodes must be at least 1")
+
+
+def check_args(cfg: "EvalConfig") -> None:
+    """The arguments that are wrong whatever the model: refused before anything loads."""
+    check_episodes(cfg.episodes)
+    if not cfg.seeds:
+        raise UserError("--seeds needs at least one seed")
+    dup = sorted({s for s in cfg.seeds if list(cfg.seeds).count(s) > 1})
+    if dup:
+        raise UserError(f"--seeds repeats {', '.join(map(str, dup))}: a seed's episodes would be run and counted twice")
+    if any(s < 0 for s in cfg.seeds):
+        raise UserError("--seeds must be 0 or more")
+    if cfg.max_steps is not None and cfg.max_steps < 1:
+        raise UserError("--max-steps must be at least 1 (leave it out for the default)")
+    if cfg.num_envs < 1:
+        raise UserError("--num-envs must be at least 1")
+    if cfg.video < 0:
+        raise UserError("--video must be 0 or more")
+    if cfg.objects is not None and (cfg.objects < 1 or not cfg.balanced):
+        raise UserError("--objects N needs --balanced and N >= 1 (the first N objects of each split)")
+
+
+def check_seeds(meta: dict, task: str, seeds: dict[int, list[int]], allow: bool) -> None:
+    train = set(meta.get("train_seeds", {}).get(task, []))
+    overlap = sorted(train & {s for v in seeds.values() for s in v})
+    if overlap and not allow:
+        raise UserError(f"{len(overlap)} evaluation episode seed(s) appear in the training data "
+                        f"(e.g. {overlap[:3]}); pick other --seeds, or --allow-seed-overlap for a non-honest check")
+
+
+def evaluate_model(policy, env_id: str, split: str, episodes: int, rounds: list[int],
+                   max_steps: int | None = None, num_envs: int = 1, video: int = 0,
+                   video_dir: Path | None = None, allow_seed_overlap: bool = False,
+                   label: str = "eval", runner=None, until_success: bool = True,
+                   balanced: bool = False, objects: int | None = None) -> dict:
+    """The whole evaluation of a :class:`bagbc.policy.Policy` on ``env_id`` (one of its tasks, which
+    it is set to); returns the results dict (also what results.json holds). ``runner``: the episodes'
+    backend, ``runner(policy, spec, seeds, on_episode=, until_success=, objects=) -> (episodes,
+    timing)`` (None: local env processes, :func:`bagbc.evaluate.rollout.run_episodes`)."""
+    from bagbc.evaluate.rollout import run_episodes
+    from bagbc.progress import progress
+    from bagbc.envs.make import check_env_id
+    from bagbc.tasks import get_task, split_env_ids
+
+    check_env_id(env_id)
+    meta, model = policy.meta, policy.model
+    policy.set_task(env_id)
+    task = env_id
+    check_args(EvalConfig(model=Path("."), episodes=episodes, seeds=list(rounds), max_steps=max_steps,
+                          num_envs=num_envs, video=video))
+    splits_avail = get_task(env_id).splits
+    if not splits_avail:
+        if split != "all":
+            raise UserError(f"{env_id} has no object splits; --split {split} applies to: {', '.join(split_env_ids())}")
+        splits = ["all"]
+    else:
+        if split != "all" and split not in splits_avail:
+            raise UserError(f"{env_id} has the splits {', '.join(splits_avail)}, not '{split}'")
+        splits = list(splits_avail) if split == "all" else [split]
+    seeds = episode_seeds(rounds, episodes)
+    check_seeds(meta, task, seeds, allow_seed_overlap)
+    steps = max_steps or default_max_steps(meta, task)
+    all_eps: list[dict] = []
+    timing = {"env_steps": 0, "seconds": 0.0, "policy_seconds": 0.0}
+    total = episodes * len(rounds) * len(splits)
+    with progress() as bar:
+        t = bar.add_task(f"{label} {env_id}", total=total, info="")
+        done = {"n": 0, "ok": 0}
+
+        def on_episode(ep):
+            done["n"] += 1
+            done["ok"] += ep["success_once"]
+            bar.update(t, advance=1, info=f"success {done['ok']}/{done['n']}")
+
+        for sp in splits:
+            spec = policy.env_spec(steps, split=None if sp == "all" else sp)
+            known = get_task(env_id).objects(sp)
+            if objects and known and objects > len(known):
+                raise UserError(f"--objects {objects}: the {sp} split of {env_id} has only {len(known)} objects")
+            assigned = balanced_objects(episodes, objects) if balanced and sp != "all" else None
+            for r in rounds:
+                if runner is not None:  # another backend, chosen by the command layer (Ray)
+                    eps, tm = runner(policy, spec, seeds[r], on_episode=on_episode, until_success=until_success,
+                                     objects=assigned)
+                else:
+                    eps, tm = run_episodes(policy, spec, seeds[r], num_envs,
+                                           video_first=video if r == rounds[0] else 0, on_episode=on_episode,
+                                           until_success=until_success, objects=assigned)
+                for e in eps:
+                    e.update(split=sp, round=r)
+                    frames = e.pop("video", None)
+                    if frames and video_dir is not None:
+                        _save_video(frames, video_dir / f"{sp}-seed{e['seed']}.mp4")
+                all_eps.extend(eps)
+                for k in timing:
+                    timing[k] += tm[k]
+    timing["steps_per_s"] = timing["env_steps"] / max(timing["seconds"], 1e-9)
+    obs = meta.get("obs") or {}  # how the env rendered its point clouds, as the data was made; None: states
+    render = obs.get("render", "fast") if obs.get("mode", "pointcloud") == "pointcloud" else None
+    return {"env_id": env_id, "task": task, "split": split, "max_steps": steps, "num_envs": num_envs,
+            "until_success": until_success, "balanced": bool(balanced), "objects": objects, "render": render,
+            "rounds": rounds, "episodes_per_round": episodes, "summary": summarize(all_eps), "timing": timing,
+            "members": model.cfg.members, "episodes": all_eps}
+
+
+def _save_video(frames: list, path: Path) -> None:
+    import imageio
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    imageio.mimsave(str(path), [np.asarray(f, dtype=np.uint8) for f in frames], fps=20)
+
+
+def _default_env(folder: Path) -> str:
+    """The model's task, read from its model.json (a multi-task model needs --env)."""
+    from bagbc.model.io import read_meta
+
+    tasks = read_meta(folder).get("tasks") or []
+    if len(tasks) != 1:
+        raise UserError(f"a multi-task model: choose --env from {', '.join(map(str, tasks))}")
+    return tasks[0]
+
+
+def evaluate(cfg: EvalConfig, runner=None) -> dict:
+    """``bagbc eval``: the evaluation of these settings, reused when its results exist for this very
+    model; the results folder is locked while it is written (one writer per folder)."""
+    from bagbc.lock import folder_lock
+    from bagbc.model.io import find_model_folder
+
+    check_args(cfg)  # before loading the model
+    folder = find_model_folder(cfg.model)
+    if cfg.offline is not None:
+        from bagbc.evaluate.offline import offline_results
+
+        out = Path(cfg.out) if cfg.out else offline_results(folder, cfg.offline).parent
+        with folder_lock(out, "bagbc eval"):
+            return evaluate_offline(cfg, folder)
+    env_id = cfg.env or _default_env(folder)
+    out = results_folder(cfg, env_id)
+    with folder_lock(out, "bagbc eval"):
+        return _evaluate_in(cfg, folder, env_id, out, runner)
+
+
+def _evaluate_in(cfg: EvalConfig, folder: Path, env_id: str, out: Path, runner=None) -> dict:
+    from bagbc.model.io import weights_hash
+    from bagbc.policy import Policy
+    from bagbc.progress import console
+
+    policy = Policy.load(folder, cfg.device)
+    model = policy.model
+    title = (f"{env_id}: {model.cfg.members}-member policy, {cfg.episodes} episodes x {len(cfg.seeds)} seed(s), "
+             "limit {} steps")
+    old = reusable_results(cfg, env_id)
+    if old is not None:
+        print_table(old["summary"], title.format(old["max_steps"]), model.cfg.members)
+        console.print(f"reusing the evaluation with these settings (pass --overwrite to run it again); "
+                      f"results -> {out / 'results.json'}")
+        return old
+    created = next((p for p in reversed([out, *out.parents]) if not p.exists()), None)
+    prepare_out(out)
+    t0 = time.time()
+    try:
+        res = evaluate_model(policy, env_id, cfg.split, cfg.episodes, list(cfg.seeds), cfg.max_steps,
+                             cfg.num_envs, cfg.video, out / "videos", cfg.allow_seed_overlap,
+                             runner=runner, until_success=cfg.until_success, balanced=cfg.balanced,
+                             objects=cfg.objects)
+    except BaseException:
+        if created is not None:  # leave no empty folder behind
+            shutil.rmtree(created, ignore_errors=True)
+        raise
+    res.update(model=str(folder.resolve()), model_sha256=weights_hash(folder), model_step=policy.meta.get("step"),
+               config={k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()},
+               wall_seconds=time.time() - t0)
+    write_json_atomic(out / "results.json", res)
+    print_table(res["summary"], title.format(res["max_steps"]), model.cfg.members)
+    rendering = f" ({res['render']} rendering)" if res.get("render") else ""
+    console.print(f"{res['timing']['steps_per_s']:.1f} env steps/s{rendering}; results -> {out / 'results.json'}")
+    return res
+
+
+def evaluate_offline(cfg: EvalConfig, folder: Path) -> dict:
+    """``bagbc eval MODEL --offline DATASET`` (see :mod:`bagbc.evaluate.offline`)."""
+    from bagbc.data.dataset import Dataset
+    from bagbc.evaluate.offline import offline_error, offline_results, summary_lines
+    from bagbc.model.io import weights_hash
+    from bagbc.policy import Policy
+    from bagbc.progress import console
+
+    ds = Dataset(cfg.offline)
+    policy = Policy.load(folder, cfg.device)
+    meta = policy.meta
+    if ds.task not in meta["tasks"]:
+        raise UserError(f"{cfg.offline} holds {ds.task} demonstrations; the model acts on {', '.join(meta['tasks'])}")
+    path = Path(cfg.out) / "results.json" if cfg.out else offline_results(folder, cfg.offline)
+    out = path.parent
+    here = weights_hash(folder)
+    if path.exists() and not cfg.overwrite:
+        try:
+            res = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+            raise UserError(f"{path} is unreadable; pass --overwrite to evaluate again") from None
+        if not isinstance(res, dict):
+            raise UserError(f"{path} is not a results file; pass --overwrite to evaluate again")
+        if same_model(res, here, path, cfg.out is not None):
+            console.print("\n".join(summary_lines(res)))
+            console.print(f"reusing the offline evaluation of this dataset (pass --overwrite to run it again); "
+                          f"results -> {path}")
+            return res
+    policy = Policy(policy.model, meta, task=ds.task, device=policy.device)
+    t0 = time.time()
+    res = offline_error(policy, ds)
+    res.update(model=str(folder.resolve()), model_sha256=here, offline=True, wall_seconds=time.time() - t0)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(path, res)
+    console.print("\n".join(summary_lines(res)))
+    console.print(f"{res['frames'] / max(res['wall_seconds'], 1e-9):.0f} frames/s; results -> {path}")
+    return res

@@ -1,0 +1,93 @@
+"""Rolling a policy out: N envs, a queue of episode seeds, one batched policy call per step.
+
+The envs make frames with the Policy's observation step where they live (worker processes), and
+the Policy acts on the batch here (:meth:`bagbc.policy.Policy.act_frames`): the path a user's own
+loop takes through :meth:`~bagbc.policy.Policy.act`."""
+
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+import numpy as np
+import torch
+
+from bagbc.evaluate.envs import ProcessEnvs
+from bagbc.policy import EnvSpec, Policy
+
+
+def run_episodes(
+    policy: Policy,
+    spec: EnvSpec,
+    seeds: list[int],
+    num_envs: int = 1,
+    video_first: int = 0,
+    on_episode: Callable[[dict], None] | None = None,
+    until_success: bool = False,
+    objects: list[int] | None = None,
+) -> tuple[list[dict], dict]:
+    """Returns (one dict per episode in seed order, timing). With ``until_success`` an episode ends
+    at its first success (success once is then final; the rest of the episode would cost render
+    time and change nothing the challenge counts). ``objects``: per episode, the index of its object
+    in the split (balanced evaluation); None: the env draws it from the episode seed."""
+    num_envs = max(1, min(num_envs, len(seeds)))
+    if objects is not None and len(objects) != len(seeds):
+        raise ValueError("objects must name one object per episode seed")
+    envs = ProcessEnvs(spec, num_envs, render_first=min(video_first, num_envs) if video_first else 0)
+    pending = [(k, s, None if objects is None else objects[k]) for k, s in enumerate(seeds)]
+    active: dict[int, dict] = {}
+    frames: dict[int, dict] = {}
+    results: dict[int, dict] = {}
+    steps_done = 0
+    t_policy = 0.0
+    t0 = time.perf_counter()
+
+    def start(i: int) -> None:
+        k, seed, obj = pending.pop(0)
+        out = envs.reset(i, seed, obj)
+        policy.check(out["action_dim"], out["layout"], out["control_mode"])
+        frames[i] = out["frame"]
+        active[i] = {"index": k, "seed": int(seed), "object": out["object"], "return": 0.0, "length": 0,
+                     "success_once": False, "success_at_end": False, "spread": [],
+                     "video": [] if (video_first and k < video_first and i < video_first) else None}
+
+    try:
+        for i in range(num_envs):
+            if pending:
+                start(i)
+        while active:
+            ids = sorted(active)
+            batch = {key: torch.from_numpy(np.concatenate([frames[i][key] for i in ids]))
+                     for key in frames[ids[0]]}  # a point cloud's arrays, or a state
+            tp = time.perf_counter()
+            out = policy.act_frames(batch)
+            t_policy += time.perf_counter() - tp
+            actions = out["action"].float().cpu().numpy()
+            spread = out["spread"].float().norm(dim=-1).cpu().numpy()
+            res = envs.step({i: actions[j] for j, i in enumerate(ids)})
+            steps_done += len(ids)
+            for j, i in enumerate(ids):
+                ep, r = active[i], res[i]
+                frames[i] = r["frame"]
+                ep["return"] += r["reward"]
+                ep["length"] += 1
+                ep["success_once"] |= r["success"]
+                ep["success_at_end"] = r["success"]
+                ep["spread"].append(float(spread[j]))
+                if ep["video"] is not None and "image" in r:
+                    ep["video"].append(r["image"])
+                if ep["length"] >= spec.max_steps or (until_success and r["success"]):
+                    ep["disagreement"] = float(np.mean(ep["spread"]))
+                    ep["spread"] = [float(f"{v:.4g}") for v in ep["spread"]]  # per step, 4 digits (results.json)
+                    results[ep["index"]] = ep
+                    if on_episode is not None:
+                        on_episode(ep)
+                    del active[i]
+                    if pending:
+                        start(i)
+    finally:
+        envs.close()
+    wall = time.perf_counter() - t0
+    return [results[k] for k in sorted(results)], {"env_steps": steps_done, "seconds": wall,
+                                                   "policy_seconds": t_policy,
+                                                   "steps_per_s": steps_done / max(wall, 1e-9)}

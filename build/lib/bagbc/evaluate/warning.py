@@ -1,0 +1,79 @@
+"""Disagreement as a warning: how well the members' spread predicts that an episode fails.
+
+The rollout keeps, for every step, the spread of the members' actions (the norm over action
+dimensions of their standard deviation, env units; ``spread`` in results.json's episodes). Per
+episode its maximum and its mean are scores; the failures (no success in the episode) are the
+positives; the AUROC is the probability that a failed episode scores higher than a successful
+one, ties counting one half (the Mann-Whitney U statistic over n_failed x n_successful). 1: the
+spread ranks every failure above every success; 0.5: no signal; 0: inverted.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def auroc(scores, labels) -> float | None:
+    """AUROC of ``scores`` for the binary ``labels`` (1/True: positive), ties handled as the
+    Mann-Whitney statistic (mid-ranks). None when one class is absent (undefined)."""
+    s = np.asarray(scores, dtype=np.float64)
+    y = np.asarray(labels).astype(bool)
+    if s.shape != y.shape or s.ndim != 1:
+        raise ValueError("scores and labels must be 1-D and of one length")
+    n_pos, n_neg = int(y.sum()), int((~y).sum())
+    if n_pos == 0 or n_neg == 0:
+        return None
+    order = np.argsort(s, kind="mergesort")
+    ranks = np.empty(len(s), dtype=np.float64)
+    sorted_s = s[order]
+    i = 0
+    while i < len(s):  # mid-ranks (1-based) of each run of equal scores
+        j = i
+        while j + 1 < len(s) and sorted_s[j + 1] == sorted_s[i]:
+            j += 1
+        ranks[order[i:j + 1]] = (i + j) / 2 + 1
+        i = j + 1
+    u = ranks[y].sum() - n_pos * (n_pos + 1) / 2
+    return float(u / (n_pos * n_neg))
+
+
+#: The fixed horizon of the length-free warning: the spread over every episode's first K steps.
+HORIZON = 20
+
+
+def failure_warning(episodes: list[dict], horizon: int = HORIZON) -> dict:
+    """Per-episode max and mean spread vs failure, as AUROCs, over the episodes that carry a
+    per-step ``spread`` (results from before it was kept carry none and are left out).
+
+    Whole-episode scores are confounded by length: failures run to the step limit, successes stop
+    early, so the episode's length alone separates them (``auroc_length``, its AUROC). The
+    length-free score is the mean spread over the first ``horizon`` steps, on the episodes that
+    lasted that long (``episodes_at_horizon``; one that succeeded sooner is left out)."""
+    eps = [e for e in episodes if isinstance(e.get("spread"), list) and e["spread"]]
+    failed = [not bool(e["success_once"]) for e in eps]
+    long = [e for e in eps if len(e["spread"]) >= horizon]
+    return {
+        "episodes": len(eps),
+        "failures": int(sum(failed)),
+        "auroc_max_spread": auroc([max(e["spread"]) for e in eps], failed) if eps else None,
+        "auroc_mean_spread": auroc([float(np.mean(e["spread"])) for e in eps], failed) if eps else None,
+        "auroc_length": auroc([len(e["spread"]) for e in eps], failed) if eps else None,
+        "horizon": horizon,
+        "episodes_at_horizon": len(long),
+        "auroc_first_steps_spread": auroc([float(np.mean(e["spread"][:horizon])) for e in long],
+                                          [not bool(e["success_once"]) for e in long]) if long else None,
+    }
+
+
+def warning_line(w: dict | None) -> str:
+    """One line for the console: the two AUROCs and what they are computed on."""
+    if not w or not w.get("episodes"):
+        return "disagreement as a warning: no per-step spread in these results"
+    fmt = lambda v: "n/a" if v is None else f"{v:.3f}"  # noqa: E731
+    note = "" if w["auroc_max_spread"] is not None else " (undefined: needs both failed and successful episodes)"
+    fixed = (f"; length-free, the mean spread over the first {w['horizon']} steps "
+             f"({w['episodes_at_horizon']} episodes lasted that long): {fmt(w['auroc_first_steps_spread'])}, "
+             f"against the episode length's own {fmt(w['auroc_length'])}") if "horizon" in w else ""
+    return (f"disagreement as a warning ({w['failures']} failed of {w['episodes']} episodes): AUROC of the "
+            f"episode's max spread for failure {fmt(w['auroc_max_spread'])}, of its mean spread "
+            f"{fmt(w['auroc_mean_spread'])}{note}{fixed}")

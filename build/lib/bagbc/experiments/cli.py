@@ -1,0 +1,108 @@
+"""``bagbc study``: run a declared study (``run CONFIG.yaml``) or write its tables and results page
+from its record (``report DIR``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Literal
+
+import tyro
+
+from bagbc.errors import UserError
+
+
+@dataclass
+class StudyCommand:
+    """Run a study declared in YAML (experiments/*.yaml), or report one from its record."""
+
+    action: Annotated[Literal["run", "report", "headline"], tyro.conf.Positional]
+    """run: execute the study's stages (finished ones reused); report: tables and page from a record;
+    headline: the four tasks' table (README) from unseen-object study records."""
+    target: Annotated[list[Path], tyro.conf.Positional]
+    """run: the study's YAML config; report: the study's folder (holding study.json); headline:
+    record folders (e.g. results/cabinets results/mobile)."""
+    out: Path | None = None
+    """run: the study's folder (default: studies/<name>, outside git: demonstrations, datasets and
+    runs are regenerated, only tables and headline weights are shipped under results/)."""
+    table_only: bool = False
+    """run: start nothing; tabulate the training seeds whose stages have all finished."""
+    page: Path | None = None
+    """report: where the results page goes (default: the study folder's table.md), e.g.
+    docs/results/bagging.md."""
+    plan: bool = False
+    """run: start nothing; print what the study costs (members, episodes, hours at the rates below)."""
+    member_minutes: float = 7.0
+    """--plan: minutes to train one member (cpu-small, 2500 steps x 128, on 2 CPU cores)."""
+    episode_seconds: float = 6.5
+    """--plan: seconds per evaluation episode (a cabinet episode on 2 CPU cores)."""
+
+
+def study(cfg: StudyCommand) -> Path:
+    from bagbc.experiments.config import load_study
+    from bagbc.experiments.runner import load_record, run_study
+    from bagbc.progress import console
+    from bagbc.report.page import study_page
+
+    if cfg.action == "headline":
+        from bagbc.report.page import headline
+
+        print(headline([_record(p) for p in cfg.target]))
+        return cfg.target[0]
+    if len(cfg.target) != 1:
+        raise UserError(f"`bagbc study {cfg.action}` takes one {'config' if cfg.action == 'run' else 'folder'}")
+    target = cfg.target[0]
+    if cfg.action == "run":
+        if cfg.page is not None:
+            raise UserError("--page belongs to `bagbc study report`")
+        sc = load_study(target)
+        if cfg.plan:
+            from bagbc.experiments.runner import plan
+
+            c = plan(sc, cfg.member_minutes, cfg.episode_seconds)
+            console.print(f"{sc.name}: {c['members']} members to train ({c['train_hours']:.1f} h at "
+                          f"{c['member_minutes']:g} min each), {c['episodes']} episodes to evaluate "
+                          f"({c['eval_hours']:.1f} h at {c['episode_seconds']:g} s each): {c['hours']:.1f} h in all")
+            return target
+        out = cfg.out or Path("studies") / sc.name
+        record = run_study(sc, out, dry=cfg.table_only, command=f"bagbc study run {target} --out {out}")
+    else:
+        if cfg.table_only or cfg.out is not None:
+            raise UserError("--table-only and --out belong to `bagbc study run`")
+        out = Path(target)
+        _, record = load_record(out)
+    text = study_page(record)
+    page = cfg.page or out / "table.md"
+    _write(page, text)
+    p = record.get("primary")
+    console.print(f"primary endpoint: {p['arm']} - {p['reference']} on {p['task']} {p['split']}: {p['value']:+.3f} "
+                  f"[{p['ci95'][0]:+.3f}, {p['ci95'][1]:+.3f}]" if p else "primary endpoint: not finished yet")
+    console.print(f"page -> {page}")
+    return out
+
+
+def _record(folder: Path) -> dict:
+    import json
+
+    path = Path(folder) / "study.json"
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise UserError(f"{path} does not exist: give a study's record folder") from None
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise UserError(f"{path} is unreadable ({type(e).__name__})") from None
+
+
+def _write(path: Path, text: str) -> None:
+    import os
+
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except OSError as e:
+        raise UserError(f"cannot write {path}: {e.strerror}") from None
+
+
+COMMANDS = {"study": (StudyCommand, study)}

@@ -1,0 +1,263 @@
+"""A study, declared: what is compared, on which data, how it is evaluated, and the primary endpoint.
+
+A study is a YAML file (``experiments/*.yaml``) read into :class:`StudyConfig`; the runner
+(:mod:`bagbc.experiments.runner`) executes it as stages and saves this config beside its results.
+Learners come from *pools*: per training seed, one run of K stacked members trained alike (the
+members are independent: each has its own initialisation, bootstrap stream, basis and dropout,
+all from the run seed and the member's index). An *arm* is the first M members of a pool, so
+M = 1, 3, 5, 9 of one pool cost one training; every arm is evaluated on the same episodes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from bagbc.errors import UserError
+
+#: The procedural tasks by the short names studies use.
+TASKS = {"drawer": "BagbcOpenDrawer-v1", "door": "BagbcOpenDoor-v1",
+         "chair": "BagbcPushChair-v1", "bucket": "BagbcMoveBucket-v1"}
+
+
+@dataclass
+class DataSpec:
+    """The demonstrations of each task and how they are converted."""
+
+    demos: int = 100
+    """Expert demonstrations per task, on training objects."""
+    action_noise: float = 0.0
+    """Std of the noise on the executed arm actions during collection (DART; 0: none)."""
+    points: int = 512
+    """Point budget per frame (bagbc convert --obs.points)."""
+    per_group: int = 50
+    """Points guaranteed to each mask (--obs.per-group; the challenge baseline's 50)."""
+    frame: str = "centred"
+    """The points' coordinates (--obs.frame): chosen on validation cabinets (docs/results/cabinets.md)."""
+    tool: str = "tcp_pose"
+    """Whose pose the 'centred' and 'tool' frames take (--obs.tool)."""
+
+
+@dataclass
+class Recipe:
+    """How every learner is trained, unless its pool says otherwise."""
+
+    preset: str = "cpu-small"
+    """Training preset (bagbc train --preset)."""
+    steps: int = 2500
+    """Gradient steps."""
+    batch_size: int = 128
+    """Samples per step per member."""
+    lr: float = 2e-3
+    """OneCycle's max_lr (AdamW)."""
+    head_dropout: float | None = None
+    """Dropout before the head's last two linear layers (None: the preset's)."""
+    tiny: bool = False
+    """A tiny model, for the test suite only."""
+
+
+@dataclass
+class Pool:
+    """Learners trained alike: per training seed one run of ``members`` stacked members."""
+
+    name: str
+    members: int
+    """Members trained per seed (the largest arm drawn from the pool)."""
+    bootstrap: bool = True
+    """Each member trains on its own bootstrap resample of the frames (bagging)."""
+    feature_diversity: bool = True
+    """Each member's global feature goes through its own fixed orthogonal basis (the ensemble paper §2.4)."""
+    steps: int | None = None
+    """This pool's steps (None: the recipe's): each arm's own recipe, chosen on validation objects."""
+    lr: float | None = None
+    """This pool's max_lr (None: the recipe's)."""
+    batch_size: int | None = None
+    """This pool's batch per member (None: the recipe's)."""
+    head_dropout: float | None = None
+    """This pool's head dropout (None: the recipe's)."""
+    trained: str | None = None
+    """Runs trained elsewhere instead of training here: a path template with {task} and {seed}
+    (e.g. results/cabinets/runs/{task}/single-s{seed}); relative to the working folder."""
+
+
+@dataclass
+class Arm:
+    """A policy compared: the mean action of the first ``members`` members of ``pool``."""
+
+    name: str
+    pool: str
+    members: int
+
+
+@dataclass
+class Evaluation:
+    """The evaluation design, the same for every arm: the same episodes, objects balanced."""
+
+    splits: list[str] = field(default_factory=lambda: ["train", "val", "test"])
+    """Object splits evaluated (test: only in the final table; recipes are chosen on val)."""
+    episodes_per_object: dict[str, int] = field(default_factory=lambda: {"train": 1, "val": 2, "test": 2})
+    """Episodes per object of each split: a split of K objects gets K x this many episodes."""
+    balanced: bool = True
+    """Episode i of a split runs object i mod K (see bagbc eval --balanced)."""
+    objects: dict[str, int] = field(default_factory=dict)
+    """Per split, only its first N objects (default: all; >= 50 for validation and test)."""
+    max_steps: int | None = None
+    """Episode limit (None: bagbc eval's default, at most the task's own limit)."""
+
+
+@dataclass
+class Endpoint:
+    """The primary endpoint, declared before the study runs: ``arm`` - ``reference`` on ``split``
+    of ``task``, the mean over objects of success (paired bootstrap over objects and seeds)."""
+
+    task: str
+    arm: str
+    reference: str
+    split: str = "test"
+
+
+@dataclass
+class PaperRow:
+    """A published figure the study's results page shows beside its own cell (same arm and split)."""
+
+    arm: str
+    task: str
+    split: str
+    value: float
+    source: str
+    """Where it is published, e.g. "the ensemble paper, Table 3, row 3 (M = 3, F)"."""
+
+
+@dataclass
+class StudyConfig:
+    """One study: tasks x pools x training seeds, arms drawn from the pools, one evaluation design."""
+
+    name: str
+    question: str
+    """The question the study answers, in one sentence (the head of its results page)."""
+    tasks: list[str]
+    """Short task names (drawer, door, chair, bucket)."""
+    seeds: list[int]
+    """Training seeds; every pool trains one run per seed."""
+    pools: list[Pool]
+    arms: list[Arm]
+    primary: Endpoint
+    data: DataSpec = field(default_factory=DataSpec)
+    recipe: Recipe = field(default_factory=Recipe)
+    evaluation: Evaluation = field(default_factory=Evaluation)
+    paper: list[PaperRow] = field(default_factory=list)
+    """The papers' figures for the same comparison (their protocol may differ: say how in source)."""
+
+    def env_id(self, task: str) -> str:
+        return TASKS[task]
+
+    def pool(self, name: str) -> Pool:
+        return next(p for p in self.pools if p.name == name)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def _build(cls, raw, where: str):
+    """``cls`` from a YAML mapping, refusing unknown keys and wrong types with one line."""
+    if not isinstance(raw, dict):
+        raise UserError(f"{where}: expected a mapping of {cls.__name__} fields, got {type(raw).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(raw) - set(fields))
+    if unknown:
+        raise UserError(f"{where}: unknown field(s) {', '.join(unknown)} (known: {', '.join(fields)})")
+    nested = {"pools": Pool, "arms": Arm, "paper": PaperRow, "primary": Endpoint, "data": DataSpec,
+              "recipe": Recipe, "evaluation": Evaluation}
+    kw = {}
+    for k, v in raw.items():
+        if k in nested and cls is StudyConfig:
+            sub = nested[k]
+            kw[k] = [_build(sub, x, f"{where}.{k}[{i}]") for i, x in enumerate(v)] if k in ("pools", "arms", "paper") \
+                else _build(sub, v, f"{where}.{k}")
+        else:
+            kw[k] = _typed(v, fields[k], f"{where}.{k}")
+    try:
+        return cls(**kw)
+    except TypeError as e:
+        raise UserError(f"{where}: {e}") from None
+
+
+def _typed(v, f, where: str):
+    t = str(f.type)
+    ok = {"int": lambda x: isinstance(x, int) and not isinstance(x, bool),
+          "float": lambda x: isinstance(x, (int, float)) and not isinstance(x, bool),
+          "bool": lambda x: isinstance(x, bool), "str": lambda x: isinstance(x, str)}
+    base = t.replace(" | None", "")
+    if v is None and "None" in t:
+        return v
+    if base in ok and not ok[base](v):
+        raise UserError(f"{where}: expected {base}, got {v!r}")
+    if base == "float":
+        return float(v)
+    if base.startswith("list[") and not isinstance(v, list):
+        raise UserError(f"{where}: expected a list, got {v!r}")
+    if base.startswith("dict[") and not isinstance(v, dict):
+        raise UserError(f"{where}: expected a mapping, got {v!r}")
+    return v
+
+
+def check_study(cfg: StudyConfig) -> None:
+    """What makes a study unrunnable or its comparison unfair, refused before anything runs."""
+    from bagbc.safety import safe_component
+
+    for t in cfg.tasks:
+        if t not in TASKS:
+            raise UserError(f"study {cfg.name}: unknown task {t!r} (known: {', '.join(TASKS)})")
+    if not cfg.seeds or len(set(cfg.seeds)) != len(cfg.seeds) or any(s < 0 for s in cfg.seeds):
+        raise UserError(f"study {cfg.name}: seeds must be distinct non-negative integers, got {cfg.seeds}")
+    names = [p.name for p in cfg.pools] + [a.name for a in cfg.arms]
+    for n in names + [cfg.name]:
+        safe_component(n, "a study, pool or arm name")
+    if len(set(p.name for p in cfg.pools)) != len(cfg.pools) or len(set(a.name for a in cfg.arms)) != len(cfg.arms):
+        raise UserError(f"study {cfg.name}: pool and arm names must be unique")
+    pools = {p.name: p for p in cfg.pools}
+    for p in cfg.pools:
+        if p.members < 1:
+            raise UserError(f"study {cfg.name}: pool {p.name} needs at least one member")
+    for a in cfg.arms:
+        if a.pool not in pools:
+            raise UserError(f"study {cfg.name}: arm {a.name} draws from unknown pool {a.pool!r}")
+        if not 1 <= a.members <= pools[a.pool].members:
+            raise UserError(f"study {cfg.name}: arm {a.name} takes {a.members} members of pool {a.pool}, "
+                            f"which trains {pools[a.pool].members}")
+    arms = {a.name for a in cfg.arms}
+    ep = cfg.primary
+    if ep.arm not in arms or ep.reference not in arms or ep.task not in cfg.tasks:
+        raise UserError(f"study {cfg.name}: the primary endpoint names arms {ep.arm}, {ep.reference} and task "
+                        f"{ep.task}, which the study must have")
+    ev = cfg.evaluation
+    for s in ev.splits:
+        if s not in ("train", "val", "test"):
+            raise UserError(f"study {cfg.name}: unknown split {s!r}")
+        if int(ev.episodes_per_object.get(s, 0)) < 1:
+            raise UserError(f"study {cfg.name}: evaluation.episodes_per_object needs at least 1 for split {s}")
+    if ep.split not in ev.splits:
+        raise UserError(f"study {cfg.name}: the primary endpoint's split {ep.split} is not evaluated")
+
+
+def load_study(path: Path) -> StudyConfig:
+    """A study config from YAML, checked."""
+    import yaml
+
+    path = Path(path)
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise UserError(f"{path} does not exist") from None
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as e:
+        raise UserError(f"{path} is not a readable YAML file ({type(e).__name__})") from None
+    cfg = _build(StudyConfig, raw, path.name)
+    check_study(cfg)
+    return cfg
+
+
+def study_from_dict(d: dict) -> StudyConfig:
+    cfg = _build(StudyConfig, d, "study.json")
+    check_study(cfg)
+    return cfg

@@ -1,0 +1,296 @@
+"""One runner for every study: collect -> convert -> train -> assemble -> evaluate -> tabulate.
+
+Each stage is reused when finished with the same settings (a demonstration file, a converted
+dataset of the same conversion, a run trained with the same config and data, an assembly of the
+same source weights, an evaluation of the same model and settings), so a study stopped at any
+moment resumes where it was; an unfinished training run resumes from its last checkpoint. Every
+stage's wall time is printed and appended to OUT/timings.jsonl. The study's config is saved as
+OUT/study-config.json; a different config in the same OUT is refused.
+
+    OUT/demos/<env>/<env>.h5        expert demonstrations (training objects)
+    OUT/data/<env>/                 converted point clouds
+    OUT/runs/<task>/<pool>-s<seed>/ one stacked run per pool and training seed
+    OUT/arms/<task>/<arm>-s<seed>/  each arm's ensemble (the pool's first M members) and its evaluations
+    OUT/study.json                  every arm's per-episode outcomes and the tables (bagbc.experiments.tables)
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+from bagbc.errors import UserError
+from bagbc.experiments.config import StudyConfig, study_from_dict
+
+
+class NotFinished(Exception):
+    """A stage a table needs has not run (raised instead of running it, with ``dry``)."""
+
+
+class Stages:
+    """``stages(name, done, fn)`` runs ``fn`` unless ``done``, prints ``[prefix] name: N min`` and
+    appends ``{"stage", "seconds", "time"}`` to ``log``. ``dry``: run nothing; a stage that is not
+    done raises :class:`NotFinished`."""
+
+    def __init__(self, prefix: str, log: Path, dry: bool = False):
+        self.prefix, self.log, self.dry = prefix, Path(log), dry
+
+    def __call__(self, name: str, done: bool, fn) -> None:
+        if done:
+            if not self.dry:
+                print(f"[{self.prefix}] {name}: reusing the finished stage", flush=True)
+            return
+        if self.dry:
+            raise NotFinished(name)
+        print(f"[{self.prefix}] {name} ...", flush=True)
+        t0 = time.time()
+        fn()
+        dt = time.time() - t0
+        print(f"[{self.prefix}] {name}: {dt / 60:.1f} min", flush=True)
+        self.log.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.log, "a") as f:
+            f.write(json.dumps({"stage": name, "seconds": round(dt, 1), "time": time.time()}) + "\n")
+
+
+def _obs(cfg: StudyConfig):
+    from bagbc.sim.observe import ObsConfig
+
+    d = cfg.data
+    return ObsConfig(points=d.points, per_group=d.per_group, frame=d.frame, tool=d.tool)
+
+
+def _same_conversion(data: Path, cfg: StudyConfig) -> None:
+    from bagbc.sim.observe import obs_config
+
+    got, want = obs_config(json.loads((data / "manifest.json").read_text())["obs"]), _obs(cfg)
+    differ = [k for k in ("points", "per_group", "frame", "tool") if getattr(got, k) != getattr(want, k)]
+    if differ:
+        raise UserError(f"{data} was converted otherwise than the study asks ({', '.join(differ)}); "
+                        "give another output folder, or delete it")
+
+
+def prepare_data(cfg: StudyConfig, out: Path, task: str, stages: Stages) -> Path:
+    """Collect (training objects) and convert one task's demonstrations; returns the dataset."""
+    from bagbc.collect.collect import CollectConfig, collect
+    from bagbc.convert.convert import ConvertConfig, convert
+
+    env = cfg.env_id(task)
+    raw = out / "demos" / env / f"{env}.h5"
+    data = out / "data" / env
+    stages(f"collect {env}", raw.exists(), lambda: collect(CollectConfig(
+        env=env, episodes=cfg.data.demos, out=raw.parent, split="train", action_noise=cfg.data.action_noise)))
+    stages(f"convert {env}", (data / "manifest.json").exists(), lambda: convert(ConvertConfig(
+        raw=raw, out=data, obs=_obs(cfg), overwrite=True)))
+    _same_conversion(data, cfg)
+    return data
+
+
+def train_config(cfg: StudyConfig, pool, data: Path, run: Path, seed: int):
+    """The TrainConfig of one pool's run for one training seed."""
+    from bagbc.train.config import ModelOverrides, TrainConfig
+
+    r = cfg.recipe
+    dropout = pool.head_dropout if pool.head_dropout is not None else r.head_dropout
+    model = dict(pn_hidden=16, embed_dim=16, heads=1, head_dim=16, mlp_dim=32, blocks=1, head_hidden=16) \
+        if r.tiny else {}
+    extra = {"model": ModelOverrides(**model, head_dropout=dropout)} if model or dropout is not None else {}
+    steps = pool.steps or r.steps
+    return TrainConfig(data=[data], out=run, preset=r.preset, steps=steps,
+                       batch_size=pool.batch_size or r.batch_size, lr=pool.lr or r.lr, members=pool.members,
+                       bootstrap=pool.bootstrap, feature_diversity=pool.feature_diversity, seed=seed,
+                       log_every=max(1, min(100, steps)), checkpoint_every=max(1, min(500, steps // 4 or 1)),
+                       overwrite=True, **extra)
+
+
+def pool_run(out: Path, pool, task: str, seed: int) -> Path:
+    """The run of ``pool`` for ``task`` and ``seed``: trained by the study, or elsewhere."""
+    if pool.trained is not None:
+        return Path(pool.trained.format(task=task, seed=seed))
+    return out / "runs" / task / f"{pool.name}-s{seed}"
+
+
+def make_arm(run: Path, members: int, out: Path, stages: Stages, label: str) -> Path:
+    """The arm's ensemble (the run's first ``members`` members), rebuilt when the run's weights changed."""
+    from bagbc.model.io import find_model_folder, weights_hash
+    from bagbc.train.assemble import assembly_sources, first_members
+
+    src = assembly_sources(out)
+    want = weights_hash(find_model_folder(run)) if (run / "model").exists() else None
+    done = bool(src) and want is not None and src[0].get("model_sha256") == want and \
+        len(src[0].get("taken", [])) == members
+    stages(f"assemble {label}", done, lambda: first_members(run, members, out))
+    return out
+
+
+def _check_config(cfg: StudyConfig, out: Path) -> None:
+    saved = out / "study-config.json"
+    if saved.exists():
+        try:
+            old = json.loads(saved.read_text())
+        except (OSError, json.JSONDecodeError):
+            raise UserError(f"{saved} is unreadable; give another output folder") from None
+        if old != cfg.to_dict():
+            differ = sorted(k for k in set(old) | set(cfg.to_dict()) if old.get(k) != cfg.to_dict().get(k))
+            raise UserError(f"{out} holds the study {old.get('name')!r} with another config (differing: "
+                            f"{', '.join(differ)}); give another output folder")
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+        tmp = saved.with_name(f".{saved.name}.tmp-{os.getpid()}")
+        tmp.write_text(json.dumps(cfg.to_dict(), indent=1))
+        os.replace(tmp, saved)
+
+
+def run_study(cfg: StudyConfig, out: Path, dry: bool = False, command: str = "") -> dict:
+    """Run (or, with ``dry``, only tabulate what has finished) the study into ``out``; returns study.json.
+    ``command``: how it was started, for the record."""
+    from bagbc.experiments.tables import tabulate
+    from bagbc.lock import folder_lock
+
+    out = Path(out)
+    _check_config(cfg, out)
+    stages = Stages(cfg.name, out / "timings.jsonl", dry=dry)
+    outcomes: dict = {}
+    with folder_lock(out, "bagbc study run"):
+        for task in cfg.tasks:
+            try:
+                needs_data = any(p.trained is None for p in cfg.pools)
+                data = prepare_data(cfg, out, task, stages) if needs_data and not dry else None
+            except NotFinished as e:
+                print(f"[{cfg.name}] {task}: not in the table ({e} has not finished)", flush=True)
+                continue
+            for seed in cfg.seeds:
+                try:
+                    train_pools(cfg, out, task, seed, data, stages)
+                    got = evaluate_arms(cfg, out, task, seed, stages)
+                except NotFinished as e:
+                    print(f"[{cfg.name}] {task} seed {seed}: not in the table ({e} has not finished)", flush=True)
+                    continue
+                for (arm, split), eps in got.items():
+                    outcomes.setdefault(task, {}).setdefault(arm, {}).setdefault(split, {})[seed] = [
+                        {"seed": e["seed"], "object": e["object"], "success": bool(e["success_once"]),
+                         "length": int(e["length"]), "spread": e.get("spread")} for e in eps]
+        study = tabulate(cfg, outcomes, _timings(out / "timings.jsonl"))
+        study["provenance"] = _old_provenance(out) if dry else provenance(command)
+        study["plan"] = plan(cfg, PLAN_RATES["member_minutes"], PLAN_RATES["episode_seconds"])
+        tmp = out / f".study.json.tmp-{os.getpid()}"
+        tmp.write_text(json.dumps(study, indent=1))
+        os.replace(tmp, out / "study.json")
+    return study
+
+
+def train_pools(cfg: StudyConfig, out: Path, task: str, seed: int, data: Path | None, stages: Stages) -> None:
+    """Every pool's run for one task and training seed, trained unless done (or found elsewhere)."""
+    from bagbc.stages import train_unless_done
+
+    for pool in cfg.pools:
+        run = pool_run(out, pool, task, seed)
+        if pool.trained is not None:
+            if not (run / "model").exists():
+                raise UserError(f"pool {pool.name}: {run} holds no trained model")
+            continue
+        if data is None:  # a dry run: only a finished model counts
+            stages(f"train {task} {run.name}", (run / "model").exists(), lambda: None)
+            continue
+        train_unless_done(train_config(cfg, pool, data, run, seed), replace=False,
+                          runner=lambda n, done, fn, r=run: stages(f"train {task} {r.name}", done, fn))
+
+
+def evaluate_arms(cfg: StudyConfig, out: Path, task: str, seed: int, stages: Stages) -> dict:
+    """Every arm of one task and training seed, assembled and evaluated on every split unless done;
+    returns (arm, split) -> the evaluation's episodes."""
+    from bagbc.evaluate.evaluate import EvalConfig
+    from bagbc.stages import evaluate_unless_done
+    from bagbc.tasks import get_task
+
+    env, got = cfg.env_id(task), {}
+    for arm in cfg.arms:
+        run = pool_run(out, cfg.pool(arm.pool), task, seed)
+        folder = make_arm(run, arm.members, out / "arms" / task / f"{arm.name}-s{seed}", stages,
+                          f"{task} {arm.name}-s{seed}")
+        for split in cfg.evaluation.splits:
+            n = cfg.evaluation.objects.get(split)
+            k = n or len(get_task(env).objects(split)) or 1
+            ecfg = EvalConfig(model=folder, env=env, split=split, seeds=[0],
+                              episodes=k * int(cfg.evaluation.episodes_per_object[split]),
+                              balanced=cfg.evaluation.balanced, objects=n, max_steps=cfg.evaluation.max_steps)
+            res = evaluate_unless_done(ecfg, runner=lambda n, done, fn, a=folder.name, s=split: stages(
+                f"eval {task} {a} {s}", done, fn))
+            got[arm.name, split] = res["episodes"]
+    return got
+
+
+def provenance(command: str) -> dict:
+    """What made a record: the command, the commit, the machine, the date (UTC)."""
+    import datetime
+    import platform
+    import subprocess
+
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], capture_output=True, text=True,
+                                timeout=10, cwd=Path(__file__).parent).stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        commit = "unknown"
+    import torch
+
+    device = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
+    return {"command": command or "bagbc study run", "commit": commit,
+            "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores, {device}",
+            "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d")}
+
+
+def _old_provenance(out: Path) -> dict:
+    try:
+        return json.loads((out / "study.json").read_text()).get("provenance", {})
+    except (OSError, json.JSONDecodeError):
+        return {}
+
+
+def _timings(path: Path) -> dict:
+    """Seconds per stage kind (collect, convert, train, assemble, eval), summed over the log."""
+    total: dict[str, float] = {}
+    if path.exists():
+        for line in path.read_text().splitlines():
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            kind = row["stage"].split()[0]
+            total[kind] = total.get(kind, 0.0) + float(row["seconds"])
+    return total
+
+
+def load_record(out: Path) -> tuple[StudyConfig, dict]:
+    """A finished (or partly finished) study's config and study.json."""
+    out = Path(out)
+    try:
+        cfg = study_from_dict(json.loads((out / "study-config.json").read_text()))
+        study = json.loads((out / "study.json").read_text())
+    except FileNotFoundError as e:
+        raise UserError(f"{out} holds no study ({Path(e.filename).name} is missing): run `bagbc study run` first") from None
+    except (OSError, json.JSONDecodeError) as e:
+        raise UserError(f"{out}: the study's record is unreadable ({type(e).__name__})") from None
+    return cfg, study
+
+
+#: The rates a plan is made at by default: a cpu-small member's 2500 x 128 steps and a cabinet
+#: episode on a 2-core CPU (the cabinet study's timings.jsonl: 6.5-8.8 min a member, ~6.5 s an episode).
+PLAN_RATES = {"member_minutes": 7.0, "episode_seconds": 6.5}
+
+
+def plan(cfg: StudyConfig, member_minutes: float, episode_seconds: float) -> dict:
+    """What the study costs before it runs: members to train, episodes to evaluate, and the hours
+    they take at the given rates (a member's training, an episode's evaluation)."""
+    from bagbc.tasks import get_task
+
+    members = sum(p.members for p in cfg.pools if p.trained is None) * len(cfg.seeds) * len(cfg.tasks)
+    episodes = 0
+    for task in cfg.tasks:
+        for split in cfg.evaluation.splits:
+            k = cfg.evaluation.objects.get(split) or len(get_task(cfg.env_id(task)).objects(split)) or 1
+            episodes += k * int(cfg.evaluation.episodes_per_object[split]) * len(cfg.arms) * len(cfg.seeds)
+    train_h, eval_h = members * member_minutes / 60, episodes * episode_seconds / 3600
+    return {"members": members, "episodes": episodes, "train_hours": train_h, "eval_hours": eval_h,
+            "hours": train_h + eval_h, "member_minutes": member_minutes, "episode_seconds": episode_seconds}
+

@@ -1,0 +1,91 @@
+"""A study's tables from its per-episode outcomes, every interval through :mod:`bagbc.stats`.
+
+Per task, arm and split: the mean over objects of each object's success (training seeds pooled),
+its bootstrap interval, and each object's own rate. Per arm against the primary endpoint's
+reference arm, on the same episodes: the paired difference (objects resampled once for both arms,
+then each arm's seeds), the unpaired one beside it (what an analysis ignoring the pairing would
+say), McNemar's paired counts and the probability of improvement. Only training seeds finished
+for both arms of a comparison enter it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from bagbc import stats
+
+
+def _matrix(by_seed: dict, seeds: list) -> tuple[np.ndarray, list[str]]:
+    """(seeds, episodes) outcomes of the given seeds, and the episodes' objects (the same for every
+    seed and arm: the episodes are fixed by the evaluation design)."""
+    rows = [by_seed[s] for s in seeds]
+    objects = [e["object"] for e in rows[0]]
+    for r in rows[1:]:
+        if [e["object"] for e in r] != objects:
+            raise ValueError("the seeds' evaluations ran other episodes (objects differ): not comparable")
+    return np.array([[e["success"] for e in r] for r in rows], dtype=float), objects
+
+
+def _cell(by_seed: dict) -> dict:
+    seeds = sorted(by_seed)
+    x, objects = _matrix(by_seed, seeds)
+    est = stats.object_mean(x, objects)
+    rates, names = stats.per_object(x, objects)
+    return {"seeds": seeds, "episodes_per_seed": int(x.shape[1]), "objects": len(names),
+            "success": est.as_dict(), "success_episodes": float(x.mean()),
+            "per_object": {n: float(v) for n, v in zip(names, rates.mean(axis=0))},
+            "outcomes": {str(s): "".join("1" if e["success"] else "0" for e in by_seed[s]) for s in seeds},
+            "mean_length": float(np.mean([e["length"] for s in seeds for e in by_seed[s]])),
+            "warning": _warning([e for s in seeds for e in by_seed[s]])}
+
+
+def _warning(episodes: list[dict]) -> dict | None:
+    """The members' spread as a warning of failure (bagbc.evaluate.warning), episodes pooled over
+    seeds; None for a single learner (its spread is 0)."""
+    from bagbc.evaluate.warning import failure_warning
+
+    eps = [{"spread": e["spread"], "success_once": e["success"]} for e in episodes if e.get("spread")]
+    if not eps or max(max(e["spread"]) for e in eps) == 0:
+        return None
+    return failure_warning(eps)
+
+
+def _compare(a: dict, b: dict) -> dict | None:
+    """arm a against arm b on the same episodes (their common seeds' counts of both must match)."""
+    common = sorted(set(a) & set(b))
+    if not common:
+        return None
+    xa, objects = _matrix(a, sorted(a))
+    xb, objects_b = _matrix(b, sorted(b))
+    if objects != objects_b:
+        raise ValueError("two arms ran other episodes: not a paired comparison")
+    # seeds paired by position (sorted) for the counts; the bootstraps resample each arm's seeds apart
+    ca, cb = _matrix(a, common)[0], _matrix(b, common)[0]
+    return {"paired": stats.paired_difference(xa, xb, objects).as_dict(),
+            "unpaired": stats.unpaired_difference(xa, objects, xb, objects).as_dict(),
+            "counts": stats.paired_counts(ca, cb),
+            "p_improvement": stats.probability_of_improvement(xa, xb, objects).as_dict(),
+            "seeds": [sorted(a), sorted(b)]}
+
+
+def tabulate(cfg, outcomes: dict, timings: dict) -> dict:
+    """study.json: the config, every cell, every comparison with the reference, the primary endpoint."""
+    ref = cfg.primary.reference
+    tasks: dict = {}
+    for task, arms in outcomes.items():
+        cells = {arm: {split: _cell(by_seed) for split, by_seed in splits.items()} for arm, splits in arms.items()}
+        diffs = {}
+        for arm in arms:
+            if arm == ref or ref not in arms:
+                continue
+            diffs[arm] = {split: _compare(arms[arm][split], arms[ref][split])
+                          for split in arms[arm] if split in arms[ref]}
+        tasks[task] = {"arms": cells, "vs_reference": diffs}
+    ep = cfg.primary
+    primary = None
+    got = tasks.get(ep.task, {}).get("vs_reference", {}).get(ep.arm, {}).get(ep.split)
+    if got is not None:
+        primary = {"task": ep.task, "arm": ep.arm, "reference": ep.reference, "split": ep.split, **got["paired"],
+                   "seeds": got["seeds"]}
+    return {"name": cfg.name, "question": cfg.question, "config": cfg.to_dict(), "primary": primary,
+            "timings_seconds": timings, "tasks": tasks}

@@ -1,0 +1,121 @@
+"""Saving and loading models: safetensors weights + a JSON description (LeRobot's split).
+
+A model folder holds ``model.safetensors`` and ``model.json``; the JSON has the model config and
+everything evaluation needs to observe the env exactly as the data was made (env ids, control
+mode, cameras, point budget, groups, state layout), taken from the training datasets' manifests.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import torch
+
+from bagbc.errors import UserError
+from bagbc.model.base import StackedModel
+from bagbc.model.config import ModelConfig
+
+WEIGHTS = "model.safetensors"
+META = "model.json"
+
+
+def save_model(model: StackedModel, folder: Path, meta: dict) -> Path:
+    """Write atomically: into ``folder.tmp`` first, then rename."""
+    from safetensors.torch import save_file
+
+    folder = Path(folder)
+    tmp = folder.with_name(folder.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    save_file({k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}, str(tmp / WEIGHTS))
+    (tmp / META).write_text(json.dumps({"model_config": model.cfg.to_dict(), **meta}, indent=1))
+    if folder.exists():
+        old = folder.with_name(folder.name + ".old")
+        shutil.rmtree(old, ignore_errors=True)
+        os.replace(folder, old)
+        os.replace(tmp, folder)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(tmp, folder)
+    return folder
+
+
+def find_model_folder(path: Path) -> Path:
+    """A model folder, a checkpoint folder, or a run folder (its final model, else its latest checkpoint)."""
+    path = Path(path)
+    if (path / WEIGHTS).exists():
+        return path
+    if (path / "model" / WEIGHTS).exists():
+        return path / "model"
+    latest = path / "checkpoints" / "latest"
+    if latest.exists():
+        cand = path / "checkpoints" / latest.read_text().strip() / "model"
+        if (cand / WEIGHTS).exists():
+            return cand
+    if (path / "model").exists() and (path / "model" / WEIGHTS).exists():
+        return path / "model"
+    raise UserError(f"{path} holds no bagbc model (no {WEIGHTS} in it, in model/, or in a checkpoint)")
+
+
+def weights_hash(folder: Path) -> str:
+    """The sha256 of a model folder's weights file: the identity of what an evaluation measured."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(Path(folder) / WEIGHTS, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def eval_home(folder: Path) -> Path:
+    """Where the evaluations of the model in ``folder`` live by default: never inside something that
+    is replaced or rotated (a model folder is replaced when saved again, a checkpoint is rotated).
+    RUN/model -> RUN/eval; RUN/checkpoints/step_N/model -> RUN/eval/step_N; RUN/best -> RUN/eval/best;
+    a model folder on its own -> FOLDER/eval."""
+    folder = Path(folder)
+    if folder.parent.name.startswith("step_") and folder.parent.parent.name == "checkpoints":
+        return folder.parent.parent.parent / "eval" / folder.parent.name
+    if folder.name == "model":
+        return folder.parent / "eval"
+    if (folder.parent / "run.json").exists():
+        return folder.parent / "eval" / folder.name
+    return folder / "eval"
+
+
+def read_meta(folder: Path) -> dict:
+    """A model folder's model.json, checked to be a JSON object."""
+    path = Path(folder) / META
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise UserError(f"{path} is unreadable ({type(e).__name__}); the model folder is damaged") from None
+    if not isinstance(meta, dict):
+        raise UserError(f"{path} is not a JSON object; the model folder is damaged")
+    return meta
+
+
+def load_model(path: Path, device: str | torch.device = "cpu") -> tuple[StackedModel, dict]:
+    """The model (of the family its config names) and its meta."""
+    from safetensors.torch import load_file
+
+    from bagbc.model import FAMILIES
+
+    folder = find_model_folder(path)
+    try:
+        meta = json.loads((folder / META).read_text())
+        cfg = ModelConfig.from_dict(meta["model_config"])
+    except (FileNotFoundError, json.JSONDecodeError, KeyError, TypeError) as e:
+        raise UserError(f"{folder}: unreadable {META} ({e})") from None
+    if cfg.family not in FAMILIES:
+        raise UserError(f"{folder}: a model of family {cfg.family!r}, which this bagbc does not know: update bagbc")
+    model = FAMILIES[cfg.family](cfg)
+    try:
+        state = load_file(str(folder / WEIGHTS))
+        model.load_state_dict(state)
+    except Exception as e:  # a truncated or foreign file
+        raise UserError(f"{folder / WEIGHTS} cannot be loaded: {e}") from None
+    return model.to(device).eval(), meta

@@ -1,0 +1,1 @@
+"""Reports: Markdown with plots, from run folders and their evaluation results."""

@@ -1,0 +1,3 @@
+"""Registers ``bagbc report``."""
+
+from bagbc.report.report import COMMANDS  # noqa: F401

@@ -1,0 +1,1 @@
+"""Scaling out with Ray: ensemble members across workers, sweeps of training + evaluation."""

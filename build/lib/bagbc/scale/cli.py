@@ -1,0 +1,3 @@
+"""Registers ``bagbc sweep``."""
+
+from bagbc.scale.sweep import COMMANDS  # noqa: F401

@@ -1,0 +1,1 @@
+"""Everything that touches the simulator: making envs, the task specs, rendering point clouds."""

@@ -1,0 +1,206 @@
+"""Every interval bagbc reports: binomial, Wilson, and bootstraps over objects and training seeds.
+
+The unit of generalisation is the object, so a split's success is the mean over its objects of
+each object's success rate, and intervals resample objects. A comparison of two policies uses the
+same episodes for both (balanced evaluation: episode i of a split runs object i mod K, its start
+from the episode seed), so the difference is taken per object and the objects are resampled once
+for both arms (*paired*); training seeds are independent runs of each arm and are resampled
+within each arm. Outcome arrays are (seeds, episodes) of 0/1, with one object label per episode.
+
+References: Wilson (1927), "Probable inference, the law of succession, and statistical
+inference"; Efron & Tibshirani (1993), *An Introduction to the Bootstrap*, ch. 13 (percentile
+intervals); McNemar (1947) for paired counts; Agarwal et al. (2021), "Deep Reinforcement Learning
+at the Edge of the Statistical Precipice" (probability of improvement, stratified bootstrap;
+computed with their library, rliable, where it is installed).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Bootstrap resamples: the percentile interval's ends move by < 0.005 between runs at 10,000.
+BOOTSTRAP_RESAMPLES = 10_000
+
+
+def binomial_se(successes: int, n: int) -> float:
+    """Standard error of a success rate over n independent episodes: sqrt(p (1 - p) / n)."""
+    if n == 0:
+        return float("nan")
+    p = successes / n
+    return math.sqrt(p * (1 - p) / n)
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """The Wilson score interval (95% by default) of a success rate: unlike p +- 1.96 s.e. it stays
+    inside [0, 1] and is not empty at 0 or n successes."""
+    if n == 0:
+        return float("nan"), float("nan")
+    p = successes / n
+    den = 1 + z * z / n
+    mid = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return max(0.0, mid - half), min(1.0, mid + half)
+
+
+def _check(outcomes, objects) -> tuple[np.ndarray, np.ndarray, list]:
+    x = np.asarray(outcomes, dtype=float)
+    if x.ndim == 1:
+        x = x[None]
+    if x.ndim != 2 or x.shape[1] != len(objects):
+        raise ValueError(f"outcomes must be (seeds, episodes) with one object per episode; got {x.shape} "
+                         f"for {len(objects)} objects")
+    names = sorted(set(objects))
+    index = {o: i for i, o in enumerate(names)}
+    return x, np.array([index[o] for o in objects]), names
+
+
+def per_object(outcomes, objects) -> tuple[np.ndarray, list]:
+    """(seeds, objects) success rates, and the object names in column order."""
+    x, obj, names = _check(outcomes, objects)
+    rates = np.stack([x[:, obj == k].mean(axis=1) for k in range(len(names))], axis=1)
+    return rates, names
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """A figure with its 95% interval and how it was computed."""
+
+    value: float
+    low: float
+    high: float
+    method: str
+
+    def text(self, digits: int = 2) -> str:
+        return f"{self.value:+.{digits}f} [{self.low:+.{digits}f}, {self.high:+.{digits}f}]"
+
+    def as_dict(self) -> dict:
+        return {"value": self.value, "ci95": [self.low, self.high], "method": self.method}
+
+
+def _percentile(boot: np.ndarray, value: float, method: str) -> Estimate:
+    lo, hi = np.percentile(boot, [2.5, 97.5])
+    return Estimate(float(value), float(lo), float(hi), method)
+
+
+def _counts(rng, n: int, resamples: int) -> np.ndarray:
+    """(resamples, n): how often each of n units is drawn in each resample of n with replacement."""
+    draws = rng.integers(0, n, size=(resamples, n))
+    out = np.zeros((resamples, n))
+    np.add.at(out, (np.arange(resamples)[:, None], draws), 1.0)
+    return out
+
+
+def _resampled_means(rates: np.ndarray, seed_w: np.ndarray, object_w: np.ndarray) -> np.ndarray:
+    """Each resample's mean of ``rates`` (seeds, objects) over its drawn seeds and objects."""
+    s, k = rates.shape
+    return np.einsum("rs,sk,rk->r", seed_w, rates, object_w) / (s * k)
+
+
+def object_mean(outcomes, objects, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 0) -> Estimate:
+    """A split's success: the mean over objects (and training seeds) of each object's success rate,
+    with a bootstrap that resamples objects, then seeds."""
+    rates, _ = per_object(outcomes, objects)
+    rng = np.random.default_rng(seed)
+    ow = _counts(rng, rates.shape[1], resamples)
+    sw = _counts(rng, rates.shape[0], resamples)
+    return _percentile(_resampled_means(rates, sw, ow), rates.mean(),
+                       "bootstrap over objects, then training seeds (percentile, 95%)")
+
+
+def paired_difference(a, b, objects, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 0) -> Estimate:
+    """mean over objects of (success of a - success of b) on the same episodes: objects resampled
+    once for both arms (the pairing), then each arm's training seeds apart."""
+    ra, _ = per_object(a, objects)
+    rb, _ = per_object(b, objects)
+    rng = np.random.default_rng(seed)
+    ow = _counts(rng, ra.shape[1], resamples)
+    boot = (_resampled_means(ra, _counts(rng, ra.shape[0], resamples), ow)
+            - _resampled_means(rb, _counts(rng, rb.shape[0], resamples), ow))
+    return _percentile(boot, ra.mean() - rb.mean(),
+                       "paired bootstrap: objects resampled for both arms, then each arm's training seeds "
+                       "(percentile, 95%)")
+
+
+def unpaired_difference(a, objects_a, b, objects_b, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 0) -> Estimate:
+    """The difference of two object means resampled independently (for arms that did not see the
+    same episodes; wider than :func:`paired_difference` when the arms' outcomes correlate)."""
+    ra, _ = per_object(a, objects_a)
+    rb, _ = per_object(b, objects_b)
+    rng = np.random.default_rng(seed)
+
+    def boot(r):
+        return _resampled_means(r, _counts(rng, r.shape[0], resamples), _counts(rng, r.shape[1], resamples))
+
+    return _percentile(boot(ra) - boot(rb), ra.mean() - rb.mean(),
+                       "unpaired bootstrap: objects and seeds resampled apart for each arm (percentile, 95%)")
+
+
+def paired_counts(a, b) -> dict:
+    """McNemar's paired counts over (seed, episode) pairs, seeds paired in the order given: episodes
+    only a succeeded on, only b, and the exact two-sided binomial p-value of the discordant ones."""
+    from scipy.stats import binomtest
+
+    xa, xb = np.asarray(a, dtype=bool), np.asarray(b, dtype=bool)
+    if xa.ndim == 1:
+        xa, xb = xa[None], xb[None]
+    n = min(len(xa), len(xb))
+    xa, xb = xa[:n], xb[:n]
+    only_a, only_b = int((xa & ~xb).sum()), int((~xa & xb).sum())
+    d = only_a + only_b
+    p = float(binomtest(only_a, d, 0.5).pvalue) if d else 1.0
+    return {"pairs": int(xa.size), "only_a": only_a, "only_b": only_b, "both": int((xa & xb).sum()),
+            "neither": int((~xa & ~xb).sum()), "mcnemar_exact_p": p}
+
+
+def probability_of_improvement(a, b, objects, resamples: int = 2_000, seed: int = 0) -> Estimate:
+    """P(a > b): for each object, the chance that a random training seed of a beats one of b on it
+    (ties count half: the Mann-Whitney U statistic over seeds), averaged over objects; the interval
+    from a stratified bootstrap of seeds within each object. Computed with rliable (Agarwal et al.,
+    2021) where it is installed, else by the same definition here."""
+    ra, _ = per_object(a, objects)
+    rb, _ = per_object(b, objects)
+    try:
+        from rliable import library as rly
+        from rliable import metrics as rlm
+    except ImportError:
+        rly = None
+    if rly is not None:
+        fn = lambda x, y: np.array([rlm.probability_of_improvement(x, y)])  # noqa: E731
+        import warnings
+
+        with warnings.catch_warnings():  # arch's notice that random_state will become a Generator
+            warnings.simplefilter("ignore", FutureWarning)
+            point, ci = rly.get_interval_estimates({"a,b": (ra, rb)}, fn, reps=resamples,
+                                                   confidence_interval_size=0.95,
+                                                   random_state=np.random.RandomState(seed))
+        lo, hi = ci["a,b"][:, 0]
+        return Estimate(float(point["a,b"][0]), float(lo), float(hi),
+                        "probability of improvement, stratified bootstrap over seeds (rliable)")
+    value = _poi(ra, rb)
+    rng = np.random.default_rng(seed)
+    boot = np.empty(resamples)
+    for i in range(resamples):
+        ia = rng.integers(0, ra.shape[0], size=ra.shape)  # seeds resampled within each object (stratum)
+        ib = rng.integers(0, rb.shape[0], size=rb.shape)
+        boot[i] = _poi(np.take_along_axis(ra, ia, 0), np.take_along_axis(rb, ib, 0))
+    return _percentile(boot, value, "probability of improvement, stratified bootstrap over seeds")
+
+
+def _poi(ra: np.ndarray, rb: np.ndarray) -> float:
+    """Mean over objects of P(a_seed > b_seed) + 0.5 P(tie)."""
+    gt = (ra[:, None, :] > rb[None, :, :]).mean(axis=(0, 1))
+    eq = (ra[:, None, :] == rb[None, :, :]).mean(axis=(0, 1))
+    return float((gt + 0.5 * eq).mean())
+
+
+def interval_half_width(p: float, objects: int, episodes_per_object: int, seeds: int,
+                        object_sd: float) -> float:
+    """The planned half-width (95%) of an object-mean success: between-object spread
+    ``object_sd`` over ``objects``, plus binomial noise over every episode and seed. For sizing a
+    study before it runs, not for reporting."""
+    n = objects * episodes_per_object * seeds
+    var = object_sd ** 2 / objects + p * (1 - p) / max(n, 1)
+    return 1.96 * math.sqrt(var)

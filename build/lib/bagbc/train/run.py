@@ -1,0 +1,378 @@
+"""A training run on this machine: its folder, resumption, checkpoints, logs and periodic evaluation.
+
+The run drives a :class:`~bagbc.train.learner.Learner` through the steps: it prepares (or checks,
+when resuming) the run folder, restores the last checkpoint, writes ``run.json``, feeds the
+learner prefetched batches, and logs metrics (``metrics.jsonl``, TensorBoard and, with ``--wandb``,
+Weights & Biases: :mod:`bagbc.train.wandb_log`), the validation loss
+and, every ``eval_every`` steps, rollouts in the simulator. A Ray worker runs the same function for
+its members (:mod:`bagbc.scale.ray_train`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+import time
+from pathlib import Path
+
+import torch
+
+from bagbc.device import select_device
+from bagbc.errors import UserError
+from bagbc.given import given_fields
+from bagbc.train.config import (RESUME_FREE, TrainConfig, check_arguments, config_dict, config_from_dict,
+                                effective_settings)
+
+
+#: What a run folder holds (one of them marks a folder that --overwrite may replace).
+RUN_MARKERS = ("run.json", "metrics.jsonl", "checkpoints", "model", "tb")
+
+
+def prepare_run(cfg: TrainConfig) -> tuple[TrainConfig, Path, bool]:
+    """Returns (effective config, run folder, resuming)."""
+    from bagbc.safety import refuse_overlap
+
+    check_arguments(cfg)
+    if cfg.resume is None:
+        run = Path(cfg.out)
+        inputs = list(cfg.data) + [p for p in (cfg.teacher, cfg.config) if p is not None]
+        if cfg.config is not None and Path(cfg.config).name == "run.json":
+            inputs.append(Path(cfg.config).parent)  # the saved run itself (its evaluations, its model)
+        refuse_overlap(run, inputs)
+        if run.exists() and not run.is_dir():
+            raise UserError(f"--out {run} is a file, not a run folder; choose another --out")
+        if run.exists() and any(run.iterdir()) and not cfg.overwrite and _stopped_before_first_checkpoint(run):
+            from bagbc.progress import console
+
+            console.print(f"{run} holds a run stopped before its first checkpoint: starting it again")
+            shutil.rmtree(run)
+        if run.exists() and any(run.iterdir()):
+            if not cfg.overwrite:
+                raise UserError(f"{run} exists; choose another --out, pass --overwrite, or --resume {run}")
+            if not any((run / n).exists() for n in RUN_MARKERS):
+                raise UserError(f"--out {run} is not a bagbc run folder; --overwrite replaces only runs: "
+                                "choose another --out")
+            shutil.rmtree(run)
+        try:
+            run.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise UserError(f"cannot create run folder {run}: {e.strerror}") from None
+        return cfg, run, False
+    run = Path(cfg.resume)
+    saved_path = run / "run.json"
+    if not saved_path.exists():
+        raise UserError(f"{run} is not a bagbc run folder (no run.json)")
+    try:
+        saved = json.loads(saved_path.read_text())["config"]
+    except (OSError, json.JSONDecodeError, KeyError) as e:
+        raise UserError(f"{saved_path} is unreadable ({type(e).__name__}); the run cannot be resumed") from None
+    given = config_dict(cfg)
+    default = config_dict(TrainConfig())
+    typed = given_fields(cfg)  # None: a config made in code; then a non-default value counts as given
+
+    def was_given(path: str) -> bool:
+        if typed is not None:
+            return path in typed or any(p.startswith(path + ".") for p in typed)
+        return _at(given, path) != _at(default, path)
+
+    diffs = []
+    for k in given:
+        if k in RESUME_FREE or k not in saved or not was_given(k):
+            continue
+        paths = [k] if not isinstance(given[k], dict) else [f"{k}.{kk}" for kk in given[k]]
+        for path in paths:
+            if not was_given(path):
+                continue
+            v, have = _at(given, path), _at(saved, path)
+            if k == "data":  # the data is checked by content (its hashes), not by path: see _resume
+                continue
+            if v != have:
+                diffs.append(f"{path}: run has {have!r}, given {v!r}")
+    if diffs:
+        raise UserError(f"{run} was trained with another config; differing: " + "; ".join(diffs))
+    merged = config_from_dict(saved)
+    for k in RESUME_FREE:
+        if k in ("resume", "out"):
+            continue
+        if was_given(k) or k not in saved:  # else the run's own value (its --log-every, ...)
+            setattr(merged, k, getattr(cfg, k))
+    if was_given("data"):
+        merged.data = cfg.data
+    merged.resume, merged.out = run, run
+    check_arguments(merged)
+    return merged, run, True
+
+
+def _stopped_before_first_checkpoint(run: Path) -> bool:
+    """A run folder with nothing worth keeping: a run's files, no checkpoint, no model, no evaluation."""
+    from bagbc.train.checkpoint import latest_checkpoint
+
+    names = {p.name for p in run.iterdir()}
+    return (bool(names & {"run.json", "metrics.jsonl", "tb"}) and not names & {"model", "eval", BEST}
+            and not any((run / "checkpoints").glob("step_*")) and latest_checkpoint(run) is None)
+
+
+def _at(d: dict, path: str):
+    for k in path.split("."):
+        if not isinstance(d, dict) or k not in d:
+            return None
+        d = d[k]
+    return d
+
+
+def _resume(learner, run: Path, meta: dict, device) -> int:
+    """Restore the learner and the global RNG from the run's last checkpoint; returns its step."""
+    from bagbc.progress import console
+    from bagbc.train.checkpoint import latest_checkpoint, load_checkpoint
+
+    ck = latest_checkpoint(run)
+    if ck is None:  # stopped before its first checkpoint: the resumption is the start
+        console.print(f"{run} has no checkpoint yet: starting it from step 0")
+        return 0
+    saved_model, saved_meta, state = load_checkpoint(ck, device)
+    if saved_model.cfg != learner.model.cfg:
+        raise UserError(f"{run}: its checkpoint's model differs from this config's")
+    trained_on = [d.get("content_hash") for d in saved_meta.get("datasets", [])]
+    given = [d["content_hash"] for d in meta["datasets"]]
+    if trained_on != given:
+        raise UserError(f"{run} was trained on other data (content hashes "
+                        f"{', '.join(str(h)[:12] for h in trained_on)}; given {', '.join(h[:12] for h in given)}): "
+                        "resume with the data it was trained on (a moved copy is fine), or train a new run")
+    if saved_meta.get("group_names") != meta["group_names"]:
+        raise UserError(f"the datasets' groups {meta['group_names']} differ from the run's {saved_meta.get('group_names')}")
+    learner.load_trainer_state(saved_model.state_dict(), state)
+    torch.set_rng_state(state["rng_cpu"])
+    if state.get("rng_cuda") is not None and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["rng_cuda"])
+    start = int(state["step"])
+    console.print(f"resuming {run} from step {start}")
+    return start
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _row_step(line: str) -> float:
+    try:
+        return json.loads(line)["step"]
+    except (json.JSONDecodeError, KeyError, TypeError):
+        return float("inf")  # a torn last line: dropped
+
+
+class _MetricsLog:
+    """metrics.jsonl, TensorBoard where installed, and W&B where asked for (``wandb``)."""
+
+    def __init__(self, run: Path, purge_step: int | None, wandb=None):
+        self.wandb = wandb
+        self.writer = None
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.writer = SummaryWriter(str(run / "tb"), purge_step=purge_step)
+        except ImportError:
+            pass
+        path = run / "metrics.jsonl"
+        if purge_step is not None and path.exists():
+            # resuming from step ``purge_step``: the rows logged after it are logged again
+            keep = [l for l in path.read_text().splitlines() if l.strip() and _row_step(l) <= purge_step]
+            tmp = path.with_name(path.name + ".tmp")
+            tmp.write_text("".join(l + "\n" for l in keep))
+            os.replace(tmp, path)
+        self.file = open(path, "a")
+
+    def write(self, row: dict) -> None:
+        self.file.write(json.dumps(row) + "\n")
+        self.file.flush()
+        if self.writer is not None:
+            for key, v in row.items():
+                if key not in ("step", "time"):
+                    self.writer.add_scalar(key, v, row["step"])
+        if self.wandb is not None:
+            self.wandb.write(row)
+
+    def close(self, ok: bool = True) -> None:
+        """``ok``: the run got to its end (else W&B marks its run failed)."""
+        self.file.close()
+        if self.writer is not None:
+            self.writer.close()
+        if self.wandb is not None:
+            self.wandb.finish(ok)
+
+
+#: The best checkpoint by periodic evaluation (a model folder), as ManiSkill3's baselines'
+#: ``save_on_best_metrics``: the mean success over the run's tasks, on validation objects where a
+#: task has them; a tie keeps the earlier checkpoint.
+BEST = "best"
+
+
+def _best_success(run: Path) -> float | None:
+    try:
+        return float(json.loads((run / BEST / "model.json").read_text())["best"]["eval_success"])
+    except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError):
+        return None
+
+
+def _keep_best(run: Path, model, meta: dict, row: dict, best: float | None) -> float | None:
+    """Save the model to RUN/best/ (atomically) when this evaluation beats the best so far."""
+    from bagbc.model.io import save_model
+
+    score = row.get("eval_success")
+    if score is None or (best is not None and not score > best):
+        return best
+    evals = {k: v for k, v in row.items() if k.startswith("eval_")}
+    save_model(model, run / BEST, {**meta, "step": row["step"], "best": {"step": row["step"], **evals}})
+    return float(score)
+
+
+def train_here(cfg: TrainConfig) -> Path:
+    """Train in this process (one learner or a stacked ensemble); returns the run folder. A fresh
+    run that fails before its first checkpoint is removed (a retry starts clean); one that has a
+    checkpoint stays, for --resume."""
+
+    from bagbc.train.checkpoint import latest_checkpoint
+
+    cfg, run, resuming = prepare_run(cfg)
+    try:
+        return _train_in(cfg, run, resuming)
+    except BaseException:
+        # a fresh run that failed before its first checkpoint leaves nothing that blocks a retry
+        if not resuming and latest_checkpoint(run) is None:
+            shutil.rmtree(run, ignore_errors=True)
+        raise
+
+
+def _train_in(cfg: TrainConfig, run: Path, resuming: bool) -> Path:
+    from bagbc.model.io import save_model
+    from bagbc.progress import console, progress
+    from bagbc.train.checkpoint import save_checkpoint
+    from bagbc.train.data import Prefetcher, TaskStreams, model_meta, open_datasets, to_torch
+    from bagbc.train.learner import Learner
+
+    datasets = open_datasets(cfg.data)
+    settings = effective_settings(cfg)
+    device = select_device(cfg.device)
+    meta = model_meta(datasets)
+    target = None
+    if cfg.teacher is not None:  # distillation: the same learner, the teacher's actions as its target
+        from bagbc.train.teacher import load_teacher
+
+        target = load_teacher(cfg.teacher, meta, device)
+        dagger = ({"dagger_episodes": cfg.dagger_episodes, "dagger_rounds": cfg.dagger_rounds}
+                  if cfg.dagger_episodes else {})
+        meta = {**meta, "distilled_from": {**target.info, **dagger}}
+    torch.manual_seed(cfg.seed)
+    learner = Learner(cfg, settings, datasets, device, target=target)
+    model = learner.model
+    start = _resume(learner, run, meta, device) if resuming else 0
+    extra = {"distilled_from": meta["distilled_from"]} if "distilled_from" in meta else {}
+    saved_config = {**config_dict(cfg), "data": [str(Path(p).resolve()) for p in cfg.data]}
+    _write_atomic(run / "run.json", json.dumps({
+        "config": saved_config,
+        "resolved": dataclasses.asdict(settings),
+        "model_config": model.cfg.to_dict(),
+        "parameters_per_member": model.num_parameters(),
+        "device": str(device),
+        "datasets": meta["datasets"],
+        **extra,
+    }, indent=1))
+
+    val_datasets = open_datasets(cfg.val_data) if cfg.val_data else None
+    streams = TaskStreams(datasets, settings.members, cfg.seed, settings.bootstrap, settings.val_fraction,
+                          member_offset=cfg.first_member, task_sampling=settings.task_sampling,
+                          val_datasets=val_datasets)
+    if settings.val_fraction > 0:
+        held = sum(len(v) for v in streams.val_frames)
+        console.print(f"validation: {held} frames of held-out episodes ({settings.val_fraction:.0%} of each dataset's "
+                      "episodes), not trained on; --val-fraction 0 trains on all, --val-data validates apart")
+    val = streams.val_batch()
+    val = to_torch(val, device) if val is not None else None
+    wandb = None
+    if cfg.wandb is not None:
+        from bagbc.train.wandb_log import WandbLog
+
+        wandb = WandbLog(cfg, run, {**saved_config, "resolved": dataclasses.asdict(settings)}, resuming)
+    log = _MetricsLog(run, purge_step=start if resuming else None, wandb=wandb)
+    evaluator = None
+    if cfg.eval_every > 0:
+        from bagbc.evaluate.periodic import PeriodicEval
+
+        evaluator = PeriodicEval(meta, cfg.eval_episodes, device, seed=cfg.seed)
+
+    # DAgger (distillation only): from each round's first step on, that round's frames join the pool
+    rounds = cfg.dagger_rounds if target is not None and cfg.dagger_episodes > 0 else 0
+    if rounds:
+        from bagbc.train.dagger import round_starts
+
+        bounds = round_starts(settings.steps, rounds) + [settings.steps]
+    else:
+        bounds = [0, settings.steps]
+
+    def segment(k: int):
+        """The batches of the segment of training steps holding step ``k`` (up to its end)."""
+        r = max(j for j in range(len(bounds) - 1) if bounds[j] <= k)
+        cur = streams
+        if rounds:
+            from bagbc.train.dagger import FramePool, collect_round
+
+            got = []
+            for j in range(r + 1):
+                path = run / "dagger" / f"round_{j}.npz"
+                if not path.exists() and k != bounds[j]:
+                    raise UserError(f"{path} is missing: the run cannot resume exactly; start it again")
+                got.append(collect_round(path, target.teacher if j == 0 else model, target, meta, j,
+                                         cfg.dagger_episodes, cfg.dagger_max_steps, device))
+            pools = [FramePool(ds, [g[t] for g in got]) for t, ds in enumerate(datasets)]
+            cur = TaskStreams(pools, settings.members, cfg.seed, settings.bootstrap, settings.val_fraction,
+                              member_offset=cfg.first_member, task_sampling=settings.task_sampling,
+                              val_datasets=val_datasets)
+        return Prefetcher(cur, settings.batch_size, k, bounds[r + 1]), bounds[r + 1]
+
+    best = _best_success(run) if resuming else None
+    model.train()
+    samples_per_step = settings.members * settings.batch_size
+    t_last, k_last = time.perf_counter(), start
+    loss_acc, n_acc = 0.0, 0
+    prefetch = None
+    finished = False
+    try:
+        prefetch, stop = segment(start)
+        with progress() as bar:
+            task_bar = bar.add_task(f"train {run.name}", total=settings.steps, completed=start, info="")
+            for k in range(start, settings.steps):
+                if k == stop:  # the next DAgger round
+                    prefetch.close()
+                    prefetch, stop = segment(k)
+                out = learner.train_on_batch(to_torch(prefetch.get(k), device), k)
+                loss_acc += out["loss"]
+                n_acc += 1
+                step = k + 1
+                if step % cfg.log_every == 0 or step == settings.steps:
+                    now = time.perf_counter()
+                    sps = (step - k_last) * samples_per_step / max(now - t_last, 1e-9)
+                    row = {"step": step, "loss": loss_acc / n_acc, "lr": out["lr"], "samples_per_s": sps}
+                    row.update(learner.validation_loss(val))
+                    if evaluator is not None and (step % cfg.eval_every == 0 or step == settings.steps):
+                        row.update(evaluator(model))
+                        best = _keep_best(run, model, meta, row, best)
+                    row["time"] = time.time()
+                    log.write(row)
+                    info = f"loss {row['loss']:.4f}" + (f" val {row['val_loss']:.4f}" if "val_loss" in row else "")
+                    bar.update(task_bar, info=f"{info} lr {out['lr']:.2e} {sps:.0f} samples/s")
+                    t_last, k_last, loss_acc, n_acc = now, step, 0.0, 0
+                bar.advance(task_bar)  # after the step's metrics: a log file's line carries them
+                if step % cfg.checkpoint_every == 0 or step == settings.steps:
+                    save_checkpoint(run, step, model, learner.optimizer, learner.scheduler, meta, keep=cfg.keep)
+        finished = True
+    finally:
+        if prefetch is not None:
+            prefetch.close()
+        log.close(ok=finished)
+    save_model(model, run / "model", {**meta, "step": settings.steps})
+    what = f"distilled {meta['distilled_from']['path']} into" if target is not None else "trained"
+    console.print(f"{what} {settings.members} member(s) x {settings.steps} steps -> {run / 'model'}")
+    return run
