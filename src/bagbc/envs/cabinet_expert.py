@@ -3,8 +3,7 @@
 Why feedback and not planned motions: behaviour cloning learns a map from observation to action.
 The first expert (mplib screw motions, short pull moves that each end at rest, retries with other
 grasp pitches) produced demonstrations that disagree with each other for similar states: a
-privileged-state learner cloned them worse the more of them it saw (FACTS.md: 80 demos 7/20
-training cabinets, 320 demos 0/20). Here every action is computed from what the scene shows
+privileged-state learner cloned them worse the more of them it saw. Here every action is computed from what the scene shows
 now (the tool pose, the finger opening, the handle's position, the target part's pose and its
 opening), with one grasp rule for every cabinet and no stops between phases, so that the same
 state always gets the same action and a cloned policy can represent the expert exactly.
