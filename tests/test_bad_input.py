@@ -234,9 +234,9 @@ def test_verification_is_remembered_and_forced(pick_small, tmp_path):
 
 def test_actions_outside_the_bounds_warn(pick_small, tmp_path):
     ds = _copy_ds(pick_small, tmp_path / "ds")
-    s = json.loads((ds / "stats.json").read_text())
-    s["action"]["max"][0] = 1e6
-    (ds / "stats.json").write_text(json.dumps(s))
+    m = json.loads((ds / "manifest.json").read_text())
+    m["action_high"][0] = m["action_low"][0] + 1e-6  # the env's bounds narrower than the recorded actions
+    (ds / "manifest.json").write_text(json.dumps(m))
     r = run_cli("inspect", str(ds), "--png", str(tmp_path / "f.png"))
     assert r.returncode == 0 and "bagbc: warning:" in r.stderr and "action bounds" in r.stderr
 

@@ -58,7 +58,8 @@ def test_every_cabinet_loads_and_its_joints_move(env_id, kind):
             assert moved > 0.05, cid
         for _ in range(3):  # and the physics stays sound
             u.scene.step()
-        assert torch.isfinite(u.cabinet.qpos).all() and 0 <= float(u.open_fraction()[0]) <= 1, cid
+        # the solver lets a joint sit a hair past its limit (e.g. door 2011: -3e-5 of the range)
+        assert torch.isfinite(u.cabinet.qpos).all() and -1e-3 <= float(u.open_fraction()[0]) <= 1 + 1e-3, cid
     env.close()
 
 

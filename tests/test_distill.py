@@ -27,7 +27,8 @@ def test_auroc_on_constructed_inputs():
     assert auroc(s, y) == pytest.approx(np.mean(pairs))
     w = failure_warning([{"success_once": False, "spread": [0.1, 0.9]}, {"success_once": True, "spread": [0.2, 0.3]},
                          {"success_once": True, "disagreement": 0.0}])  # an old episode without spread: left out
-    assert w == {"episodes": 2, "failures": 1, "auroc_max_spread": 1.0, "auroc_mean_spread": 1.0}
+    assert {k: w[k] for k in ("episodes", "failures", "auroc_max_spread", "auroc_mean_spread")} == \
+        {"episodes": 2, "failures": 1, "auroc_max_spread": 1.0, "auroc_mean_spread": 1.0}
 
 
 def test_report_plots_spread_of_successful_and_failed_episodes(tmp_path):

@@ -45,7 +45,8 @@ def test_rollout_writes_well_formed_results(runs):
     assert res["timing"]["env_steps"] == 24 and res["timing"]["steps_per_s"] > 0
     assert "success" in r.stderr + r.stdout
     w = res["summary"]["warning"]
-    assert w["episodes"] == 2 and set(w) == {"episodes", "failures", "auroc_max_spread", "auroc_mean_spread"}
+    assert w["episodes"] == 2 and set(w) == {"episodes", "failures", "auroc_max_spread", "auroc_mean_spread",
+                                             "auroc_length", "horizon", "episodes_at_horizon", "auroc_first_steps_spread"}
     assert "disagreement as a warning" in r.stderr + r.stdout
     assert "results -> " in r.stdout + r.stderr
 

@@ -61,7 +61,7 @@ def test_chair_generation_is_deterministic_and_varied():
 
 def test_chair_splits_are_fixed_and_disjoint():
     train, val, test = (set(chairs.SPLIT_IDS[k]) for k in ("train", "val", "test"))
-    assert (len(train), len(val), len(test)) == (40, 10, 10)
+    assert (len(train), len(val), len(test)) == (40, 50, 50)
     assert train.isdisjoint(val) and train.isdisjoint(test) and val.isdisjoint(test)
     task = get_task("BagbcPushChair-v1")
     assert task.splits == ("train", "val", "test") and task.expert is not None  # tests/test_mobile_experts.py
@@ -323,7 +323,7 @@ def test_bucket_generation_is_deterministic_and_varied():
 
 def test_bucket_splits_are_fixed_and_disjoint():
     train, val, test = (set(buckets.SPLIT_IDS[k]) for k in ("train", "val", "test"))
-    assert (len(train), len(val), len(test)) == (40, 10, 10)
+    assert (len(train), len(val), len(test)) == (40, 50, 50)
     assert train.isdisjoint(val) and train.isdisjoint(test) and val.isdisjoint(test)
     task = get_task("BagbcMoveBucket-v1")
     assert task.splits == ("train", "val", "test") and task.expert is not None  # tests/test_mobile_experts.py

@@ -197,9 +197,15 @@ def test_bad_training_input(pick_small, pull_small, pick_dataset, tmp_path):
         f["frames/state"][:, 0] = np.nan
     from bagbc.data.format import content_hash
 
+    from bagbc.data.format import array_stats
+
     m = json.loads((bad / "manifest.json").read_text())
     m["content_hash"] = content_hash(bad)  # as if converted so: the NaN check, not the hash, must catch it
     (bad / "manifest.json").write_text(json.dumps(m))
+    stats = json.loads((bad / "stats.json").read_text())
+    with h5py.File(bad / "data.h5", "r") as f:
+        stats["state"] = array_stats(f["frames/state"][()])  # the statistics of those arrays, NaN and all
+    (bad / "stats.json").write_text(json.dumps(stats))
     r = run_cli(*_train_args([bad], tmp_path / "c", "--steps", "5"))
     assert r.returncode == 2 and "NaN" in r.stderr
 
@@ -273,7 +279,7 @@ def test_train_from_a_saved_config_reruns_and_overrides(pick_small, tmp_path):
     assert c["steps"] == 2 and c["model"]["mlp_dim"] == 32 and c["seed"] == 3 and c["batch_size"] == 8
     assert c["model"]["embed_dim"] == saved["model"]["embed_dim"] == 32 and c["data"] == saved["data"]
     r = run_cli("train", "--config", str(a / "run.json"))  # its own --out: the saved run, not replaced
-    assert r.returncode == 2 and "exists" in r.stderr
+    assert r.returncode == 2 and "input" in r.stderr and (a / "model").exists()
     r = run_cli("train", "--config", str(tmp_path / "nowhere"))
     assert r.returncode == 2 and "no run.json" in r.stderr
 

@@ -145,7 +145,7 @@ def stats_mismatch(stats: dict, arrays: dict) -> str | None:
         for s in ("mean", "std", "min", "max"):
             w = np.asarray(want.get(s, []), dtype=float)
             g = np.asarray(got[s], dtype=float)
-            if w.shape != g.shape or not np.allclose(w, g, rtol=1e-4, atol=1e-5):
+            if w.shape != g.shape or not np.allclose(w, g, rtol=1e-4, atol=1e-5, equal_nan=True):
                 return f"{key} {s}"
     return None
 
