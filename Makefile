@@ -15,7 +15,7 @@ setup: $(STAMP)
 test: setup
 	scripts/system-deps.sh
 	$(BIN)/bagbc doctor
-	$(BIN)/python -m pytest -q --durations=15  # the slowest tests in every log: the suite must stay under 15 minutes
+	$(BIN)/python -m pytest -q --durations=15  # the slowest tests in every log: the suite must stay under 12 minutes
 
 demo: setup
 	scripts/system-deps.sh
