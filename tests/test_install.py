@@ -52,8 +52,14 @@ def test_a_pip_install_holds_every_module_and_imports_it(tmp_path):
     environment's), not the checkout's source tree."""
     import os
 
+    import shutil
+
+    src = tmp_path / "src-copy"  # the build writes build/ beside the sources: a copy, not the checkout
+    shutil.copytree(ROOT / "src", src / "src", ignore=shutil.ignore_patterns("*.egg-info", "__pycache__"))
+    for name in ("pyproject.toml", "README.md", "LICENSE"):
+        shutil.copy(ROOT / name, src / name)
     target = tmp_path / "site"
-    r = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target", str(target), str(ROOT)],
+    r = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target", str(target), str(src)],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     code = ("import importlib, pathlib, pkgutil, sys, bagbc\n"

@@ -1,1 +1,0 @@
-"""Collecting expert demonstrations in ManiSkill3's trajectory format."""

@@ -1,1 +1,0 @@
-"""Turning raw trajectories into point-cloud datasets."""

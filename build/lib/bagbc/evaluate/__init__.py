@@ -1,1 +1,0 @@
-"""Evaluation: roll policies out in the simulator and measure success."""

@@ -1,1 +1,0 @@
-"""Reports: Markdown with plots, from run folders and their evaluation results."""

@@ -1,3 +1,0 @@
-"""Registers ``bagbc report``."""
-
-from bagbc.report.report import COMMANDS  # noqa: F401

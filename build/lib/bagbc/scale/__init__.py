@@ -1,1 +1,0 @@
-"""Scaling out with Ray: ensemble members across workers, sweeps of training + evaluation."""

@@ -1,3 +1,0 @@
-"""Registers ``bagbc sweep``."""
-
-from bagbc.scale.sweep import COMMANDS  # noqa: F401

@@ -1,1 +1,0 @@
-"""Everything that touches the simulator: making envs, the task specs, rendering point clouds."""

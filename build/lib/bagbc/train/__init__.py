@@ -1,1 +1,0 @@
-"""Training: data streams, augmentation, optimisation, checkpoints."""
