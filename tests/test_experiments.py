@@ -88,3 +88,13 @@ def test_a_study_refuses_bad_configs_and_another_study_in_its_folder(tiny_study,
     fails(lambda c: c["arms"][0].update(name=".."), "cannot name a folder")
     fails(lambda c: c["recipe"].update(steps=5), "another config", where=out)
     assert not (tmp_path / "o").exists()
+
+
+def test_the_pages_answer_follows_the_paired_interval():
+    from bagbc.report.page import answer
+
+    ep = {"arm": "bag5", "reference": "single", "split": "test", "task": "drawer"}
+    assert "more often" in answer({"ci95": [0.01, 0.2]}, ep)
+    assert "less often" in answer({"ci95": [-0.2, -0.01]}, ep)
+    text = answer({"ci95": [-0.1, 0.05]}, ep)
+    assert "no difference" in text and "-0.100 to +0.050" in text

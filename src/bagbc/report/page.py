@@ -50,6 +50,8 @@ def study_page(study: dict) -> str:
     lines += ["## Primary endpoint (declared before the run)", "",
               f"{ep['arm']} − {ep['reference']}, {ep['split']} objects of {ep['task']}: "
               + (f"**{_diff(p)}** (seeds {p['seeds'][0]} vs {p['seeds'][1]})" if p else "not finished yet"), ""]
+    if p:
+        lines += [answer(p, ep), ""]
     for task, t in study["tasks"].items():
         lines += _task_tables(cfg, task, t, arms, ref)
     sources = sorted({r["source"] for r in cfg.get("paper", [])})
@@ -67,6 +69,20 @@ def study_page(study: dict) -> str:
                   "| stage | minutes |", "|---|---|"]
         lines += [f"| {k} | {v / 60:.1f} |" for k, v in tm.items()] + [""]
     return "\n".join(lines)
+
+
+def answer(p: dict, ep: dict) -> str:
+    """The primary endpoint in one sentence, read off its paired interval."""
+    lo, hi = p["ci95"]
+    where = f"on the {ep['split']} objects of {ep['task']}"
+    if lo > 0:
+        verdict = f"{ep['arm']} succeeds more often than {ep['reference']} {where}: the interval excludes 0"
+    elif hi < 0:
+        verdict = f"{ep['arm']} succeeds less often than {ep['reference']} {where}: the interval excludes 0"
+    else:
+        verdict = (f"no difference between {ep['arm']} and {ep['reference']} is shown {where}: the interval "
+                   f"holds 0, and differences from {lo:+.3f} to {hi:+.3f} fit the data")
+    return f"**Answer:** {verdict}."
 
 
 def _task_tables(cfg: dict, task: str, t: dict, arms: dict, ref: str) -> list[str]:
