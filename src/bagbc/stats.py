@@ -10,8 +10,8 @@ within each arm. Outcome arrays are (seeds, episodes) of 0/1, with one object la
 References: Wilson (1927), "Probable inference, the law of succession, and statistical
 inference"; Efron & Tibshirani (1993), *An Introduction to the Bootstrap*, ch. 13 (percentile
 intervals); McNemar (1947) for paired counts; Agarwal et al. (2021), "Deep Reinforcement Learning
-at the Edge of the Statistical Precipice" (probability of improvement, stratified bootstrap;
-computed with their library, rliable, where it is installed).
+at the Edge of the Statistical Precipice" (probability of improvement, stratified bootstrap; the
+definition of their library, rliable, which the tests check this module against).
 """
 
 from __future__ import annotations
@@ -158,27 +158,11 @@ def paired_counts(a, b) -> dict:
 def probability_of_improvement(a, b, objects, resamples: int = 2_000, seed: int = 0) -> Estimate:
     """P(a > b): for each object, the chance that a random training seed of a beats one of b on it
     (ties count half: the Mann-Whitney U statistic over seeds), averaged over objects; the interval
-    from a stratified bootstrap of seeds within each object. Computed with rliable (Agarwal et al.,
-    2021) where it is installed, else by the same definition here."""
+    from a stratified bootstrap of seeds within each object. The definition of rliable's
+    ``probability_of_improvement`` (Agarwal et al., 2021; tests/test_stats.py checks the two agree),
+    vectorised here: rliable's own bootstrap takes minutes for 50 objects."""
     ra, _ = per_object(a, objects)
     rb, _ = per_object(b, objects)
-    try:
-        from rliable import library as rly
-        from rliable import metrics as rlm
-    except ImportError:
-        rly = None
-    if rly is not None:
-        fn = lambda x, y: np.array([rlm.probability_of_improvement(x, y)])  # noqa: E731
-        import warnings
-
-        with warnings.catch_warnings():  # arch's notice that random_state will become a Generator
-            warnings.simplefilter("ignore", FutureWarning)
-            point, ci = rly.get_interval_estimates({"a,b": (ra, rb)}, fn, reps=resamples,
-                                                   confidence_interval_size=0.95,
-                                                   random_state=np.random.RandomState(seed))
-        lo, hi = ci["a,b"][:, 0]
-        return Estimate(float(point["a,b"][0]), float(lo), float(hi),
-                        "probability of improvement, stratified bootstrap over seeds (rliable)")
     value = _poi(ra, rb)
     rng = np.random.default_rng(seed)
     boot = np.empty(resamples)

@@ -125,7 +125,7 @@ def _design(cfg: dict, ref: str) -> list[str]:
               "bootstrap over objects, then training seeds (`bagbc.stats`)",
               f"- Δ: arm − {ref} on the same episodes, paired bootstrap (objects resampled once for both arms, "
               "then each arm's seeds); McNemar: episodes only the arm / only the reference succeeded on, exact "
-              "p; P(>): probability of improvement (rliable), stratified bootstrap", ""]
+              "p; P(>): probability of improvement (rliable's definition), stratified bootstrap over seeds", ""]
     pools = {q["name"]: q for q in cfg["pools"]}
     r = cfg["recipe"]
     lines += ["| arm | its pool's first M members | bootstrap | F | steps | batch | lr | trained |",
