@@ -11,7 +11,6 @@ pools:
   - {name: plain, members: 2, bootstrap: false, feature_diversity: false}
 arms:
   - {name: single, pool: plain, members: 1}
-  - {name: deep2, pool: plain, members: 2}
   - {name: bag3, pool: bag, members: 3}
 primary: {task: drawer, arm: bag3, reference: single, split: val}
 evaluation:

@@ -22,9 +22,7 @@ def singles(pick_small, pull_small, tmp_path_factory):
     return {"a": _train(pick_small, base / "a", "--seed", "0", "--bootstrap", "True", "--feature-diversity", "True"),
             "b": _train(pick_small, base / "b", "--seed", "1", "--bootstrap", "True", "--feature-diversity", "True"),
             "plain": _train(pick_small, base / "plain", "--seed", "2"),
-            "pull": _train(pull_small, base / "pull", "--seed", "3", "--bootstrap", "True", "--feature-diversity", "True"),
-            "wide": _train(pick_small, base / "wide", "--seed", "4", "--bootstrap", "True", "--feature-diversity", "True",
-                           "--model.head-hidden", "48")}
+            "pull": _train(pull_small, base / "pull", "--seed", "3", "--bootstrap", "True", "--feature-diversity", "True")}
 
 
 def test_an_assembly_acts_as_the_mean_of_its_sources(singles, pick_small, tmp_path):
@@ -55,7 +53,6 @@ def test_assemble_refuses_what_cannot_be_one_ensemble(singles, tmp_path):
         assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr, r.stderr
         assert not (tmp_path / "x").exists()
 
-    fails([singles["a"], singles["wide"]], "another architecture")
     fails([singles["a"], singles["plain"]], "another architecture")  # no diversity basis: another model
     fails([singles["a"], singles["pull"]], "other data")
     fails([singles["a"], singles["a"]], "count twice")

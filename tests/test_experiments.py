@@ -26,17 +26,17 @@ def test_a_study_runs_end_to_end_and_every_arm_sees_the_same_episodes(tiny_study
     out, log = tiny_study
     study = json.loads((out / "study.json").read_text())
     cells = study["tasks"]["drawer"]["arms"]
-    assert set(cells) == {"single", "deep2", "bag3"}
+    assert set(cells) == {"single", "bag3"}
     objects = {arm: sorted(c["val"]["per_object"]) for arm, c in cells.items()}
     assert all(o == ["drawer-2000", "drawer-2001", "drawer-2002"] for o in objects.values())  # 3 objects, 2 each
     for c in cells.values():
         assert c["val"]["seeds"] == [0, 1] and c["val"]["episodes_per_seed"] == 6
-    for arm in ("single", "deep2", "bag3"):
+    for arm in ("single", "bag3"):
         res = json.loads(next((out / "arms" / "drawer" / f"{arm}-s0" / "eval").glob("*/results.json")).read_text())
         assert [e["object"] for e in res["episodes"]] == [f"drawer-{2000 + i % 3}" for i in range(6)]
         assert res["balanced"] and res["objects"] == 3
-    # the arms are the pools' first members: deep2's members are the plain pool's run, single its first
-    assert json.loads((out / "arms/drawer/deep2-s0/assembly.json").read_text())["members"] == 2
+    # the arms are the pools' first members: single is the first of the plain pool's two, bag3 all of bag's
+    assert json.loads((out / "arms/drawer/bag3-s0/assembly.json").read_text())["members"] == 3
     assert json.loads((out / "arms/drawer/single-s0/assembly.json").read_text())["sources"][0]["taken"] == [0]
     p = study["primary"]
     assert (p["arm"], p["reference"], p["split"]) == ("bag3", "single", "val") and "paired" in p["method"]
@@ -51,7 +51,7 @@ def test_a_rerun_reuses_every_stage_and_the_page_regenerates_identically(tiny_st
     assert r.returncode == 0, r.stderr
     log = r.stdout + r.stderr
     assert " ...\n" not in log.replace("reusing", "")  # no stage ran again
-    assert log.count("reusing the finished stage") >= 2 + 4 + 6 + 6
+    assert log.count("reusing the finished stage") >= 2 + 4 + 4 + 4
     page = tmp_path / "page.md"
     r = run_cli("study", "report", str(out), "--page", str(page))
     assert r.returncode == 0, r.stderr
