@@ -98,12 +98,10 @@ def train_unless_done(cfg, name: str = "train", runner: Runner = _run_unless_don
 
 
 def local_train(cfg) -> Path:
-    """Train in this process, holding the run folder's lock (as ``bagbc train`` does)."""
-    from bagbc.lock import folder_lock
+    """Train in this process (:func:`bagbc.train.run.train_here`, which holds the run's lock)."""
     from bagbc.train.run import train_here
 
-    with folder_lock(cfg.resume if cfg.resume is not None else cfg.out, "bagbc train"):
-        return train_here(cfg)
+    return train_here(cfg)
 
 
 def _resumed(cfg):

@@ -13,16 +13,15 @@ def train(cfg: TrainConfig) -> Path:
         from bagbc.train.config import apply_saved_config
 
         cfg = apply_saved_config(cfg)
-    from bagbc.lock import folder_lock
+    if cfg.ray is not None:  # the driver writes the run folder: it holds the lock (train_here takes its own)
+        from bagbc.lock import folder_lock
+        from bagbc.scale.ray_train import train_on_ray
 
-    with folder_lock(cfg.resume if cfg.resume is not None else cfg.out, "bagbc train"):
-        if cfg.ray is not None:
-            from bagbc.scale.ray_train import train_on_ray
-
+        with folder_lock(cfg.resume if cfg.resume is not None else cfg.out, "bagbc train"):
             return train_on_ray(cfg)
-        from bagbc.train.run import train_here
+    from bagbc.train.run import train_here
 
-        return train_here(cfg)
+    return train_here(cfg)
 
 
 from bagbc.train.assemble import COMMANDS as _ASSEMBLE  # noqa: E402

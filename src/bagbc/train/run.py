@@ -232,18 +232,21 @@ def _keep_best(run: Path, model, meta: dict, row: dict, best: float | None) -> f
 def train_here(cfg: TrainConfig) -> Path:
     """Train in this process (one learner or a stacked ensemble); returns the run folder. A fresh
     run that fails before its first checkpoint is removed (a retry starts clean); one that has a
-    checkpoint stays, for --resume."""
+    checkpoint stays, for --resume. The run folder's write lock is held throughout (one writer
+    per folder)."""
 
+    from bagbc.lock import folder_lock
     from bagbc.train.checkpoint import latest_checkpoint
 
-    cfg, run, resuming = prepare_run(cfg)
-    try:
-        return _train_in(cfg, run, resuming)
-    except BaseException:
-        # a fresh run that failed before its first checkpoint leaves nothing that blocks a retry
-        if not resuming and latest_checkpoint(run) is None:
-            shutil.rmtree(run, ignore_errors=True)
-        raise
+    with folder_lock(cfg.resume if cfg.resume is not None else cfg.out, "bagbc train"):
+        cfg, run, resuming = prepare_run(cfg)
+        try:
+            return _train_in(cfg, run, resuming)
+        except BaseException:
+            # a fresh run that failed before its first checkpoint leaves nothing that blocks a retry
+            if not resuming and latest_checkpoint(run) is None:
+                shutil.rmtree(run, ignore_errors=True)
+            raise
 
 
 def _train_in(cfg: TrainConfig, run: Path, resuming: bool) -> Path:
