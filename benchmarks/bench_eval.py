@@ -137,6 +137,64 @@ def env_restart(rounds: int = 3) -> None:
            ratio=times["released"] / times["held"])
 
 
+def _shading_child(env_id: str, shading: str, steps: int = 100) -> None:
+    """One fresh process (SAPIEN's shaders not yet compiled): start-up and env steps/s of an
+    observed cabinet env with ``shading``; prints one JSON line (the last frame's points too)."""
+    os.environ["BAGBC_PROGRESS"] = "0"
+    t0 = time.perf_counter()
+    import numpy as np
+    import torch
+
+    from bagbc.envs.scene import make_observed_env
+    from bagbc.sim.observe import ObsConfig
+    from bagbc.tasks import get_task
+
+    t_import = time.perf_counter()
+    env, observer = make_observed_env(env_id, ObsConfig(points=512, frame="centred", shading=shading),
+                                      get_task(env_id).groups, control_mode="pd_ee_delta_pose",
+                                      env_kwargs={"split": "val"})
+    obs, _ = env.reset(seed=0)
+    observer.reset(obs)
+    frame = observer.process(obs, torch.Generator().manual_seed(0))
+    t_first = time.perf_counter()
+    a = env.action_space.sample() * 0
+    t1 = time.perf_counter()
+    for _ in range(steps):
+        obs, *_ = env.step(a)
+        frame = observer.process(obs, torch.Generator().manual_seed(0))
+    dt = time.perf_counter() - t1
+    raw = obs["pointcloud"]
+    print("RESULT " + json.dumps({
+        "import_s": t_import - t0, "first_frame_s": t_first - t_import, "steps_per_s": steps / dt,
+        "xyzw": np.asarray(raw["xyzw"][0]).tolist(), "seg": np.asarray(raw["segmentation"][0, :, 0]).tolist(),
+        "group": np.asarray(frame["group"]).reshape(-1).tolist()}), flush=True)
+
+
+def shading(envs=("BagbcOpenDrawer-v1", "BagbcOpenDoor-v1")) -> None:
+    """Lit (ManiSkill3's default camera shader) vs unlit (SAPIEN's one-pass shader) on the cabinet
+    tasks, each in a fresh process: seconds from the imports to the first observed frame (the
+    shaders' compilation included), env steps/s with the point clouds made (zero actions, 100
+    steps), and how far the unlit points lie from the lit ones after the same steps (masks equal)."""
+    import numpy as np
+
+    for env_id in envs:
+        got = {}
+        for shade in ("lit", "unlit"):
+            out = subprocess.run([sys.executable, __file__, "_shading_child", env_id, shade], capture_output=True,
+                                 text=True, check=True).stdout
+            got[shade] = json.loads(next(l for l in out.splitlines() if l.startswith("RESULT "))[7:])
+        lit, unlit = (np.asarray(got[k]["xyzw"]) for k in ("lit", "unlit"))
+        seen = lit[:, 3] > 0
+        near = seen & (np.linalg.norm(lit[:, :3] - lit[seen, :3].mean(0), axis=1) < 3.0)
+        dist_mm = 1e3 * np.linalg.norm(lit[near, :3] - unlit[near, :3], axis=1)
+        report(f"shading {env_id} lit_vs_unlit",
+               first_frame_lit_s=got["lit"]["first_frame_s"], first_frame_unlit_s=got["unlit"]["first_frame_s"],
+               steps_lit_per_s=got["lit"]["steps_per_s"], steps_unlit_per_s=got["unlit"]["steps_per_s"],
+               ratio=got["unlit"]["steps_per_s"] / got["lit"]["steps_per_s"],
+               masks_equal=got["lit"]["seg"] == got["unlit"]["seg"], groups_equal=got["lit"]["group"] == got["unlit"]["group"],
+               points_max_mm=float(dist_mm.max()), points_mean_mm=float(dist_mm.mean()))
+
+
 def main() -> None:
     os.environ["BAGBC_PROGRESS"] = "0"
     import gymnasium as gym
@@ -192,13 +250,19 @@ def main() -> None:
     policy_latency()
     policy_path()
     env_restart()
+    shading()
 
 
 if __name__ == "__main__":
     from common import bench_args
 
-    part = bench_args(__doc__, ["policy_latency", "policy_path", "env_restart"]).part
-    if part == "policy_latency":
+    if len(sys.argv) == 4 and sys.argv[1] == "_shading_child":  # one of shading()'s fresh processes
+        _shading_child(sys.argv[2], sys.argv[3])
+        sys.exit(0)
+    part = bench_args(__doc__, ["policy_latency", "policy_path", "env_restart", "shading"]).part
+    if part == "shading":
+        shading()
+    elif part == "policy_latency":
         os.environ["BAGBC_PROGRESS"] = "0"
         policy_latency()
     elif part == "policy_path":

@@ -39,6 +39,7 @@ arms:
   - {name: bagF5-long, pool: bagF-long, members: 5}
 primary: {task: drawer, arm: bagF5, reference: single, split: val}
 evaluation:
+  num_envs: 2
   splits: [train, val]
   episodes_per_object: {train: 5, val: 2}
 paper:

@@ -25,5 +25,6 @@ arms:
   - {name: bagF5, pool: bagF, members: 5}
 primary: {task: drawer, arm: bagF5, reference: single, split: test}
 evaluation:
+  num_envs: 2
   splits: [val, test]
   episodes_per_object: {val: 1, test: 2}

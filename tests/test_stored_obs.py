@@ -64,7 +64,7 @@ def test_stored_frames_are_those_rendered_in_full_from_the_same_states(pick_raw,
 
     ds = Dataset(stored_ds)
     m = ds.manifest
-    assert m["obs"]["render"] == "full" and m["obs"]["camera"] == [64, 64] and m["cameras"] == {"base_camera": [64, 64]}
+    assert m["obs"]["render"] == "full" and m["obs"]["shading"] == "lit" and m["obs"]["camera"] == [64, 64] and m["cameras"] == {"base_camera": [64, 64]}
     assert m["obs_source"]["stored"] is True and "replay_trajectory" in m["obs_source"]["tool"]
     assert m["obs_source"]["obs_mode"] == "pointcloud" and ds.num_episodes == 2 and ds.points == 1200
 
@@ -94,7 +94,8 @@ def test_stored_frames_are_those_rendered_in_full_from_the_same_states(pick_raw,
 
             first(states, recorded)
     ref_out = tmp_path / "ref-ds"
-    r = run_cli("convert", str(ref_file), "--out", str(ref_out), "--obs.render", "full", "--obs.camera", "64", "64")
+    r = run_cli("convert", str(ref_file), "--out", str(ref_out), "--obs.render", "full", "--obs.shading", "lit",
+                "--obs.camera", "64", "64")
     assert r.returncode == 0, r.stderr
     ref = Dataset(ref_out)
     assert ref.num_frames == ds.num_frames and list(ref.episode_seed) == list(ds.episode_seed)

@@ -79,10 +79,9 @@ class ConvertConfig:
     replay tool wrote with -o pointcloud --save-traj (python -m mani_skill.trajectory.replay_trajectory
     --traj-path F -o pointcloud --save-traj --use-env-states -b physx_cpu). Masks come from its stored
     segmentation (the same groups), points from the same --obs quotas and sampling. That tool renders
-    the stock meshes, so the dataset records --obs.render full and `bagbc eval` renders full too:
-    slower on a CPU (~28 vs ~96 env steps/s with 'fast', measured on a 2-core machine). The camera is
-    the file's (--obs.camera must match it or be left out); --obs.render and --obs.decimate-keep do
-    not apply. Only the recorded control mode (another would replay new states, which the file holds
+    the stock meshes, lit, so the dataset records --obs.render full and --obs.shading lit and `bagbc eval`
+    renders so too (slower on a CPU). The camera is the file's (--obs.camera must match it or be
+    left out); --obs.render, --obs.shading and --obs.decimate-keep do not apply. Only the recorded control mode (another would replay new states, which the file holds
     no observations of), only CPU replays, not with --obs.mode state."""
     drop_idle_start: bool = False
     """Drop each episode's leading frames in which the arm does not move (every non-gripper action

@@ -17,8 +17,8 @@ cannot say either (they hold poses and velocities only), and are not needed: not
 That reset reproduces the replay's scene when the replay ran on the CPU, as this env does; a file
 replayed on the GPU (``-b physx_cuda``, batched, with its own randomisation) is refused.
 
-The tool renders with the stock meshes, so the dataset records ``obs.render: full`` and evaluation
-renders the same way; the camera is the file's. Control-mode conversion is refused: it replays new
+The tool renders with the stock meshes and ManiSkill3's lit shader, so the dataset records
+``obs.render: full`` and ``obs.shading: lit`` and evaluation renders the same way; the camera is the file's. Control-mode conversion is refused: it replays new
 states (with another number of steps), of which the file holds no observations.
 """
 
@@ -90,7 +90,7 @@ def stored_obs_config(raw, episodes: list[dict], obs: ObsConfig, target: str,
         raise UserError(f"--obs.camera {obs.camera[0]}x{obs.camera[1]}: the stored observations were rendered at "
                         f"{camera[0]}x{camera[1]} (the file's sensor_configs); leave --obs.camera out")
     # the file's camera (None: the task's, which check_cameras compares a given --obs.camera with)
-    effective = replace(obs, render="full", decimate_keep=ObsConfig.decimate_keep, camera=camera)
+    effective = replace(obs, render="full", decimate_keep=ObsConfig.decimate_keep, camera=camera, shading="lit")
     source = {"stored": True, "tool": STORED_TOOL, "obs_mode": mode,
               "sim_backend": raw.env_kwargs.get("sim_backend"), "camera": list(camera) if camera else None}
     return effective, source

@@ -63,8 +63,10 @@ def make_env(
     camera: tuple[int, int] | None = None,
     env_kwargs: dict[str, Any] | None = None,
     render_mode: str | None = None,
+    shading: str | None = None,
 ):
-    """gym.make with bagbc's conventions; raises UserError for an unknown id or control mode."""
+    """gym.make with bagbc's conventions; raises UserError for an unknown id or control mode.
+    ``shading``: the cameras' (``ObsConfig.shading``); None keeps ManiSkill3's default shader."""
     check_env_id(env_id)
     import gymnasium as gym
 
@@ -76,8 +78,15 @@ def make_env(
         kwargs["max_episode_steps"] = max_episode_steps
     if render_mode is not None:
         kwargs["render_mode"] = render_mode
+    sensors: dict[str, Any] = {}
     if camera is not None:
-        kwargs["sensor_configs"] = dict(width=int(camera[0]), height=int(camera[1]))
+        sensors.update(width=int(camera[0]), height=int(camera[1]))
+    if shading == "unlit":
+        from bagbc.sim.fastrender import unlit_shader
+
+        sensors["shader_config"] = unlit_shader()
+    if sensors:
+        kwargs["sensor_configs"] = sensors
     try:
         env = gym.make(env_id, **kwargs)
     except AssertionError as e:  # ManiSkill3 asserts on a control mode the robot lacks

@@ -57,6 +57,7 @@ def make_observed_env(
         camera=None if state else obs_cfg.camera,
         env_kwargs=env_kwargs,
         render_mode=render_mode,
+        shading=None if state else obs_cfg.shading,
     )
     if state:
         return env, StateObserver(env)

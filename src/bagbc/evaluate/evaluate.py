@@ -187,7 +187,8 @@ def evaluate_model(policy, env_id: str, split: str, episodes: int, rounds: list[
                     timing[k] += tm[k]
     timing["steps_per_s"] = timing["env_steps"] / max(timing["seconds"], 1e-9)
     obs = meta.get("obs") or {}  # how the env rendered its point clouds, as the data was made; None: states
-    render = obs.get("render", "fast") if obs.get("mode", "pointcloud") == "pointcloud" else None
+    pc = obs.get("mode", "pointcloud") == "pointcloud"
+    render = f"{obs.get('render', 'fast')}, {obs.get('shading', 'lit')}" if pc else None
     return {"env_id": env_id, "task": task, "split": split, "max_steps": steps, "num_envs": num_envs,
             "until_success": until_success, "balanced": bool(balanced), "objects": objects, "render": render,
             "rounds": rounds, "episodes_per_round": episodes, "summary": summarize(all_eps), "timing": timing,

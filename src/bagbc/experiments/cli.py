@@ -10,6 +10,7 @@ from typing import Annotated, Literal
 import tyro
 
 from bagbc.errors import UserError
+from bagbc.experiments.runner import PLAN_RATES
 
 
 @dataclass
@@ -32,10 +33,10 @@ class StudyCommand:
     docs/results/bagging.md."""
     plan: bool = False
     """run: start nothing; print what the study costs (members, episodes, hours at the rates below)."""
-    member_minutes: float = 7.0
+    member_minutes: float = PLAN_RATES["member_minutes"]
     """--plan: minutes to train one member (cpu-small, 2500 steps x 128, on 2 CPU cores)."""
-    episode_seconds: float = 6.5
-    """--plan: seconds per evaluation episode (a cabinet episode on 2 CPU cores)."""
+    episode_seconds: float = PLAN_RATES["episode_seconds"]
+    """--plan: seconds per evaluation episode (a cabinet episode on 2 CPU cores, one env)."""
 
 
 def study(cfg: StudyCommand) -> Path:

@@ -104,6 +104,10 @@ class Evaluation:
     """Per split, only its first N objects (default: all; >= 50 for validation and test)."""
     max_steps: int | None = None
     """Episode limit (None: bagbc eval's default, at most the task's own limit)."""
+    num_envs: int = 1
+    """Parallel environments (worker processes) per evaluation, the same for every arm: on a 2-core
+    CPU, 2 step about 1.25x faster than 1 (``python benchmarks/bench_eval.py``); the episodes are
+    the same ones either way, their outcomes may differ by a step's rounding."""
 
 
 @dataclass

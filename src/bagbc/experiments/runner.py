@@ -65,7 +65,7 @@ def _same_conversion(data: Path, cfg: StudyConfig) -> None:
     from bagbc.sim.observe import obs_config
 
     got, want = obs_config(json.loads((data / "manifest.json").read_text())["obs"]), _obs(cfg)
-    differ = [k for k in ("points", "per_group", "frame", "tool") if getattr(got, k) != getattr(want, k)]
+    differ = [k for k in ("points", "per_group", "frame", "tool", "shading") if getattr(got, k) != getattr(want, k)]
     if differ:
         raise UserError(f"{data} was converted otherwise than the study asks ({', '.join(differ)}); "
                         "give another output folder, or delete it")
@@ -214,7 +214,8 @@ def evaluate_arms(cfg: StudyConfig, out: Path, task: str, seed: int, stages: Sta
             k = n or len(get_task(env).objects(split)) or 1
             ecfg = EvalConfig(model=folder, env=env, split=split, seeds=[0],
                               episodes=k * int(cfg.evaluation.episodes_per_object[split]),
-                              balanced=cfg.evaluation.balanced, objects=n, max_steps=cfg.evaluation.max_steps)
+                              balanced=cfg.evaluation.balanced, objects=n, max_steps=cfg.evaluation.max_steps,
+                              num_envs=cfg.evaluation.num_envs)
             res = evaluate_unless_done(ecfg, runner=lambda n, done, fn, a=folder.name, s=split: stages(
                 f"eval {task} {a} {s}", done, fn))
             got[arm.name, split] = res["episodes"]
@@ -275,8 +276,11 @@ def load_record(out: Path) -> tuple[StudyConfig, dict]:
 
 
 #: The rates a plan is made at by default: a cpu-small member's 2500 x 128 steps and a cabinet
-#: episode on a 2-core CPU (the cabinet study's timings.jsonl: 6.5-8.8 min a member, ~6.5 s an episode).
-PLAN_RATES = {"member_minutes": 7.0, "episode_seconds": 6.5}
+#: episode in one env on a 2-core CPU (the cabinet study's timings.jsonl: 6.5-8.8 min a member,
+#: ~6.5 s an episode with lit cameras; unlit ones step 1.24x faster, ``bench_eval.py shading``).
+#: Two envs (``Evaluation.num_envs``) step 1.25x faster than one on that CPU (a 10-episode drawer
+#: evaluation, 52.8 vs 65.9 env steps/s); more do not help (the renderer uses both cores).
+PLAN_RATES = {"member_minutes": 7.0, "episode_seconds": 5.2, "two_envs_speedup": 1.25}
 
 
 def plan(cfg: StudyConfig, member_minutes: float, episode_seconds: float) -> dict:
@@ -290,7 +294,9 @@ def plan(cfg: StudyConfig, member_minutes: float, episode_seconds: float) -> dic
         for split in cfg.evaluation.splits:
             k = cfg.evaluation.objects.get(split) or len(get_task(cfg.env_id(task)).objects(split)) or 1
             episodes += k * int(cfg.evaluation.episodes_per_object[split]) * len(cfg.arms) * len(cfg.seeds)
-    train_h, eval_h = members * member_minutes / 60, episodes * episode_seconds / 3600
+    speedup = PLAN_RATES["two_envs_speedup"] if cfg.evaluation.num_envs >= 2 else 1.0
+    train_h, eval_h = members * member_minutes / 60, episodes * episode_seconds / 3600 / speedup
     return {"members": members, "episodes": episodes, "train_hours": train_h, "eval_hours": eval_h,
-            "hours": train_h + eval_h, "member_minutes": member_minutes, "episode_seconds": episode_seconds}
+            "hours": train_h + eval_h, "member_minutes": member_minutes, "episode_seconds": episode_seconds,
+            "envs_speedup": speedup}
 

@@ -62,7 +62,9 @@ def study_page(study: dict) -> str:
         lines += ["## Cost", "",
                   f"{pl['members']} members to train and {pl['episodes']} episodes to evaluate: about "
                   f"{pl['hours']:.1f} hours on a 2-core CPU ({pl['member_minutes']:g} min a member, "
-                  f"{pl['episode_seconds']:g} s an episode; `bagbc study run CONFIG --plan`).", ""]
+                  f"{pl['episode_seconds']:g} s an episode in one env"
+                  + (f", {pl['envs_speedup']:g}x faster in two" if pl.get("envs_speedup", 1) != 1 else "")
+                  + "; `bagbc study run CONFIG --plan`).", ""]
     tm = study.get("timings_seconds", {})
     if tm:
         lines += ["## Stage times (this machine, summed over the study's sittings)", "",

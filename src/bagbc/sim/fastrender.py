@@ -100,3 +100,25 @@ def lighten_scene(env, keep: float = 0.1, min_triangles: int = 2000, drop_names=
             entity.remove_component(body)
             entity.add_component(light)
     return {"triangles_before": before, "triangles_after": after}
+
+
+def unlit_shader():
+    """ManiSkill3's camera shader config for SAPIEN's one-pass 'trivial' shader pack: base colours
+    (8-bit, as SAPIEN hands them),
+    float camera-frame positions (handed on in millimetres, as ManiSkill3's point-cloud code
+    expects) and the same per-link segmentation as its default packs. Its single pass has no
+    lights, shadows or composite stage, so lavapipe compiles almost nothing before the first
+    frame (``python benchmarks/bench_eval.py shading`` measures both)."""
+    import torch
+    from mani_skill.render.shaders import ShaderConfig
+
+    return ShaderConfig(
+        shader_pack="trivial",
+        texture_names={"Color": ["rgb"], "Position": ["position", "depth"], "Segmentation": ["segmentation"]},
+        texture_transforms={
+            "Color": lambda d: {"rgb": d[..., :3] if d.dtype == torch.uint8 else (d[..., :3].clamp(0, 1) * 255).to(torch.uint8)},
+            "Position": lambda d: {"position": d[..., :3] * 1000.0, "depth": -d[..., [2]] * 1000.0},
+            "Segmentation": lambda d: {"segmentation": d[..., [1]].to(torch.int16)},
+        },
+    )
+

@@ -37,6 +37,8 @@ from bagbc.sim.groups import DROP, PAD, GroupSpec, build_lut
 SAMPLINGS = ("random", "fps")
 #: The frames the points' coordinates may be given in (``ObsConfig.frame``).
 FRAMES = ("world", "centred", "tool", "base")
+#: The camera shadings (``ObsConfig.shading``).
+SHADINGS = ("unlit", "lit")
 
 #: The observation modes (``ObsConfig.mode``) and the arrays a frame of each holds: what a dataset
 #: stores per frame besides the action, and what a model of that mode reads.
@@ -80,6 +82,12 @@ class ObsConfig:
     'full' renders the stock meshes."""
     decimate_keep: float = 0.1
     """Fraction of triangles kept by 'fast' rendering."""
+    shading: Literal["unlit", "lit"] = "unlit"
+    """'unlit': each point's colour is its surface's base colour and its position exact, rendered by
+    SAPIEN's one-pass shader (no lights or shadows; no shader compilation at start-up on a CPU);
+    'lit': ManiSkill3's default camera shader (lit colours, positions in whole millimetres).
+    Points and masks are the same either way; the colours differ, so a policy is evaluated with
+    its data's shading (data converted before this setting existed is 'lit')."""
     state_keys: tuple[str, ...] | None = None
     """Observation keys flattened into the agent state; None: agent/* and extra/* except is_grasped."""
     frame: str = "world"
@@ -125,6 +133,8 @@ class ObsConfig:
             raise UserError("camera width and height must be at least 8 pixels")
         if not 0.0 < self.decimate_keep <= 1.0:
             raise UserError("decimate_keep must be in (0, 1]")
+        if self.shading not in SHADINGS:
+            raise UserError(f"--obs.shading must be {' or '.join(SHADINGS)}, not {self.shading!r}")
         if self.sampling not in SAMPLINGS:
             raise UserError(f"--obs.sampling must be {' or '.join(SAMPLINGS)}, not {self.sampling!r}")
         if self.frame not in FRAMES:
@@ -145,7 +155,7 @@ class ObsConfig:
 def obs_config(recorded: dict) -> ObsConfig:
     """The :class:`ObsConfig` a dataset manifest or a model records under "obs" (its JSON lists
     back to tuples). Data converted before ``sampling`` existed sampled at random, the default;
-    before ``mode`` existed, it was a point cloud."""
+    before ``mode`` existed, it was a point cloud; before ``shading`` existed, it was lit."""
     from dataclasses import fields
 
     from bagbc.errors import UserError
@@ -159,6 +169,8 @@ def obs_config(recorded: dict) -> ObsConfig:
         raise UserError(f"the data records the observation mode {recorded['mode']!r}, which this bagbc does not "
                         f"know ({', '.join(OBS_MODES)}): update bagbc")
     d = dict(recorded)
+    if d.get("mode", "pointcloud") == "pointcloud":
+        d.setdefault("shading", "lit")
     for k in ("camera", "state_keys"):
         if d.get(k) is not None:
             d[k] = tuple(d[k])
