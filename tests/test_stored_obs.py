@@ -135,8 +135,8 @@ def test_a_model_of_stored_obs_evaluates_with_full_rendering(stored_ds, tmp_path
     r = run_cli("eval", str(run), "--episodes", "1", "--max-steps", "4")
     assert r.returncode == 0, r.stderr
     res = json.loads((run / "eval" / "PickCube-v1-all-1ep-seeds0-4-steps-once" / "results.json").read_text())
-    assert res["render"] == "full" and res["timing"]["env_steps"] == 4
-    assert "(full rendering)" in r.stdout + r.stderr
+    assert res["render"] == "full, lit" and res["timing"]["env_steps"] == 4
+    assert "(full, lit rendering)" in r.stdout + r.stderr
 
 
 def test_what_stored_obs_cannot_be_used_for(pick_raw, stored_file, tmp_path):
@@ -168,4 +168,4 @@ def test_what_stored_obs_cannot_be_used_for(pick_raw, stored_file, tmp_path):
     # the help says what it does and costs
     r = run_cli("convert", "--help")
     text = " ".join(r.stdout.replace("│", " ").split())
-    assert "--use-stored-obs" in text and "records --obs.render full" in text and "env steps/s" in text
+    assert "--use-stored-obs" in text and "records --obs.render full" in text and "--obs.shading lit" in text

@@ -104,7 +104,8 @@ def lighten_scene(env, keep: float = 0.1, min_triangles: int = 2000, drop_names=
 
 def unlit_shader():
     """ManiSkill3's camera shader config for SAPIEN's one-pass 'trivial' shader pack: base colours
-    (8-bit, as SAPIEN hands them),
+    (8-bit; SAPIEN hands them over as 8-bit or as floats, by what its renderer compiled before in
+    the process, and floats are rounded as the 8-bit target rounds),
     float camera-frame positions (handed on in millimetres, as ManiSkill3's point-cloud code
     expects) and the same per-link segmentation as its default packs. Its single pass has no
     lights, shadows or composite stage, so lavapipe compiles almost nothing before the first
@@ -116,7 +117,8 @@ def unlit_shader():
         shader_pack="trivial",
         texture_names={"Color": ["rgb"], "Position": ["position", "depth"], "Segmentation": ["segmentation"]},
         texture_transforms={
-            "Color": lambda d: {"rgb": d[..., :3] if d.dtype == torch.uint8 else (d[..., :3].clamp(0, 1) * 255).to(torch.uint8)},
+            "Color": lambda d: {"rgb": d[..., :3] if d.dtype == torch.uint8 else
+                                (d[..., :3].clamp(0, 1) * 255).round().to(torch.uint8)},
             "Position": lambda d: {"position": d[..., :3] * 1000.0, "depth": -d[..., [2]] * 1000.0},
             "Segmentation": lambda d: {"segmentation": d[..., [1]].to(torch.int16)},
         },
