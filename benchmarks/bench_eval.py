@@ -137,7 +137,7 @@ def env_restart(rounds: int = 3) -> None:
            ratio=times["released"] / times["held"])
 
 
-def _shading_child(env_id: str, shading: str, steps: int = 100) -> None:
+def _shading_child(env_id: str, shading: str, steps: int = 300) -> None:
     """One fresh process (SAPIEN's shaders not yet compiled): start-up and env steps/s of an
     observed cabinet env with ``shading``; prints one JSON line (the last frame's points too)."""
     os.environ["BAGBC_PROGRESS"] = "0"
@@ -165,7 +165,7 @@ def _shading_child(env_id: str, shading: str, steps: int = 100) -> None:
     dt = time.perf_counter() - t1
     raw = obs["pointcloud"]
     print("RESULT " + json.dumps({
-        "import_s": t_import - t0, "first_frame_s": t_first - t_import, "steps_per_s": steps / dt,
+        "import_s": t_import - t0, "first_frame_s": t_first - t_import, "start_s": t_first - t0, "steps_per_s": steps / dt,
         "xyzw": np.asarray(raw["xyzw"][0]).tolist(), "seg": np.asarray(raw["segmentation"][0, :, 0]).tolist(),
         "group": np.asarray(frame["group"]).reshape(-1).tolist()}), flush=True)
 
@@ -173,22 +173,31 @@ def _shading_child(env_id: str, shading: str, steps: int = 100) -> None:
 def shading(envs=("BagbcOpenDrawer-v1", "BagbcOpenDoor-v1")) -> None:
     """Lit (ManiSkill3's default camera shader) vs unlit (SAPIEN's one-pass shader) on the cabinet
     tasks, each in a fresh process: seconds from the imports to the first observed frame (the
-    shaders' compilation included), env steps/s with the point clouds made (zero actions, 100
-    steps), and how far the unlit points lie from the lit ones after the same steps (masks equal)."""
+    shaders' compilation included), env steps/s with the point clouds made (zero actions, 300
+    steps), and how far the unlit points lie from the lit ones after the same steps (masks equal).
+    Two rounds, interleaved; the best of each (machine noise only ever adds time)."""
     import numpy as np
 
     for env_id in envs:
         got = {}
-        for shade in ("lit", "unlit"):
-            out = subprocess.run([sys.executable, __file__, "_shading_child", env_id, shade], capture_output=True,
-                                 text=True, check=True).stdout
-            got[shade] = json.loads(next(l for l in out.splitlines() if l.startswith("RESULT "))[7:])
+        for _ in range(2):
+            for shade in ("lit", "unlit"):
+                out = subprocess.run([sys.executable, __file__, "_shading_child", env_id, shade], capture_output=True,
+                                     text=True, check=True).stdout
+                new = json.loads(next(l for l in out.splitlines() if l.startswith("RESULT "))[7:])
+                old = got.get(shade)
+                if old is not None:
+                    for k in ("import_s", "first_frame_s", "start_s"):
+                        new[k] = min(new[k], old[k])
+                    new["steps_per_s"] = max(new["steps_per_s"], old["steps_per_s"])
+                got[shade] = new
         lit, unlit = (np.asarray(got[k]["xyzw"]) for k in ("lit", "unlit"))
         seen = lit[:, 3] > 0
         near = seen & (np.linalg.norm(lit[:, :3] - lit[seen, :3].mean(0), axis=1) < 3.0)
         dist_mm = 1e3 * np.linalg.norm(lit[near, :3] - unlit[near, :3], axis=1)
         report(f"shading {env_id} lit_vs_unlit",
                first_frame_lit_s=got["lit"]["first_frame_s"], first_frame_unlit_s=got["unlit"]["first_frame_s"],
+               imports_to_first_frame_lit_s=got["lit"]["start_s"], imports_to_first_frame_unlit_s=got["unlit"]["start_s"],
                steps_lit_per_s=got["lit"]["steps_per_s"], steps_unlit_per_s=got["unlit"]["steps_per_s"],
                ratio=got["unlit"]["steps_per_s"] / got["lit"]["steps_per_s"],
                masks_equal=got["lit"]["seg"] == got["unlit"]["seg"], groups_equal=got["lit"]["group"] == got["unlit"]["group"],
