@@ -67,6 +67,52 @@ def test_a_rerun_reuses_every_stage_and_the_page_regenerates_identically(tiny_st
     assert r.returncode == 0 and (tmp_path / "again.md").read_text() == text
 
 
+def test_a_record_keeps_finished_seeds_for_a_later_sitting_without_the_working_folder(tiny_study, tmp_path):
+    out, _ = tiny_study
+    record = tmp_path / "record"
+    r = run_cli("study", "run", str(TINY), "--out", str(out), "--record", str(record))
+    assert r.returncode == 0, r.stderr
+    rec = json.loads((record / "study.json").read_text())
+    assert rec["tasks"] == json.loads((out / "study.json").read_text())["tasks"]
+    assert len(rec["data"]["drawer"]) == 64 and (record / "timings.jsonl").exists()
+    eps = rec["episodes"]["drawer"]["bag3"]["val"]["0"]
+    assert len(eps) == 6 and {"seed", "object", "success", "length", "spread"} <= set(eps[0])
+    assert set(eps[0]["spread"]) >= {"max", "mean", "first"}  # a summary, not every step
+    # a later sitting, its working folder gone: every seed is taken from the record, nothing runs
+    r = run_cli("study", "run", str(TINY), "--out", str(tmp_path / "new"), "--record", str(record))
+    assert r.returncode == 0, r.stderr
+    log = r.stdout + r.stderr
+    assert log.count("taken from") == 2 and " ...\n" not in log and not (tmp_path / "new" / "data").exists()
+    assert json.loads((tmp_path / "new" / "study.json").read_text())["tasks"] == rec["tasks"]
+    r = run_cli("study", "report", str(record), "--page", str(tmp_path / "p.md"))
+    assert r.returncode == 0 and "bag3 − single" in (tmp_path / "p.md").read_text()
+    # a seed partly recorded: its pools train again, and only the arm the record lacks is evaluated
+    def drop_single_seed1():
+        rec = json.loads((record / "study.json").read_text())
+        del rec["episodes"]["drawer"]["single"]["val"]["1"]
+        return rec
+
+    (record / "study.json").write_text(json.dumps(drop_single_seed1()))
+    r = run_cli("study", "run", str(TINY), "--out", str(tmp_path / "third"), "--record", str(record))
+    assert r.returncode == 0, r.stderr
+    log = r.stdout + r.stderr
+    assert "eval drawer single-s1 val ..." in log and "eval drawer bag3-s1" not in log and "eval drawer single-s0" not in log
+    again = json.loads((record / "study.json").read_text())
+    assert again["episodes"]["drawer"]["single"]["val"]["1"] == rec["episodes"]["drawer"]["single"]["val"]["1"]
+    # and a seed still to run must train on the data the recorded ones were trained on
+    rec = drop_single_seed1()
+    rec["data"]["drawer"] = "0" * 64
+    (record / "study.json").write_text(json.dumps(rec))
+    r = run_cli("study", "run", str(TINY), "--out", str(tmp_path / "third"), "--record", str(record))
+    assert r.returncode == 2 and "not the data the seeds" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    # and a record of another config is refused
+    cfg = yaml.safe_load(TINY.read_text())
+    cfg["seeds"] = [0]
+    (tmp_path / "s.yaml").write_text(yaml.safe_dump(cfg))
+    r = run_cli("study", "run", str(tmp_path / "s.yaml"), "--out", str(tmp_path / "o"), "--record", str(record))
+    assert r.returncode == 2 and "another config" in r.stderr, r.stderr
+
+
 def test_a_study_refuses_bad_configs_and_another_study_in_its_folder(tiny_study, tmp_path):
     out, _ = tiny_study
     cfg = yaml.safe_load(TINY.read_text())

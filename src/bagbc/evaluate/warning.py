@@ -41,27 +41,41 @@ def auroc(scores, labels) -> float | None:
 HORIZON = 20
 
 
+def spread_summary(spread: list[float], horizon: int = HORIZON) -> dict:
+    """What :func:`failure_warning` reads of one episode's per-step spread: its max, mean, length
+    and the mean over the first ``horizon`` steps (None when it ended sooner). A study record keeps
+    this instead of every step."""
+    return {"max": float(max(spread)), "mean": float(np.mean(spread)), "steps": len(spread), "horizon": horizon,
+            "first": float(np.mean(spread[:horizon])) if len(spread) >= horizon else None}
+
+
 def failure_warning(episodes: list[dict], horizon: int = HORIZON) -> dict:
     """Per-episode max and mean spread vs failure, as AUROCs, over the episodes that carry a
-    per-step ``spread`` (results from before it was kept carry none and are left out).
+    per-step ``spread`` or its :func:`spread_summary` (results from before it was kept carry none
+    and are left out).
 
     Whole-episode scores are confounded by length: failures run to the step limit, successes stop
     early, so the episode's length alone separates them (``auroc_length``, its AUROC). The
     length-free score is the mean spread over the first ``horizon`` steps, on the episodes that
     lasted that long (``episodes_at_horizon``; one that succeeded sooner is left out)."""
-    eps = [e for e in episodes if isinstance(e.get("spread"), list) and e["spread"]]
-    failed = [not bool(e["success_once"]) for e in eps]
-    long = [e for e in eps if len(e["spread"]) >= horizon]
+    eps = []
+    for e in episodes:
+        sp = e.get("spread")
+        if isinstance(sp, list) and sp:
+            eps.append((spread_summary(sp, horizon), not bool(e["success_once"])))
+        elif isinstance(sp, dict) and sp.get("horizon") == horizon:
+            eps.append((sp, not bool(e["success_once"])))
+    failed = [f for _, f in eps]
+    long = [(s, f) for s, f in eps if s["first"] is not None]
     return {
         "episodes": len(eps),
         "failures": int(sum(failed)),
-        "auroc_max_spread": auroc([max(e["spread"]) for e in eps], failed) if eps else None,
-        "auroc_mean_spread": auroc([float(np.mean(e["spread"])) for e in eps], failed) if eps else None,
-        "auroc_length": auroc([len(e["spread"]) for e in eps], failed) if eps else None,
+        "auroc_max_spread": auroc([s["max"] for s, _ in eps], failed) if eps else None,
+        "auroc_mean_spread": auroc([s["mean"] for s, _ in eps], failed) if eps else None,
+        "auroc_length": auroc([s["steps"] for s, _ in eps], failed) if eps else None,
         "horizon": horizon,
         "episodes_at_horizon": len(long),
-        "auroc_first_steps_spread": auroc([float(np.mean(e["spread"][:horizon])) for e in long],
-                                          [not bool(e["success_once"]) for e in long]) if long else None,
+        "auroc_first_steps_spread": auroc([s["first"] for s, _ in long], [f for _, f in long]) if long else None,
     }
 
 

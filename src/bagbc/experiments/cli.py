@@ -26,6 +26,10 @@ class StudyCommand:
     out: Path | None = None
     """run: the study's folder (default: studies/<name>, outside git: demonstrations, datasets and
     runs are regenerated, only tables and headline weights are shipped under results/)."""
+    record: Path | None = None
+    """run: a record folder under results/ (e.g. results/bagging) that keeps every finished training
+    seed's episodes: those are taken from it as they are, and it is rewritten after each seed, so a
+    study longer than one sitting accumulates there even when --out is lost in between."""
     table_only: bool = False
     """run: start nothing; tabulate the training seeds whose stages have all finished."""
     page: Path | None = None
@@ -66,10 +70,12 @@ def study(cfg: StudyCommand) -> Path:
                           f"({c['eval_hours']:.1f} h at {c['episode_seconds']:g} s each): {c['hours']:.1f} h in all")
             return target
         out = cfg.out or Path("studies") / sc.name
-        record = run_study(sc, out, dry=cfg.table_only, command=f"bagbc study run {target} --out {out}")
+        rec = f" --record {cfg.record}" if cfg.record is not None else ""
+        record = run_study(sc, out, dry=cfg.table_only, command=f"bagbc study run {target} --out {out}{rec}",
+                           record=cfg.record)
     else:
-        if cfg.table_only or cfg.out is not None:
-            raise UserError("--table-only and --out belong to `bagbc study run`")
+        if cfg.table_only or cfg.out is not None or cfg.record is not None:
+            raise UserError("--table-only, --out and --record belong to `bagbc study run`")
         out = Path(target)
         _, record = load_record(out)
     text = study_page(record)

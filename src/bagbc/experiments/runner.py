@@ -137,47 +137,143 @@ def _check_config(cfg: StudyConfig, out: Path) -> None:
                             f"{', '.join(differ)}); give another output folder")
     else:
         out.mkdir(parents=True, exist_ok=True)
-        tmp = saved.with_name(f".{saved.name}.tmp-{os.getpid()}")
-        tmp.write_text(json.dumps(cfg.to_dict(), indent=1))
-        os.replace(tmp, saved)
+        _write_json(saved, cfg.to_dict())
 
 
-def run_study(cfg: StudyConfig, out: Path, dry: bool = False, command: str = "") -> dict:
+def run_study(cfg: StudyConfig, out: Path, dry: bool = False, command: str = "", record: Path | None = None) -> dict:
     """Run (or, with ``dry``, only tabulate what has finished) the study into ``out``; returns study.json.
-    ``command``: how it was started, for the record."""
-    from bagbc.experiments.tables import tabulate
+    ``command``: how it was started, for the record. ``record``: a folder (e.g. results/NAME) whose
+    study.json keeps every finished evaluation's episodes: those are taken as they are, without
+    their models, and the record is rewritten after each evaluation, so that a study too long for
+    one sitting accumulates there (its working folder ``out`` may be lost between sittings; a seed
+    whose arms are partly recorded trains its pools again for the rest)."""
+    from contextlib import nullcontext
+
     from bagbc.lock import folder_lock
 
     out = Path(out)
     _check_config(cfg, out)
     stages = Stages(cfg.name, out / "timings.jsonl", dry=dry)
-    outcomes: dict = {}
-    with folder_lock(out, "bagbc study run"):
+    with folder_lock(out, "bagbc study run"), \
+            (folder_lock(Path(record), "bagbc study run --record") if record is not None else nullcontext()):
+        kept = _kept(cfg, record)
+        outcomes, data_hashes = dict(kept.get("episodes", {})), dict(kept.get("data", {}))
         for task in cfg.tasks:
+            todo = [s for s in cfg.seeds if not _finished(cfg, outcomes, task, s)]
+            for seed in sorted(set(cfg.seeds) - set(todo)):
+                print(f"[{cfg.name}] {task} seed {seed}: taken from {record / 'study.json'}", flush=True)
+            if not todo:
+                continue
             try:
                 needs_data = any(p.trained is None for p in cfg.pools)
                 data = prepare_data(cfg, out, task, stages) if needs_data and not dry else None
             except NotFinished as e:
                 print(f"[{cfg.name}] {task}: not in the table ({e} has not finished)", flush=True)
                 continue
-            for seed in cfg.seeds:
+            if data is not None:
+                data_hashes[task] = _same_data(data, data_hashes.get(task), record)
+            for seed in todo:
+                arms = outcomes.get(task, {})
+                have = {(a, sp) for a, splits in arms.items() for sp, by in splits.items() if str(seed) in by}
+
+                def keep(arm, split, eps, seed=seed):
+                    outcomes.setdefault(task, {}).setdefault(arm, {}).setdefault(split, {})[str(seed)] = [
+                        _episode(e) for e in eps]
+                    if record is not None and not dry:  # the record grows with every evaluation
+                        _write_record(cfg, outcomes, data_hashes, out, record, command)
+
                 try:
                     train_pools(cfg, out, task, seed, data, stages)
-                    got = evaluate_arms(cfg, out, task, seed, stages)
+                    evaluate_arms(cfg, out, task, seed, stages, have, keep)
                 except NotFinished as e:
                     print(f"[{cfg.name}] {task} seed {seed}: not in the table ({e} has not finished)", flush=True)
-                    continue
-                for (arm, split), eps in got.items():
-                    outcomes.setdefault(task, {}).setdefault(arm, {}).setdefault(split, {})[seed] = [
-                        {"seed": e["seed"], "object": e["object"], "success": bool(e["success_once"]),
-                         "length": int(e["length"]), "spread": e.get("spread")} for e in eps]
-        study = tabulate(cfg, outcomes, _timings(out / "timings.jsonl"))
-        study["provenance"] = _old_provenance(out) if dry else provenance(command)
-        study["plan"] = plan(cfg, PLAN_RATES["member_minutes"], PLAN_RATES["episode_seconds"])
-        tmp = out / f".study.json.tmp-{os.getpid()}"
-        tmp.write_text(json.dumps(study, indent=1))
-        os.replace(tmp, out / "study.json")
+        study = _study(cfg, outcomes, data_hashes, out, record, command, dry)
+        _write_json(out / "study.json", study)
+        if record is not None and not dry:
+            _write_record(cfg, outcomes, data_hashes, out, record, command)
     return study
+
+
+def _episode(e: dict) -> dict:
+    """What a study keeps of an evaluated episode (bagbc.experiments.tables reads it)."""
+    from bagbc.evaluate.warning import spread_summary
+
+    spread = e.get("spread")
+    return {"seed": e["seed"], "object": e["object"], "success": bool(e["success_once"]), "length": int(e["length"]),
+            "spread": spread_summary(spread) if isinstance(spread, list) and spread else None}
+
+
+def _finished(cfg: StudyConfig, outcomes: dict, task: str, seed: int) -> bool:
+    """Every arm of ``task`` evaluated on every split for training seed ``seed``."""
+    arms = outcomes.get(task, {})
+    return all(str(seed) in arms.get(a.name, {}).get(split, {}) for a in cfg.arms for split in cfg.evaluation.splits)
+
+
+def _kept(cfg: StudyConfig, record: Path | None) -> dict:
+    """The record's episodes and data hashes; {} without one. A record of another config is refused."""
+    if record is None:
+        return {}
+    path = Path(record) / "study.json"
+    if not path.exists():
+        return {}
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise UserError(f"{path} is unreadable ({type(e).__name__}); give another --record") from None
+    if old.get("config") != cfg.to_dict():
+        raise UserError(f"{path} records the study {old.get('name')!r} with another config; give another --record")
+    return {"episodes": old.get("episodes", {}), "data": old.get("data", {})}
+
+
+def _same_data(data: Path, recorded: str | None, record: Path | None) -> str:
+    """The dataset's content hash; refused when the record's seeds were trained on other data."""
+    got = json.loads((data / "manifest.json").read_text()).get("content_hash")
+    if recorded is not None and got != recorded:
+        raise UserError(f"{data} is not the data the seeds in {record} were trained on (content hash {got[:12]}, "
+                        f"recorded {recorded[:12]}): a study's seeds must share their demonstrations")
+    return got
+
+
+def _study(cfg: StudyConfig, outcomes: dict, data_hashes: dict, out: Path, record: Path | None, command: str,
+           dry: bool) -> dict:
+    from bagbc.experiments.tables import tabulate
+
+    outcomes = {t: {a: {sp: {int(s): eps for s, eps in by.items()} for sp, by in splits.items()}
+                    for a, splits in arms.items()} for t, arms in outcomes.items()}
+    log = [out / "timings.jsonl"] + ([Path(record) / "timings.jsonl"] if record is not None else [])
+    study = tabulate(cfg, outcomes, _timings(*log))
+    study["provenance"] = _old_provenance(out) if dry else provenance(command)
+    study["plan"] = plan(cfg, PLAN_RATES["member_minutes"], PLAN_RATES["episode_seconds"])
+    study["data"] = data_hashes
+    study["episodes"] = {t: {a: {sp: {str(s): eps for s, eps in by.items()} for sp, by in splits.items()}
+                             for a, splits in arms.items()} for t, arms in outcomes.items()}
+    return study
+
+
+def _write_record(cfg: StudyConfig, outcomes: dict, data_hashes: dict, out: Path, record: Path, command: str) -> None:
+    """The record folder: its config, study.json, and the stage times of every sitting."""
+    record = Path(record)
+    record.mkdir(parents=True, exist_ok=True)
+    _merge_timings(out / "timings.jsonl", record / "timings.jsonl")
+    study = _study(cfg, outcomes, data_hashes, out, None, command, False)
+    study["timings_seconds"] = _timings(record / "timings.jsonl")
+    _write_json(record / "study-config.json", cfg.to_dict())
+    _write_json(record / "study.json", study, compact=True)  # every episode: kept small for git
+
+
+def _merge_timings(src: Path, dst: Path) -> None:
+    """Append ``src``'s stage times that ``dst`` lacks (lines are unique by their time stamp)."""
+    have = set(dst.read_text().splitlines()) if dst.exists() else set()
+    new = [line for line in (src.read_text().splitlines() if src.exists() else []) if line and line not in have]
+    if new:
+        with open(dst, "a") as f:
+            f.write("".join(line + "\n" for line in new))
+
+
+def _write_json(path: Path, obj, compact: bool = False) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(json.dumps(obj, separators=(",", ":")) if compact else json.dumps(obj, indent=1))
+    os.replace(tmp, path)
 
 
 def train_pools(cfg: StudyConfig, out: Path, task: str, seed: int, data: Path | None, stages: Stages) -> None:
@@ -197,19 +293,25 @@ def train_pools(cfg: StudyConfig, out: Path, task: str, seed: int, data: Path | 
                           runner=lambda n, done, fn, r=run: stages(f"train {task} {r.name}", done, fn))
 
 
-def evaluate_arms(cfg: StudyConfig, out: Path, task: str, seed: int, stages: Stages) -> dict:
-    """Every arm of one task and training seed, assembled and evaluated on every split unless done;
-    returns (arm, split) -> the evaluation's episodes."""
+def evaluate_arms(cfg: StudyConfig, out: Path, task: str, seed: int, stages: Stages, have=frozenset(),
+                  keep=None) -> dict:
+    """Every arm of one task and training seed, assembled and evaluated on every split unless done
+    (or in ``have``, a set of (arm, split) a record holds); returns (arm, split) -> the evaluation's
+    episodes, each also handed to ``keep(arm, split, episodes)`` as soon as it is measured."""
     from bagbc.evaluate.evaluate import EvalConfig
     from bagbc.stages import evaluate_unless_done
     from bagbc.tasks import get_task
 
     env, got = cfg.env_id(task), {}
     for arm in cfg.arms:
+        if all((arm.name, split) in have for split in cfg.evaluation.splits):
+            continue
         run = pool_run(out, cfg.pool(arm.pool), task, seed)
         folder = make_arm(run, arm.members, out / "arms" / task / f"{arm.name}-s{seed}", stages,
                           f"{task} {arm.name}-s{seed}")
         for split in cfg.evaluation.splits:
+            if (arm.name, split) in have:
+                continue
             n = cfg.evaluation.objects.get(split)
             k = n or len(get_task(env).objects(split)) or 1
             ecfg = EvalConfig(model=folder, env=env, split=split, seeds=[0],
@@ -219,6 +321,8 @@ def evaluate_arms(cfg: StudyConfig, out: Path, task: str, seed: int, stages: Sta
             res = evaluate_unless_done(ecfg, runner=lambda n, done, fn, a=folder.name, s=split: stages(
                 f"eval {task} {a} {s}", done, fn))
             got[arm.name, split] = res["episodes"]
+            if keep is not None:
+                keep(arm.name, split, res["episodes"])
     return got
 
 
@@ -248,11 +352,16 @@ def _old_provenance(out: Path) -> dict:
         return {}
 
 
-def _timings(path: Path) -> dict:
-    """Seconds per stage kind (collect, convert, train, assemble, eval), summed over the log."""
+def _timings(*paths: Path) -> dict:
+    """Seconds per stage kind (collect, convert, train, assemble, eval), summed over the logs (a
+    line in more than one counted once)."""
     total: dict[str, float] = {}
-    if path.exists():
-        for line in path.read_text().splitlines():
+    seen: set[str] = set()
+    for path in paths:
+        for line in (path.read_text().splitlines() if path.exists() else []):
+            if line in seen:
+                continue
+            seen.add(line)
             try:
                 row = json.loads(line)
             except json.JSONDecodeError:

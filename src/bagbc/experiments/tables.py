@@ -42,30 +42,31 @@ def _cell(by_seed: dict) -> dict:
 def _warning(episodes: list[dict]) -> dict | None:
     """The members' spread as a warning of failure (bagbc.evaluate.warning), episodes pooled over
     seeds; None for a single learner (its spread is 0)."""
-    from bagbc.evaluate.warning import failure_warning
+    from bagbc.evaluate.warning import failure_warning, spread_summary
 
-    eps = [{"spread": e["spread"], "success_once": e["success"]} for e in episodes if e.get("spread")]
-    if not eps or max(max(e["spread"]) for e in eps) == 0:
+    eps = [{"spread": e["spread"] if isinstance(e["spread"], dict) else spread_summary(e["spread"]),
+            "success_once": e["success"]} for e in episodes if e.get("spread")]
+    if not eps or max(e["spread"]["max"] for e in eps) == 0:
         return None
     return failure_warning(eps)
 
 
 def _compare(a: dict, b: dict) -> dict | None:
-    """arm a against arm b on the same episodes (their common seeds' counts of both must match)."""
+    """arm a against arm b on the same episodes, over the training seeds both have (a study still
+    running may have evaluated one arm of a seed and not yet the other)."""
     common = sorted(set(a) & set(b))
     if not common:
         return None
-    xa, objects = _matrix(a, sorted(a))
-    xb, objects_b = _matrix(b, sorted(b))
+    xa, objects = _matrix(a, common)
+    xb, objects_b = _matrix(b, common)
     if objects != objects_b:
         raise ValueError("two arms ran other episodes: not a paired comparison")
-    # seeds paired by position (sorted) for the counts; the bootstraps resample each arm's seeds apart
-    ca, cb = _matrix(a, common)[0], _matrix(b, common)[0]
+    # the counts pair seed with seed; the bootstraps resample each arm's seeds apart
     return {"paired": stats.paired_difference(xa, xb, objects).as_dict(),
             "unpaired": stats.unpaired_difference(xa, objects, xb, objects).as_dict(),
-            "counts": stats.paired_counts(ca, cb),
+            "counts": stats.paired_counts(xa, xb),
             "p_improvement": stats.probability_of_improvement(xa, xb, objects).as_dict(),
-            "seeds": [sorted(a), sorted(b)]}
+            "seeds": [common, common]}
 
 
 def tabulate(cfg, outcomes: dict, timings: dict) -> dict:
