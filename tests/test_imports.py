@@ -94,7 +94,7 @@ def test_the_walk_sees_local_imports():
 #: below. A subcommand's module (``*.cli``) is the command layer: it chooses backends (Ray) and
 #: passes them down, so nothing below it imports ``scale``.
 LAYERS = [
-    {"errors", "streams", "safety", "lock", "progress", "logs", "given", "device", "stats"},
+    {"errors", "files", "streams", "safety", "lock", "progress", "logs", "given", "device", "stats"},
     {"sim"},
     {"registry", "envs", "tasks"},
     {"collect", "convert", "data"},

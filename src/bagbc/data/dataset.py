@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
 import numpy as np
 
 from bagbc.errors import UserError
+from bagbc.files import read_object
 
 
 def _first_line(e: BaseException) -> str:
@@ -51,11 +51,9 @@ class Dataset:
             partial = list(self.path.parent.glob(self.path.name + ".partial-*")) if self.path.parent.exists() else []
             hint = " (only an unfinished conversion is there)" if partial else ""
             raise UserError(f"{self.path} is not a bagbc dataset: it needs data.h5 and manifest.json{hint}")
-        try:
-            self.manifest = json.loads(mpath.read_text())
-            self.stats = json.loads((self.path / "stats.json").read_text())
-        except (json.JSONDecodeError, FileNotFoundError) as e:
-            raise UserError(f"{self.path}: unreadable manifest or stats ({e})") from None
+        fix = "the dataset is damaged: convert it again"
+        self.manifest = read_object(mpath, fix)
+        self.stats = read_object(self.path / "stats.json", fix)
         if self.manifest.get("format") != FORMAT:
             raise UserError(f"{self.path} is not a bagbc dataset (format {self.manifest.get('format')!r})")
         self._pid = None

@@ -6,7 +6,6 @@ rollout engine :mod:`bagbc.evaluate.rollout`."""
 
 from __future__ import annotations
 
-import json
 import shutil
 import time
 from dataclasses import asdict, dataclass, field
@@ -17,7 +16,8 @@ import numpy as np
 import tyro
 
 from bagbc.errors import UserError
-from bagbc.evaluate.results import prepare_out, results_folder, reusable_results, same_model, write_json_atomic
+from bagbc.evaluate.results import prepare_out, results_folder, reusable_results, same_model
+from bagbc.files import read_object, write_json_atomic
 from bagbc.evaluate.summary import print_table, summarize
 from bagbc.policy import default_max_steps
 
@@ -286,12 +286,7 @@ def evaluate_offline(cfg: EvalConfig, folder: Path) -> dict:
     out = path.parent
     here = weights_hash(folder)
     if path.exists() and not cfg.overwrite:
-        try:
-            res = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError, UnicodeDecodeError):
-            raise UserError(f"{path} is unreadable; pass --overwrite to evaluate again") from None
-        if not isinstance(res, dict):
-            raise UserError(f"{path} is not a results file; pass --overwrite to evaluate again")
+        res = read_object(path, "pass --overwrite to evaluate again")
         if same_model(res, here, path, cfg.out is not None):
             console.print("\n".join(summary_lines(res)))
             console.print(f"reusing the offline evaluation of this dataset (pass --overwrite to run it again); "

@@ -4,7 +4,6 @@ settings, its results.json recording the weights it measured (the result store).
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 from bagbc.errors import UserError
@@ -118,7 +117,3 @@ def same_model(res: dict, here: str, path: Path, explicit_out: bool) -> bool:
     return False
 
 
-def write_json_atomic(path: Path, obj) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(obj, indent=1))
-    os.replace(tmp, path)

@@ -11,6 +11,7 @@ import tyro
 
 from bagbc.errors import UserError
 from bagbc.experiments.runner import PLAN_RATES
+from bagbc.files import read_object, write_text_atomic
 
 
 @dataclass
@@ -80,7 +81,7 @@ def study(cfg: StudyCommand) -> Path:
         _, record = load_record(out)
     text = study_page(record)
     page = cfg.page or out / "table.md"
-    _write(page, text)
+    write_text_atomic(page, text)
     p = record.get("primary")
     console.print(f"primary endpoint: {p['arm']} - {p['reference']} on {p['task']} {p['split']}: {p['value']:+.3f} "
                   f"[{p['ci95'][0]:+.3f}, {p['ci95'][1]:+.3f}]" if p else "primary endpoint: not finished yet")
@@ -89,27 +90,7 @@ def study(cfg: StudyCommand) -> Path:
 
 
 def _record(folder: Path) -> dict:
-    import json
-
-    path = Path(folder) / "study.json"
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        raise UserError(f"{path} does not exist: give a study's record folder") from None
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise UserError(f"{path} is unreadable ({type(e).__name__})") from None
-
-
-def _write(path: Path, text: str) -> None:
-    import os
-
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    except OSError as e:
-        raise UserError(f"cannot write {path}: {e.strerror}") from None
+    return read_object(Path(folder) / "study.json", "give a study's record folder")
 
 
 COMMANDS = {"study": (StudyCommand, study)}

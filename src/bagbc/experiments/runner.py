@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 from bagbc.errors import UserError
+from bagbc.files import read_object, write_json_atomic
 from bagbc.experiments.config import StudyConfig, study_from_dict
 
 
@@ -127,17 +128,14 @@ def make_arm(run: Path, members: int, out: Path, stages: Stages, label: str) -> 
 def _check_config(cfg: StudyConfig, out: Path) -> None:
     saved = out / "study-config.json"
     if saved.exists():
-        try:
-            old = json.loads(saved.read_text())
-        except (OSError, json.JSONDecodeError):
-            raise UserError(f"{saved} is unreadable; give another output folder") from None
+        old = read_object(saved, "give another output folder")
         if old != cfg.to_dict():
             differ = sorted(k for k in set(old) | set(cfg.to_dict()) if old.get(k) != cfg.to_dict().get(k))
             raise UserError(f"{out} holds the study {old.get('name')!r} with another config (differing: "
                             f"{', '.join(differ)}); give another output folder")
     else:
         out.mkdir(parents=True, exist_ok=True)
-        _write_json(saved, cfg.to_dict())
+        write_json_atomic(saved, cfg.to_dict())
 
 
 def run_study(cfg: StudyConfig, out: Path, dry: bool = False, command: str = "", record: Path | None = None) -> dict:
@@ -188,7 +186,7 @@ def run_study(cfg: StudyConfig, out: Path, dry: bool = False, command: str = "",
                 except NotFinished as e:
                     print(f"[{cfg.name}] {task} seed {seed}: not in the table ({e} has not finished)", flush=True)
         study = _study(cfg, outcomes, data_hashes, out, record, command, dry)
-        _write_json(out / "study.json", study)
+        write_json_atomic(out / "study.json", study)
         if record is not None and not dry:
             _write_record(cfg, outcomes, data_hashes, out, record, command)
     return study
@@ -216,10 +214,7 @@ def _kept(cfg: StudyConfig, record: Path | None) -> dict:
     path = Path(record) / "study.json"
     if not path.exists():
         return {}
-    try:
-        old = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise UserError(f"{path} is unreadable ({type(e).__name__}); give another --record") from None
+    old = read_object(path, "give another --record")
     if old.get("config") != cfg.to_dict():
         raise UserError(f"{path} records the study {old.get('name')!r} with another config; give another --record")
     return {"episodes": old.get("episodes", {}), "data": old.get("data", {})}
@@ -257,8 +252,8 @@ def _write_record(cfg: StudyConfig, outcomes: dict, data_hashes: dict, out: Path
     _merge_timings(out / "timings.jsonl", record / "timings.jsonl")
     study = _study(cfg, outcomes, data_hashes, out, None, command, False)
     study["timings_seconds"] = _timings(record / "timings.jsonl")
-    _write_json(record / "study-config.json", cfg.to_dict())
-    _write_json(record / "study.json", study, compact=True)  # every episode: kept small for git
+    write_json_atomic(record / "study-config.json", cfg.to_dict())
+    write_json_atomic(record / "study.json", study, compact=True)  # every episode: kept small for git
 
 
 def _merge_timings(src: Path, dst: Path) -> None:
@@ -268,12 +263,6 @@ def _merge_timings(src: Path, dst: Path) -> None:
     if new:
         with open(dst, "a") as f:
             f.write("".join(line + "\n" for line in new))
-
-
-def _write_json(path: Path, obj, compact: bool = False) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(obj, separators=(",", ":")) if compact else json.dumps(obj, indent=1))
-    os.replace(tmp, path)
 
 
 def train_pools(cfg: StudyConfig, out: Path, task: str, seed: int, data: Path | None, stages: Stages) -> None:
@@ -374,14 +363,9 @@ def _timings(*paths: Path) -> dict:
 def load_record(out: Path) -> tuple[StudyConfig, dict]:
     """A finished (or partly finished) study's config and study.json."""
     out = Path(out)
-    try:
-        cfg = study_from_dict(json.loads((out / "study-config.json").read_text()))
-        study = json.loads((out / "study.json").read_text())
-    except FileNotFoundError as e:
-        raise UserError(f"{out} holds no study ({Path(e.filename).name} is missing): run `bagbc study run` first") from None
-    except (OSError, json.JSONDecodeError) as e:
-        raise UserError(f"{out}: the study's record is unreadable ({type(e).__name__})") from None
-    return cfg, study
+    fix = "run `bagbc study run` first, or give a study's record folder"
+    cfg = study_from_dict(read_object(out / "study-config.json", fix))
+    return cfg, read_object(out / "study.json", fix)
 
 
 #: The rates a plan is made at by default: a cpu-small member's 2500 x 128 steps and a cabinet

@@ -15,11 +15,14 @@ from pathlib import Path
 import torch
 
 from bagbc.errors import UserError
+from bagbc.files import field, read_object
 from bagbc.model.base import StackedModel
 from bagbc.model.config import ModelConfig
 
 WEIGHTS = "model.safetensors"
 META = "model.json"
+#: What to do about a damaged model folder.
+DAMAGED = "the model folder is damaged: copy it again or train it again"
 
 
 def save_model(model: StackedModel, folder: Path, meta: dict) -> Path:
@@ -88,14 +91,7 @@ def eval_home(folder: Path) -> Path:
 
 def read_meta(folder: Path) -> dict:
     """A model folder's model.json, checked to be a JSON object."""
-    path = Path(folder) / META
-    try:
-        meta = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise UserError(f"{path} is unreadable ({type(e).__name__}); the model folder is damaged") from None
-    if not isinstance(meta, dict):
-        raise UserError(f"{path} is not a JSON object; the model folder is damaged")
-    return meta
+    return read_object(Path(folder) / META, DAMAGED)
 
 
 def load_model(path: Path, device: str | torch.device = "cpu") -> tuple[StackedModel, dict]:
@@ -105,11 +101,11 @@ def load_model(path: Path, device: str | torch.device = "cpu") -> tuple[StackedM
     from bagbc.model import FAMILIES
 
     folder = find_model_folder(path)
+    meta = read_meta(folder)
     try:
-        meta = json.loads((folder / META).read_text())
-        cfg = ModelConfig.from_dict(meta["model_config"])
-    except (FileNotFoundError, json.JSONDecodeError, KeyError, TypeError) as e:
-        raise UserError(f"{folder}: unreadable {META} ({e})") from None
+        cfg = ModelConfig.from_dict(field(meta, folder / META, "model_config", dict, DAMAGED))
+    except (KeyError, TypeError, ValueError) as e:
+        raise UserError(f"{folder / META}: its model_config does not fit this bagbc ({e}); {DAMAGED}") from None
     if cfg.family not in FAMILIES:
         raise UserError(f"{folder}: a model of family {cfg.family!r}, which this bagbc does not know: update bagbc")
     model = FAMILIES[cfg.family](cfg)

@@ -21,6 +21,7 @@ import numpy as np
 import tyro
 
 from bagbc.errors import UserError
+from bagbc.files import read_object
 
 
 @dataclass
@@ -53,22 +54,32 @@ KNOBS = [
 ]
 
 
+def _metrics(path: Path) -> list[dict]:
+    """metrics.jsonl's rows; a torn or foreign line (a run killed mid-write) is left out."""
+    rows = []
+    for line in path.read_text(errors="replace").splitlines():
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(row, dict):
+            rows.append(row)
+    return rows
+
+
 def load_run(path: Path) -> dict:
     path = Path(path)
     rj = path / "run.json"
     if not rj.exists():
         raise UserError(f"{path} is not a bagbc run folder (no run.json)")
-    run = json.loads(rj.read_text())
+    run = read_object(rj, "the run folder is damaged: train it again")
     run["path"] = path
     run["name"] = path.name
     mf = path / "metrics.jsonl"
-    run["metrics"] = [json.loads(l) for l in mf.read_text().splitlines() if l.strip()] if mf.exists() else []
+    run["metrics"] = _metrics(mf) if mf.exists() else []
     run["evals"] = []
     for res in sorted(path.glob("eval/*/results.json")):
-        try:
-            ev = json.loads(res.read_text())
-        except (OSError, json.JSONDecodeError):
-            raise UserError(f"{res} is unreadable (not JSON); remove it or evaluate again with --overwrite") from None
+        ev = read_object(res, "remove it or evaluate again with --overwrite")
         ev["source"] = res.parent.name
         ev["mtime"] = res.stat().st_mtime
         run["evals"].append(ev)

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import torch
 
+from bagbc.errors import UserError
+
 from bagbc.model.io import load_model, save_model
 
 
@@ -75,5 +77,11 @@ def latest_checkpoint(run: Path) -> Path | None:
 
 def load_checkpoint(ck: Path, device) -> tuple:
     model, meta = load_model(ck / "model", device)
-    state = torch.load(ck / "trainer.pt", map_location="cpu", weights_only=False)
+    try:
+        state = torch.load(ck / "trainer.pt", map_location="cpu", weights_only=False)
+    except Exception as e:  # noqa: BLE001 - a truncated or foreign file, whatever torch makes of it
+        raise UserError(f"{ck / 'trainer.pt'} cannot be loaded ({type(e).__name__}): the checkpoint is damaged; "
+                        "delete it to resume from the one before, or train again with --overwrite") from None
+    if not isinstance(state, dict):
+        raise UserError(f"{ck / 'trainer.pt'} holds no trainer state: the checkpoint is damaged")
     return model, meta, state

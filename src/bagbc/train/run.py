@@ -21,6 +21,7 @@ import torch
 
 from bagbc.device import select_device
 from bagbc.errors import UserError
+from bagbc.files import field, read_object, write_text_atomic
 from bagbc.given import given_fields
 from bagbc.train.config import (RESUME_FREE, TrainConfig, check_arguments, config_dict, config_from_dict,
                                 effective_settings)
@@ -64,10 +65,8 @@ def prepare_run(cfg: TrainConfig) -> tuple[TrainConfig, Path, bool]:
     saved_path = run / "run.json"
     if not saved_path.exists():
         raise UserError(f"{run} is not a bagbc run folder (no run.json)")
-    try:
-        saved = json.loads(saved_path.read_text())["config"]
-    except (OSError, json.JSONDecodeError, KeyError) as e:
-        raise UserError(f"{saved_path} is unreadable ({type(e).__name__}); the run cannot be resumed") from None
+    fix = "the run cannot be resumed (train it again with --overwrite)"
+    saved = field(read_object(saved_path, fix), saved_path, "config", dict, fix)
     given = config_dict(cfg)
     default = config_dict(TrainConfig())
     typed = given_fields(cfg)  # None: a config made in code; then a non-default value counts as given
@@ -149,12 +148,6 @@ def _resume(learner, run: Path, meta: dict, device) -> int:
     start = int(state["step"])
     console.print(f"resuming {run} from step {start}")
     return start
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _row_step(line: str) -> float:
@@ -274,7 +267,7 @@ def _train_in(cfg: TrainConfig, run: Path, resuming: bool) -> Path:
     start = _resume(learner, run, meta, device) if resuming else 0
     extra = {"distilled_from": meta["distilled_from"]} if "distilled_from" in meta else {}
     saved_config = {**config_dict(cfg), "data": [str(Path(p).resolve()) for p in cfg.data]}
-    _write_atomic(run / "run.json", json.dumps({
+    write_text_atomic(run / "run.json", json.dumps({
         "config": saved_config,
         "resolved": dataclasses.asdict(settings),
         "model_config": model.cfg.to_dict(),
