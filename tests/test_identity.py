@@ -242,3 +242,25 @@ def test_policy_refuses_non_finite_observations(stopped, pick_small):
     frames["state"][0, 0] = float("nan")
     with pytest.raises(UserError, match="NaN"):
         policy.act_frames(frames)
+
+
+def test_policy_refuses_an_observation_of_another_env(stopped):
+    from bagbc.errors import UserError
+    from bagbc.policy import Policy, open_env
+
+    policy = Policy.load(stopped)
+    env = policy.make_env(max_steps=5)
+    other, _ = open_env(policy.env_spec(5))  # the same task and shapes: only the env differs
+    try:
+        obs, _ = env.reset(seed=1_000_000)
+        obs_other, _ = other.reset(seed=1_000_001)
+        with pytest.raises(UserError, match="not of the env policy.make_env"):
+            policy.reset(obs_other, seed=1_000_001)
+        policy.reset(obs, seed=1_000_000)
+        obs, *_ = env.step(policy.act(obs))
+        with pytest.raises(UserError, match="not of the env policy.make_env"):
+            policy.act(obs_other)
+        assert policy.act(obs).shape == (1, 4)
+    finally:
+        env.close()
+        other.close()

@@ -88,7 +88,23 @@ class PolicyObserver:
     def layout(self):
         return self.observer.layout
 
+    def check_source(self, obs) -> None:
+        """The observation must be of this observer's env (the one ``Policy.make_env`` built): its
+        robot's joint positions are that env's now. Another env's observation, even of a task whose
+        shapes fit, would be masked with this env's segmentation table."""
+        agent = obs.get("agent") if isinstance(obs, dict) else None
+        qpos = agent.get("qpos") if isinstance(agent, dict) else None
+        if qpos is None:  # a state vector: its layout is checked instead
+            return
+        here = self.observer.env.unwrapped.agent.robot.get_qpos()
+        there = torch.as_tensor(qpos).to(device=here.device, dtype=here.dtype)
+        if there.shape != here.shape or not torch.allclose(there, here, atol=1e-5, equal_nan=True):
+            raise UserError("this observation is not of the env policy.make_env() built (its robot's joint "
+                            "positions are not that env's): the policy observes through that env, so step and "
+                            "reset that one")
+
     def reset(self, obs: dict, seed: int | None = None) -> None:
+        self.check_source(obs)
         self.observer.reset(obs)
         dev = obs_device(obs)
         if self.gen is None or self.gen.device != dev:
@@ -99,6 +115,7 @@ class PolicyObserver:
         if self.gen is None:
             raise UserError("Policy.act before Policy.reset: call policy.reset(obs) after every env.reset(), "
                             "with the observation that reset returned")
+        self.check_source(obs)
         return self.observer.process(obs, self.gen)
 
 
