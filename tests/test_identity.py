@@ -264,3 +264,15 @@ def test_policy_refuses_an_observation_of_another_env(stopped):
     finally:
         env.close()
         other.close()
+
+
+def test_resume_elsewhere_is_refused_and_training_data_as_validation_is_named(stopped, pick_small, tmp_path):
+    r = run_cli("train", "--resume", str(stopped), "--out", str(tmp_path / "other"))
+    assert r.returncode == 2 and "leave --out out" in r.stderr and not (tmp_path / "other").exists(), r.stderr
+    r = run_cli("eval", str(stopped), "--offline", str(pick_small), "--out", str(tmp_path / "offline"))
+    said = " ".join((r.stdout + r.stderr).split())
+    assert r.returncode == 0 and "the model was trained on: its action error is not held out" in said, said
+    r = run_cli("train", "--data", str(pick_small), "--val-data", str(pick_small), "--out", str(tmp_path / "v2"),
+                "--preset", "cpu-small", "--batch-size", "8", "--steps", "2", *TINY_MODEL)
+    said = " ".join((r.stdout + r.stderr).split())
+    assert r.returncode == 0 and "holds the same frames as a training dataset: its loss is not held out" in said, said

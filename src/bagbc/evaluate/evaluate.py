@@ -282,6 +282,10 @@ def evaluate_offline(cfg: EvalConfig, folder: Path) -> dict:
     meta = policy.meta
     if ds.task not in meta["tasks"]:
         raise UserError(f"{cfg.offline} holds {ds.task} demonstrations; the model acts on {', '.join(meta['tasks'])}")
+    trained = {d.get("content_hash") for d in meta.get("datasets", []) if isinstance(d, dict)}
+    if ds.manifest.get("content_hash") in trained:
+        console.print(f"warning: {cfg.offline} is data the model was trained on: its action error is not held out "
+                      "(give demonstrations it did not train on)")
     path = Path(cfg.out) / "results.json" if cfg.out else offline_results(folder, cfg.offline)
     out = path.parent
     here = weights_hash(folder)

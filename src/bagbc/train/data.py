@@ -168,6 +168,11 @@ class TaskStreams:
                                                                             first.group_names, first.points):
                 raise UserError(f"--val-data {vd.path} does not match the training data of {vd.task} "
                                 "(actions, state, groups or points differ)")
+            if vd.manifest.get("content_hash") in {ds.manifest.get("content_hash") for ds in datasets}:
+                from bagbc.progress import console
+
+                console.print(f"warning: --val-data {vd.path} holds the same frames as a training dataset: its "
+                              "loss is not held out (give demonstrations the run does not train on)")
             self.val_sets.append((tasks.index(vd.task), vd, np.arange(vd.num_frames)))
 
     @property

@@ -62,6 +62,10 @@ def prepare_run(cfg: TrainConfig) -> tuple[TrainConfig, Path, bool]:
             raise UserError(f"cannot create run folder {run}: {e.strerror}") from None
         return cfg, run, False
     run = Path(cfg.resume)
+    named = given_fields(cfg)
+    if named is not None and "out" in named and Path(cfg.out).resolve() != run.resolve():
+        raise UserError(f"--resume {run} continues that run in its own folder; --out {cfg.out} names another: "
+                        "leave --out out")
     saved_path = run / "run.json"
     if not saved_path.exists():
         raise UserError(f"{run} is not a bagbc run folder (no run.json)")
