@@ -144,3 +144,14 @@ def test_the_pages_answer_follows_the_paired_interval():
     assert "less often" in answer({"ci95": [-0.2, -0.01]}, ep)
     text = answer({"ci95": [-0.1, 0.05]}, ep)
     assert "no difference" in text and "-0.100 to +0.050" in text
+
+
+def test_a_study_with_seeds_still_to_run_gives_no_answer(tiny_study):
+    from bagbc.report.page import study_page
+
+    out, _ = tiny_study
+    study = json.loads((out / "study.json").read_text())
+    assert "**Answer:**" in study_page(study) and "Interim" not in study_page(study)
+    study["primary"]["seeds"] = [[0], [0]]
+    text = study_page(study)
+    assert "**Interim, not the answer:** 1 of the 2 declared training seeds are in" in text and "**Answer:**" not in text

@@ -51,7 +51,7 @@ def study_page(study: dict) -> str:
               f"{ep['arm']} − {ep['reference']}, {ep['split']} objects of {ep['task']}: "
               + (f"**{_diff(p)}** (seeds {p['seeds'][0]} vs {p['seeds'][1]})" if p else "not finished yet"), ""]
     if p:
-        lines += [answer(p, ep), ""]
+        lines += [answer(p, ep) if len(p["seeds"][0]) >= len(cfg["seeds"]) else interim(p, cfg), ""]
     for task, t in study["tasks"].items():
         lines += _task_tables(cfg, task, t, arms, ref)
     sources = sorted({r["source"] for r in cfg.get("paper", [])})
@@ -71,6 +71,12 @@ def study_page(study: dict) -> str:
                   "| stage | minutes |", "|---|---|"]
         lines += [f"| {k} | {v / 60:.1f} |" for k, v in tm.items()] + [""]
     return "\n".join(lines)
+
+
+def interim(p: dict, cfg: dict) -> str:
+    """While a study still runs: how many of its training seeds are in, and that it is no answer yet."""
+    return (f"**Interim, not the answer:** {len(p['seeds'][0])} of the {len(cfg['seeds'])} declared training "
+            "seeds are in; the primary endpoint is answered when all of them are.")
 
 
 def answer(p: dict, ep: dict) -> str:
