@@ -97,6 +97,7 @@ def test_a_record_keeps_finished_seeds_for_a_later_sitting_without_the_working_f
     assert r.returncode == 0, r.stderr
     log = r.stdout + r.stderr
     assert "eval drawer single-s1 val ..." in log and "eval drawer bag3-s1" not in log and "eval drawer single-s0" not in log
+    assert "train drawer plain-s1 ..." in log and "train drawer bag-s1" not in log  # only the pool still needed
     again = json.loads((record / "study.json").read_text())
     assert again["episodes"]["drawer"]["single"]["val"]["1"] == rec["episodes"]["drawer"]["single"]["val"]["1"]
     # and a seed still to run must train on the data the recorded ones were trained on

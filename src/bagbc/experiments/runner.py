@@ -144,7 +144,7 @@ def run_study(cfg: StudyConfig, out: Path, dry: bool = False, command: str = "",
     study.json keeps every finished evaluation's episodes: those are taken as they are, without
     their models, and the record is rewritten after each evaluation, so that a study too long for
     one sitting accumulates there (its working folder ``out`` may be lost between sittings; a seed
-    whose arms are partly recorded trains its pools again for the rest)."""
+    whose arms are partly recorded trains again only the pools its missing arms are drawn from)."""
     from contextlib import nullcontext
 
     from bagbc.lock import folder_lock
@@ -181,7 +181,7 @@ def run_study(cfg: StudyConfig, out: Path, dry: bool = False, command: str = "",
                         _write_record(cfg, outcomes, data_hashes, out, record, command)
 
                 try:
-                    train_pools(cfg, out, task, seed, data, stages)
+                    train_pools(cfg, out, task, seed, data, stages, have)
                     evaluate_arms(cfg, out, task, seed, stages, have, keep)
                 except NotFinished as e:
                     print(f"[{cfg.name}] {task} seed {seed}: not in the table ({e} has not finished)", flush=True)
@@ -265,11 +265,15 @@ def _merge_timings(src: Path, dst: Path) -> None:
             f.write("".join(line + "\n" for line in new))
 
 
-def train_pools(cfg: StudyConfig, out: Path, task: str, seed: int, data: Path | None, stages: Stages) -> None:
-    """Every pool's run for one task and training seed, trained unless done (or found elsewhere)."""
+def train_pools(cfg: StudyConfig, out: Path, task: str, seed: int, data: Path | None, stages: Stages,
+                have=frozenset()) -> None:
+    """Every pool's run for one task and training seed, trained unless done (or found elsewhere),
+    or unless every arm drawn from it is in ``have`` (a set of (arm, split) a record holds)."""
     from bagbc.stages import train_unless_done
 
     for pool in cfg.pools:
+        if all((a.name, split) in have for a in cfg.arms if a.pool == pool.name for split in cfg.evaluation.splits):
+            continue
         run = pool_run(out, pool, task, seed)
         if pool.trained is not None:
             if not (run / "model").exists():
