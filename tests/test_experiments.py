@@ -156,3 +156,51 @@ def test_a_study_with_seeds_still_to_run_gives_no_answer(tiny_study):
     study["primary"]["seeds"] = [[0], [0]]
     text = study_page(study)
     assert "**Interim, not the answer:** 1 of the 2 declared training seeds are in" in text and "**Answer:**" not in text
+
+
+def test_a_joined_task_trains_one_learner_on_both_and_a_student_learns_its_ensemble(tmp_path):
+    """tasks: [door+drawer] is one multi-task learner evaluated on each task; a pool with
+    distill_from is a student of another pool's run, trained after it on the same data."""
+    cfg = yaml.safe_load(TINY.read_text())
+    cfg.update(tasks=["door+drawer"], seeds=[0],
+               pools=[{"name": "bag", "members": 2, "bootstrap": True, "feature_diversity": True},
+                      {"name": "student", "members": 1, "bootstrap": False, "feature_diversity": False,
+                       "distill_from": "bag"}],
+               arms=[{"name": "bag2", "pool": "bag", "members": 2}, {"name": "student", "pool": "student", "members": 1}],
+               primary={"task": "drawer in door+drawer", "arm": "student", "reference": "bag2", "split": "val"})
+    cfg["evaluation"]["episodes_per_object"] = {"val": 1}
+    path, out = tmp_path / "join.yaml", tmp_path / "join"
+    path.write_text(yaml.safe_dump(cfg))
+    r = run_cli("study", "run", str(path), "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    log = r.stdout + r.stderr
+    assert log.index("train door+drawer bag-s0 ...") < log.index("train door+drawer student-s0 ...")
+    bag = json.loads((out / "runs/door+drawer/bag-s0/run.json").read_text())["config"]
+    assert sorted(Path(d).name for d in bag["data"]) == ["BagbcOpenDoor-v1", "BagbcOpenDrawer-v1"]
+    student = json.loads((out / "runs/door+drawer/student-s0/run.json").read_text())["config"]
+    assert Path(student["teacher"]) == (out / "runs/door+drawer/bag-s0/model").resolve()
+    assert student["members"] == 1 and student["data"] == bag["data"]
+    study = json.loads((out / "study.json").read_text())
+    assert set(study["tasks"]) == {"door in door+drawer", "drawer in door+drawer"}
+    for label, obj in (("door in door+drawer", "door-2000"), ("drawer in door+drawer", "drawer-2000")):
+        assert set(study["tasks"][label]["arms"]) == {"bag2", "student"}
+        assert obj in study["tasks"][label]["arms"]["student"]["val"]["per_object"]
+    assert study["primary"]["task"] == "drawer in door+drawer"
+    evals = sorted(p.parent.name.split("-val-")[0] for p in (out / "arms/door+drawer/student-s0/eval").glob("*/results.json"))
+    assert evals == ["BagbcOpenDoor-v1", "BagbcOpenDrawer-v1"]  # one evaluation per task
+    # the plan counts the join's training once and its evaluation on both tasks
+    r = run_cli("study", "run", str(path), "--plan")
+    said = r.stdout + r.stderr  # 2 arms x 2 tasks x 3 objects
+    assert r.returncode == 0 and "3 members to train" in said and "12 episodes to evaluate" in said, said
+    # a student of a student, or of a pool the study lacks, is refused before anything runs
+    for teacher in ("student", "nope"):
+        bad = json.loads(json.dumps(cfg))
+        bad["pools"].append({"name": "s2", "members": 1, "distill_from": teacher})
+        path.write_text(yaml.safe_dump(bad))
+        r = run_cli("study", "run", str(path), "--out", str(tmp_path / "o"))
+        assert r.returncode == 2 and "no student itself" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    bad = json.loads(json.dumps(cfg))
+    bad["tasks"] = ["drawer+drawer"]
+    path.write_text(yaml.safe_dump(bad))
+    r = run_cli("study", "run", str(path), "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "joins a task with itself" in r.stderr, r.stderr

@@ -79,6 +79,12 @@ class Pool:
     trained: str | None = None
     """Runs trained elsewhere instead of training here: a path template with {task} and {seed}
     (e.g. results/cabinets/runs/{task}/single-s{seed}); relative to the working folder."""
+    distill_from: str | None = None
+    """A pool of students: each seed's run learns the named pool's run of the same seed (all its
+    members, their mean action as the label) by ``bagbc distill``, on the same demonstrations and
+    their perturbed frames; the pool's other fields are the student's."""
+    dagger_episodes: int = 0
+    """Students only: DAgger episodes with the teacher per task (``bagbc distill --dagger-episodes``)."""
 
 
 @dataclass
@@ -141,7 +147,9 @@ class StudyConfig:
     question: str
     """The question the study answers, in one sentence (the head of its results page)."""
     tasks: list[str]
-    """Short task names (drawer, door, chair, bucket)."""
+    """Short task names (drawer, door, chair, bucket); a join such as chair+bucket is one multi-task
+    learner (the super-convergence paper's task one-hot) on both tasks' demonstrations, evaluated on
+    each of them."""
     seeds: list[int]
     """Training seeds; every pool trains one run per seed."""
     pools: list[Pool]
@@ -155,6 +163,16 @@ class StudyConfig:
 
     def env_id(self, task: str) -> str:
         return TASKS[task]
+
+    def evaluated(self, entry: str) -> list[tuple[str, str]]:
+        """(task, label) for each task the learners of an entry of ``tasks`` are evaluated on: the
+        label is the task's name, or for a join "chair in chair+bucket" (whose learner it was)."""
+        parts = entry.split("+")
+        return [(t, t if len(parts) == 1 else f"{t} in {entry}") for t in parts]
+
+    def labels(self) -> list[str]:
+        """Every evaluated (task, learner) label of the study, in order."""
+        return [label for entry in self.tasks for _, label in self.evaluated(entry)]
 
     def pool(self, name: str) -> Pool:
         return next(p for p in self.pools if p.name == name)
@@ -206,13 +224,39 @@ def _typed(v, f, where: str):
     return v
 
 
+def _check_pools(cfg: StudyConfig, pools: dict) -> None:
+    """Every pool trains at least one member; a student learns from a pool that is no student."""
+    for p in cfg.pools:
+        if p.members < 1:
+            raise UserError(f"study {cfg.name}: pool {p.name} needs at least one member")
+        if p.distill_from is None:
+            if p.dagger_episodes:
+                raise UserError(f"study {cfg.name}: pool {p.name} sets dagger_episodes but is no student "
+                                "(give distill_from)")
+            continue
+        teacher = pools.get(p.distill_from)
+        if teacher is None or teacher.distill_from is not None or p.trained is not None:
+            raise UserError(f"study {cfg.name}: pool {p.name} distils from {p.distill_from!r}, which must be "
+                            "another pool of the study that is no student itself (and a student is not "
+                            "`trained` elsewhere)")
+        if p.dagger_episodes < 0:
+            raise UserError(f"study {cfg.name}: pool {p.name}: dagger_episodes must be >= 0")
+
+
 def check_study(cfg: StudyConfig) -> None:
     """What makes a study unrunnable or its comparison unfair, refused before anything runs."""
     from bagbc.safety import safe_component
 
-    for t in cfg.tasks:
-        if t not in TASKS:
-            raise UserError(f"study {cfg.name}: unknown task {t!r} (known: {', '.join(TASKS)})")
+    for entry in cfg.tasks:
+        parts = entry.split("+")
+        for t in parts:
+            if t not in TASKS:
+                raise UserError(f"study {cfg.name}: unknown task {t!r} in {entry!r} (known: {', '.join(TASKS)}, "
+                                "or a join of them such as chair+bucket)")
+        if len(set(parts)) != len(parts):
+            raise UserError(f"study {cfg.name}: {entry!r} joins a task with itself")
+    if len(set(cfg.tasks)) != len(cfg.tasks):
+        raise UserError(f"study {cfg.name}: tasks must be distinct, got {cfg.tasks}")
     if not cfg.seeds or len(set(cfg.seeds)) != len(cfg.seeds) or any(s < 0 for s in cfg.seeds):
         raise UserError(f"study {cfg.name}: seeds must be distinct non-negative integers, got {cfg.seeds}")
     names = [p.name for p in cfg.pools] + [a.name for a in cfg.arms]
@@ -221,9 +265,7 @@ def check_study(cfg: StudyConfig) -> None:
     if len(set(p.name for p in cfg.pools)) != len(cfg.pools) or len(set(a.name for a in cfg.arms)) != len(cfg.arms):
         raise UserError(f"study {cfg.name}: pool and arm names must be unique")
     pools = {p.name: p for p in cfg.pools}
-    for p in cfg.pools:
-        if p.members < 1:
-            raise UserError(f"study {cfg.name}: pool {p.name} needs at least one member")
+    _check_pools(cfg, pools)
     for a in cfg.arms:
         if a.pool not in pools:
             raise UserError(f"study {cfg.name}: arm {a.name} draws from unknown pool {a.pool!r}")
@@ -232,9 +274,9 @@ def check_study(cfg: StudyConfig) -> None:
                             f"which trains {pools[a.pool].members}")
     arms = {a.name for a in cfg.arms}
     ep = cfg.primary
-    if ep.arm not in arms or ep.reference not in arms or ep.task not in cfg.tasks:
+    if ep.arm not in arms or ep.reference not in arms or ep.task not in cfg.labels():
         raise UserError(f"study {cfg.name}: the primary endpoint names arms {ep.arm}, {ep.reference} and task "
-                        f"{ep.task}, which the study must have")
+                        f"{ep.task}, which the study must have (tasks evaluated: {', '.join(cfg.labels())})")
     ev = cfg.evaluation
     for s in ev.splits:
         if s not in ("train", "val", "test"):

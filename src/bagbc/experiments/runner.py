@@ -9,8 +9,8 @@ OUT/study-config.json; a different config in the same OUT is refused.
 
     OUT/demos/<env>/<env>.h5        expert demonstrations (training objects)
     OUT/data/<env>/                 converted point clouds
-    OUT/runs/<task>/<pool>-s<seed>/ one stacked run per pool and training seed
-    OUT/arms/<task>/<arm>-s<seed>/  each arm's ensemble (the pool's first M members) and its evaluations
+    OUT/runs/<entry>/<pool>-s<seed>/ one stacked run per pool, task entry and training seed
+    OUT/arms/<entry>/<arm>-s<seed>/  each arm's ensemble (the pool's first M members) and its evaluations
     OUT/study.json                  every arm's per-episode outcomes and the tables (bagbc.experiments.tables)
 """
 
@@ -88,8 +88,8 @@ def prepare_data(cfg: StudyConfig, out: Path, task: str, stages: Stages) -> Path
     return data
 
 
-def train_config(cfg: StudyConfig, pool, data: Path, run: Path, seed: int):
-    """The TrainConfig of one pool's run for one training seed."""
+def train_config(cfg: StudyConfig, pool, data: list[Path], run: Path, seed: int):
+    """The TrainConfig of one pool's run for one training seed (on one task's dataset, or a join's)."""
     from bagbc.train.config import ModelOverrides, TrainConfig
 
     r = cfg.recipe
@@ -98,18 +98,38 @@ def train_config(cfg: StudyConfig, pool, data: Path, run: Path, seed: int):
         if r.tiny else {}
     extra = {"model": ModelOverrides(**model, head_dropout=dropout)} if model or dropout is not None else {}
     steps = pool.steps or r.steps
-    return TrainConfig(data=[data], out=run, preset=r.preset, steps=steps,
+    return TrainConfig(data=list(data), out=run, preset=r.preset, steps=steps,
                        batch_size=pool.batch_size or r.batch_size, lr=pool.lr or r.lr, members=pool.members,
                        bootstrap=pool.bootstrap, feature_diversity=pool.feature_diversity, seed=seed,
                        log_every=max(1, min(100, steps)), checkpoint_every=max(1, min(500, steps // 4 or 1)),
                        overwrite=True, **extra)
 
 
-def pool_run(out: Path, pool, task: str, seed: int) -> Path:
-    """The run of ``pool`` for ``task`` and ``seed``: trained by the study, or elsewhere."""
+def student_config(cfg: StudyConfig, pool, teacher: Path, data: list[Path], run: Path, seed: int):
+    """The TrainConfig of a student pool's run: ``bagbc distill`` of the teacher run, at this pool's
+    (else the recipe's) steps, batch and learning rate."""
+    import dataclasses
+
+    from bagbc.train.config import ModelOverrides
+    from bagbc.train.distill import DistillConfig
+    from bagbc.train.distill import student_config as distilled
+
+    r = cfg.recipe
+    steps = pool.steps or r.steps
+    dropout = pool.head_dropout if pool.head_dropout is not None else r.head_dropout
+    dc = DistillConfig(teacher=teacher, out=run, data=list(data), members=pool.members, steps=steps,
+                       batch_size=pool.batch_size or r.batch_size, lr=pool.lr or r.lr,
+                       dagger_episodes=pool.dagger_episodes, seed=seed, log_every=max(1, min(100, steps)),
+                       checkpoint_every=max(1, min(500, steps // 4 or 1)), overwrite=True,
+                       model=ModelOverrides(head_dropout=dropout))
+    return dataclasses.replace(distilled(dc), bootstrap=pool.bootstrap, feature_diversity=pool.feature_diversity)
+
+
+def pool_run(out: Path, pool, entry: str, seed: int) -> Path:
+    """The run of ``pool`` for a task entry and ``seed``: trained by the study, or elsewhere."""
     if pool.trained is not None:
-        return Path(pool.trained.format(task=task, seed=seed))
-    return out / "runs" / task / f"{pool.name}-s{seed}"
+        return Path(pool.trained.format(task=entry, seed=seed))
+    return out / "runs" / entry / f"{pool.name}-s{seed}"
 
 
 def make_arm(run: Path, members: int, out: Path, stages: Stages, label: str) -> Path:
@@ -125,11 +145,19 @@ def make_arm(run: Path, members: int, out: Path, stages: Stages, label: str) -> 
     return out
 
 
+def _same_config(old: dict, cfg: StudyConfig) -> bool:
+    """Whether a saved config is ``cfg`` (fields added to the config since count with their defaults)."""
+    try:
+        return study_from_dict(old).to_dict() == cfg.to_dict()
+    except UserError:
+        return False
+
+
 def _check_config(cfg: StudyConfig, out: Path) -> None:
     saved = out / "study-config.json"
     if saved.exists():
         old = read_object(saved, "give another output folder")
-        if old != cfg.to_dict():
+        if not _same_config(old, cfg):
             differ = sorted(k for k in set(old) | set(cfg.to_dict()) if old.get(k) != cfg.to_dict().get(k))
             raise UserError(f"{out} holds the study {old.get('name')!r} with another config (differing: "
                             f"{', '.join(differ)}); give another output folder")
@@ -156,35 +184,36 @@ def run_study(cfg: StudyConfig, out: Path, dry: bool = False, command: str = "",
             (folder_lock(Path(record), "bagbc study run --record") if record is not None else nullcontext()):
         kept = _kept(cfg, record)
         outcomes, data_hashes = dict(kept.get("episodes", {})), dict(kept.get("data", {}))
-        for task in cfg.tasks:
-            todo = [s for s in cfg.seeds if not _finished(cfg, outcomes, task, s)]
+        for entry in cfg.tasks:
+            todo = [s for s in cfg.seeds if not _finished(cfg, outcomes, entry, s)]
             for seed in sorted(set(cfg.seeds) - set(todo)):
-                print(f"[{cfg.name}] {task} seed {seed}: taken from {record / 'study.json'}", flush=True)
+                print(f"[{cfg.name}] {entry} seed {seed}: taken from {record / 'study.json'}", flush=True)
             if not todo:
                 continue
             try:
                 needs_data = any(p.trained is None for p in cfg.pools)
-                data = prepare_data(cfg, out, task, stages) if needs_data and not dry else None
+                data = [prepare_data(cfg, out, task, stages) for task, _ in cfg.evaluated(entry)] \
+                    if needs_data and not dry else None
             except NotFinished as e:
-                print(f"[{cfg.name}] {task}: not in the table ({e} has not finished)", flush=True)
+                print(f"[{cfg.name}] {entry}: not in the table ({e} has not finished)", flush=True)
                 continue
-            if data is not None:
-                data_hashes[task] = _same_data(data, data_hashes.get(task), record)
+            for (task, _), d in zip(cfg.evaluated(entry), data or []):
+                data_hashes[task] = _same_data(d, data_hashes.get(task), record)
             for seed in todo:
-                arms = outcomes.get(task, {})
-                have = {(a, sp) for a, splits in arms.items() for sp, by in splits.items() if str(seed) in by}
+                have = {(label, a, sp) for _, label in cfg.evaluated(entry)
+                        for a, splits in outcomes.get(label, {}).items() for sp, by in splits.items() if str(seed) in by}
 
-                def keep(arm, split, eps, seed=seed):
-                    outcomes.setdefault(task, {}).setdefault(arm, {}).setdefault(split, {})[str(seed)] = [
+                def keep(label, arm, split, eps, seed=seed):
+                    outcomes.setdefault(label, {}).setdefault(arm, {}).setdefault(split, {})[str(seed)] = [
                         _episode(e) for e in eps]
                     if record is not None and not dry:  # the record grows with every evaluation
                         _write_record(cfg, outcomes, data_hashes, out, record, command)
 
                 try:
-                    train_pools(cfg, out, task, seed, data, stages, have)
-                    evaluate_arms(cfg, out, task, seed, stages, have, keep)
+                    train_pools(cfg, out, entry, seed, data, stages, have)
+                    evaluate_arms(cfg, out, entry, seed, stages, have, keep)
                 except NotFinished as e:
-                    print(f"[{cfg.name}] {task} seed {seed}: not in the table ({e} has not finished)", flush=True)
+                    print(f"[{cfg.name}] {entry} seed {seed}: not in the table ({e} has not finished)", flush=True)
         study = _study(cfg, outcomes, data_hashes, out, record, command, dry)
         write_json_atomic(out / "study.json", study)
         if record is not None and not dry:
@@ -201,10 +230,10 @@ def _episode(e: dict) -> dict:
             "spread": spread_summary(spread) if isinstance(spread, list) and spread else None}
 
 
-def _finished(cfg: StudyConfig, outcomes: dict, task: str, seed: int) -> bool:
-    """Every arm of ``task`` evaluated on every split for training seed ``seed``."""
-    arms = outcomes.get(task, {})
-    return all(str(seed) in arms.get(a.name, {}).get(split, {}) for a in cfg.arms for split in cfg.evaluation.splits)
+def _finished(cfg: StudyConfig, outcomes: dict, entry: str, seed: int) -> bool:
+    """Every arm of a task entry evaluated on each of its tasks' splits for training seed ``seed``."""
+    return all(str(seed) in outcomes.get(label, {}).get(a.name, {}).get(split, {})
+               for _, label in cfg.evaluated(entry) for a in cfg.arms for split in cfg.evaluation.splits)
 
 
 def _kept(cfg: StudyConfig, record: Path | None) -> dict:
@@ -215,7 +244,7 @@ def _kept(cfg: StudyConfig, record: Path | None) -> dict:
     if not path.exists():
         return {}
     old = read_object(path, "give another --record")
-    if old.get("config") != cfg.to_dict():
+    if not _same_config(old.get("config") or {}, cfg):
         raise UserError(f"{path} records the study {old.get('name')!r} with another config; give another --record")
     return {"episodes": old.get("episodes", {}), "data": old.get("data", {})}
 
@@ -265,57 +294,66 @@ def _merge_timings(src: Path, dst: Path) -> None:
             f.write("".join(line + "\n" for line in new))
 
 
-def train_pools(cfg: StudyConfig, out: Path, task: str, seed: int, data: Path | None, stages: Stages,
+def train_pools(cfg: StudyConfig, out: Path, entry: str, seed: int, data: list[Path] | None, stages: Stages,
                 have=frozenset()) -> None:
-    """Every pool's run for one task and training seed, trained unless done (or found elsewhere),
-    or unless every arm drawn from it is in ``have`` (a set of (arm, split) a record holds)."""
-    from bagbc.stages import train_unless_done
+    """Every pool's run for one task entry and training seed, trained unless done (or found
+    elsewhere), or unless every arm drawn from it is in ``have`` (a set of (label, arm, split) a
+    record holds) and no student still to train learns from it. Teachers train before students."""
+    from bagbc.stages import is_trained, train_unless_done
 
-    for pool in cfg.pools:
-        if all((a.name, split) in have for a in cfg.arms if a.pool == pool.name for split in cfg.evaluation.splits):
+    labels = [label for _, label in cfg.evaluated(entry)]
+    needed = {p.name for p in cfg.pools if not all((label, a.name, split) in have for a in cfg.arms
+                                                    if a.pool == p.name for label in labels
+                                                    for split in cfg.evaluation.splits)}
+    needed |= {p.distill_from for p in cfg.pools if p.name in needed and p.distill_from}
+    for pool in sorted(cfg.pools, key=lambda p: p.distill_from is not None):
+        if pool.name not in needed:
             continue
-        run = pool_run(out, pool, task, seed)
+        run = pool_run(out, pool, entry, seed)
         if pool.trained is not None:
             if not (run / "model").exists():
                 raise UserError(f"pool {pool.name}: {run} holds no trained model")
             continue
+        name = f"train {entry} {run.name}"
         if data is None:  # a dry run: only a finished model counts
-            stages(f"train {task} {run.name}", (run / "model").exists(), lambda: None)
+            stages(name, is_trained(run), lambda: None)
             continue
-        train_unless_done(train_config(cfg, pool, data, run, seed), replace=False,
-                          runner=lambda n, done, fn, r=run: stages(f"train {task} {r.name}", done, fn))
+        tcfg = student_config(cfg, pool, pool_run(out, cfg.pool(pool.distill_from), entry, seed), data, run, seed) \
+            if pool.distill_from else train_config(cfg, pool, data, run, seed)
+        train_unless_done(tcfg, replace=False, runner=lambda n, done, fn, name=name: stages(name, done, fn))
 
 
-def evaluate_arms(cfg: StudyConfig, out: Path, task: str, seed: int, stages: Stages, have=frozenset(),
+def evaluate_arms(cfg: StudyConfig, out: Path, entry: str, seed: int, stages: Stages, have=frozenset(),
                   keep=None) -> dict:
-    """Every arm of one task and training seed, assembled and evaluated on every split unless done
-    (or in ``have``, a set of (arm, split) a record holds); returns (arm, split) -> the evaluation's
-    episodes, each also handed to ``keep(arm, split, episodes)`` as soon as it is measured."""
+    """Every arm of one task entry and training seed, assembled and evaluated on each of its tasks'
+    splits unless done (or in ``have``, a set of (label, arm, split) a record holds); returns
+    (label, arm, split) -> the evaluation's episodes, each also handed to ``keep(label, arm, split,
+    episodes)`` as soon as it is measured."""
     from bagbc.evaluate.evaluate import EvalConfig
     from bagbc.stages import evaluate_unless_done
     from bagbc.tasks import get_task
 
-    env, got = cfg.env_id(task), {}
+    got, ev = {}, cfg.evaluation
     for arm in cfg.arms:
-        if all((arm.name, split) in have for split in cfg.evaluation.splits):
+        todo = [(task, label, split) for task, label in cfg.evaluated(entry) for split in ev.splits
+                if (label, arm.name, split) not in have]
+        if not todo:
             continue
-        run = pool_run(out, cfg.pool(arm.pool), task, seed)
-        folder = make_arm(run, arm.members, out / "arms" / task / f"{arm.name}-s{seed}", stages,
-                          f"{task} {arm.name}-s{seed}")
-        for split in cfg.evaluation.splits:
-            if (arm.name, split) in have:
-                continue
-            n = cfg.evaluation.objects.get(split)
+        run = pool_run(out, cfg.pool(arm.pool), entry, seed)
+        folder = make_arm(run, arm.members, out / "arms" / entry / f"{arm.name}-s{seed}", stages,
+                          f"{entry} {arm.name}-s{seed}")
+        for task, label, split in todo:
+            env = cfg.env_id(task)
+            n = ev.objects.get(split)
             k = n or len(get_task(env).objects(split)) or 1
             ecfg = EvalConfig(model=folder, env=env, split=split, seeds=[0],
-                              episodes=k * int(cfg.evaluation.episodes_per_object[split]),
-                              balanced=cfg.evaluation.balanced, objects=n, max_steps=cfg.evaluation.max_steps,
-                              num_envs=cfg.evaluation.num_envs)
-            res = evaluate_unless_done(ecfg, runner=lambda n, done, fn, a=folder.name, s=split: stages(
-                f"eval {task} {a} {s}", done, fn))
-            got[arm.name, split] = res["episodes"]
+                              episodes=k * int(ev.episodes_per_object[split]), balanced=ev.balanced, objects=n,
+                              max_steps=ev.max_steps, num_envs=ev.num_envs)
+            name = f"eval {label} {folder.name} {split}"
+            res = evaluate_unless_done(ecfg, runner=lambda n, done, fn, name=name: stages(name, done, fn))
+            got[label, arm.name, split] = res["episodes"]
             if keep is not None:
-                keep(arm.name, split, res["episodes"])
+                keep(label, arm.name, split, res["episodes"])
     return got
 
 
@@ -387,7 +425,7 @@ def plan(cfg: StudyConfig, member_minutes: float, episode_seconds: float) -> dic
 
     members = sum(p.members for p in cfg.pools if p.trained is None) * len(cfg.seeds) * len(cfg.tasks)
     episodes = 0
-    for task in cfg.tasks:
+    for task in [t for entry in cfg.tasks for t, _ in cfg.evaluated(entry)]:
         for split in cfg.evaluation.splits:
             k = cfg.evaluation.objects.get(split) or len(get_task(cfg.env_id(task)).objects(split)) or 1
             episodes += k * int(cfg.evaluation.episodes_per_object[split]) * len(cfg.arms) * len(cfg.seeds)
