@@ -2,9 +2,7 @@
 demonstrations go through the whole flow (collect -> convert -> train -> eval), each stage as the
 command line runs it.
 
-Seeds measured with benchmarks/mobile_expert_check.py (``-v``): PushChair solved every one of
-seeds 0..59 of the training and the test split; MoveBucket 32/40 training and 35/40 test buckets
-(bagbc.envs.bucket_expert's docstring). A closed-loop expert's episode is not the same on every
+The experts' success per split is in docs/tasks.md. A closed-loop expert's episode is not the same on every
 CPU (PhysX repeats exactly on one machine, not across machines): MoveBucket's test seed 0, solved
 where it was measured and on CI, failed on an AMD EPYC machine (pushed 0.45 m short, never lifted),
 so each split's check takes three seeds and asks for two solved.

@@ -32,25 +32,7 @@ The rule, each step (the grip: the centre of the handle's top bar, in the handle
 
 It drives ``pd_joint_delta_pos``.
 
-Measured (``python benchmarks/mobile_expert_check.py --tasks bucket --splits train val test --seeds
-0-19`` and ``--seeds 20-39``, the study's other process stopped meanwhile, ~21 s a split of 20):
-32/40 training buckets (seeds 0..39: 17/20 and 15/20), 35/40 test buckets (18/20, 17/20), 18/20
-validation buckets (seeds 20..39); mean episode 155-166 steps of the 200-step limit; no still
-steps. What changed from the first version (15/20 training, 17/20 test on seeds 0..19), in the
-order measured on seeds 0..19:
-
-- holding once the fingers have closed on the bar whatever the handle's angle (before: also the
-  tool within 4 cm of the grip point; the first finger to touch the bar turned the upright handle
-  on its pivots, the grip point moved away, the gripper opened and the handle fell beside the
-  rim), with CLOSED_Q 0.03 -> 0.016: 16/20 training (seeds 6, 7, 15 and 16 now solved; 0, 4, 9,
-  14 failed), GRASP_TOL 0.012 -> 0.008 as well gave the same 16/20 and was not kept;
-- the set-down kept once the lowered bucket is inside the edge (traced on training seed 9: the
-  bucket rested at the target, drifted past OVER_TOL, was lifted again and the tool bounced
-  between the two goals every ~4 steps until the limit, never static): 17/20 training, 18/20 test.
-
-Left failing (seeds 20..39 with ``-v``): buckets pushed away before the grip (training seed 23:
-2.3 m from the platform), never carried (26, 38: ~0.78 m; 30 at rest 0.65 m) and one set down but
-still moving at the limit (39).
+Its success on each split, and what changed on the way to it, are in docs/tasks.md.
 """
 
 from __future__ import annotations

@@ -25,25 +25,7 @@ edge's centre of the chair's highest centred back panel, :func:`back_grip_local`
 
 It drives ``pd_joint_delta_pos`` (arm joints and torso as deltas, base velocities in its frame).
 
-Measured (``python benchmarks/mobile_expert_check.py --tasks chair --splits train test val``,
-niced on the 2-core machine, ~13 s a split of 20): seeds 0..19 20/20 training, 20/20 test,
-20/20 validation chairs; seeds 0..59 60/60 training and 60/60 test (episodes 78-193 steps of 200,
-mean 122 and 121); still steps (every number of the action but the grippers' within 0.01 of 0)
-0 of 14611. The grasp closes after 32-70 steps (training seeds 0..9), the carry takes the rest.
-Variants measured on the way, seeds 0..19 train / test (/ val): the base facing ``d`` instead of
-the seat's front, the grip 0.45 m ahead, 20/20 / 19/20, and 19/20 / 20/20 with the sideways
-back-off (some backs faced away: the grip lay 0.73-0.93 m ahead, beyond the arm's reach); facing
-the seat's front with the grip 0.45 m ahead 20/20 / 20/20 / 19/20, 0.5 m 20/20 / 19/20 / 20/20
-(the held chair's legs bumped the base's face), 0.55 m (kept) 20/20 each; carrying at up to
-0.6 m/s (gain 2) 20/20 each, but seeds 20..59 39/40 / 40/40 (a grip slipped under the
-acceleration), and grasping 4.5 cm below the edge instead of 3 then seeds 0..59 58/60 / 59/60.
-
-Before it, a pushing expert (the base's front face as the bumper, no grasp; this file's earlier
-commits) reached 5/20 training and 13/20 test chairs (seeds 0..19): the chairs coast (rolling
-resistance decays their speed at rates down to ~0.2 /s) so that of the steps a chair moved faster
-than 0.05 m/s, 77% had no contact with the base (seeds 0..9): a pusher could neither brake nor
-turn them. Holding the back
-lets the base brake and steer the chair.
+Its success on each split, and the variants measured on the way to it, are in docs/tasks.md.
 """
 
 from __future__ import annotations

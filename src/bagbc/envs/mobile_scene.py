@@ -84,7 +84,7 @@ class MobileDualArmEnv(BaseEnv):
         """``privileged``: the task's privileged state (what state observations add: the object's
         pose, the target, what the expert reads) in every observation mode, in extra/*, so that a
         point-cloud learner can be given it as agent state: a gauge of whether the points or the
-        learner are the limit (benchmarks/chair_state_gauge.py). Not for a policy meant to be
+        learner are the limit (the chair gauge). Not for a policy meant to be
         deployed: a real robot has no such state."""
         if split not in self.split_ids:
             raise ValueError(f"split must be one of {list(self.split_ids)}, not {split!r}")

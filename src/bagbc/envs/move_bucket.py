@@ -11,14 +11,7 @@ platform's centre (xy) and resting on its top, tilted less than 0.1 pi, and stat
 < 0.1 m/s, angular < 0.2 rad/s). 200 steps. Masks: bucket (body and handle), platform, robot;
 the ball is background. The observation holds the agent state and both hands' poses.
 
-Measured on this 2-core machine, niced (``nice -n 19``) while a training study ran on both cores,
-``pd_joint_delta_pos``, point clouds through ``bagbc.envs.scene.make_observed_env`` (one 128x128
-head camera, 1200 points, bagbc's fast rendering; benchmarks/bench_mobile.py): 45-71 env steps/s
-over three runs at load averages 4.5-5.4. At seed 0 the 1200 points hold ~60 bucket, 125-150
-platform, ~990 robot and 10 ball (background) points. The buckets (60 ids; body 0.63-2.0 kg, handle 0.05-0.2 kg) rest
-still with their ball inside for 100 steps (see tests/test_mobile_tasks.py); dropped 5 cm onto the
-platform with the ball in, a bucket comes to rest as a success; a pushed handle swings to its stop
-(0.97-1.57 rad, by id) and rests there.
+Its speed, point counts and physics checks are in docs/tasks.md.
 """
 
 from __future__ import annotations

@@ -12,16 +12,7 @@ The observation holds the agent state and both hands' poses; where the chair and
 must be read from the point cloud (state observations add them, for state baselines; so does
 ``privileged=True``, for a gauge).
 
-Measured on this 2-core machine, niced (``nice -n 19``) while a training study ran on both cores,
-``pd_joint_delta_pos``, point clouds through ``bagbc.envs.scene.make_observed_env`` (one 128x128
-head camera, 1200 points, the observer's downsampling included; benchmarks/bench_mobile.py):
-41-75 env steps/s with bagbc's fast rendering (the default) over three runs at load averages
-4-5.4 (the figure follows the study's load), 12.6 with the stock meshes (``render="full"``).
-At seed 0 the 1200 points hold ~225 chair, 29 target and ~945 robot
-points (nothing else is left once the floor is dropped). The chairs (60 ids, 8.2-14.2 kg)
-rest still: after 100 steps at most 3.1 mm of drift, no tilt (see tests/test_mobile_tasks.py).
-Pushed by the robot's base at 0.4 m/s for 5 s, a chair rolls 1.2-1.7 m and stays upright; an
-aligned chair coasting from 0.5 m/s slows to 0.19-0.37 m/s in 1 s (rolling resistance).
+Its speed, point counts and physics checks are in docs/tasks.md.
 """
 
 from __future__ import annotations
