@@ -50,9 +50,6 @@ def max_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-from bagbc.experiments.runner import NotFinished, Stages  # noqa: E402,F401  (the studies' stages: one place)
-
-
 def bench_args(doc: str, parts: list[str] | None = None):
     """A benchmark's command line: ``--help`` prints its docstring (what it measures, how to read
     it) instead of running it; ``parts``: the names of the pieces it can run alone (positional,
@@ -63,17 +60,3 @@ def bench_args(doc: str, parts: list[str] | None = None):
     if parts:
         ap.add_argument("part", nargs="?", choices=parts, help="run only this piece (default: the whole benchmark)")
     return ap.parse_args()
-
-
-def run_study(main, name: str) -> None:
-    """A study script's entry point: a user's mistake (bagbc's UserError) is one line on stderr and
-    its exit code, never a traceback."""
-    import sys
-
-    from bagbc.errors import UserError
-
-    try:
-        main()
-    except UserError as e:
-        print(f"{name}: error: {e}", file=sys.stderr)
-        sys.exit(e.exit_code)

@@ -1,72 +1,87 @@
-"""The gauges: which part of a task a learner falls short at, the expert driving the rest."""
+"""The gauge (bagbc gauge): which part of a task a learner falls short at, the expert driving the rest."""
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
+import json
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "cabinet_state_gauge.py"
+import numpy as np
+import pytest
+from conftest import run_cli
 
+from bagbc.experiments.gauge import coach, mixed_action
 
-def test_failure_modes_on_constructed_rollouts():
-    sys.path.insert(0, str(SCRIPT.parent))
-    from cabinet_failures import failure_mode
-
-    assert failure_mode(True, 0.5, False, 0.0) == "ok"
-    assert failure_mode(False, 0.2, False, 0.8) == "partial"  # pushed open without reaching the handle
-    assert failure_mode(False, 0.04, True, 0.1) == "far"
-    assert failure_mode(False, 0.01, False, 0.1) == "noclose"
-    assert failure_mode(False, 0.01, True, 0.1) == "nopull"
+CAB, CHAIR, BUCKET = "BagbcOpenDrawer-v1", "BagbcPushChair-v1", "BagbcMoveBucket-v1"
 
 
-def test_gauge_hands_the_chosen_part_of_the_action_to_the_expert():
-    sys.path.insert(0, str(SCRIPT.parent))
-    import numpy as np
-    import torch
-    from cabinet_failures import NEAR
-    from cabinet_state_gauge import mixed
-
-    class Scene:  # the tool 10 cm from the handle, then within NEAR of it, then away again
-        def __init__(self):
-            self.gaps = iter([0.1, NEAR / 2, 0.1])  # one read a step
-
-        def read(self):
-            return {"tcp_p": np.zeros(3), "handle": np.array([next(self.gaps), 0.0, 0.0])}
-
-    learner = lambda obs: torch.zeros(1, 7)  # noqa: E731
-    expert = lambda s: np.arange(1, 8, dtype=np.float32)  # noqa: E731
-    assert mixed(learner, expert, Scene(), "none")(None).eq(0).all()
-    got = mixed(learner, expert, Scene(), "translation")(None)[0]
-    assert got[:3].tolist() == [1, 2, 3] and got[3:].eq(0).all()
-    assert mixed(learner, expert, Scene(), "gripper")(None)[0].tolist() == [0] * 6 + [7]
-    for part, before, after in (("approach", 1, 0), ("grasp", 0, 1)):  # the phase switch latches
-        act = mixed(learner, expert, Scene(), part)
-        steps = [bool(act(None)[0, 0]) for _ in range(3)]
-        assert steps == [bool(before), bool(after), bool(after)], part
-
-
-def test_chair_gauge_hands_the_chosen_part_to_the_expert_and_knows_a_hold():
-    sys.path.insert(0, str(SCRIPT.parent))
-    import numpy as np
-    from chair_state_gauge import held, mixed_action
-
-    learner, expert = np.zeros(20, np.float32), lambda: np.arange(1, 21, dtype=np.float32)
-    assert not mixed_action(learner, expert, "none", True).any()
-    assert np.flatnonzero(mixed_action(learner, expert, "gripper", False)).tolist() == [7]  # the left gripper
-    assert np.flatnonzero(mixed_action(learner, expert, "arm", False)).tolist() == list(range(7))
-    assert np.flatnonzero(mixed_action(learner, expert, "base", False)).tolist() == [17, 18, 19]
-    assert mixed_action(learner, expert, "approach", False).all() and not mixed_action(learner, expert, "approach",
-                                                                                        True).any()
-    assert not mixed_action(learner, expert, "carry", False).any() and mixed_action(learner, expert, "carry",
-                                                                                     True).all()
+def test_the_expert_takes_over_the_part_asked_for_and_the_phase_switches_at_the_latch():
+    c = coach(CAB)
+    learner, expert = np.zeros(7, np.float32), lambda: np.arange(1, 8, dtype=np.float32)
+    assert not mixed_action(learner, expert, "none", False, c).any()
+    assert mixed_action(learner, expert, "translation", False, c).tolist() == [1, 2, 3, 0, 0, 0, 0]
+    assert mixed_action(learner, expert, "gripper", True, c).tolist() == [0] * 6 + [7]
+    assert mixed_action(learner, expert, "approach", False, c).all()  # the expert until the tool is at the handle
+    assert not mixed_action(learner, expert, "approach", True, c).any()
+    assert not mixed_action(learner, expert, "grasp", False, c).any() and mixed_action(learner, expert, "grasp", True, c).all()
+    assert mixed_action(learner, expert, "expert", False, c).tolist() == list(range(1, 8))
     assert not learner.any()  # the learner's own action is left as it was
+    for env_id in (CHAIR, BUCKET):  # the mobile robot's 20 numbers: left arm 0-6, its gripper 7, base 17-19
+        m = coach(env_id)
+        learner, expert = np.zeros(20, np.float32), lambda: np.arange(1, 21, dtype=np.float32)
+        assert np.flatnonzero(mixed_action(learner, expert, "gripper", False, m)).tolist() == [7]
+        assert np.flatnonzero(mixed_action(learner, expert, "arm", False, m)).tolist() == list(range(7))
+        assert np.flatnonzero(mixed_action(learner, expert, "base", False, m)).tolist() == [17, 18, 19]
+        assert mixed_action(learner, expert, "carry", True, m).all() and not mixed_action(learner, expert, "carry", False, m).any()
+
+
+def test_the_cabinet_switch_is_the_tool_at_the_handle_and_the_chairs_a_hold():
+    c = coach(CAB)
+    at = {"tcp_p": np.zeros(3), "handle": np.array([0.02, 0.0, 0.0])}
+    assert c.switch(at) and not c.switch({**at, "handle": np.array([0.05, 0.0, 0.0])})
+    assert abs(c.closest(at) - 0.02) < 1e-9
+    from bagbc.envs.chair_expert import GRASP_DEPTH
+
     grip = np.array([1.0, 2.0, 0.9])
-    at = grip - np.array([0.0, 0.0, 0.03])  # the tool where the expert grips: 3 cm below the edge
+    at = grip - np.array([0.0, 0.0, GRASP_DEPTH])  # the tool where the expert grips
 
     def state(tool, finger):
         return {"grip": grip, "tcp_p": tool, "finger": finger}
 
-    assert held(state(at, 0.03))  # closed on the back
-    assert not held(state(at, 0.002))  # closed on nothing
-    assert not held(state(at, 0.04))  # open
-    assert not held(state(at + np.array([0.05, 0.0, 0.0]), 0.03))  # closed 5 cm away
+    m = coach(CHAIR)
+    assert m.switch(state(at, 0.03)) and m.closest(state(at, 0.03)) < 1e-9  # closed on the back
+    assert not m.switch(state(at, 0.002))  # closed on nothing
+    assert not m.switch(state(at, 0.04))  # open
+    assert not m.switch(state(at + np.array([0.05, 0.0, 0.0]), 0.03))  # closed 5 cm away
+
+
+def test_a_gauge_trains_the_state_learner_evaluates_each_part_on_the_same_episodes_and_reuses_them(tmp_path):
+    out = tmp_path / "g"
+    args = ["gauge", "drawer", "--out", str(out), "--demos", "2", "--steps", "5", "--episodes", "1",
+            "--splits", "val", "--expert-drives", "none", "gripper", "expert"]
+    r = run_cli(*args)
+    assert r.returncode == 0, r.stderr
+    record = json.loads((out / "gauge.json").read_text())
+    evals = {e["part"]: e for e in record["evaluations"]}
+    assert set(evals) == {"none", "gripper", "expert"} and all(e["split"] == "val" for e in evals.values())
+    assert len({e["per_episode"][0]["object"] for e in evals.values()}) == 1  # the same episode for every part
+    assert evals["expert"]["per_episode"][0]["success"]  # the expert alone solves it: the ceiling
+    assert evals["expert"]["per_episode"][0]["switched"] and evals["expert"]["per_episode"][0]["closest"] < 0.03
+    assert not evals["none"]["per_episode"][0]["success"]  # a 5-step learner does not
+    run = json.loads((out / "state-learner-s0" / "run.json").read_text())["config"]
+    assert run["preset"] == "state-mlp" and run["steps"] == 5
+    # again: every stage and evaluation reused, nothing rolled out
+    r = run_cli(*args)
+    assert r.returncode == 0, r.stderr
+    assert json.loads((out / "gauge.json").read_text()) == record and " ...\n" not in r.stdout + r.stderr
+    # a part the task does not have, a policy of another task: one line each
+    r = run_cli("gauge", "drawer", "--out", str(out), "--demos", "2", "--steps", "5", "--expert-drives", "base")
+    assert r.returncode == 2 and "drawer's parts are" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    r = run_cli("gauge", "chair", "--out", str(tmp_path / "c"), "--policy", str(out / "state-learner-s0"))
+    assert r.returncode == 2 and "not of BagbcPushChair-v1" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    r = run_cli("gauge", "sofa")
+    assert r.returncode == 2 and "no gauge for 'sofa'" in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("bad", [["--episodes", "0"], ["--splits", "everything"]])
+def test_a_gauge_refuses_bad_settings_before_it_collects(tmp_path, bad):
+    r = run_cli("gauge", "door", "--out", str(tmp_path / "g"), *bad)
+    assert r.returncode == 2 and "Traceback" not in r.stderr and not (tmp_path / "g" / "demos").exists(), r.stderr

@@ -11,9 +11,6 @@ so each split's check takes three seeds and asks for two solved.
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -35,7 +32,6 @@ EXPERTS = {CHAIR: chair_expert.solve_push_chair, BUCKET: bucket_expert.solve_mov
 #: solved (seeds 0 and 4 failed there on both splits).
 SEEDS = {CHAIR: {"train": [3, 4, 5], "test": [5, 6, 7]}, BUCKET: {"train": [1, 2, 3], "test": [1, 2, 3]}}
 GRIPPERS = [7, 15]
-GAUGE = Path(__file__).resolve().parents[1] / "benchmarks" / "chair_state_gauge.py"
 
 
 @pytest.mark.parametrize("env_id", [CHAIR, BUCKET])
@@ -97,13 +93,11 @@ def test_a_demonstration_goes_through_the_whole_flow(tmp_path, env_id):
     assert r.returncode == 0, r.stdout + r.stderr
     if env_id == CHAIR:  # the chair gauge measures a trained point-cloud run as it does its state learner
         gauge = tmp_path / "gauge"
-        r = subprocess.run([sys.executable, str(GAUGE), "--policy", str(run), "--out", str(gauge), "--episodes", "1",
-                            "--max-steps", "5", "--splits", "train", "--expert-drives", "none", "approach"],
-                           capture_output=True, text=True)
+        r = run_cli("gauge", "chair", "--policy", str(run), "--out", str(gauge), "--episodes", "1",
+                    "--max-steps", "5", "--splits", "train", "--expert-drives", "none", "approach")
         assert r.returncode == 0, r.stdout + r.stderr
-        lines = [json.loads(line) for line in (gauge / "gauge.json").read_text().splitlines()]
-        assert [(g["part"], g["episodes"], g["run"]) for g in lines] == [("none", 1, str(run)), ("approach", 1, str(run))]
+        evals = json.loads((gauge / "gauge.json").read_text())["evaluations"]
+        assert [(g["part"], g["episodes"], g["run"]) for g in evals] == [("none", 1, str(run)), ("approach", 1, str(run))]
         assert not (gauge / "data").exists()  # nothing collected, converted or trained
-        r = subprocess.run([sys.executable, str(GAUGE), "--policy", str(tmp_path / "nowhere"), "--out", str(gauge)],
-                           capture_output=True, text=True)
+        r = run_cli("gauge", "chair", "--policy", str(tmp_path / "nowhere"), "--out", str(gauge))
         assert r.returncode != 0 and "Traceback" not in r.stderr and "nowhere" in r.stderr, r.stderr

@@ -25,7 +25,7 @@ def _commands() -> dict[str, tuple[type, Callable]]:
         "inspect": (InspectConfig, inspect),
     }
     for extra in ("bagbc.model.info", "bagbc.train.cli", "bagbc.evaluate.cli", "bagbc.report.cli", "bagbc.demo",
-                  "bagbc.scale.cli", "bagbc.experiments.cli", "bagbc.doctor"):
+                  "bagbc.scale.cli", "bagbc.experiments.cli", "bagbc.experiments.gauge", "bagbc.doctor"):
         try:
             mod = __import__(extra, fromlist=["COMMANDS"])
         except ModuleNotFoundError as e:
