@@ -115,3 +115,34 @@ def test_a_full_disk_is_one_line_and_leaves_no_temporary(tmp_path, monkeypatch):
         write_json_atomic(tmp_path / "results.json", {"a": 1})
     monkeypatch.undo()
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_dataset_of_no_frames_is_one_line_for_train_and_inspect(made, tmp_path):
+    """Its arrays emptied and its content hash made to match: not a damaged file, an empty one."""
+    import json
+
+    import h5py
+
+    from bagbc.data.format import content_hash
+
+    data = tmp_path / "empty"
+    shutil.copytree(made["data"], data)
+    with h5py.File(data / "data.h5", "a") as f:
+        for g in ("episodes", "frames"):
+            for k in list(f[g]):
+                shape, dtype = (0, *f[g][k].shape[1:]), f[g][k].dtype
+                del f[g][k]
+                f[g].create_dataset(k, shape=shape, dtype=dtype)
+    manifest = json.loads((data / "manifest.json").read_text())
+    manifest.update(num_frames=0, num_episodes=0, content_hash=content_hash(data))
+    (data / "manifest.json").write_text(json.dumps(manifest))
+    for args in (["train", "--data", str(data), "--out", str(tmp_path / "run"), "--steps", "2"], ["inspect", str(data)]):
+        r = run_cli(*args)
+        assert r.returncode == 2 and "holds no frames" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert not (tmp_path / "run" / "model").exists()
+
+
+def test_inspect_where_the_picture_cannot_be_written_keeps_the_summary_and_says_where_else(made):
+    r = run_cli("inspect", str(made["data"]), "--png", "/proc/bagbc-frame.png")  # unwritable even for root
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert "frames" in r.stdout and "give --png PATH" in r.stderr  # the summary printed, then the hint

@@ -223,6 +223,20 @@ def test_sigterm_ends_a_training_like_ctrl_c(pick_small, tmp_path):
     assert r.returncode == 0, r.stderr  # nothing left that blocks the retry
 
 
+def test_sigterm_ends_an_evaluation_and_leaves_no_results_folder(stopped, tmp_path):
+    out = tmp_path / "ev" / "here"
+    p = subprocess.Popen([sys.executable, "-m", "bagbc.cli", "eval", str(stopped), "--episodes", "200", "--out", str(out)],
+                         stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while not out.exists() and time.time() < deadline:
+        time.sleep(0.2)
+    time.sleep(3)  # into the episodes
+    p.send_signal(signal.SIGTERM)
+    err = p.communicate(timeout=60)[1]
+    assert p.returncode == 130 and "Traceback" not in err, err
+    assert not (tmp_path / "ev").exists()  # nothing complete-looking, not even the folder
+
+
 def test_report_refuses_one_run_twice(stopped):
     r = run_cli("report", str(stopped), str(stopped) + "/", "--out", str(stopped.parent / "rep"))
     assert r.returncode == 2 and "given twice" in r.stderr, r.stderr

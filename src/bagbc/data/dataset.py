@@ -76,6 +76,9 @@ class Dataset:
         """Every per-frame array has one row per frame, every episode lies inside them."""
         from bagbc.data.format import FRAME_KEYS, point_keys
 
+        if self.num_frames < 1:
+            raise UserError(f"{self.path} holds no frames (0 episodes): there is nothing to train on or to "
+                            "inspect; convert it again from demonstrations")
         frames = self._f["frames"]
         for k in (*point_keys(self.obs_mode), *FRAME_KEYS):
             if k not in frames:

@@ -177,5 +177,6 @@ def inspect(cfg: InspectConfig) -> None:
     try:
         render_frame(ds, cfg.frame, path)
     except OSError as e:
-        raise UserError(f"cannot write {path}: {e.strerror or e}") from None
+        raise UserError(f"cannot write {path}: {e.strerror or e} (the summary above stands; give --png PATH to "
+                        "draw the frame elsewhere, e.g. for a read-only dataset)") from None
     print(f"frame {cfg.frame} rendered to {path}")
