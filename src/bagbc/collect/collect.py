@@ -145,10 +145,9 @@ def _remove_if_empty_tree(top: Path, tmp: Path) -> None:
             pass
 
 
-def collect(cfg: CollectConfig) -> Path:
-    from bagbc.progress import console, progress
+def _checked(cfg: CollectConfig):
+    """The task's spec and the env's keyword arguments, every setting checked before anything is written."""
     from bagbc.envs.make import check_env_id
-    from bagbc.sim.quiet import quiet_maniskill
     from bagbc.tasks import expert_env_ids, get_task, split_env_ids
 
     if cfg.episodes < 1:
@@ -163,7 +162,6 @@ def collect(cfg: CollectConfig) -> Path:
     if cfg.max_episode_steps is not None and cfg.max_episode_steps < 1:
         raise UserError("--max-episode-steps must be at least 1")
     check_env_id(cfg.env)
-    quiet_maniskill()
     spec = get_task(cfg.env)
     if spec.expert is None:
         raise UserError(f"no expert for '{cfg.env}'; experts exist for: {', '.join(expert_env_ids())}")
@@ -178,43 +176,29 @@ def collect(cfg: CollectConfig) -> Path:
         if env_kwargs.get("split", cfg.split) != cfg.split:
             raise UserError(f"--split {cfg.split} contradicts --env-kwargs split '{env_kwargs['split']}'")
         env_kwargs["split"] = cfg.split
-    out_dir = cfg.out
-    final_h5 = out_dir / f"{cfg.env}.h5"
-    if final_h5.exists() and not cfg.overwrite:
-        raise UserError(f"{final_h5} exists; choose another --out or pass --overwrite")
-    if out_dir.exists() and not out_dir.is_dir():
-        raise UserError(f"--out {out_dir} is a file, not a folder; choose another --out")
-    created = next((p for p in reversed([out_dir, *out_dir.parents]) if not p.exists()), None)
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise UserError(f"cannot create output folder {out_dir}: {e.strerror}") from None
-    from bagbc.safety import remove_stale
+    if (cfg.out / f"{cfg.env}.h5").exists() and not cfg.overwrite:
+        raise UserError(f"{cfg.out / f'{cfg.env}.h5'} exists; choose another --out or pass --overwrite")
+    if cfg.out.exists() and not cfg.out.is_dir():
+        raise UserError(f"--out {cfg.out} is a file, not a folder; choose another --out")
+    return spec, env_kwargs
 
-    remove_stale(out_dir, f".bagbc-collect-{cfg.env}-")  # what killed collections left
-    tmp = out_dir / f".bagbc-collect-{cfg.env}-{os.getpid()}-{int(time.time() * 1000)}"
-    tmp.mkdir()
+
+def _jobs(cfg: CollectConfig, spec, env_kwargs: dict, tmp: Path) -> list[dict]:
+    """One job per worker: seeds start + i, start + i + procs, ...; the episodes and attempts shared out."""
     procs = min(cfg.procs, cfg.episodes)
     steps = cfg.max_episode_steps or spec.step_limit or UNDECLARED_STEPS
     attempts_total = cfg.max_attempts or 3 * cfg.episodes + 10
-    jobs = []
-    for i in range(procs):
-        quota = cfg.episodes // procs + (i < cfg.episodes % procs)
-        jobs.append(
-            dict(
-                env_id=cfg.env,
-                start=cfg.seed + i,
-                stride=procs,
-                quota=quota,
-                max_attempts=max(1, attempts_total // procs),
-                part=str(tmp / f"part{i}.h5"),
-                max_episode_steps=steps,
-                env_kwargs=env_kwargs,
-                action_noise=cfg.action_noise,
-            )
-        )
-    t0 = time.time()
-    if procs == 1:  # no process start-up cost: the one worker runs in a thread
+    return [dict(env_id=cfg.env, start=cfg.seed + i, stride=procs, quota=cfg.episodes // procs + (i < cfg.episodes % procs),
+                 max_attempts=max(1, attempts_total // procs), part=str(tmp / f"part{i}.h5"), max_episode_steps=steps,
+                 env_kwargs=env_kwargs, action_noise=cfg.action_noise) for i in range(procs)]
+
+
+def _run_workers(env_id: str, jobs: list[dict], episodes: int) -> tuple[int, int, list[str]]:
+    """Run the jobs (one in a thread, more in spawned processes) with a progress bar; returns the
+    successful and failed attempts and the experts' exceptions (one note per attempt that raised)."""
+    from bagbc.progress import progress
+
+    if len(jobs) == 1:  # no process start-up cost: the one worker runs in a thread
         import queue as queue_mod
         import threading
 
@@ -230,8 +214,8 @@ def collect(cfg: CollectConfig) -> Path:
     notes: list[str] = []
     try:
         with progress() as bar:
-            task = bar.add_task(f"collect {cfg.env}", total=cfg.episodes, info="")
-            while done < procs:
+            task = bar.add_task(f"collect {env_id}", total=episodes, info="")
+            while done < len(jobs):
                 try:
                     kind, a, b = queue.get(timeout=5)
                 except Exception:
@@ -251,43 +235,73 @@ def collect(cfg: CollectConfig) -> Path:
                     if os.environ.get("BAGBC_DEBUG") == "1":
                         raise RuntimeError(f"collection worker failed: {b}")
                     raise UserError(f"collection failed: {b.splitlines()[0]} (BAGBC_DEBUG=1 shows the traceback)")
-                rate = ok / max(ok + fail, 1)
-                bar.update(task, info=f"success {rate:.0%} ({ok}/{ok + fail} seeds)")
+                bar.update(task, info=f"success {ok / max(ok + fail, 1):.0%} ({ok}/{ok + fail} seeds)")
         for w in workers:
             w.join()
+    finally:
+        for w in workers:
+            if w.is_alive() and hasattr(w, "terminate"):
+                w.terminate()
+    return ok, fail, notes
+
+
+def _merge_into_place(jobs: list[dict], tmp: Path, final_h5: Path, collected: dict) -> None:
+    """The workers' parts merged into one ManiSkill3 file, ``collected`` recorded in its .json,
+    moved into place (the .json first: the .h5 appearing marks completion)."""
+    parts = [j["part"] for j in jobs if Path(j["part"]).exists()]
+    merged = tmp / "merged.h5"
+    with contextlib.redirect_stdout(io.StringIO()):
+        from mani_skill.trajectory.merge_trajectory import merge_trajectories
+
+        merge_trajectories(str(merged), parts)
+    index = json.loads(merged.with_suffix(".json").read_text())
+    index["bagbc_collect"] = collected
+    merged.with_suffix(".json").write_text(json.dumps(index, indent=2))
+    if final_h5.exists():
+        final_h5.unlink()
+    shutil.move(str(merged.with_suffix(".json")), str(final_h5.with_suffix(".json")))
+    shutil.move(str(merged), str(final_h5))
+
+
+def collect(cfg: CollectConfig) -> Path:
+    """Expert demonstrations of ``cfg.env`` into OUT/<env>.h5 (+ .json), ManiSkill3's trajectory format."""
+    from bagbc.progress import console
+    from bagbc.safety import remove_stale
+    from bagbc.sim.quiet import quiet_maniskill
+
+    quiet_maniskill()
+    spec, env_kwargs = _checked(cfg)
+    out_dir = cfg.out
+    final_h5 = out_dir / f"{cfg.env}.h5"
+    created = next((p for p in reversed([out_dir, *out_dir.parents]) if not p.exists()), None)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UserError(f"cannot create output folder {out_dir}: {e.strerror}") from None
+    remove_stale(out_dir, f".bagbc-collect-{cfg.env}-")  # what killed collections left
+    tmp = out_dir / f".bagbc-collect-{cfg.env}-{os.getpid()}-{int(time.time() * 1000)}"
+    tmp.mkdir()
+    jobs = _jobs(cfg, spec, env_kwargs, tmp)
+    t0 = time.time()
+    try:
+        ok, fail, notes = _run_workers(cfg.env, jobs, cfg.episodes)
         if ok == 0:
             raise UserError(f"no successful demonstrations for {cfg.env} in {fail} attempts; nothing written")
         if ok < cfg.episodes and not cfg.allow_fewer:
             raise UserError(f"only {ok} of {cfg.episodes} demonstrations succeeded ({ok + fail} seeds tried); nothing "
                             "written: raise --max-attempts, or pass --allow-fewer to keep them")
-        parts = [j["part"] for j in jobs if Path(j["part"]).exists()]
-        merged = tmp / "merged.h5"
-        with contextlib.redirect_stdout(io.StringIO()):
-            from mani_skill.trajectory.merge_trajectory import merge_trajectories
-
-            merge_trajectories(str(merged), parts)
-        index = json.loads(merged.with_suffix(".json").read_text())
-        index["bagbc_collect"] = {"action_noise": cfg.action_noise, "expert_control_mode": spec.expert_control_mode}
-        merged.with_suffix(".json").write_text(json.dumps(index, indent=2))
-        # complete: move into place (json first; the .h5 appearing marks completion)
-        if final_h5.exists():
-            final_h5.unlink()
-        shutil.move(str(merged.with_suffix(".json")), str(final_h5.with_suffix(".json")))
-        shutil.move(str(merged), str(final_h5))
+        _merge_into_place(jobs, tmp, final_h5, {"action_noise": cfg.action_noise,
+                                                "expert_control_mode": spec.expert_control_mode})
     except BaseException:
         if created is not None and not final_h5.exists():  # leave no empty folder behind
             _remove_if_empty_tree(created, tmp)
         raise
     finally:
-        for w in workers:
-            if w.is_alive() and hasattr(w, "terminate"):
-                w.terminate()
         shutil.rmtree(tmp, ignore_errors=True)
-    dt = time.time() - t0
-    console.print(
-        f"collected {ok} successful {cfg.env} demonstrations ({ok}/{ok + fail} seeds succeeded) "
-        f"in {dt:.1f} s -> {final_h5}"
-    )
+    console.print(f"collected {ok} successful {cfg.env} demonstrations ({ok}/{ok + fail} seeds succeeded) "
+                  f"in {time.time() - t0:.1f} s -> {final_h5}")
+    if notes:
+        console.print(f"the expert raised in {len(notes)} attempt(s), counted as failed (first: {notes[0]})")
     if ok < cfg.episodes:
         console.print(f"[yellow]only {ok} of {cfg.episodes} asked for (--allow-fewer): the expert failed too often "
                       f"(raise --max-attempts)[/yellow]")

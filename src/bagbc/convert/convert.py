@@ -278,18 +278,28 @@ def _run_episode(ep_meta: dict) -> dict:
     return _WORKER.episode(ep_meta)
 
 
-def convert(cfg: ConvertConfig) -> Path:
-    from bagbc.convert.actions import check_convertible
+@dataclass
+class _Plan:
+    """What a conversion will do, every setting checked against the raw file before any work."""
+
+    raw: object
+    episodes: list
+    target: str
+    spec: object
+    group_source: str | None
+    user: object
+    obs_cfg: object
+    obs_source: dict | None
+    noise: float
+
+
+def _plan(cfg: ConvertConfig) -> _Plan:
     from bagbc.convert.raw import RawTrajectory
-    from bagbc.data.format import DatasetWriter, file_sha256
-    from bagbc.progress import console, progress
-    from bagbc.registry import user_groups
     from bagbc.envs.make import check_env_id
-    from bagbc.sim.quiet import quiet_maniskill
-    from bagbc.sim.usergroups import check_nonempty, merge_matches, user_group_spec
+    from bagbc.registry import user_groups
+    from bagbc.sim.usergroups import user_group_spec
     from bagbc.tasks import get_task
 
-    quiet_maniskill()
     cfg.obs.validate()
     states = cfg.obs.mode == "state"
     if states and (cfg.groups or cfg.groups_file is not None):
@@ -297,8 +307,7 @@ def convert(cfg: ConvertConfig) -> Path:
                         "ManiSkill3's state vector, without points")
     if cfg.procs < 1:
         raise UserError("--procs must be at least 1")
-    out = Path(cfg.out)
-    check_output(out, Path(cfg.raw), cfg.overwrite)  # before any work
+    check_output(Path(cfg.out), Path(cfg.raw), cfg.overwrite)  # before any work
     raw = RawTrajectory(cfg.raw)
     check_env_id(raw.env_id)
     episodes = raw.successful()
@@ -317,7 +326,6 @@ def convert(cfg: ConvertConfig) -> Path:
         user, group_source = user_group_spec(cfg.groups, cfg.groups_file, get_task(raw.env_id).groups, raw.env_id)
         with user_groups(raw.env_id, user):
             spec = get_task(raw.env_id).groups
-    spec_dict = spec.to_dict() if spec is not None else None
     obs_cfg, obs_source = cfg.obs, None
     if cfg.use_stored_obs:
         from bagbc.convert.stored import stored_obs_config
@@ -327,92 +335,57 @@ def convert(cfg: ConvertConfig) -> Path:
     if noise > 0 and any(m != target for m in raw.control_modes()):
         raise UserError(f"{cfg.raw} was collected with action noise {noise} (recorded actions are the expert's, not "
                         f"the executed ones), so it cannot be replayed into {target}: convert it in its own control mode")
-
-    t0 = time.time()
     if cfg.drop_idle_start and not any(w in target for w in ("delta", "vel")):
         raise UserError(f"--drop-idle-start finds still frames by a zero action, which needs a delta or velocity "
                         f"control mode; {target} gives absolute targets: add --control-mode pd_ee_delta_pos "
                         "(or another delta mode)")
-    worker_args = (str(cfg.raw), target, obs_cfg, spec_dict, cfg.seed, cfg.use_stored_obs, cfg.drop_idle_start)
-    main = EpisodeRenderer(*worker_args)
-    from bagbc.envs.make import supported_control_modes
+    return _Plan(raw, episodes, target, spec, group_source, user, obs_cfg, obs_source, noise)
 
+
+def convert(cfg: ConvertConfig) -> Path:
+    """Replay the raw file's successful episodes into a bagbc dataset at ``cfg.out`` (see the module doc)."""
+    from bagbc.convert.actions import check_convertible
+    from bagbc.data.format import file_sha256
+    from bagbc.envs.make import supported_control_modes
+    from bagbc.progress import console
+    from bagbc.sim.quiet import quiet_maniskill
+    from bagbc.sim.usergroups import check_nonempty
+
+    quiet_maniskill()
+    plan = _plan(cfg)
+    raw, episodes, spec = plan.raw, plan.episodes, plan.spec
+    t0 = time.time()
+    spec_dict = spec.to_dict() if spec is not None else None
+    worker_args = (str(cfg.raw), plan.target, plan.obs_cfg, spec_dict, cfg.seed, cfg.use_stored_obs, cfg.drop_idle_start)
+    main = EpisodeRenderer(*worker_args)
     if cfg.use_stored_obs:
         from bagbc.convert.stored import check_cameras
 
-        check_cameras(main.cameras(), cfg.obs, obs_cfg.camera)
-
+        check_cameras(main.cameras(), cfg.obs, plan.obs_cfg.camera)
     for source in raw.control_modes():
-        check_convertible(source, target, supported_control_modes(main.env))
-    if user is not None:
+        check_convertible(source, plan.target, supported_control_modes(main.env))
+    if plan.user is not None:
         check_nonempty(main.matches(episodes[0]), spec, raw.env_id)
     raw_sha = file_sha256(cfg.raw)
-
     procs = min(cfg.procs, len(episodes))
-    objects: list[str] = []
-    writer = None
-    skipped: list[str] = []
-    n_frames = 0
-    dropped = 0
-    matches = None
-    pool = None
+    pool, got = None, None
     try:
         if procs > 1:
             ctx = mp.get_context("spawn")
-            pool = ctx.Pool(procs - 1, initializer=_init_worker,
-                            initargs=(worker_args,))
+            pool = ctx.Pool(procs - 1, initializer=_init_worker, initargs=(worker_args,))
             # the main process's replayer takes every procs-th episode; the pool the rest
             results = _interleave(main, pool, episodes, procs)
         else:
             results = (main.episode(e) for e in episodes)
-        with progress() as bar:
-            task = bar.add_task(f"convert {raw.env_id}", total=len(episodes), info="")
-            for res in results:
-                bar.advance(task)
-                if "skip" in res:
-                    skipped.append(res["skip"])
-                    continue
-                if writer is None:
-                    writer = DatasetWriter(out, 0 if states else obs_cfg.points, res["state"].shape[1],
-                                           res["action"].shape[1], 0 if states else spec.num_groups, cfg.obs.mode)
-                if res["matches"] is not None:
-                    matches = merge_matches(matches, res["matches"])
-                if res["object"] not in objects:
-                    objects.append(res["object"])
-                writer.add_episode(res, res["seed"], res["source_id"], objects.index(res["object"]))
-                dropped += res.get("dropped_idle", 0)
-                n_frames += len(res["action"])
-                bar.update(task, info=f"{n_frames} frames, {n_frames / (time.time() - t0):.1f} frames/s")
-        if writer is None:
-            raise UserError(f"no episode of {cfg.raw} could be converted to {target}: " + "; ".join(skipped[:3]))
-        d = main.describe()
-        manifest = {
-            "env_id": raw.env_id,
-            "task": raw.env_id,
-            "control_mode": target,
-            "source_control_modes": sorted(raw.control_modes()),
-            "collection_action_noise": noise,
-            "sources": [{"path": str(Path(cfg.raw).resolve()), "sha256": raw_sha, "episodes": len(episodes)}],
-            "env_kwargs": main.env_kwargs,
-            "max_episode_steps": raw.max_episode_steps,
-            "obs": obs_cfg.record(),
-            "group_spec": spec_dict,
-            "group_names": list(spec.names) if spec is not None else [],
-            "group_source": group_source,
-            "group_matches": matches,
-            "objects": objects,
-            "seed": cfg.seed,
-            "skipped": skipped,
-            **d,
-        }
-        if cfg.drop_idle_start:  # only then: the manifests of untrimmed conversions stay as they were
-            manifest["dropped_idle_start"] = {"frames": dropped, "tolerance": IDLE_TOL}
-        if obs_source is not None:  # the frames are the file's stored observations, not bagbc's rendering
-            manifest["obs_source"] = obs_source
-        path = writer.finish(manifest, manifest["group_names"])
+        got = _Written(Path(cfg.out), plan, cfg.obs.mode)
+        got.write_all(results, raw.env_id, len(episodes), t0)
+        if got.writer is None:
+            raise UserError(f"no episode of {cfg.raw} could be converted to {plan.target}: " + "; ".join(got.skipped[:3]))
+        manifest = _manifest(cfg, plan, main, got, spec_dict, raw_sha)
+        path = got.writer.finish(manifest, manifest["group_names"])
     except BaseException:
-        if writer is not None:
-            writer.abort()
+        if got is not None and got.writer is not None:
+            got.writer.abort()
         raise
     finally:
         if pool is not None:
@@ -420,12 +393,78 @@ def convert(cfg: ConvertConfig) -> Path:
         raw.close()
     dt = time.time() - t0
     console.print(
-        f"converted {len(episodes) - len(skipped)} episodes, {n_frames} frames in {dt:.1f} s "
-        f"({n_frames / dt:.1f} frames/s) -> {path}"
-        + (f"; skipped {len(skipped)}" if skipped else "")
-        + (f"; dropped {dropped} idle leading frames" if cfg.drop_idle_start else "")
+        f"converted {len(episodes) - len(got.skipped)} episodes, {got.frames} frames in {dt:.1f} s "
+        f"({got.frames / dt:.1f} frames/s) -> {path}"
+        + (f"; skipped {len(got.skipped)}" if got.skipped else "")
+        + (f"; dropped {got.dropped} idle leading frames" if cfg.drop_idle_start else "")
     )
     return path
+
+
+class _Written:
+    """The episodes written so far: the dataset writer (made at the first episode), the objects in
+    order of first appearance, the skipped episodes, the frames, the dropped idle frames, the masks' matches."""
+
+    def __init__(self, out: Path, plan: _Plan, mode: str):
+        self.out, self.plan, self.mode = out, plan, mode
+        self.writer, self.objects, self.skipped = None, [], []
+        self.frames = self.dropped = 0
+        self.matches = None
+
+    def write_all(self, results, env_id: str, total: int, t0: float) -> None:
+        from bagbc.data.format import DatasetWriter
+        from bagbc.progress import progress
+        from bagbc.sim.usergroups import merge_matches
+
+        states, spec = self.mode == "state", self.plan.spec
+        with progress() as bar:
+            task = bar.add_task(f"convert {env_id}", total=total, info="")
+            for res in results:
+                bar.advance(task)
+                if "skip" in res:
+                    self.skipped.append(res["skip"])
+                    continue
+                if self.writer is None:
+                    self.writer = DatasetWriter(self.out, 0 if states else self.plan.obs_cfg.points,
+                                                res["state"].shape[1], res["action"].shape[1],
+                                                0 if states else spec.num_groups, self.mode)
+                if res["matches"] is not None:
+                    self.matches = merge_matches(self.matches, res["matches"])
+                if res["object"] not in self.objects:
+                    self.objects.append(res["object"])
+                self.writer.add_episode(res, res["seed"], res["source_id"], self.objects.index(res["object"]))
+                self.dropped += res.get("dropped_idle", 0)
+                self.frames += len(res["action"])
+                bar.update(task, info=f"{self.frames} frames, {self.frames / (time.time() - t0):.1f} frames/s")
+
+
+def _manifest(cfg: ConvertConfig, plan: _Plan, main, got: _Written, spec_dict, raw_sha: str) -> dict:
+    """The dataset's manifest.json: where its frames came from and how they were observed."""
+    raw, spec = plan.raw, plan.spec
+    manifest = {
+        "env_id": raw.env_id,
+        "task": raw.env_id,
+        "control_mode": plan.target,
+        "source_control_modes": sorted(raw.control_modes()),
+        "collection_action_noise": plan.noise,
+        "sources": [{"path": str(Path(cfg.raw).resolve()), "sha256": raw_sha, "episodes": len(plan.episodes)}],
+        "env_kwargs": main.env_kwargs,
+        "max_episode_steps": raw.max_episode_steps,
+        "obs": plan.obs_cfg.record(),
+        "group_spec": spec_dict,
+        "group_names": list(spec.names) if spec is not None else [],
+        "group_source": plan.group_source,
+        "group_matches": got.matches,
+        "objects": got.objects,
+        "seed": cfg.seed,
+        "skipped": got.skipped,
+        **main.describe(),
+    }
+    if cfg.drop_idle_start:  # only then: the manifests of untrimmed conversions stay as they were
+        manifest["dropped_idle_start"] = {"frames": got.dropped, "tolerance": IDLE_TOL}
+    if plan.obs_source is not None:  # the frames are the file's stored observations, not bagbc's rendering
+        manifest["obs_source"] = plan.obs_source
+    return manifest
 
 
 def check_output(out: Path, raw: Path, overwrite: bool) -> None:

@@ -247,49 +247,23 @@ def train_here(cfg: TrainConfig) -> Path:
 
 
 def _train_in(cfg: TrainConfig, run: Path, resuming: bool) -> Path:
+    """Train ``cfg`` into ``run`` (its folder prepared, its lock held): from step 0, or resumed exactly."""
     from bagbc.model.io import save_model
-    from bagbc.progress import console, progress
-    from bagbc.train.checkpoint import save_checkpoint
-    from bagbc.train.data import Prefetcher, TaskStreams, model_meta, open_datasets, to_torch
-    from bagbc.train.learner import Learner
+    from bagbc.progress import console
+    from bagbc.train.data import open_datasets, to_torch
 
     datasets = open_datasets(cfg.data)
     settings = effective_settings(cfg)
     device = select_device(cfg.device)
-    meta = model_meta(datasets)
-    target = None
-    if cfg.teacher is not None:  # distillation: the same learner, the teacher's actions as its target
-        from bagbc.train.teacher import load_teacher
-
-        target = load_teacher(cfg.teacher, meta, device)
-        dagger = ({"dagger_episodes": cfg.dagger_episodes, "dagger_rounds": cfg.dagger_rounds}
-                  if cfg.dagger_episodes else {})
-        meta = {**meta, "distilled_from": {**target.info, **dagger}}
-    torch.manual_seed(cfg.seed)
-    learner = Learner(cfg, settings, datasets, device, target=target)
-    model = learner.model
+    learner, meta, target = _learner(cfg, settings, datasets, device)
     start = _resume(learner, run, meta, device) if resuming else 0
-    extra = {"distilled_from": meta["distilled_from"]} if "distilled_from" in meta else {}
-    saved_config = {**config_dict(cfg), "data": [str(Path(p).resolve()) for p in cfg.data]}
-    write_text_atomic(run / "run.json", json.dumps({
-        "config": saved_config,
-        "resolved": dataclasses.asdict(settings),
-        "model_config": model.cfg.to_dict(),
-        "parameters_per_member": model.num_parameters(),
-        "device": str(device),
-        "datasets": meta["datasets"],
-        **extra,
-    }, indent=1))
-
-    val_datasets = open_datasets(cfg.val_data) if cfg.val_data else None
-    streams = TaskStreams(datasets, settings.members, cfg.seed, settings.bootstrap, settings.val_fraction,
-                          member_offset=cfg.first_member, task_sampling=settings.task_sampling,
-                          val_datasets=val_datasets)
+    saved_config = _write_run_json(cfg, run, settings, learner, device, meta)
+    segments = _Segments(cfg, settings, run, datasets, learner.model, meta, target, device)
     if settings.val_fraction > 0:
-        held = sum(len(v) for v in streams.val_frames)
+        held = sum(len(v) for v in segments.streams.val_frames)
         console.print(f"validation: {held} frames of held-out episodes ({settings.val_fraction:.0%} of each dataset's "
                       "episodes), not trained on; --val-fraction 0 trains on all, --val-data validates apart")
-    val = streams.val_batch()
+    val = segments.streams.val_batch()
     val = to_torch(val, device) if val is not None else None
     wandb = None
     if cfg.wandb is not None:
@@ -302,51 +276,120 @@ def _train_in(cfg: TrainConfig, run: Path, resuming: bool) -> Path:
         from bagbc.evaluate.periodic import PeriodicEval
 
         evaluator = PeriodicEval(meta, cfg.eval_episodes, device, seed=cfg.seed)
+    finished = False
+    try:
+        _steps(cfg, settings, run, learner, segments, start, val, log, evaluator, meta,
+               _best_success(run) if resuming else None)
+        finished = True
+    finally:
+        log.close(ok=finished)
+    save_model(learner.model, run / "model", {**meta, "step": settings.steps})
+    what = f"distilled {meta['distilled_from']['path']} into" if target is not None else "trained"
+    console.print(f"{what} {settings.members} member(s) x {settings.steps} steps -> {run / 'model'}")
+    return run
 
-    # DAgger (distillation only): from each round's first step on, that round's frames join the pool
-    rounds = cfg.dagger_rounds if target is not None and cfg.dagger_episodes > 0 else 0
-    if rounds:
-        from bagbc.train.dagger import round_starts
 
-        bounds = round_starts(settings.steps, rounds) + [settings.steps]
-    else:
-        bounds = [0, settings.steps]
+def _learner(cfg: TrainConfig, settings, datasets, device):
+    """The learner (seeded), the model's metadata and, when distilling, the teacher's target."""
+    from bagbc.train.data import model_meta
+    from bagbc.train.learner import Learner
 
-    def segment(k: int):
-        """The batches of the segment of training steps holding step ``k`` (up to its end)."""
+    meta = model_meta(datasets)
+    target = None
+    if cfg.teacher is not None:  # distillation: the same learner, the teacher's actions as its target
+        from bagbc.train.teacher import load_teacher
+
+        target = load_teacher(cfg.teacher, meta, device)
+        dagger = ({"dagger_episodes": cfg.dagger_episodes, "dagger_rounds": cfg.dagger_rounds}
+                  if cfg.dagger_episodes else {})
+        meta = {**meta, "distilled_from": {**target.info, **dagger}}
+    torch.manual_seed(cfg.seed)
+    return Learner(cfg, settings, datasets, device, target=target), meta, target
+
+
+def _write_run_json(cfg: TrainConfig, run: Path, settings, learner, device, meta: dict) -> dict:
+    """RUN/run.json: the config as given (datasets as absolute paths), the settings it resolved to,
+    the model, the device, the datasets' identities; returns the saved config."""
+    extra = {"distilled_from": meta["distilled_from"]} if "distilled_from" in meta else {}
+    saved_config = {**config_dict(cfg), "data": [str(Path(p).resolve()) for p in cfg.data]}
+    write_text_atomic(run / "run.json", json.dumps({
+        "config": saved_config,
+        "resolved": dataclasses.asdict(settings),
+        "model_config": learner.model.cfg.to_dict(),
+        "parameters_per_member": learner.model.num_parameters(),
+        "device": str(device),
+        "datasets": meta["datasets"],
+        **extra,
+    }, indent=1))
+    return saved_config
+
+
+class _Segments:
+    """The batches of training, segment by segment: one segment, or with DAgger (distillation only)
+    one per round, from whose first step on that round's frames join the pool."""
+
+    def __init__(self, cfg: TrainConfig, settings, run: Path, datasets, model, meta: dict, target, device):
+        from bagbc.train.data import TaskStreams, open_datasets
+
+        self.cfg, self.settings, self.run, self.datasets = cfg, settings, run, datasets
+        self.model, self.meta, self.target, self.device = model, meta, target, device
+        self.val_datasets = open_datasets(cfg.val_data) if cfg.val_data else None
+        self.streams = TaskStreams(datasets, settings.members, cfg.seed, settings.bootstrap, settings.val_fraction,
+                                   member_offset=cfg.first_member, task_sampling=settings.task_sampling,
+                                   val_datasets=self.val_datasets)
+        self.rounds = cfg.dagger_rounds if target is not None and cfg.dagger_episodes > 0 else 0
+        if self.rounds:
+            from bagbc.train.dagger import round_starts
+
+            self.bounds = round_starts(settings.steps, self.rounds) + [settings.steps]
+        else:
+            self.bounds = [0, settings.steps]
+
+    def __call__(self, k: int):
+        """(the prefetcher of the segment holding step ``k``, from ``k`` to its end; the end)."""
+        from bagbc.train.data import Prefetcher, TaskStreams
+
+        cfg, settings, bounds = self.cfg, self.settings, self.bounds
         r = max(j for j in range(len(bounds) - 1) if bounds[j] <= k)
-        cur = streams
-        if rounds:
+        cur = self.streams
+        if self.rounds:
             from bagbc.train.dagger import FramePool, collect_round
 
             got = []
             for j in range(r + 1):
-                path = run / "dagger" / f"round_{j}.npz"
+                path = self.run / "dagger" / f"round_{j}.npz"
                 if not path.exists() and k != bounds[j]:
                     raise UserError(f"{path} is missing: the run cannot resume exactly; start it again")
-                got.append(collect_round(path, target.teacher if j == 0 else model, target, meta, j,
-                                         cfg.dagger_episodes, cfg.dagger_max_steps, device))
-            pools = [FramePool(ds, [g[t] for g in got]) for t, ds in enumerate(datasets)]
+                got.append(collect_round(path, self.target.teacher if j == 0 else self.model, self.target, self.meta,
+                                         j, cfg.dagger_episodes, cfg.dagger_max_steps, self.device))
+            pools = [FramePool(ds, [g[t] for g in got]) for t, ds in enumerate(self.datasets)]
             cur = TaskStreams(pools, settings.members, cfg.seed, settings.bootstrap, settings.val_fraction,
                               member_offset=cfg.first_member, task_sampling=settings.task_sampling,
-                              val_datasets=val_datasets)
+                              val_datasets=self.val_datasets)
         return Prefetcher(cur, settings.batch_size, k, bounds[r + 1]), bounds[r + 1]
 
-    best = _best_success(run) if resuming else None
+
+def _steps(cfg: TrainConfig, settings, run: Path, learner, segments: _Segments, start: int, val, log, evaluator,
+           meta: dict, best) -> None:
+    """The training steps from ``start``: metrics every --log-every, checkpoints every --checkpoint-every."""
+    from bagbc.progress import progress
+    from bagbc.train.checkpoint import save_checkpoint
+    from bagbc.train.data import to_torch
+
+    model, device = learner.model, segments.device
     model.train()
     samples_per_step = settings.members * settings.batch_size
     t_last, k_last = time.perf_counter(), start
     loss_acc, n_acc = 0.0, 0
     prefetch = None
-    finished = False
     try:
-        prefetch, stop = segment(start)
+        prefetch, stop = segments(start)
         with progress() as bar:
             task_bar = bar.add_task(f"train {run.name}", total=settings.steps, completed=start, info="")
             for k in range(start, settings.steps):
                 if k == stop:  # the next DAgger round
                     prefetch.close()
-                    prefetch, stop = segment(k)
+                    prefetch, stop = segments(k)
                 out = learner.train_on_batch(to_torch(prefetch.get(k), device), k)
                 loss_acc += out["loss"]
                 n_acc += 1
@@ -367,12 +410,6 @@ def _train_in(cfg: TrainConfig, run: Path, resuming: bool) -> Path:
                 bar.advance(task_bar)  # after the step's metrics: a log file's line carries them
                 if step % cfg.checkpoint_every == 0 or step == settings.steps:
                     save_checkpoint(run, step, model, learner.optimizer, learner.scheduler, meta, keep=cfg.keep)
-        finished = True
     finally:
         if prefetch is not None:
             prefetch.close()
-        log.close(ok=finished)
-    save_model(model, run / "model", {**meta, "step": settings.steps})
-    what = f"distilled {meta['distilled_from']['path']} into" if target is not None else "trained"
-    console.print(f"{what} {settings.members} member(s) x {settings.steps} steps -> {run / 'model'}")
-    return run
