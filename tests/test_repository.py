@@ -63,3 +63,15 @@ def test_the_readme_headline_is_the_records_table():
     records = [json.loads((ROOT / "results" / n / "study.json").read_text()) for n in ("cabinets", "mobile")]
     assert block == headline(records)
     assert len(text.splitlines()) <= 250
+
+
+def test_no_function_in_the_library_is_longer_than_60_lines():
+    """A function does one step; a longer one is split along the steps it already comments."""
+    import ast
+
+    long = []
+    for path in sorted((ROOT / "src" / "bagbc").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.end_lineno - node.lineno >= 60:
+                long.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name} ({node.end_lineno - node.lineno + 1} lines)")
+    assert not long, long

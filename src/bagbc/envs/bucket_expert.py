@@ -147,80 +147,88 @@ def _gap(points: np.ndarray, base: np.ndarray, h: np.ndarray, hp: np.ndarray, wi
     return float(ahead[band].min()) - BASE_HALF if band.any() else 1.0
 
 
+def _platform(s: dict, h: np.ndarray, hp: np.ndarray) -> dict:
+    """Where the bucket is against the platform: the offset to its centre (from the tool once held:
+    the bucket swings under it, the tool does not), the base's gap to it and whether it blocks the
+    base, and whether the bucket is over it (at its centre, or the base stopped by it with the bucket
+    well inside its edge, or already lowered near its top inside the edge: else the lowered bucket,
+    drifting past OVER_TOL, is lifted again and the tool bounces between the two goals)."""
+    tcp, top = s["tcp_p"], s["platform_top"]
+    bottom = float(s["bucket"][2])  # the bucket's origin is its bottom's underside
+    to_centre = s["platform"][:2] - (tcp[:2] if EMPTY_Q < s["finger"] < CLOSED_Q else s["bucket"][:2])
+    gap = _gap(s["platform_outline"], s["base"], h, hp, BASE_WIDTH + SIDE_MARGIN)
+    blocked = gap < FACE_CLEARANCE + 0.01
+    c = s["platform_corners"]  # the bucket's centre inside the platform's edge, in the platform's frame
+    ex, ey = (c[4] - c[0])[:2], (c[2] - c[0])[:2]
+    local = np.array([to_centre @ ex / np.linalg.norm(ex), to_centre @ ey / np.linalg.norm(ey)])
+    inside = s["platform_half"] - float(np.abs(local).max())
+    over = (float(np.linalg.norm(to_centre)) < OVER_TOL or (blocked and inside > s["rim"] + SET_TOL)
+            or (bottom < top + LIFT_MARGIN / 2 and inside > s["rim"]))
+    return dict(to_centre=to_centre, gap=gap, blocked=blocked, over=over, lifted=bottom > top + 0.01)
+
+
+def _carry(s: dict, p: dict, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Holding the bar: the tool's goal (lifted, or set down over the platform) and the base's velocity."""
+    tcp, top = s["tcp_p"], s["platform_top"]
+    v_world = np.zeros(2)
+    if p["over"]:  # set it down: the tool to where the bottom rests on the platform
+        return np.array([tcp[0], tcp[1], top + s["grip_height"] - GRASP_DEPTH - 0.02]), v_world
+    goal = np.array([tcp[0], tcp[1], top + LIFT_MARGIN + s["grip_height"] - GRASP_DEPTH])
+    if p["lifted"] and p["blocked"]:  # the base can go no nearer: reach on
+        goal[:2] += p["to_centre"]
+    if p["lifted"]:  # clear of the platform: carry
+        v_world = CARRY_GAIN * p["to_centre"]
+        sp = float(np.linalg.norm(v_world))
+        if sp > MAX_CARRY:
+            v_world *= MAX_CARRY / sp
+        # change the base's velocity by at most CARRY_DV a step: a hanging bucket swings
+        dv = v_world - s["base_vel"]
+        n = float(np.linalg.norm(dv))
+        if n > CARRY_DV:
+            v_world = s["base_vel"] + dv * (CARRY_DV / n)
+        fwd, fwd_cap = float(v_world @ h), BASE_GAIN * (p["gap"] - FACE_CLEARANCE)
+        if fwd > fwd_cap:
+            v_world = v_world + (fwd_cap - fwd) * h
+    return goal, v_world
+
+
+def _reach(s: dict, closing: np.ndarray, along_axis: np.ndarray, bx: np.ndarray, h: np.ndarray, hp: np.ndarray):
+    """Not holding yet: the tool's goal (above the grip until lined up across the bar, then onto
+    it), the gripper, the base's velocity toward its reach pose and its turn to face the bucket's x-axis."""
+    base, grasp = s["base"], s["grip"] - np.array([0.0, 0.0, GRASP_DEPTH])
+    err = grasp - s["tcp_p"]
+    # errors across the bar (the fingers' closing axis), along it and up
+    across, along = abs(float(err @ closing)), abs(float(err @ along_axis))
+    gripper = 1.0
+    if across < GRASP_TOL and along < ALONG_TOL and abs(float(err[2])) < GRASP_TOL:
+        goal, gripper = grasp, -1.0
+    else:
+        misalign = max(across / ALIGN_TOL, along / (2 * ALONG_TOL))
+        goal = grasp + np.array([0.0, 0.0, PREGRASP_UP * float(np.clip(misalign - 0.5, 0.0, 1.0))])
+    e = s["grip"][:2] - REACH_AHEAD * h - REACH_SIDE * hp - base[:2]
+    bgap = _gap(s["points"], base, h, hp, BASE_WIDTH + SIDE_MARGIN)
+    fwd = min(BASE_GAIN * float(e @ h), BASE_GAIN * (bgap - FACE_CLEARANCE - LATERAL_BACKOFF * abs(float(e @ hp))))
+    v_world = (np.clip(fwd, -MAX_APPROACH, MAX_APPROACH) * h
+               + np.clip(BASE_GAIN * float(e @ hp), -MAX_APPROACH, MAX_APPROACH) * hp)
+    heading = bx[:2] if bx[:2] @ h >= 0 else -bx[:2]
+    turn = YAW_GAIN * wrap_angle(float(np.arctan2(heading[1], heading[0])) - base[2])
+    return goal, gripper, v_world, turn
+
+
 def expert_action(s: dict) -> np.ndarray:
     """The expert's ``pd_joint_delta_pos`` action (20,) for one state read by :func:`read_state`."""
-    base = s["base"]
-    yaw = base[2]
     a, h, hp = start_action(s, TORSO_LIFT)
     bx = np.array([s["bucket_x"][0], s["bucket_x"][1], 0.0])
     bx /= max(np.linalg.norm(bx), 1e-6)
     closing = bx if bx @ s["tcp_R"][:, 1] >= 0 else -bx
     approach = np.array([0.0, 0.0, -1.0])
     goal_R = np.stack([np.cross(closing, approach), closing, approach], axis=1)
-    grasp = s["grip"] - np.array([0.0, 0.0, GRASP_DEPTH])
     tcp = s["tcp_p"]
-    err = grasp - tcp
-    # closed on something at the grip: the bar
-    holding = EMPTY_Q < s["finger"] < CLOSED_Q
-    top = s["platform_top"]
-    bottom = float(s["bucket"][2])  # the bucket's origin is its bottom's underside
-    # where the bucket hangs from: the tool (the bucket swings under it; the tool does not)
-    to_centre = s["platform"][:2] - (tcp[:2] if EMPTY_Q < s["finger"] < CLOSED_Q else s["bucket"][:2])
-    dist = float(np.linalg.norm(to_centre))
-    gap = _gap(s["platform_outline"], base, h, hp, BASE_WIDTH + SIDE_MARGIN)
-    blocked = gap < FACE_CLEARANCE + 0.01
-    # how far the bucket's centre lies inside the platform's edge (in the platform's frame)
-    c = s["platform_corners"]
-    ex = (c[4] - c[0])[:2]
-    ey = (c[2] - c[0])[:2]
-    local = np.array([to_centre @ ex / np.linalg.norm(ex), to_centre @ ey / np.linalg.norm(ey)])
-    inside = s["platform_half"] - float(np.abs(local).max())
-    # over the platform: at its centre, or the base stopped by it with the bucket well inside its
-    # edge, or already lowered near its top inside the edge (else the lowered bucket, drifting past
-    # OVER_TOL, is lifted again and the tool bounces between the two goals)
-    over = (dist < OVER_TOL or (blocked and inside > s["rim"] + SET_TOL)
-            or (bottom < top + LIFT_MARGIN / 2 and inside > s["rim"]))
-    gripper = 1.0
-    v_world, turn = np.zeros(2), 0.0
+    holding = EMPTY_Q < s["finger"] < CLOSED_Q  # closed on something at the grip: the bar
     if holding:
-        gripper = -1.0
-        lift_z = top + LIFT_MARGIN + s["grip_height"] - GRASP_DEPTH
-        if over:  # set it down: the tool to where the bottom rests on the platform
-            goal = np.array([tcp[0], tcp[1], top + s["grip_height"] - GRASP_DEPTH - 0.02])
-        else:
-            goal = np.array([tcp[0], tcp[1], lift_z])
-            if bottom > top + 0.01 and blocked and not over:  # the base can go no nearer: reach on
-                goal[:2] += to_centre
-            if bottom > top + 0.01 and not over:  # clear of the platform: carry
-                v_world = CARRY_GAIN * to_centre
-                sp = float(np.linalg.norm(v_world))
-                if sp > MAX_CARRY:
-                    v_world *= MAX_CARRY / sp
-                # change the base's velocity by at most CARRY_DV a step: a hanging bucket swings
-                dv = v_world - s["base_vel"]
-                n = float(np.linalg.norm(dv))
-                if n > CARRY_DV:
-                    v_world = s["base_vel"] + dv * (CARRY_DV / n)
-                fwd = float(v_world @ h)
-                fwd_cap = BASE_GAIN * (gap - FACE_CLEARANCE)
-                if fwd > fwd_cap:
-                    v_world = v_world + (fwd_cap - fwd) * h
+        (goal, v_world), gripper, turn = _carry(s, _platform(s, h, hp), h), -1.0, 0.0
     else:
-        # errors across the bar (the fingers' closing axis), along it and up
-        across, along = abs(float(err @ closing)), abs(float(err @ goal_R[:, 0]))
-        if across < GRASP_TOL and along < ALONG_TOL and abs(float(err[2])) < GRASP_TOL:
-            goal, gripper = grasp, -1.0
-        else:
-            misalign = max(across / ALIGN_TOL, along / (2 * ALONG_TOL))
-            goal = grasp + np.array([0.0, 0.0, PREGRASP_UP * float(np.clip(misalign - 0.5, 0.0, 1.0))])
-        want = s["grip"][:2] - REACH_AHEAD * h - REACH_SIDE * hp
-        e = want - base[:2]
-        bgap = _gap(s["points"], base, h, hp, BASE_WIDTH + SIDE_MARGIN)
-        fwd = min(BASE_GAIN * float(e @ h), BASE_GAIN * (bgap - FACE_CLEARANCE - LATERAL_BACKOFF * abs(float(e @ hp))))
-        v_world = (np.clip(fwd, -MAX_APPROACH, MAX_APPROACH) * h
-                   + np.clip(BASE_GAIN * float(e @ hp), -MAX_APPROACH, MAX_APPROACH) * hp)
-        heading = bx[:2] if bx[:2] @ h >= 0 else -bx[:2]
-        turn = YAW_GAIN * wrap_angle(float(np.arctan2(heading[1], heading[0])) - yaw)
+        goal, gripper, v_world, turn = _reach(s, closing, goal_R[:, 0], bx, h, hp)
     step = goal - tcp
     if tcp[2] < goal[2] - 0.03 and not holding:  # below the goal: rise first
         step[:2] *= 0.3

@@ -68,6 +68,39 @@ def _add_handle(link, spec: CabinetSpec, h) -> None:
         _box(link, (post_x, 0, 0), (post_len / 2, h.length / 2, 0.003), c)
 
 
+def _drawer(link, spec: CabinetSpec, part) -> np.ndarray:
+    """A drawer on its prismatic joint: the front plate and an open tray behind it; returns the
+    joint's origin in the body (the front plate's centre)."""
+    w, h = part.size
+    origin = np.array(part.center)
+    q = _q_axis("-x")
+    link.set_joint_properties("prismatic", limits=[[0.0, spec.joint_range]],
+                              pose_in_parent=sapien.Pose(p=origin, q=q), pose_in_child=sapien.Pose(q=q),
+                              damping=spec.damping)
+    _box(link, (0, 0, 0), (FRONT / 2, w / 2, h / 2), spec.front_color)  # front plate
+    tray_d, tray_h, zb, x0, tc = part.depth - 0.01, h * 0.8, -h / 2 + 0.006, FRONT / 2, spec.body_color
+    _box(link, (x0 + tray_d / 2, 0, zb), (tray_d / 2, w / 2 - 0.006, 0.005), tc, True)  # tray bottom
+    for y in (w / 2 - 0.008, -w / 2 + 0.008):
+        _box(link, (x0 + tray_d / 2, y, zb + tray_h / 2), (tray_d / 2, 0.005, tray_h / 2), tc)
+    _box(link, (x0 + tray_d - 0.005, 0, zb + tray_h / 2), (0.005, w / 2 - 0.006, tray_h / 2), tc)
+    return origin
+
+
+def _door(link, spec: CabinetSpec, part) -> np.ndarray:
+    """A door plate on its revolute joint; returns the hinge axis's origin in the body (the plate's
+    back edge on its hinge side)."""
+    w, h = part.size
+    origin = np.array([part.center[0] + FRONT / 2, part.center[1] + (w / 2 if part.hinge == "left" else -w / 2),
+                       part.center[2]])
+    q = _q_axis("-z" if part.hinge == "left" else "+z")
+    link.set_joint_properties("revolute", limits=[[0.0, spec.joint_range]],
+                              pose_in_parent=sapien.Pose(p=origin, q=q), pose_in_child=sapien.Pose(q=q),
+                              damping=spec.damping)
+    yc = -w / 2 if part.hinge == "left" else w / 2
+    _box(link, (-FRONT / 2, yc, 0), (FRONT / 2, w / 2, h / 2), spec.front_color)
+    return origin
+
+
 def build_cabinet(scene, spec: CabinetSpec, name: str, scene_idx: int):
     """Builds the articulation in one sub-scene; returns (articulation, part links, handle links)."""
     b = scene.create_articulation_builder()
@@ -92,34 +125,7 @@ def build_cabinet(scene, spec: CabinetSpec, name: str, scene_idx: int):
         link = b.create_link_builder(body)
         link.set_name(f"part{i}")
         link.set_joint_name(f"joint{i}")
-        w, h = part.size
-        fc = spec.front_color
-        if spec.kind == "drawer":
-            origin = np.array(part.center)  # the front plate's centre
-            q = _q_axis("-x")
-            link.set_joint_properties("prismatic", limits=[[0.0, spec.joint_range]],
-                                      pose_in_parent=sapien.Pose(p=origin, q=q), pose_in_child=sapien.Pose(q=q),
-                                      damping=spec.damping)
-            _box(link, (0, 0, 0), (FRONT / 2, w / 2, h / 2), fc)  # front plate
-            tray_d = part.depth - 0.01
-            tray_h = h * 0.8
-            zb = -h / 2 + 0.006
-            x0 = FRONT / 2
-            tc = spec.body_color
-            _box(link, (x0 + tray_d / 2, 0, zb), (tray_d / 2, w / 2 - 0.006, 0.005), tc, True)  # tray bottom
-            for y in (w / 2 - 0.008, -w / 2 + 0.008):
-                _box(link, (x0 + tray_d / 2, y, zb + tray_h / 2), (tray_d / 2, 0.005, tray_h / 2), tc)
-            _box(link, (x0 + tray_d - 0.005, 0, zb + tray_h / 2), (0.005, w / 2 - 0.006, tray_h / 2), tc)
-        else:
-            # hinge axis: the door plate's back edge on its hinge side
-            origin = np.array([part.center[0] + FRONT / 2, part.center[1] + (w / 2 if part.hinge == "left" else -w / 2),
-                               part.center[2]])
-            q = _q_axis("-z" if part.hinge == "left" else "+z")
-            link.set_joint_properties("revolute", limits=[[0.0, spec.joint_range]],
-                                      pose_in_parent=sapien.Pose(p=origin, q=q), pose_in_child=sapien.Pose(q=q),
-                                      damping=spec.damping)
-            yc = -w / 2 if part.hinge == "left" else w / 2
-            _box(link, (-FRONT / 2, yc, 0), (FRONT / 2, w / 2, h / 2), fc)
+        origin = _drawer(link, spec, part) if spec.kind == "drawer" else _door(link, spec, part)
         handle = b.create_link_builder(link)
         handle.set_name(f"handle{i}")
         handle.set_joint_name(f"handlejoint{i}")

@@ -131,7 +131,6 @@ def evaluate_model(policy, env_id: str, split: str, episodes: int, rounds: list[
     from bagbc.evaluate.rollout import run_episodes
     from bagbc.progress import progress
     from bagbc.envs.make import check_env_id
-    from bagbc.tasks import get_task, split_env_ids
 
     check_env_id(env_id)
     meta, model = policy.meta, policy.model
@@ -139,15 +138,7 @@ def evaluate_model(policy, env_id: str, split: str, episodes: int, rounds: list[
     task = env_id
     check_args(EvalConfig(model=Path("."), episodes=episodes, seeds=list(rounds), max_steps=max_steps,
                           num_envs=num_envs, video=video))
-    splits_avail = get_task(env_id).splits
-    if not splits_avail:
-        if split != "all":
-            raise UserError(f"{env_id} has no object splits; --split {split} applies to: {', '.join(split_env_ids())}")
-        splits = ["all"]
-    else:
-        if split != "all" and split not in splits_avail:
-            raise UserError(f"{env_id} has the splits {', '.join(splits_avail)}, not '{split}'")
-        splits = list(splits_avail) if split == "all" else [split]
+    splits = _splits(env_id, split)
     seeds = episode_seeds(rounds, episodes)
     check_seeds(meta, task, seeds, allow_seed_overlap)
     steps = max_steps or default_max_steps(meta, task)
@@ -165,9 +156,7 @@ def evaluate_model(policy, env_id: str, split: str, episodes: int, rounds: list[
 
         for sp in splits:
             spec = policy.env_spec(steps, split=None if sp == "all" else sp)
-            known = get_task(env_id).objects(sp)
-            if objects and known and objects > len(known):
-                raise UserError(f"--objects {objects}: the {sp} split of {env_id} has only {len(known)} objects")
+            _check_objects(env_id, sp, objects)
             assigned = balanced_objects(episodes, objects) if balanced and sp != "all" else None
             for r in rounds:
                 if runner is not None:  # another backend, chosen by the command layer (Ray)
@@ -177,22 +166,56 @@ def evaluate_model(policy, env_id: str, split: str, episodes: int, rounds: list[
                     eps, tm = run_episodes(policy, spec, seeds[r], num_envs,
                                            video_first=video if r == rounds[0] else 0, on_episode=on_episode,
                                            until_success=until_success, objects=assigned)
-                for e in eps:
-                    e.update(split=sp, round=r)
-                    frames = e.pop("video", None)
-                    if frames and video_dir is not None:
-                        _save_video(frames, video_dir / f"{sp}-seed{e['seed']}.mp4")
-                all_eps.extend(eps)
+                all_eps.extend(_labelled(eps, sp, r, video_dir))
                 for k in timing:
                     timing[k] += tm[k]
     timing["steps_per_s"] = timing["env_steps"] / max(timing["seconds"], 1e-9)
-    obs = meta.get("obs") or {}  # how the env rendered its point clouds, as the data was made; None: states
-    pc = obs.get("mode", "pointcloud") == "pointcloud"
-    render = f"{obs.get('render', 'fast')}, {obs.get('shading', 'lit')}" if pc else None
     return {"env_id": env_id, "task": task, "split": split, "max_steps": steps, "num_envs": num_envs,
-            "until_success": until_success, "balanced": bool(balanced), "objects": objects, "render": render,
+            "until_success": until_success, "balanced": bool(balanced), "objects": objects, "render": _rendering(meta),
             "rounds": rounds, "episodes_per_round": episodes, "summary": summarize(all_eps), "timing": timing,
             "members": model.cfg.members, "episodes": all_eps}
+
+
+def _check_objects(env_id: str, split: str, objects: int | None) -> None:
+    """--objects N takes the split's first N objects: there must be as many."""
+    from bagbc.tasks import get_task
+
+    known = get_task(env_id).objects(split)
+    if objects and known and objects > len(known):
+        raise UserError(f"--objects {objects}: the {split} split of {env_id} has only {len(known)} objects")
+
+
+def _labelled(eps: list[dict], split: str, rnd: int, video_dir: Path | None) -> list[dict]:
+    """The episodes of one split and seed round, labelled so; their videos written to ``video_dir``."""
+    for e in eps:
+        e.update(split=split, round=rnd)
+        frames = e.pop("video", None)
+        if frames and video_dir is not None:
+            _save_video(frames, video_dir / f"{split}-seed{e['seed']}.mp4")
+    return eps
+
+
+def _splits(env_id: str, split: str) -> list[str]:
+    """The object splits ``--split`` names for ``env_id`` ("all": each of them, or the one "all" of
+    a task without splits)."""
+    from bagbc.tasks import get_task, split_env_ids
+
+    avail = get_task(env_id).splits
+    if not avail:
+        if split != "all":
+            raise UserError(f"{env_id} has no object splits; --split {split} applies to: {', '.join(split_env_ids())}")
+        return ["all"]
+    if split != "all" and split not in avail:
+        raise UserError(f"{env_id} has the splits {', '.join(avail)}, not '{split}'")
+    return list(avail) if split == "all" else [split]
+
+
+def _rendering(meta: dict) -> str | None:
+    """How the env rendered its point clouds, as the policy's data was made (None: state observations)."""
+    obs = meta.get("obs") or {}
+    if obs.get("mode", "pointcloud") != "pointcloud":
+        return None
+    return f"{obs.get('render', 'fast')}, {obs.get('shading', 'lit')}"
 
 
 def _save_video(frames: list, path: Path) -> None:

@@ -16,6 +16,29 @@ from bagbc.evaluate.envs import ProcessEnvs
 from bagbc.policy import EnvSpec, Policy
 
 
+def _new_episode(index: int, seed: int, obj: str, video: bool) -> dict:
+    """The record of an episode just reset: what results.json keeps of it, filled step by step."""
+    return {"index": index, "seed": int(seed), "object": obj, "return": 0.0, "length": 0, "success_once": False,
+            "success_at_end": False, "spread": [], "video": [] if video else None}
+
+
+def _record_step(ep: dict, r: dict, spread: float, max_steps: int, until_success: bool) -> bool:
+    """One env step into its episode's record; True when the episode ends with it (the step limit,
+    or with ``until_success`` its first success)."""
+    ep["return"] += r["reward"]
+    ep["length"] += 1
+    ep["success_once"] |= r["success"]
+    ep["success_at_end"] = r["success"]
+    ep["spread"].append(spread)
+    if ep["video"] is not None and "image" in r:
+        ep["video"].append(r["image"])
+    if ep["length"] >= max_steps or (until_success and r["success"]):
+        ep["disagreement"] = float(np.mean(ep["spread"]))
+        ep["spread"] = [float(f"{v:.4g}") for v in ep["spread"]]  # per step, 4 digits (results.json)
+        return True
+    return False
+
+
 def run_episodes(
     policy: Policy,
     spec: EnvSpec,
@@ -35,21 +58,17 @@ def run_episodes(
         raise ValueError("objects must name one object per episode seed")
     envs = ProcessEnvs(spec, num_envs, render_first=min(video_first, num_envs) if video_first else 0)
     pending = [(k, s, None if objects is None else objects[k]) for k, s in enumerate(seeds)]
-    active: dict[int, dict] = {}
+    active: dict[int, dict] = {}  # env -> its episode's record; frames: env -> its last observed frame
     frames: dict[int, dict] = {}
     results: dict[int, dict] = {}
-    steps_done = 0
-    t_policy = 0.0
-    t0 = time.perf_counter()
+    steps_done, t_policy, t0 = 0, 0.0, time.perf_counter()
 
     def start(i: int) -> None:
         k, seed, obj = pending.pop(0)
         out = envs.reset(i, seed, obj)
         policy.check(out["action_dim"], out["layout"], out["control_mode"])
         frames[i] = out["frame"]
-        active[i] = {"index": k, "seed": int(seed), "object": out["object"], "return": 0.0, "length": 0,
-                     "success_once": False, "success_at_end": False, "spread": [],
-                     "video": [] if (video_first and k < video_first and i < video_first) else None}
+        active[i] = _new_episode(k, seed, out["object"], bool(video_first and k < video_first and i < video_first))
 
     try:
         for i in range(num_envs):
@@ -67,27 +86,16 @@ def run_episodes(
             res = envs.step({i: actions[j] for j, i in enumerate(ids)})
             steps_done += len(ids)
             for j, i in enumerate(ids):
-                ep, r = active[i], res[i]
-                frames[i] = r["frame"]
-                ep["return"] += r["reward"]
-                ep["length"] += 1
-                ep["success_once"] |= r["success"]
-                ep["success_at_end"] = r["success"]
-                ep["spread"].append(float(spread[j]))
-                if ep["video"] is not None and "image" in r:
-                    ep["video"].append(r["image"])
-                if ep["length"] >= spec.max_steps or (until_success and r["success"]):
-                    ep["disagreement"] = float(np.mean(ep["spread"]))
-                    ep["spread"] = [float(f"{v:.4g}") for v in ep["spread"]]  # per step, 4 digits (results.json)
+                frames[i] = res[i]["frame"]
+                if _record_step(active[i], res[i], float(spread[j]), spec.max_steps, until_success):
+                    ep = active.pop(i)
                     results[ep["index"]] = ep
                     if on_episode is not None:
                         on_episode(ep)
-                    del active[i]
                     if pending:
                         start(i)
     finally:
         envs.close()
     wall = time.perf_counter() - t0
-    return [results[k] for k in sorted(results)], {"env_steps": steps_done, "seconds": wall,
-                                                   "policy_seconds": t_policy,
-                                                   "steps_per_s": steps_done / max(wall, 1e-9)}
+    timing = {"env_steps": steps_done, "seconds": wall, "policy_seconds": t_policy}
+    return [results[k] for k in sorted(results)], {**timing, "steps_per_s": steps_done / max(wall, 1e-9)}

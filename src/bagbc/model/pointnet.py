@@ -95,15 +95,8 @@ class GroupedPointNets(nn.Module):
     def forward(self, xyz, rgb, group, state):
         """Inputs carry D = M (each member its own batch) or D = 1 (one batch shared by all
         members, as at inference): then each group's points go through all members at once."""
-        D, B, P, _ = xyz.shape
         W1, W2, b2 = self.l1.weight, self.l2.weight, self.l2.bias  # W1 (M, NP, 9+S, H)
         M = W1.shape[0]
-        shared = D == 1 and M > 1
-        K = self.C + 1
-        NP = self.NP
-        H = self.hidden
-        half = H // 2
-        dev = xyz.device
         counts, means = self._group_stats(xyz, group)
         w_loc = W1[:, :, :6]  # applies to [xyz, rgb]
         w_mean = W1[:, :, 6:9] - W1[:, :, :3]  # (xyz - mean) . Wx + mean . Wm
@@ -115,22 +108,33 @@ class GroupedPointNets(nn.Module):
         x6 = torch.cat([xyz, rgb], -1)  # (D,B,P,6)
         # The second layer is linear before pooling: its mean half is applied to the mean of the
         # first layer's output (one row per group), so only the max half runs per point.
+        whole = self._whole_cloud(x6, group, c, w_loc, W2, b2)
+        part = self._per_group(x6, group, c, w_loc, W2, b2)
+        tokens = self._tokens(torch.cat([part, whole.unsqueeze(2)], 2))
+        return tokens, (counts > 0).expand(M, -1, -1)
 
-        # whole cloud: dense over every point, a chunk of members at a time (on a CPU, tensors of
-        # one member's size stay in cache; on a GPU all members go at once)
-        n = K
+    def _whole_cloud(self, x6, group, c, w_loc, W2, b2):
+        """The whole cloud's PointNet (M,B,H): dense over every point, a chunk of members at a time
+        (on a CPU, tensors of one member's size stay in cache; on a GPU all members go at once)."""
+        D, B, P, _ = x6.shape
+        M, n, H = w_loc.shape[0], self.C + 1, self.hidden
         valid = group != PAD
         # padding points duplicate a valid point of their sample: the max ignores duplicates
         first = valid.to(torch.uint8).argmax(2, keepdim=True)  # (D,B,1)
-        src = torch.where(valid, torch.arange(P, device=dev).view(1, 1, P), first)
+        src = torch.where(valid, torch.arange(P, device=x6.device).view(1, 1, P), first)
         x6w = x6.gather(2, src.unsqueeze(-1).expand(-1, -1, -1, 6)).expand(M, -1, -1, -1)
-        wmean = (valid.to(xyz.dtype) / valid.sum(2, keepdim=True).clamp(min=1)).unsqueeze(2).expand(M, -1, -1, -1)
-        chunk = M if xyz.is_cuda else max(1, (8 << 20) // max(1, B * P * H))
+        wmean = (valid.to(x6.dtype) / valid.sum(2, keepdim=True).clamp(min=1)).unsqueeze(2).expand(M, -1, -1, -1)
+        chunk = M if x6.is_cuda else max(1, (8 << 20) // max(1, B * P * H))
         # split (not slice) the weights: split's backward concatenates the chunks' grads once
         parts = [t.split(chunk, 0) for t in (x6w, wmean, c[:, :, n], w_loc[:, n], W2[:, n], b2[:, n])]
-        whole = torch.cat([self._whole(*args) for args in zip(*parts)])  # (M,B,H)
+        return torch.cat([self._whole(*args) for args in zip(*parts)])
 
-        # partition groups: sort points by (data row, group, sample): one block per (row, group)
+    def _per_group(self, x6, group, c, w_loc, W2, b2):
+        """Each group's PointNet (M,B,K,H) on its own points only: the points sorted by (data row,
+        group, sample) into one block per (row, group), each block one batched matmul."""
+        D, B, _, _ = x6.shape
+        M, K, NP, H = w_loc.shape[0], self.C + 1, self.NP, self.hidden
+        half, dev, shared = H // 2, x6.device, D == 1 and M > 1
         g = group.long()
         d_idx = torch.arange(D, device=dev).view(D, 1, 1)
         b_idx = torch.arange(B, device=dev).view(1, B, 1)
@@ -139,11 +143,9 @@ class GroupedPointNets(nn.Module):
         seg_len = torch.bincount(key, minlength=D * K * B + 1)[: D * K * B]  # per (d, k, b)
         seg_len_list = seg_len.view(D * K, B).tolist()  # one host sync for the whole loop
         x_sorted = x6.reshape(-1, 6).index_select(0, order)
-        row_key = key.index_select(0, order)
         n_valid = int(sum(map(sum, seg_len_list)))
-        row_key = row_key[:n_valid]
-        seg_start = torch.cumsum(seg_len, 0) - seg_len
-        row_pos = torch.arange(n_valid, device=dev) - seg_start.index_select(0, row_key)
+        row_key = key.index_select(0, order)[:n_valid]
+        row_pos = torch.arange(n_valid, device=dev) - (torch.cumsum(seg_len, 0) - seg_len).index_select(0, row_key)
         if shared:  # every block runs all members: weights per group, members batched
             blocks_w = [(w_loc[:, k], W2[:, k], b2[:, k]) for k in range(K)]
         else:  # one member per block. Separate tensors: unbind's backward stacks their grads once,
@@ -152,22 +154,19 @@ class GroupedPointNets(nn.Module):
             w2_e = W2.reshape(M * NP, H, H).unbind(0)
             b2_e = b2.reshape(M * NP, H).unbind(0)
         c_blk = c[:, :, :K]  # (M,B,K,H)
-        pooled = []
-        start = 0
+        pooled, start, mb = [], 0, M if shared else 1
         for e in range(D * K):
             d, k = divmod(e, K)
-            mb = M if shared else 1
             lengths = seg_len_list[e]
             n_e = sum(lengths)
             if n_e == 0:
-                pooled.append(torch.zeros(mb, B, H, dtype=xyz.dtype, device=dev))
+                pooled.append(torch.zeros(mb, B, H, dtype=x6.dtype, device=dev))
                 continue
             rows = slice(start, start + n_e)
             start += n_e
             sample = row_key[rows] - e * B
             if shared:
-                wl, w2, bb = blocks_w[k]
-                cb = c_blk[:, :, k]  # (M,B,H)
+                (wl, w2, bb), cb = blocks_w[k], c_blk[:, :, k]  # (M,B,H)
             else:
                 p = d * NP + k
                 wl, w2, bb = w_loc_e[p].unsqueeze(0), w2_e[p].unsqueeze(0), b2_e[p].unsqueeze(0)
@@ -185,8 +184,5 @@ class GroupedPointNets(nn.Module):
             mean = torch.baddbmm(bb[:, None, half:], h_mean, w2[:, :, half:])
             pooled.append(torch.where(cnt > 0, torch.cat([mx + bb[:, None, :half], mean], 2), 0.0))
         if shared:
-            part = torch.stack(pooled, 2)  # (M,B,K,H)
-        else:
-            part = torch.cat(pooled).view(M, K, B, H).permute(0, 2, 1, 3)  # (M,B,K,H)
-        tokens = self._tokens(torch.cat([part, whole.unsqueeze(2)], 2))
-        return tokens, (counts > 0).expand(M, -1, -1)
+            return torch.stack(pooled, 2)  # (M,B,K,H)
+        return torch.cat(pooled).view(M, K, B, H).permute(0, 2, 1, 3)  # (M,B,K,H)

@@ -328,7 +328,8 @@ def sources(runs: list[dict]) -> list[str]:
     return out
 
 
-def report(cfg: ReportConfig) -> Path:
+def _loaded_runs(cfg: ReportConfig) -> list[dict]:
+    """The runs named, each once, with the evaluations the report takes from each."""
     if not cfg.runs:
         raise UserError("give at least one run folder")
     seen: dict = {}
@@ -342,6 +343,51 @@ def report(cfg: ReportConfig) -> Path:
         r["chosen"] = choose_evals(r, cfg.eval)
     if cfg.eval is not None and not any(r["chosen"] for r in runs):
         raise UserError(f"no evaluation folder matches --eval {cfg.eval!r}")
+    return runs
+
+
+def _per_object_lines(runs: list[dict]) -> list[str]:
+    """Per run and evaluation, a table of each object's success, return and disagreement."""
+    md = []
+    for r in runs:
+        seen = []
+        for (env, split), ev in sorted(r["chosen"].items()):
+            if any(ev is e for e in seen):
+                continue
+            seen.append(ev)
+            splits = [sp for (e2, sp), ev2 in sorted(r["chosen"].items()) if ev2 is ev]
+            md += [f"**{r['name']}** on {ev['env_id']} (`eval/{ev['source']}`: {ev['max_steps']}-step limit, "
+                   f"{ev['members']} member(s), {ev['timing']['steps_per_s']:.1f} env steps/s):", "",
+                   "| split | object | episodes | success once ± s.e. [95% CI] | success at end | return | ensemble disagreement |",
+                   "|---|---|---|---|---|---|---|"]
+            for split in splits:
+                for obj, o in ev["summary"]["splits"][split]["objects"].items():
+                    p, se, (lo, hi), n = success_stats(o)
+                    md.append(f"| {split} | {obj} | {n} | {p:.3f} ± {se:.3f} [{lo:.2f}, {hi:.2f}] | "
+                              f"{o['success_at_end']:.3f} | {o['return']:.1f} | {o['disagreement']:.4f} |")
+            md.append("")
+    return md
+
+
+def _training_lines(runs: list[dict]) -> list[str]:
+    md = []
+    for r in runs:
+        m = r["metrics"]
+        if m:
+            last = m[-1]
+            val = f", validation loss {last['val_loss']:.4f}" if "val_loss" in last else ""
+            md.append(f"- **{r['name']}**: {r['resolved']['members']} member(s) × {r['resolved']['steps']} steps, "
+                      f"batch {r['resolved']['batch_size']}, {r['parameters_per_member']:,} parameters per member, "
+                      f"final training loss {last['loss']:.4f}{val}, {last['samples_per_s']:.0f} samples/s on {r['device']}.")
+    return md
+
+
+def report(cfg: ReportConfig) -> Path:
+    """OUT/report.md and its plots: the runs compared, per object, the warning, training."""
+    from bagbc.files import write_text_atomic
+    from bagbc.progress import console
+
+    runs = _loaded_runs(cfg)
     out = Path(cfg.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -356,47 +402,17 @@ def report(cfg: ReportConfig) -> Path:
            "Evaluation seeds never appear in the training data (checked by `bagbc eval`).", "",
            "Each figure comes from the run's evaluation with the most episodes of that split (ties: the newest)"
            + (f", among those matching `{cfg.eval}`" if cfg.eval else "") + ":", "", *sources(runs), ""]
-    md += ["## Per object", ""]
-    for r in runs:
-        seen = []
-        for (env, split), ev in sorted(r["chosen"].items()):
-            if any(ev is e for e in seen):
-                continue
-            seen.append(ev)
-            splits = [sp for (e2, sp), ev2 in sorted(r["chosen"].items()) if ev2 is ev]
-            md.append(f"**{r['name']}** on {ev['env_id']} (`eval/{ev['source']}`: {ev['max_steps']}-step limit, "
-                      f"{ev['members']} member(s), {ev['timing']['steps_per_s']:.1f} env steps/s):")
-            md.append("")
-            md.append("| split | object | episodes | success once ± s.e. [95% CI] | success at end | return | ensemble disagreement |")
-            md.append("|---|---|---|---|---|---|---|")
-            for split in splits:
-                for obj, o in ev["summary"]["splits"][split]["objects"].items():
-                    p, se, (lo, hi), n = success_stats(o)
-                    md.append(f"| {split} | {obj} | {n} | {p:.3f} ± {se:.3f} [{lo:.2f}, {hi:.2f}] | "
-                              f"{o['success_at_end']:.3f} | {o['return']:.1f} | {o['disagreement']:.4f} |")
-            md.append("")
+    md += ["## Per object", "", *_per_object_lines(runs)]
     warn = warning_lines(runs)
     if warn:
         md += ["## Disagreement as a warning", "",
                "How well the members' spread predicts that an episode fails: the AUROC of each episode's "
                "maximum and mean spread (1: every failed episode spread more than every successful one; "
                "0.5: no signal; ties count one half).", "", *warn, ""]
-    md += ["## Training", ""]
-    for r in runs:
-        m = r["metrics"]
-        if m:
-            last = m[-1]
-            val = f", validation loss {last['val_loss']:.4f}" if "val_loss" in last else ""
-            md.append(f"- **{r['name']}**: {r['resolved']['members']} member(s) × {r['resolved']['steps']} steps, "
-                      f"batch {r['resolved']['batch_size']}, {r['parameters_per_member']:,} parameters per member, "
-                      f"final training loss {last['loss']:.4f}{val}, {last['samples_per_s']:.0f} samples/s on {r['device']}.")
-    md.append("")
+    md += ["## Training", "", *_training_lines(runs), ""]
     for p in plots:
-        md.append(f"![{p}]({p})")
-        md.append("")
-    (out / "report.md").write_text("\n".join(md))
-    from bagbc.progress import console
-
+        md += [f"![{p}]({p})", ""]
+    write_text_atomic(out / "report.md", "\n".join(md))
     print(comparison_table(runs))
     print("\n".join(sources(runs)))
     console.print(f"report -> {out / 'report.md'}")

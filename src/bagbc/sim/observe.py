@@ -256,21 +256,8 @@ def downsample(
     dev = code.device
     code = code.long()
     u = torch.rand(B, N, generator=generator, device=dev)
-    # rank of each point within its group, in random order
-    order = (code.double() + u.double()).argsort(dim=1)
-    sorted_code = code.gather(1, order)
-    counts = torch.zeros(B, 256, dtype=torch.long, device=dev).scatter_add_(1, code, torch.ones_like(code))
-    starts = counts.cumsum(1) - counts
     pos = torch.arange(N, device=dev).expand(B, N)
-    rank = torch.empty_like(code).scatter_(1, order, pos - starts.gather(1, sorted_code))
-    is_mask = code < num_groups
-    is_bg = code == num_groups
-    # each point's quota tier: a mask's first per_group points, its others, background, none
-    tier = torch.where(
-        is_mask & (rank < per_group),
-        TIER_MASK_QUOTA,
-        torch.where(is_mask, TIER_MASK_EXTRA, torch.where(is_bg, TIER_BACKGROUND, TIER_NONE)),
-    )
+    tier = _tiers(code, u, pos, num_groups, per_group)
     by_tier = (tier.double() + u.double()).argsort(dim=1)  # tier by tier, random within each
     n_quota = (tier == TIER_MASK_QUOTA).sum(1, keepdim=True)
     n_extra = (tier == TIER_MASK_EXTRA).sum(1, keepdim=True)
@@ -293,6 +280,20 @@ def downsample(
         return torch.zeros(B, points, dtype=torch.long, device=dev), valid
     index = torch.where(valid, by_tier.gather(1, take), torch.zeros_like(take))
     return index, valid
+
+
+def _tiers(code: torch.Tensor, u: torch.Tensor, pos: torch.Tensor, num_groups: int, per_group: int) -> torch.Tensor:
+    """Each point's quota tier (B, N): a mask's first ``per_group`` points in the random order ``u``,
+    its other points, background, none (not a candidate)."""
+    order = (code.double() + u.double()).argsort(dim=1)  # group by group, random within each
+    sorted_code = code.gather(1, order)
+    counts = torch.zeros(code.shape[0], 256, dtype=torch.long, device=code.device).scatter_add_(
+        1, code, torch.ones_like(code))
+    starts = counts.cumsum(1) - counts
+    rank = torch.empty_like(code).scatter_(1, order, pos - starts.gather(1, sorted_code))  # rank within its group
+    is_mask = code < num_groups
+    return torch.where(is_mask & (rank < per_group), TIER_MASK_QUOTA,
+                       torch.where(is_mask, TIER_MASK_EXTRA, torch.where(code == num_groups, TIER_BACKGROUND, TIER_NONE)))
 
 
 def _quota_counts(counts: list[int], n_background: int, points: int, per_group: int,

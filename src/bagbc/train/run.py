@@ -33,34 +33,46 @@ RUN_MARKERS = ("run.json", "metrics.jsonl", "checkpoints", "model", "tb")
 
 def prepare_run(cfg: TrainConfig) -> tuple[TrainConfig, Path, bool]:
     """Returns (effective config, run folder, resuming)."""
-    from bagbc.safety import refuse_overlap
-
     check_arguments(cfg)
     if cfg.resume is None:
-        run = Path(cfg.out)
-        inputs = list(cfg.data) + [p for p in (cfg.teacher, cfg.config) if p is not None]
-        if cfg.config is not None and Path(cfg.config).name == "run.json":
-            inputs.append(Path(cfg.config).parent)  # the saved run itself (its evaluations, its model)
-        refuse_overlap(run, inputs)
-        if run.exists() and not run.is_dir():
-            raise UserError(f"--out {run} is a file, not a run folder; choose another --out")
-        if run.exists() and any(run.iterdir()) and not cfg.overwrite and _stopped_before_first_checkpoint(run):
-            from bagbc.progress import console
+        return cfg, _fresh_run_folder(cfg), False
+    return _resumed_config(cfg)
 
-            console.print(f"{run} holds a run stopped before its first checkpoint: starting it again")
-            shutil.rmtree(run)
-        if run.exists() and any(run.iterdir()):
-            if not cfg.overwrite:
-                raise UserError(f"{run} exists; choose another --out, pass --overwrite, or --resume {run}")
-            if not any((run / n).exists() for n in RUN_MARKERS):
-                raise UserError(f"--out {run} is not a bagbc run folder; --overwrite replaces only runs: "
-                                "choose another --out")
-            shutil.rmtree(run)
-        try:
-            run.mkdir(parents=True, exist_ok=True)
-        except OSError as e:
-            raise UserError(f"cannot create run folder {run}: {e.strerror}") from None
-        return cfg, run, False
+
+def _fresh_run_folder(cfg: TrainConfig) -> Path:
+    """--out made ready for a new run: refused where it would touch an input or a folder that is not
+    a run; a run stopped before its first checkpoint, or one --overwrite replaces, removed."""
+    from bagbc.safety import refuse_overlap
+
+    run = Path(cfg.out)
+    inputs = list(cfg.data) + [p for p in (cfg.teacher, cfg.config) if p is not None]
+    if cfg.config is not None and Path(cfg.config).name == "run.json":
+        inputs.append(Path(cfg.config).parent)  # the saved run itself (its evaluations, its model)
+    refuse_overlap(run, inputs)
+    if run.exists() and not run.is_dir():
+        raise UserError(f"--out {run} is a file, not a run folder; choose another --out")
+    if run.exists() and any(run.iterdir()) and not cfg.overwrite and _stopped_before_first_checkpoint(run):
+        from bagbc.progress import console
+
+        console.print(f"{run} holds a run stopped before its first checkpoint: starting it again")
+        shutil.rmtree(run)
+    if run.exists() and any(run.iterdir()):
+        if not cfg.overwrite:
+            raise UserError(f"{run} exists; choose another --out, pass --overwrite, or --resume {run}")
+        if not any((run / n).exists() for n in RUN_MARKERS):
+            raise UserError(f"--out {run} is not a bagbc run folder; --overwrite replaces only runs: "
+                            "choose another --out")
+        shutil.rmtree(run)
+    try:
+        run.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UserError(f"cannot create run folder {run}: {e.strerror}") from None
+    return run
+
+
+def _resumed_config(cfg: TrainConfig) -> tuple[TrainConfig, Path, bool]:
+    """--resume RUN: the run's saved config, with what may change on a resume (--log-every, ...)
+    taken from ``cfg``; any other setting given otherwise than the run was trained with is refused."""
     run = Path(cfg.resume)
     named = given_fields(cfg)
     if named is not None and "out" in named and Path(cfg.out).resolve() != run.resolve():
