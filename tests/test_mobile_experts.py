@@ -81,16 +81,23 @@ def test_a_demonstration_goes_through_the_whole_flow(tmp_path, env_id):
     # the expert gets the task's own 200 steps, not the 500 a task without a declared limit gets
     assert index["env_info"]["max_episode_steps"] == get_task(env_id).step_limit == 200
     ds = tmp_path / "ds"
+    rig = "panoramic" if env_id == BUCKET else "task"  # each rig through the whole flow, one per task
     r = run_cli("convert", str(raw / f"{env_id}.h5"), "--out", str(ds), "--obs.points", "128", "--obs.camera", "32",
-                "32")
+                "32", "--obs.rig", rig)
     assert r.returncode == 0, r.stdout + r.stderr
     manifest = json.loads((ds / "manifest.json").read_text())
     assert manifest["group_names"] == list(get_task(env_id).groups.names)
+    assert manifest["obs"]["rig"] == rig and len(manifest["cameras"]) == (3 if rig == "panoramic" else 1)
     run = tmp_path / "run"
     r = run_cli("train", "--data", str(ds), "--out", str(run), "--batch-size", "8", "--steps", "4", *TINY_MODEL)
     assert r.returncode == 0, r.stdout + r.stderr
     r = run_cli("eval", str(run), "--episodes", "1", "--max-steps", "5")
     assert r.returncode == 0, r.stdout + r.stderr
+    from bagbc import Policy
+
+    env = Policy.load(run).make_env()  # the policy observes through its data's rig
+    assert sorted(env.unwrapped._sensors) == sorted(manifest["cameras"])
+    env.close()
     if env_id == CHAIR:  # the chair gauge measures a trained point-cloud run as it does its state learner
         gauge = tmp_path / "gauge"
         r = run_cli("gauge", "chair", "--policy", str(run), "--out", str(gauge), "--episodes", "1",

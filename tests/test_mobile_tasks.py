@@ -213,6 +213,41 @@ def test_push_chair_point_cloud_has_the_three_masks():
         env.close()
 
 
+def test_the_panoramic_rig_looks_all_around_the_robot_in_one_cloud():
+    """Three head cameras 120 degrees apart, pitched alike, fused into one point cloud; the task's
+    own rig is the one camera looking ahead; a cabinet has no panoramic rig."""
+    from bagbc.errors import UserError
+    from bagbc.envs.scene import make_observed_env
+    from bagbc.sim.observe import ObsConfig
+
+    task = get_task("BagbcPushChair-v1")
+    headings = {}
+    for rig in ("task", "panoramic"):
+        env, observer = make_observed_env("BagbcPushChair-v1", ObsConfig(points=512, camera=(32, 32), rig=rig),
+                                          task.groups, control_mode="pd_joint_delta_pos")
+        try:
+            obs, _ = env.reset(seed=0)
+            observer.reset(obs)
+            frame = observer.process(obs)
+            assert frame["xyz"].shape == (1, 512, 3)
+            for uid, p in obs["sensor_param"].items():  # GL camera: it looks along its -z
+                fwd = -np.asarray(p["cam2world_gl"][0])[:3, 2]
+                headings.setdefault(rig, {})[uid] = (np.degrees(np.arctan2(fwd[1], fwd[0])), np.degrees(np.arcsin(-fwd[2])))
+        finally:
+            env.close()
+    assert list(headings["task"]) == ["head_camera"]
+    pan = headings["panoramic"]
+    assert sorted(pan) == ["head_camera", "head_camera_left", "head_camera_right"]
+    assert pan["head_camera"] == pytest.approx(headings["task"]["head_camera"])  # the head camera unchanged
+    yaw0, pitch0 = pan["head_camera"]
+    for uid, turn in (("head_camera_left", 120.0), ("head_camera_right", -120.0)):
+        yaw, pitch = pan[uid]
+        assert (yaw - yaw0 - turn + 180) % 360 - 180 == pytest.approx(0, abs=1e-3) and pitch == pytest.approx(pitch0)
+    with pytest.raises(UserError, match="panoramic is the mobile robot's"):
+        make_observed_env("BagbcOpenDrawer-v1", ObsConfig(rig="panoramic"), get_task("BagbcOpenDrawer-v1").groups,
+                          control_mode="pd_ee_delta_pose")
+
+
 def test_privileged_puts_the_chairs_state_beside_the_points():
     """``privileged=True`` (a gauge's env kwarg) adds to a point-cloud observation's agent state
     exactly what a state observation adds; without it the points are all there is of the chair."""

@@ -64,9 +64,11 @@ def make_env(
     env_kwargs: dict[str, Any] | None = None,
     render_mode: str | None = None,
     shading: str | None = None,
+    rig: str | None = None,
 ):
     """gym.make with bagbc's conventions; raises UserError for an unknown id or control mode.
-    ``shading``: the cameras' (``ObsConfig.shading``); None keeps ManiSkill3's default shader."""
+    ``shading``: the cameras' (``ObsConfig.shading``); None keeps ManiSkill3's default shader.
+    ``rig``: the cameras (``ObsConfig.rig``); "panoramic" asks the mobile robot's three."""
     check_env_id(env_id)
     import gymnasium as gym
 
@@ -78,6 +80,8 @@ def make_env(
         kwargs["max_episode_steps"] = max_episode_steps
     if render_mode is not None:
         kwargs["render_mode"] = render_mode
+    if rig == "panoramic":
+        kwargs["camera_rig"] = "panoramic"
     sensors: dict[str, Any] = {}
     if camera is not None:
         sensors.update(width=int(camera[0]), height=int(camera[1]))
@@ -89,6 +93,11 @@ def make_env(
         kwargs["sensor_configs"] = sensors
     try:
         env = gym.make(env_id, **kwargs)
+    except TypeError as e:
+        if "camera_rig" in str(e):
+            raise UserError(f"--obs.rig panoramic is the mobile robot's (chairs, buckets); {env_id} has its own "
+                            "cameras") from None
+        raise
     except AssertionError as e:  # ManiSkill3 asserts on a control mode the robot lacks
         msg = str(e)
         if "control_mode" in msg.lower() or "control mode" in msg.lower() or (control_mode and control_mode in msg):

@@ -74,6 +74,10 @@ TORSO_RANGE = (0.0, 0.5)
 CAMERA_MOUNT = (-0.3, 0.0, 1.75)
 CAMERA_PITCH = 0.7  # downward (rad)
 CAMERA_FOV = 1.3
+#: The panoramic rig (``ObsConfig.rig``): the head camera and two more on the same head, turned by
+#: these yaws (rad), so that the three see all around the robot, as the challenge's robot's
+#: ego-centric cloud from cameras looking all around.
+PANORAMIC = {"head_camera_left": 2 * np.pi / 3, "head_camera_right": -2 * np.pi / 3}
 #: Each arm's rest pose: tucked (upper arm upright, forearm folded down, hand forward and down),
 #: the hands ~0.35 m ahead of the base centre and ~0.64 m up at lift 0, open.
 ARM_REST = (0.0, 0.0, 0.0, -2.7, 0.0, 2.7, np.pi / 4, 0.04, 0.04)
@@ -199,6 +203,16 @@ def robot_urdf_path() -> str:
     return str(path)
 
 
+def head_camera(uid: str, yaw: float):
+    """A 128x128 camera on the head (fov CAMERA_FOV), pitched CAMERA_PITCH down, turned ``yaw`` about
+    the head's vertical axis (0: along the base's +x), its eye 5 cm out from the head's centre."""
+    d = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+    eye = 0.05 * d
+    target = eye + np.cos(CAMERA_PITCH) * d - np.array([0.0, 0.0, np.sin(CAMERA_PITCH)])
+    pose = sapien_utils.look_at(eye=eye.tolist(), target=target.tolist())
+    return CameraConfig(uid, pose, 128, 128, CAMERA_FOV, 0.01, 100, entity_uid="camera_head_link")
+
+
 @register_agent()
 class DualPandaMobile(BaseAgent):
     """The mobile base with a torso lift and two Panda arms (see the module doc)."""
@@ -221,11 +235,14 @@ class DualPandaMobile(BaseAgent):
     def urdf_path(self) -> str:  # generated on first use (see robot_urdf_path)
         return robot_urdf_path()
 
+    #: Its cameras: "head" (one, looking ahead) or "panoramic" (:data:`PANORAMIC`); the env sets it
+    #: from its ``camera_rig`` before the sensors are made.
+    camera_rig = "head"
+
     @property
     def _sensor_configs(self):
-        ahead = [0.05 + np.cos(CAMERA_PITCH), 0.0, -np.sin(CAMERA_PITCH)]  # from the head's front face
-        pose = sapien_utils.look_at(eye=[0.05, 0.0, 0.0], target=ahead)
-        return [CameraConfig("head_camera", pose, 128, 128, CAMERA_FOV, 0.01, 100, entity_uid="camera_head_link")]
+        extra = PANORAMIC if self.camera_rig == "panoramic" else {}
+        return [head_camera("head_camera", 0.0)] + [head_camera(uid, yaw) for uid, yaw in extra.items()]
 
     def _arm(self, side: str) -> list[str]:
         return [f"{side}_{j}" for j in ARM_JOINTS]

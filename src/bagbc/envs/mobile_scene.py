@@ -80,14 +80,18 @@ class MobileDualArmEnv(BaseEnv):
     split_ids: dict[str, tuple[int, ...]] = {}
 
     def __init__(self, *args, robot_uids=ROBOT_UID, split: str = "train", object_ids=None,
-                 reconfiguration_freq=None, num_envs=1, privileged: bool = False, **kwargs):
+                 reconfiguration_freq=None, num_envs=1, privileged: bool = False, camera_rig: str = "head", **kwargs):
         """``privileged``: the task's privileged state (what state observations add: the object's
         pose, the target, what the expert reads) in every observation mode, in extra/*, so that a
         point-cloud learner can be given it as agent state: a gauge of whether the points or the
         learner are the limit (the chair gauge). Not for a policy meant to be
-        deployed: a real robot has no such state."""
+        deployed: a real robot has no such state. ``camera_rig``: the robot's cameras, "head" (one
+        looking ahead) or "panoramic" (three on its head, 120 degrees apart; ``ObsConfig.rig``)."""
         if split not in self.split_ids:
             raise ValueError(f"split must be one of {list(self.split_ids)}, not {split!r}")
+        if camera_rig not in ("head", "panoramic"):
+            raise ValueError(f"camera_rig must be 'head' or 'panoramic', not {camera_rig!r}")
+        self.camera_rig = camera_rig
         self.split = split
         self.privileged = bool(privileged)
         self.object_ids = tuple(object_ids) if object_ids is not None else self.split_ids[split]
@@ -112,6 +116,7 @@ class MobileDualArmEnv(BaseEnv):
 
     def _load_agent(self, options: dict):
         super()._load_agent(options, sapien.Pose())
+        self.agent.camera_rig = self.camera_rig  # read when the sensors are made, after the agent
 
     def _load_scene(self, options: dict):
         self.ground = build_ground(self.scene)

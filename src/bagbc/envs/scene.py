@@ -58,6 +58,7 @@ def make_observed_env(
         env_kwargs=env_kwargs,
         render_mode=render_mode,
         shading=None if state else obs_cfg.shading,
+        rig=None if state else obs_cfg.rig,
     )
     if state:
         return env, StateObserver(env)

@@ -37,6 +37,8 @@ class DataSpec:
     """The points' coordinates (--obs.frame): chosen on validation cabinets (docs/results/cabinets.md)."""
     tool: str = "tcp_pose"
     """Whose pose the 'centred' and 'tool' frames take (--obs.tool)."""
+    rig: str = "task"
+    """The cameras (--obs.rig): the task's own, or the mobile robot's panoramic three."""
 
 
 @dataclass

@@ -59,14 +59,14 @@ def _obs(cfg: StudyConfig):
     from bagbc.sim.observe import ObsConfig
 
     d = cfg.data
-    return ObsConfig(points=d.points, per_group=d.per_group, frame=d.frame, tool=d.tool)
+    return ObsConfig(points=d.points, per_group=d.per_group, frame=d.frame, tool=d.tool, rig=d.rig)
 
 
 def _same_conversion(data: Path, cfg: StudyConfig) -> None:
     from bagbc.sim.observe import obs_config
 
     got, want = obs_config(json.loads((data / "manifest.json").read_text())["obs"]), _obs(cfg)
-    differ = [k for k in ("points", "per_group", "frame", "tool", "shading") if getattr(got, k) != getattr(want, k)]
+    differ = [k for k in ("points", "per_group", "frame", "tool", "shading", "rig") if getattr(got, k) != getattr(want, k)]
     if differ:
         raise UserError(f"{data} was converted otherwise than the study asks ({', '.join(differ)}); "
                         "give another output folder, or delete it")

@@ -77,6 +77,11 @@ class ObsConfig:
     the random choice's CPU time per frame at 1200 points, see benchmarks/bench_sampling.py)."""
     camera: tuple[int, int] | None = None
     """Camera width and height for every sensor; None keeps the task's default (128x128 for most)."""
+    rig: Literal["task", "panoramic"] = "task"
+    """The cameras: 'task' (the task's own: the cabinets' fixed camera, the mobile robot's one head
+    camera looking ahead) or 'panoramic' (the mobile robot's head camera and two more on its head,
+    120 degrees apart, fused into one cloud: the challenge robot's view all around; chairs and
+    buckets only)."""
     render: Literal["fast", "full"] = "fast"
     """'fast' decimates heavy visual meshes (~4x faster CPU rendering, robot points within ~2 mm);
     'full' renders the stock meshes."""
@@ -123,6 +128,8 @@ class ObsConfig:
                 raise UserError(f"--obs.{given[0].replace('_', '-')} is a point-cloud setting; --obs.mode state "
                                 "observes ManiSkill3's state vector, without points")
             return
+        if self.rig not in ("task", "panoramic"):
+            raise UserError(f"--obs.rig must be task or panoramic, not {self.rig!r}")
         if self.points < 1:
             raise UserError("points must be at least 1")
         if self.per_group < 0 or self.masked < 0:

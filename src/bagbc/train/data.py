@@ -57,6 +57,9 @@ def open_datasets(paths: list[Path]):
         if ds.obs.frame != first.obs.frame:
             raise UserError(f"datasets with points in different frames: {first.path} ({first.obs.frame}) and "
                             f"{ds.path} ({ds.obs.frame}); convert them alike (--obs.frame)")
+        if ds.obs_mode == "pointcloud" and ds.obs.rig != first.obs.rig:
+            raise UserError(f"datasets seen by different cameras: {first.path} ({first.obs.rig}) and {ds.path} "
+                            f"({ds.obs.rig}); evaluation observes every task as the first dataset (--obs.rig)")
         if ds.obs.sampling != first.obs.sampling:
             raise UserError(f"datasets with different point sampling: {first.path} ({first.obs.sampling}) and "
                             f"{ds.path} ({ds.obs.sampling}); evaluation observes every task as the first dataset")
