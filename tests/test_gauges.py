@@ -68,10 +68,16 @@ def test_a_gauge_trains_the_state_learner_evaluates_each_part_on_the_same_episod
     assert not evals["none"]["per_episode"][0]["success"]  # a 5-step learner does not
     run = json.loads((out / "state-learner-s0" / "run.json").read_text())["config"]
     assert run["preset"] == "state-mlp" and run["steps"] == 5
-    # again: every stage and evaluation reused, nothing rolled out
-    r = run_cli(*args)
+    # again: every stage and evaluation reused, nothing rolled out; its page from gauge.json alone
+    r = run_cli(*args, "--page", str(tmp_path / "page.md"))
     assert r.returncode == 0, r.stderr
-    assert json.loads((out / "gauge.json").read_text()) == record and " ...\n" not in r.stdout + r.stderr
+    assert json.loads((out / "gauge.json").read_text())["evaluations"] == record["evaluations"]
+    assert " ...\n" not in r.stdout + r.stderr
+    from bagbc.experiments.gauge import gauge_page
+
+    page = (tmp_path / "page.md").read_text()
+    assert page == gauge_page(json.loads((out / "gauge.json").read_text()))
+    assert "| expert | 1/1 |" in page and "| none | 0/1 |" in page and "## val objects" in page
     # a part the task does not have, a policy of another task: one line each
     r = run_cli("gauge", "drawer", "--out", str(out), "--demos", "2", "--steps", "5", "--expert-drives", "base")
     assert r.returncode == 2 and "drawer's parts are" in r.stderr and "Traceback" not in r.stderr, r.stderr

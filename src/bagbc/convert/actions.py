@@ -6,12 +6,11 @@ states it passes through, and renders point clouds from those states afterwards.
 
 Each episode is converted in a rebuilt scene (a reset with ``reconfigure``). Restoring the
 recorded first state is not enough: the closed-loop tracking then depends on the episodes the
-same env converted before (simulator state that ``set_state_dict`` does not clear; resetting
-the controllers does not help either). Measured on ManiSkill3's PushCube expert, seed 0: the
-third and fourth episodes' actions differed by up to 0.005 and 0.039 converted after the others
-versus alone, and a 150-episode conversion with ``--procs 2`` differed from ``--procs 1`` in 67
-of 149 episodes. The rebuild costs ~0.4 s an episode here (6 PushCube episodes: 5.3 s -> 7.9 s),
-and makes every episode's conversion the same whichever process converts it, after whatever.
+same env converted before (simulator state that ``set_state_dict`` does not clear, nor does
+resetting the controllers), so ``--procs 1`` and ``--procs 2`` would convert some episodes
+differently. The rebuild costs a fraction of a second an episode and makes every episode's
+conversion the same whichever process converts it, after whatever
+(tests/test_collect_convert.py checks it).
 """
 
 from __future__ import annotations

@@ -36,10 +36,9 @@ def check_env_id(env_id: str) -> None:
 
 #: The render system of the newest env bagbc made. While one render system exists, SAPIEN keeps its
 #: renderer (the device and its compiled shaders); when the last one goes, the next env starts the
-#: renderer again (lavapipe compiles its shaders). Measured on this 2-core CPU (``python
-#: benchmarks/bench_eval.py env_restart``): making and resetting a PushCube point-cloud env after
-#: the previous one was closed and collected, 0.22 s with this reference held vs 4.79 s without.
-#: Every evaluation, conversion and test makes envs.
+#: renderer again (lavapipe compiles its shaders): holding it makes the next env in a fraction of
+#: a second instead of seconds (``python benchmarks/bench_eval.py env_restart``). Every
+#: evaluation, conversion and test makes envs.
 _LIVE_RENDER_SYSTEM = None
 
 

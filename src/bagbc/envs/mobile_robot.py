@@ -31,7 +31,7 @@ covers every link, the mast and camera head included).
 
 The two arms' visual meshes hold 271k triangles; bagbc's fast rendering (``lighten_scene``,
 applied by ``make_observed_env``) decimates them to 29.5k, which is what makes point clouds cheap
-(speeds measured in :mod:`bagbc.envs.push_chair`). Masses: base 40 kg, torso 10 kg, each Panda
+(its speed: docs/tasks.md). Masses: base 40 kg, torso 10 kg, each Panda
 as ManiSkill3's URDF has it (~18 kg). In ``pd_joint_delta_pos`` the base reaches 0.45 m in 1 s at a
 0.5 m/s command and turns 0.5 x 1.57 rad in 0.5 s (tests/test_mobile_tasks.py); in
 ``pd_joint_delta_pos_all`` a +0.05 m step per action moves it ~0.03 m (the PD lags a 20 Hz step).

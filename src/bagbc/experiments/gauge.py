@@ -29,6 +29,7 @@ import tyro
 
 from bagbc.errors import UserError
 from bagbc.experiments.config import TASKS
+from bagbc.experiments.runner import provenance
 
 #: Gauge episodes' seeds start here: none of them is a demonstration's (those use 0, 1, ...).
 EPISODE_SEED0 = 1_000_000
@@ -157,6 +158,8 @@ class GaugeConfig:
     """State learner: gradient steps (ManiSkill3's state BC recipe: 10k at batch 1024)."""
     seed: int = 0
     """State learner: training seed."""
+    page: Path | None = None
+    """Also write the results page of every evaluation gauge.json holds (e.g. docs/results/gauge-bucket.md)."""
 
 
 def gauge(cfg: GaugeConfig) -> Path:
@@ -185,6 +188,9 @@ def gauge(cfg: GaugeConfig) -> Path:
         limit = cfg.max_steps or get_task(env_id).step_limit or policy.max_steps
         path = out / "gauge.json"
         record = read_object(path, "delete it to start the gauge again") if path.exists() else {"evaluations": []}
+        record.update(task=cfg.task, learner=str(cfg.policy) if cfg.policy is not None else
+                      f"privileged-state learner (state-mlp, {cfg.steps} steps, {cfg.demos} demonstrations, "
+                      f"action noise {cfg.action_noise}, seed {cfg.seed})")
         model = weights_hash(find_model_folder(run))
         for split in cfg.splits:
             env = None
@@ -197,12 +203,55 @@ def gauge(cfg: GaugeConfig) -> Path:
                     eps = [rollout(policy, env, c, EPISODE_SEED0 + i, part, limit) for i in range(cfg.episodes)]
                     done = {**key, "run": str(run), "seconds": round(time.time() - t0, 1), "per_episode": eps}
                     record["evaluations"].append(done)
+                    record["provenance"] = provenance(_command(cfg))
                     write_json_atomic(path, record)
                 console.print(summary_line(cfg.task, c, done))
             if env is not None:
                 env.close()
+    if cfg.page is not None:
+        from bagbc.files import write_text_atomic
+
+        write_text_atomic(cfg.page, gauge_page(read_object(path, "run the gauge again")))
+        console.print(f"page -> {cfg.page}")
     console.print(f"gauge -> {path}")
     return path
+
+
+def _command(cfg: GaugeConfig) -> str:
+    import shlex
+    import sys
+
+    return "bagbc " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["gauge"] else \
+        f"bagbc gauge {cfg.task}"
+
+
+def gauge_page(record: dict) -> str:
+    """A gauge's results page from its gauge.json alone: per split, each part's successes (Wilson
+    95% interval), the episodes that reached the phase switch, the closest approach."""
+    from bagbc.stats import wilson_interval
+
+    c = coach(TASKS.get(record.get("task", ""), record.get("task", "")))
+    prov = record.get("provenance", {})
+    lines = [f"# Gauge: {record.get('task')}", "",
+             "Which part of the task the learner falls short at: the same episodes once per part, the task's "
+             "expert computing that part of every action (`bagbc gauge`, docs/studies.md).", "",
+             f"Learner: {record.get('learner')}. Made by `{prov.get('command', '?')}` at commit "
+             f"{prov.get('commit', '?')} on {prov.get('date', '?')} ({prov.get('machine', '?')}).", ""]
+    evals = record.get("evaluations", [])
+    for split in dict.fromkeys(e["split"] for e in evals):
+        lines += [f"## {split} objects", "", "| expert drives | success | 95% CI | reached the switch | "
+                  "closest to the grasp (median) |", "|---|---|---|---|---|"]
+        for e in (e for e in evals if e["split"] == split):
+            eps = e["per_episode"]
+            k = sum(x["success"] for x in eps)
+            lo, hi = wilson_interval(k, len(eps))
+            closest = float(np.median([x["closest"] for x in eps])) * 100
+            lines.append(f"| {e['part']} | {k}/{len(eps)} | [{lo:.2f}, {hi:.2f}] | {sum(x['switched'] for x in eps)}"
+                         f"/{len(eps)} | {closest:.1f} cm |")
+        lines.append("")
+    lines += [f"The switch: {c.phases[0]} ends and {c.phases[1]} begins there; episodes {len(evals[0]['per_episode']) if evals else 0} "
+              f"a part, seeds {EPISODE_SEED0}.., step limit {evals[0]['max_steps'] if evals else '?'}.", ""]
+    return "\n".join(lines)
 
 
 def summary_line(task: str, c: Coach, done: dict) -> str:

@@ -2,10 +2,9 @@
 
 On a CPU, SAPIEN renders through Mesa's lavapipe and the frame time is set by triangle count,
 not pixels: the Panda's visual meshes hold ~135k triangles and the ground plane 20k, while the
-objects a policy cares about hold a few hundred. Measured on PickCube-v1 (128x128 camera, this
-2-core machine): ``get_obs`` 29-34 ms with the stock meshes, 7.4 ms with every mesh above
-``min_triangles`` decimated to 10% and the ground's visual removed. The robot's points move by
-at most ~2 mm (p95) and its colours by ~4/255: the point clouds stay faithful.
+objects a policy cares about hold a few hundred. Decimating every mesh above ``min_triangles`` to
+10% and removing the ground's visual makes a frame about 4x cheaper, while the robot's points move
+by about 2 mm and its colours by a few 1/255 (``python benchmarks/bench_eval.py`` measures both).
 
 Conversion and evaluation both call :func:`lighten_scene` through :func:`bagbc.envs.make.make_env`
 with the render mode recorded in the dataset manifest, so the policy is trained and evaluated on
