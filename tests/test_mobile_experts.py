@@ -98,6 +98,13 @@ def test_a_demonstration_goes_through_the_whole_flow(tmp_path, env_id):
     env = Policy.load(run).make_env()  # the policy observes through its data's rig
     assert sorted(env.unwrapped._sensors) == sorted(manifest["cameras"])
     env.close()
+    if rig == "panoramic":  # demonstrations seen by another rig: refused, in one line
+        other = tmp_path / "ds-task"
+        r = run_cli("convert", str(raw / f"{env_id}.h5"), "--out", str(other), "--obs.points", "128",
+                    "--obs.camera", "32", "32")
+        assert r.returncode == 0, r.stderr
+        r = run_cli("eval", str(run), "--offline", str(other))
+        assert r.returncode == 2 and "--obs.rig panoramic" in r.stderr and "Traceback" not in r.stderr, r.stderr
     if env_id == CHAIR:  # the chair gauge measures a trained point-cloud run as it does its state learner
         gauge = tmp_path / "gauge"
         r = run_cli("gauge", "chair", "--policy", str(run), "--out", str(gauge), "--episodes", "1",

@@ -20,6 +20,7 @@ from bagbc.sim.quiet import quiet_maniskill
 
 quiet_maniskill()
 import bagbc.envs  # noqa: E402,F401
+from mani_skill.utils.structs.pose import Pose  # noqa: E402
 from bagbc.envs import buckets, chairs  # noqa: E402
 from bagbc.envs.mobile_robot import BASE_JOINTS, SIDES, robot_urdf  # noqa: E402
 from bagbc.envs.mobile_scene import tilt_angle, yaw_of  # noqa: E402
@@ -243,6 +244,25 @@ def test_the_panoramic_rig_looks_all_around_the_robot_in_one_cloud():
     for uid, turn in (("head_camera_left", 120.0), ("head_camera_right", -120.0)):
         yaw, pitch = pan[uid]
         assert (yaw - yaw0 - turn + 180) % 360 - 180 == pytest.approx(0, abs=1e-3) and pitch == pytest.approx(pitch0)
+    # a target placed 1 m behind the robot: the head camera misses it, the rig sees it
+    behind = {}
+    for rig in ("task", "panoramic"):
+        env, observer = make_observed_env("BagbcPushChair-v1", ObsConfig(points=1200, rig=rig), task.groups,
+                                          control_mode="pd_joint_delta_pos")
+        try:
+            obs, _ = env.reset(seed=0)
+            observer.reset(obs)
+            u = env.unwrapped
+            x, y, yaw = u.agent.base_pose()[0].tolist()
+            p = u.target.pose.p.clone()
+            p[0, 0], p[0, 1] = x - np.cos(yaw), y - np.sin(yaw)
+            u.target.set_pose(Pose.create_from_pq(p=p, q=u.target.pose.q))
+            g = observer.process(u.get_obs())["group"][0]
+            behind[rig] = int((g == 1).sum())
+            assert int((g < 3).sum()) + int((g == 3).sum()) <= 1200  # masks and background within the budget
+        finally:
+            env.close()
+    assert behind["task"] == 0 and behind["panoramic"] >= 10, behind
     with pytest.raises(UserError, match="panoramic is the mobile robot's"):
         make_observed_env("BagbcOpenDrawer-v1", ObsConfig(rig="panoramic"), get_task("BagbcOpenDrawer-v1").groups,
                           control_mode="pd_ee_delta_pose")

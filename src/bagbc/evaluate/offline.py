@@ -59,6 +59,10 @@ def check_compatible(policy, ds) -> None:
     if frame is not None and ds.obs.frame != frame:
         raise UserError(f"{ds.path} gives its points in the {ds.obs.frame} frame, the model was trained on points in "
                         f"the {frame} frame: convert the demonstrations with --obs.frame {frame}")
+    rig = obs_config(meta["obs"]).rig if ds.obs_mode == "pointcloud" else None
+    if rig is not None and ds.obs.rig != rig:
+        raise UserError(f"{ds.path} was seen by the {ds.obs.rig} cameras, the model by the {rig} ones: convert the "
+                        f"demonstrations with --obs.rig {rig}")
     if man.get("control_mode") != meta.get("control_mode"):
         raise UserError(f"{ds.path} is in control mode {man.get('control_mode')}, the model acts in "
                         f"{meta.get('control_mode')}: convert the demonstrations with --control-mode "
