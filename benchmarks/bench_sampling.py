@@ -5,7 +5,9 @@ masks) and bagbc's drawer cabinet (masks and a large background).
 
 Each figure is the time of ``Observer.process`` (raw observation -> frame: group codes, the quotas,
 gathering) per frame, the best of ``REPEATS`` passes over the same ``FRAMES`` observations; both
-samplings see the same frames."""
+samplings see the same frames. Beside them, the random choice alone on one frame's group codes:
+the one-frame path ``downsample`` takes for a single env against the batch path's full sort
+(``_choose_rows``), which give the same points in the same order."""
 
 from __future__ import annotations
 
@@ -73,6 +75,29 @@ def _measure(env_id: str) -> None:
                f"masked={masked} background={background}",
                random_ms_per_frame=1e3 * best["random"], fps_ms_per_frame=1e3 * best["fps"],
                fps_extra_ms=1e3 * (best["fps"] - best["random"]), ratio=best["fps"] / best["random"])
+        _one_frame_vs_sort(env_id, code, spec.num_groups, ObsConfig(points=points))
+
+
+def _one_frame_vs_sort(env_id: str, code, num_groups: int, cfg) -> None:
+    import torch
+
+    from bagbc.sim.observe import _choose_one, _choose_rows
+
+    n = code.numel()
+    key = ((torch.rand(1, n, generator=torch.Generator().manual_seed(0)) * (1 << 24)).long() * n + torch.arange(n))
+    code = code.long()[None]
+    args = (num_groups, cfg.points, cfg.per_group, cfg.masked)
+    one = lambda: _choose_one(code[0], key[0], *args)  # noqa: E731
+    rows = lambda: _choose_rows(code, key, *args)  # noqa: E731
+    assert all(torch.equal(a, b) for a, b in zip(one(), rows()))
+    t = {}
+    for name, f in (("one_frame", one), ("sorted", rows), ("one_frame", one), ("sorted", rows)):
+        t0 = time.perf_counter()
+        for _ in range(50):
+            f()
+        t[name] = min(t.get(name, float("inf")), (time.perf_counter() - t0) / 50)
+    report(f"random_choice {env_id} points={cfg.points} raw_points={n}", one_frame_ms=1e3 * t["one_frame"],
+           full_sort_ms=1e3 * t["sorted"], speedup=t["sorted"] / t["one_frame"])
 
 
 def main() -> None:

@@ -86,3 +86,22 @@ def test_fps_takes_the_random_choices_counts(counts, args):
         for c, n in counts.items():
             if c < masks:
                 assert kept_f.get(c, 0) >= min(n, per_group)
+
+
+def test_one_frame_takes_the_same_points_in_the_same_order_as_the_batch_sort():
+    """downsample's one-frame path (no full sort) against the batch path, keys tied included."""
+    from bagbc.sim.observe import _choose_one, _choose_rows
+
+    for t in range(200):
+        g = torch.Generator().manual_seed(t)
+        n = int(torch.randint(1, 4000, (1,), generator=g))
+        groups = int(torch.randint(1, 5, (1,), generator=g))
+        code = torch.randint(0, groups + 2, (1, n), generator=g)
+        points = int(torch.randint(1, 1300, (1,), generator=g))
+        per_group = int(torch.randint(0, 120, (1,), generator=g))
+        masked = int(torch.randint(0, points + 1, (1,), generator=g))
+        draws = torch.randint(0, 64, (1, n), generator=g)  # few distinct draws: many tied keys
+        key = draws * n + torch.arange(n)
+        rows = _choose_rows(code, key, groups, points, per_group, masked)
+        one = _choose_one(code[0], key[0], groups, points, per_group, masked)
+        assert torch.equal(rows[0], one[0]) and torch.equal(rows[1], one[1]), t

@@ -260,12 +260,24 @@ def downsample(
             raise ValueError("downsample(sampling='fps') needs the points' xyz")
         return _downsample_fps(code, xyz, (num_groups, points, per_group, masked_total), generator)
     B, N = code.shape
-    dev = code.device
     code = code.long()
-    u = torch.rand(B, N, generator=generator, device=dev)
+    u = torch.rand(B, N, generator=generator, device=code.device)
+    # each point's random key, unique in its row: its uniform draw (24 bits), ties broken by index,
+    # so that the choice and its order never depend on how a sort orders equal keys
+    key = (u * (1 << 24)).long() * N + torch.arange(N, device=code.device)
+    if B == 1 and N > 0:  # one frame (every env step of an evaluation, a conversion): no full sort
+        return _choose_one(code[0], key[0], num_groups, points, per_group, masked_total)
+    return _choose_rows(code, key, num_groups, points, per_group, masked_total)
+
+
+def _choose_rows(code: torch.Tensor, key: torch.Tensor, num_groups: int, points: int, per_group: int,
+                 masked_total: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`downsample` of a batch, given each point's unique random key (B, N): sorted by tier and key."""
+    B, N = code.shape
+    dev = code.device
     pos = torch.arange(N, device=dev).expand(B, N)
-    tier = _tiers(code, u, pos, num_groups, per_group)
-    by_tier = (tier.double() + u.double()).argsort(dim=1)  # tier by tier, random within each
+    tier = _tiers(code, key, pos, num_groups, per_group)
+    by_tier = (tier * ((1 << 24) * max(N, 1)) + key).argsort(dim=1)  # tier by tier, random within each
     n_quota = (tier == TIER_MASK_QUOTA).sum(1, keepdim=True)
     n_extra = (tier == TIER_MASK_EXTRA).sum(1, keepdim=True)
     n_background = (tier == TIER_BACKGROUND).sum(1, keepdim=True)
@@ -289,10 +301,39 @@ def downsample(
     return index, valid
 
 
-def _tiers(code: torch.Tensor, u: torch.Tensor, pos: torch.Tensor, num_groups: int, per_group: int) -> torch.Tensor:
-    """Each point's quota tier (B, N): a mask's first ``per_group`` points in the random order ``u``,
-    its other points, background, none (not a candidate)."""
-    order = (code.double() + u.double()).argsort(dim=1)  # group by group, random within each
+def _choose_one(code: torch.Tensor, u: torch.Tensor, num_groups: int, points: int, per_group: int,
+                masked_total: int) -> tuple[torch.Tensor, torch.Tensor]:
+    # ``u``: the points' unique random keys (N,)
+    """:func:`_choose_rows` of one frame (N,), the same choice and order without sorting every point:
+    each mask's ``per_group`` smallest keys are its quota, then the masks' further points and the
+    background each take their smallest keys, every tier in key order (as the batch sort lays them)."""
+    dev = code.device
+    quota = [torch.nonzero(code == k).squeeze(1) for k in range(num_groups)]
+    quota = torch.cat([q if len(q) <= per_group else q[u[q].topk(per_group, largest=False).indices] for q in quota])
+    quota = quota[u[quota].argsort()]
+    in_quota = torch.zeros(len(code), dtype=torch.bool, device=dev)
+    in_quota[quota] = True
+    extra = torch.nonzero((code < num_groups) & ~in_quota).squeeze(1)
+    background = torch.nonzero(code == num_groups).squeeze(1)
+    take_quota = min(len(quota), points)
+    take_extra = min(max(masked_total - take_quota, 0), len(extra))
+    take_background = min(max(points - take_quota - take_extra, 0), len(background))
+    take_extra += min(max(points - take_quota - take_extra - take_background, 0), len(extra) - take_extra)
+
+    def smallest(idx: torch.Tensor, k: int) -> torch.Tensor:
+        return idx[u[idx].topk(k, largest=False, sorted=True).indices] if k else idx[:0]
+
+    chosen = torch.cat([quota[:take_quota], smallest(extra, take_extra), smallest(background, take_background)])
+    index = torch.zeros(points, dtype=torch.long, device=dev)
+    index[: len(chosen)] = chosen
+    valid = torch.arange(points, device=dev) < len(chosen)
+    return index[None], valid[None]
+
+
+def _tiers(code: torch.Tensor, key: torch.Tensor, pos: torch.Tensor, num_groups: int, per_group: int) -> torch.Tensor:
+    """Each point's quota tier (B, N): a mask's first ``per_group`` points in the random order of
+    ``key`` (unique in a row), its other points, background, none (not a candidate)."""
+    order = (code * ((1 << 24) * max(code.shape[1], 1)) + key).argsort(dim=1)  # group by group, random within each
     sorted_code = code.gather(1, order)
     counts = torch.zeros(code.shape[0], 256, dtype=torch.long, device=code.device).scatter_add_(
         1, code, torch.ones_like(code))
