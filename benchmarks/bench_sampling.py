@@ -84,11 +84,12 @@ def _one_frame_vs_sort(env_id: str, code, num_groups: int, cfg) -> None:
     from bagbc.sim.observe import _choose_one, _choose_rows
 
     n = code.numel()
-    key = ((torch.rand(1, n, generator=torch.Generator().manual_seed(0)) * (1 << 24)).long() * n + torch.arange(n))
+    u = (torch.randperm(n, generator=torch.Generator().manual_seed(0)).float() / (1 << 24))[None]  # no ties
+    key = (u[0] * (1 << 24)).long() * n + torch.arange(n)
     code = code.long()[None]
     args = (num_groups, cfg.points, cfg.per_group, cfg.masked)
-    one = lambda: _choose_one(code[0], key[0], *args)  # noqa: E731
-    rows = lambda: _choose_rows(code, key, *args)  # noqa: E731
+    one = lambda: _choose_one(code[0], key, *args)  # noqa: E731
+    rows = lambda: _choose_rows(code, u, *args)  # noqa: E731
     assert all(torch.equal(a, b) for a, b in zip(one(), rows()))
     t = {}
     for name, f in (("one_frame", one), ("sorted", rows), ("one_frame", one), ("sorted", rows)):

@@ -89,8 +89,9 @@ def test_fps_takes_the_random_choices_counts(counts, args):
 
 
 def test_one_frame_takes_the_same_points_in_the_same_order_as_the_batch_sort():
-    """downsample's one-frame path (no full sort) against the batch path, keys tied included."""
-    from bagbc.sim.observe import _choose_one, _choose_rows
+    """downsample's one-frame path (no full sort, what a policy acts through) against the batch sort
+    (what conversion takes), on draws without ties: the same points in the same order."""
+    from bagbc.sim.observe import _choose_one, _choose_rows, downsample
 
     for t in range(200):
         g = torch.Generator().manual_seed(t)
@@ -100,8 +101,13 @@ def test_one_frame_takes_the_same_points_in_the_same_order_as_the_batch_sort():
         points = int(torch.randint(1, 1300, (1,), generator=g))
         per_group = int(torch.randint(0, 120, (1,), generator=g))
         masked = int(torch.randint(0, points + 1, (1,), generator=g))
-        draws = torch.randint(0, 64, (1, n), generator=g)  # few distinct draws: many tied keys
-        key = draws * n + torch.arange(n)
-        rows = _choose_rows(code, key, groups, points, per_group, masked)
-        one = _choose_one(code[0], key[0], groups, points, per_group, masked)
+        u = (torch.randperm(n, generator=g).float() / (1 << 24))[None]  # distinct draws, as rand's 24 bits
+        key = (u[0] * (1 << 24)).long() * n + torch.arange(n)
+        rows = _choose_rows(code, u, groups, points, per_group, masked)
+        one = _choose_one(code[0], key, groups, points, per_group, masked)
         assert torch.equal(rows[0], one[0]) and torch.equal(rows[1], one[1]), t
+    # through downsample: the same generator gives the same choice either way, ties aside
+    code = torch.randint(0, 5, (1, 3000), generator=torch.Generator().manual_seed(0))
+    a = downsample(code, 3, 512, 50, 341, torch.Generator().manual_seed(1))
+    b = downsample(code, 3, 512, 50, 341, torch.Generator().manual_seed(1), one_frame=True)
+    assert torch.equal(a[1], b[1]) and set(a[0][a[1]].tolist()) == set(b[0][b[1]].tolist())

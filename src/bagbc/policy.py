@@ -64,7 +64,7 @@ def open_env(spec: EnvSpec, num_envs: int = 1, sim_backend: str = "cpu", render:
     env, observer = make_observed_env(
         spec.env_id, obs, groups, control_mode=spec.control_mode,
         num_envs=num_envs, sim_backend=sim_backend, max_episode_steps=spec.max_steps, env_kwargs=kw,
-        render_mode=render_mode,
+        render_mode=render_mode, acting=True,
     )
     return env, PolicyObserver(observer)
 

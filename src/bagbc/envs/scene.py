@@ -41,11 +41,13 @@ def make_observed_env(
     max_episode_steps: int | None = None,
     env_kwargs: dict | None = None,
     render_mode: str | None = None,
+    acting: bool = False,
 ):
     """``(env, observer)`` observing as ``obs_cfg.mode`` says: ManiSkill3 point clouds (``spec``:
     their masks; bagbc's lighter rendering on the CPU unless ``obs_cfg.render`` is "full") and an
     :class:`Observer`, or an ``obs_mode="state"`` env and its :class:`StateObserver` (``spec``
-    unused). Conversion and evaluation both build their env here."""
+    unused). Conversion and evaluation both build their env here; ``acting``: the observer is a
+    policy's (its one-frame point choice, see :func:`bagbc.sim.observe.downsample`)."""
     state = obs_cfg.mode == "state"
     env = make_env(
         env_id,
@@ -64,4 +66,4 @@ def make_observed_env(
         return env, StateObserver(env)
     if obs_cfg.render == "fast" and sim_backend in ("cpu", "physx_cpu"):
         env = LightRender(env, obs_cfg.decimate_keep)
-    return env, Observer(env, obs_cfg, spec)
+    return env, Observer(env, obs_cfg, spec, one_frame=acting)

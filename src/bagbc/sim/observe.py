@@ -247,6 +247,7 @@ def downsample(
     *,
     sampling: str = "random",
     xyz: torch.Tensor | None = None,
+    one_frame: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Choose ``points`` indices per row of ``code`` (B, N) by the baseline's quotas.
 
@@ -254,6 +255,10 @@ def downsample(
     Returns ``(index (B, P) long, valid (B, P) bool)``; invalid slots point at index 0.
     ``sampling="random"`` fills each tier at random, as the baseline does; ``"fps"`` fills the same
     counts by farthest-point sampling of ``xyz`` (B, N, 3) (:func:`_downsample_fps`).
+    ``one_frame``: a single frame (B = 1) takes :func:`_choose_one`, ~2.5x cheaper than sorting
+    every point: the same points in the same order but where two points drew the same random number
+    (then by index, where the sort's order is its own); what acts takes it, conversion keeps the
+    sort, so that a dataset converted again is the same dataset.
     """
     if sampling == "fps":
         if xyz is None:
@@ -262,22 +267,21 @@ def downsample(
     B, N = code.shape
     code = code.long()
     u = torch.rand(B, N, generator=generator, device=code.device)
-    # each point's random key, unique in its row: its uniform draw (24 bits), ties broken by index,
-    # so that the choice and its order never depend on how a sort orders equal keys
-    key = (u * (1 << 24)).long() * N + torch.arange(N, device=code.device)
-    if B == 1 and N > 0:  # one frame (every env step of an evaluation, a conversion): no full sort
-        return _choose_one(code[0], key[0], num_groups, points, per_group, masked_total)
-    return _choose_rows(code, key, num_groups, points, per_group, masked_total)
+    if one_frame and B == 1 and N > 0:
+        # each point's random key, unique: its uniform draw (24 bits), ties broken by index
+        key = (u[0] * (1 << 24)).long() * N + torch.arange(N, device=code.device)
+        return _choose_one(code[0], key, num_groups, points, per_group, masked_total)
+    return _choose_rows(code, u, num_groups, points, per_group, masked_total)
 
 
-def _choose_rows(code: torch.Tensor, key: torch.Tensor, num_groups: int, points: int, per_group: int,
+def _choose_rows(code: torch.Tensor, u: torch.Tensor, num_groups: int, points: int, per_group: int,
                  masked_total: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """:func:`downsample` of a batch, given each point's unique random key (B, N): sorted by tier and key."""
+    """:func:`downsample` of a batch, given each point's uniform draw ``u`` (B, N): sorted by tier and draw."""
     B, N = code.shape
     dev = code.device
     pos = torch.arange(N, device=dev).expand(B, N)
-    tier = _tiers(code, key, pos, num_groups, per_group)
-    by_tier = (tier * ((1 << 24) * max(N, 1)) + key).argsort(dim=1)  # tier by tier, random within each
+    tier = _tiers(code, u, pos, num_groups, per_group)
+    by_tier = (tier.double() + u.double()).argsort(dim=1)  # tier by tier, random within each
     n_quota = (tier == TIER_MASK_QUOTA).sum(1, keepdim=True)
     n_extra = (tier == TIER_MASK_EXTRA).sum(1, keepdim=True)
     n_background = (tier == TIER_BACKGROUND).sum(1, keepdim=True)
@@ -303,8 +307,7 @@ def _choose_rows(code: torch.Tensor, key: torch.Tensor, num_groups: int, points:
 
 def _choose_one(code: torch.Tensor, u: torch.Tensor, num_groups: int, points: int, per_group: int,
                 masked_total: int) -> tuple[torch.Tensor, torch.Tensor]:
-    # ``u``: the points' unique random keys (N,)
-    """:func:`_choose_rows` of one frame (N,), the same choice and order without sorting every point:
+    """:func:`_choose_rows` of one frame (N,) without sorting every point (``u``: unique random keys):
     each mask's ``per_group`` smallest keys are its quota, then the masks' further points and the
     background each take their smallest keys, every tier in key order (as the batch sort lays them)."""
     dev = code.device
@@ -330,10 +333,10 @@ def _choose_one(code: torch.Tensor, u: torch.Tensor, num_groups: int, points: in
     return index[None], valid[None]
 
 
-def _tiers(code: torch.Tensor, key: torch.Tensor, pos: torch.Tensor, num_groups: int, per_group: int) -> torch.Tensor:
-    """Each point's quota tier (B, N): a mask's first ``per_group`` points in the random order of
-    ``key`` (unique in a row), its other points, background, none (not a candidate)."""
-    order = (code * ((1 << 24) * max(code.shape[1], 1)) + key).argsort(dim=1)  # group by group, random within each
+def _tiers(code: torch.Tensor, u: torch.Tensor, pos: torch.Tensor, num_groups: int, per_group: int) -> torch.Tensor:
+    """Each point's quota tier (B, N): a mask's first ``per_group`` points in the random order ``u``,
+    its other points, background, none (not a candidate)."""
+    order = (code.double() + u.double()).argsort(dim=1)  # group by group, random within each
     sorted_code = code.gather(1, order)
     counts = torch.zeros(code.shape[0], 256, dtype=torch.long, device=code.device).scatter_add_(
         1, code, torch.ones_like(code))
@@ -441,11 +444,14 @@ def _downsample_fps(code: torch.Tensor, xyz: torch.Tensor, budget: tuple[int, in
 class Observer:
     """Turns batched raw observations of one env into policy frames (see the module doc)."""
 
-    def __init__(self, env, cfg: ObsConfig, spec: GroupSpec):
+    def __init__(self, env, cfg: ObsConfig, spec: GroupSpec, one_frame: bool = False):
+        """``one_frame``: choose a single env's points without a full sort (``downsample``'s
+        ``one_frame``): for acting; conversion keeps the sort."""
         cfg.validate()
         self.env = env
         self.cfg = cfg
         self.spec = spec
+        self.one_frame = one_frame
         self.layout: list[tuple[str, int]] | None = None
         self.lut: torch.Tensor | None = None
         # where the base sits in agent/qpos, looked up once; a robot without a base is refused here,
@@ -485,7 +491,7 @@ class Observer:
         code = self.codes(pc)
         xyz = torch.as_tensor(pc["xyzw"])[..., :3].float()
         index, valid = downsample(code, self.spec.num_groups, self.cfg.points, self.cfg.per_group, self.cfg.masked,
-                                  generator, sampling=self.cfg.sampling, xyz=xyz)
+                                  generator, sampling=self.cfg.sampling, xyz=xyz, one_frame=self.one_frame)
         rgb = torch.as_tensor(pc["rgb"])
         idx3 = index.unsqueeze(-1).expand(-1, -1, 3)
         xyz = torch.where(valid.unsqueeze(-1), xyz.gather(1, idx3), torch.zeros(()))
