@@ -39,19 +39,30 @@ def test_nothing_tracked_is_ignored():
 
 
 def _pages() -> list[Path]:
-    return sorted(p for p in (ROOT / "docs" / "results").glob("*.md")
-                  if (ROOT / "results" / p.stem / "study-config.json").exists())
+    return sorted(p for p in (ROOT / "docs" / "results").glob("*.md") if (ROOT / "results" / p.stem / "study.json").exists())
 
 
 def test_every_results_page_regenerates_identically_from_its_record(tmp_path):
     pages = _pages()
-    assert {p.stem for p in pages} >= {"bagging", "bagging-grid"}
+    assert {p.stem for p in pages} >= {"bagging", "bagging-grid", "cabinets", "mobile"}
     for page in pages:
         rec = tmp_path / page.stem
         shutil.copytree(ROOT / "results" / page.stem, rec)
         r = run_cli("study", "report", str(rec), "--page", str(tmp_path / page.name))
         assert r.returncode == 0, r.stderr
         assert (tmp_path / page.name).read_text() == page.read_text(), f"{page} is not what its record gives"
+
+
+def test_every_gauge_page_regenerates_identically_from_its_record():
+    import json
+
+    from bagbc.experiments.gauge import gauge_page
+
+    pages = sorted((ROOT / "docs" / "results").glob("gauge-*.md"))
+    assert pages, "the gauges' pages (docs/results/gauge-*.md) are missing"
+    for page in pages:
+        record = json.loads((ROOT / "results" / page.stem / "gauge.json").read_text())
+        assert gauge_page(record) == page.read_text(), f"{page} is not what its record gives"
 
 
 def test_the_readme_headline_is_the_records_table():

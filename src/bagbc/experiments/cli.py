@@ -78,6 +78,16 @@ def study(cfg: StudyCommand) -> Path:
         if cfg.table_only or cfg.out is not None or cfg.record is not None:
             raise UserError("--table-only, --out and --record belong to `bagbc study run`")
         out = Path(target)
+        legacy = _record(out) if not (out / "study-config.json").exists() else None
+        if legacy is not None:
+            from bagbc.report.page import is_unseen_record, unseen_page
+
+            if not is_unseen_record(legacy):
+                raise UserError(f"{out} holds no study-config.json: run `bagbc study run` first, or give a study's record folder")
+            page = cfg.page or out / "table.md"
+            write_text_atomic(page, unseen_page(legacy, out.name))
+            console.print(f"page -> {page}")
+            return out
         _, record = load_record(out)
     text = study_page(record)
     page = cfg.page or out / "table.md"

@@ -227,3 +227,52 @@ def headline(records: list[dict], arms: tuple[str, str] = ("single", "ensemble3"
     lines.append(f"| score (mean of train and unseen over the {n} tasks) | | " + " | ".join(cells)
                  + f" | {PAPER_SCORE:.3f} |")
     return "\n".join(lines)
+
+
+def is_unseen_record(record: dict) -> bool:
+    """A record written by the unseen-object study's script (results/cabinets, results/mobile):
+    per task label, each learner's success per split over seeds, not episodes."""
+    tasks = record.get("tasks")
+    return isinstance(tasks, dict) and "recipe" in record and all(
+        isinstance(t, dict) and "seeds_finished" in t for t in tasks.values())
+
+
+def unseen_page(record: dict, name: str) -> str:
+    """The page of such a record: per task and learner, success per split (mean over the finished
+    seeds ± their standard error) and the ensemble-minus-single difference with its interval, as
+    recorded; and the offline action error on held-out demonstrations."""
+    r, splits = record["recipe"], ("train", "val", "test")
+    lines = [f"# The unseen-object study: {name}", "",
+             "Single learner against the bagged ensemble, written by the unseen-object study's script "
+             "(in the repository's history up to commit 796590f). Its design predates the paired one: each "
+             f"episode drew its object at random ({record['episodes']} episodes a split and seed), and the "
+             "difference's interval is a hierarchical bootstrap (seeds, then episodes) that does not pair "
+             "the learners. `experiments/cabinets.yaml` and `experiments/mobile.yaml` declare the same "
+             "studies in the paired, balanced design.", "",
+             f"Recipe: {r['demos']} demonstrations, {r['points']} points, frame {r['frame']}, preset "
+             f"{r['preset']}, {r['steps']} steps x {r['batch_size']}, lr {r['lr']}, ensembles of {r['members']}.", "",
+             "| task | learner | seeds | success, train | success, val | success, test (unseen) | score |",
+             "|---|---|---|---|---|---|---|"]
+    offline = []
+    for task, t in record["tasks"].items():
+        learners = [k for k in t if k not in ("seeds_finished", "difference") and isinstance(t[k], dict)]
+        for k in learners:
+            cells = [f"{t[k][s]['mean']:.2f} ± {t[k][s]['se']:.2f}" for s in splits]
+            score = (t[k]["train"]["mean"] + t[k]["test"]["mean"]) / 2
+            lines.append(f"| {task} | {k} | {len(t['seeds_finished'])} | " + " | ".join(cells) + f" | {score:.2f} |")
+            offline += [(task, k, s[len("offline_"):], t[k][s]) for s in t[k] if s.startswith("offline_")]
+        d = t.get("difference", {})
+        lines.append(f"| {task} | {learners[-1]} − {learners[0]} (95% CI) | | " + " | ".join(
+            f"{d[s]['mean']:+.2f} [{d[s]['ci95'][0]:+.2f}, {d[s]['ci95'][1]:+.2f}]" for s in splits) + " | |")
+    lines += ["", "Success: mean over the finished training seeds of each run's success on its split's episodes "
+              "(episodes end at success) ± the standard error across seeds (the binomial one with one seed). "
+              "Score: the mean of train and test success, as the challenge's.", ""]
+    if offline:
+        lines += ["Offline (`bagbc eval --offline`, no simulation): squared action error against the expert on "
+                  "held-out demonstrations per split, mean over seeds ± s.e. across seeds.", "",
+                  "| task | learner | held-out demonstrations of | seeds | action error (MSE, env units) |",
+                  "|---|---|---|---|---|"]
+        lines += [f"| {task} | {k} | {s} | {len(o['per_seed'])} | {o['mean']:.5f}"
+                  + (f" ± {o['se']:.5f}" if o.get("se") is not None else "") + " |" for task, k, s, o in offline]
+        lines.append("")
+    return "\n".join(lines)
