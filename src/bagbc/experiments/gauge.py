@@ -158,6 +158,8 @@ class GaugeConfig:
     """State learner: gradient steps (ManiSkill3's state BC recipe: 10k at batch 1024)."""
     seed: int = 0
     """State learner: training seed."""
+    procs: int = 1
+    """State learner: worker processes of the collection and the conversion."""
     page: Path | None = None
     """Also write the results page of every evaluation gauge.json holds (e.g. docs/results/gauge-bucket.md)."""
 
@@ -279,7 +281,8 @@ def _state_learner(cfg: GaugeConfig, env_id: str, out: Path) -> Path:
     timed = Stages("gauge", out / "timings.jsonl")
     raw = out / "demos" / f"{env_id}.h5"
     timed("collect", raw.exists(), lambda: collect(CollectConfig(
-        env=env_id, episodes=cfg.demos, out=raw.parent, split="train", action_noise=cfg.action_noise)))
+        env=env_id, episodes=cfg.demos, out=raw.parent, split="train", action_noise=cfg.action_noise,
+        procs=cfg.procs)))
     index = read_object(raw.with_suffix(".json"), "delete the gauge's demos folder")
     noise, n = index.get("bagbc_collect", {}).get("action_noise", 0.0), len(index.get("episodes", []))
     if noise != cfg.action_noise or n != cfg.demos:
@@ -287,7 +290,7 @@ def _state_learner(cfg: GaugeConfig, env_id: str, out: Path) -> Path:
                         f"{cfg.demos} with {cfg.action_noise}: give another --out")
     data = out / "data"
     timed("convert", (data / "manifest.json").exists(), lambda: convert(ConvertConfig(
-        raw=raw, out=data, obs=ObsConfig(mode="state"), overwrite=True)))
+        raw=raw, out=data, obs=ObsConfig(mode="state"), overwrite=True, procs=cfg.procs)))
     run = out / f"state-learner-s{cfg.seed}"
     tcfg = TrainConfig(data=[data], preset="state-mlp", steps=cfg.steps, seed=cfg.seed, out=run, overwrite=True,
                        log_every=max(1, min(500, cfg.steps)), checkpoint_every=max(1, min(2500, cfg.steps)))
@@ -300,8 +303,8 @@ def check_config(cfg: GaugeConfig) -> GaugeConfig:
         raise UserError(f"no gauge for {cfg.task!r}: give one of {', '.join(TASKS)}")
     if cfg.policy is not None and not cfg.policy.exists():
         raise UserError(f"--policy {cfg.policy}: no such run")
-    if cfg.demos < 1 or cfg.steps < 1:
-        raise UserError("--demos and --steps must be at least 1")
+    if cfg.demos < 1 or cfg.steps < 1 or cfg.procs < 1:
+        raise UserError("--demos, --steps and --procs must be at least 1")
     return dataclasses.replace(cfg, task=next((k for k, v in TASKS.items() if v == cfg.task), cfg.task))
 
 
