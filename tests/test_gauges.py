@@ -46,6 +46,15 @@ def test_the_cabinet_switch_is_the_tool_at_the_handle_and_the_chairs_a_hold():
     def state(tool, finger):
         return {"grip": grip, "tcp_p": tool, "finger": finger}
 
+    b = coach(BUCKET)  # the bar held: fingers closed on something with the tool at the bar
+    from bagbc.envs.bucket_expert import CLOSED_Q, EMPTY_Q
+    from bagbc.envs.bucket_expert import GRASP_DEPTH as BAR_DEPTH
+
+    bar = grip - np.array([0.0, 0.0, BAR_DEPTH])
+    closing = (EMPTY_Q + CLOSED_Q) / 2
+    assert b.switch({"grip": grip, "tcp_p": bar, "finger": closing}) and b.closest({"grip": grip, "tcp_p": bar}) < 1e-9
+    assert not b.switch({"grip": grip, "tcp_p": bar + np.array([0.2, 0.0, 0.0]), "finger": closing})  # shut on air
+    assert not b.switch({"grip": grip, "tcp_p": bar, "finger": 0.04})  # open at the bar
     m = coach(CHAIR)
     assert m.switch(state(at, 0.03)) and m.closest(state(at, 0.03)) < 1e-9  # closed on the back
     assert not m.switch(state(at, 0.002))  # closed on nothing

@@ -75,10 +75,23 @@ def coach(env_id: str) -> Coach:
     if env_id == TASKS["bucket"]:
         from bagbc.envs import bucket_expert as bucket
 
+        # holding the bar: fingers closed on something (the expert's own test) with the tool at the bar
+        # (fingers that close on nothing pass through the same opening on their way shut)
         return Coach(bucket.CONTROL_MODE, lambda env: (lambda: bucket.read_state(env)), bucket.expert_action, parts,
-                     lambda s: bucket.EMPTY_Q < s["finger"] < bucket.CLOSED_Q, ("approach", "carry"),
-                     lambda s: float(np.linalg.norm(s["grip"] - s["tcp_p"])))
+                     lambda s: bucket.EMPTY_Q < s["finger"] < bucket.CLOSED_Q and _to_bar(s) < HOLD_NEAR,
+                     ("approach", "carry"), _to_bar)
     raise UserError(f"no gauge for {env_id}: gauges know {', '.join(TASKS)}")
+
+
+#: A bucket's bar is held with the tool within this of its grip point (m; the chair's test uses the same).
+HOLD_NEAR = 0.04
+
+
+def _to_bar(s: dict) -> float:
+    """The tool's distance from where the bucket expert grips the bar (its grip point, GRASP_DEPTH below)."""
+    from bagbc.envs.bucket_expert import GRASP_DEPTH
+
+    return float(np.linalg.norm(s["grip"] - np.array([0.0, 0.0, GRASP_DEPTH]) - s["tcp_p"]))
 
 
 def part_names(c: Coach) -> list[str]:
