@@ -240,11 +240,19 @@ def _command(cfg: GaugeConfig) -> str:
         f"bagbc gauge {cfg.task}"
 
 
-def gauge_page(record: dict) -> str:
-    """A gauge's results page from its gauge.json alone: per split, each part's successes (Wilson
-    95% interval), the episodes that reached the phase switch, the closest approach."""
+def figures(done: dict) -> dict:
+    """One evaluation's figures: successes of episodes with their Wilson 95% interval, the episodes
+    that reached the phase switch, the tool's median closest approach to the grasp (cm)."""
     from bagbc.stats import wilson_interval
 
+    eps = done["per_episode"]
+    k = sum(e["success"] for e in eps)
+    return {"k": k, "n": len(eps), "ci": wilson_interval(k, len(eps)), "switched": sum(e["switched"] for e in eps),
+            "closest_cm": float(np.median([e["closest"] for e in eps])) * 100}
+
+
+def gauge_page(record: dict) -> str:
+    """A gauge's results page from its gauge.json alone: per split, each part's :func:`figures`."""
     c = coach(TASKS.get(record.get("task", ""), record.get("task", "")))
     prov = record.get("provenance", {})
     lines = [f"# Gauge: {record.get('task')}", "",
@@ -257,12 +265,9 @@ def gauge_page(record: dict) -> str:
         lines += [f"## {split} objects", "", "| expert drives | success | 95% CI | reached the switch | "
                   "closest to the grasp (median) |", "|---|---|---|---|---|"]
         for e in (e for e in evals if e["split"] == split):
-            eps = e["per_episode"]
-            k = sum(x["success"] for x in eps)
-            lo, hi = wilson_interval(k, len(eps))
-            closest = float(np.median([x["closest"] for x in eps])) * 100
-            lines.append(f"| {e['part']} | {k}/{len(eps)} | [{lo:.2f}, {hi:.2f}] | {sum(x['switched'] for x in eps)}"
-                         f"/{len(eps)} | {closest:.1f} cm |")
+            f = figures(e)
+            lines.append(f"| {e['part']} | {f['k']}/{f['n']} | [{f['ci'][0]:.2f}, {f['ci'][1]:.2f}] | "
+                         f"{f['switched']}/{f['n']} | {f['closest_cm']:.1f} cm |")
         lines.append("")
     lines += [f"The switch: {c.phases[0]} ends and {c.phases[1]} begins there; episodes {len(evals[0]['per_episode']) if evals else 0} "
               f"a part, seeds {EPISODE_SEED0}.., step limit {evals[0]['max_steps'] if evals else '?'}.", ""]
@@ -270,15 +275,11 @@ def gauge_page(record: dict) -> str:
 
 
 def summary_line(task: str, c: Coach, done: dict) -> str:
-    """One evaluation in a line: successes with a Wilson 95% interval, switches reached, closest approach."""
-    from bagbc.stats import wilson_interval
-
-    eps = done["per_episode"]
-    k = sum(e["success"] for e in eps)
-    lo, hi = wilson_interval(k, len(eps))
-    return (f"[gauge] {task} {done['split']:5s} expert drives {done['part']:11s}: {k}/{len(eps)} [{lo:.2f}, {hi:.2f}]; "
-            f"reached the {c.phases[0]}'s end in {sum(e['switched'] for e in eps)}; closest to the grasp "
-            f"{np.median([e['closest'] for e in eps]) * 100:.1f} cm (median)")
+    """One evaluation's :func:`figures` in a line."""
+    f = figures(done)
+    return (f"[gauge] {task} {done['split']:5s} expert drives {done['part']:11s}: {f['k']}/{f['n']} "
+            f"[{f['ci'][0]:.2f}, {f['ci'][1]:.2f}]; reached the {c.phases[0]}'s end in {f['switched']}; "
+            f"closest to the grasp {f['closest_cm']:.1f} cm (median)")
 
 
 def _state_learner(cfg: GaugeConfig, env_id: str, out: Path) -> Path:
