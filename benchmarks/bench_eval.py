@@ -2,7 +2,8 @@
 env's own point-cloud steps/s against ManiSkill3's default set-up. Issue 14: ``Policy.act``
 latency for one raw observation (``python benchmarks/bench_eval.py policy_latency`` runs it alone)
 and ``bagbc eval``'s steps/s before and after it moved onto the Policy object
-(``python benchmarks/bench_eval.py policy_path``)."""
+(``python benchmarks/bench_eval.py policy_path``). A cabinet env's reset with the start-up objects
+frozen out of garbage collection or not (``reset``)."""
 
 from __future__ import annotations
 
@@ -137,6 +138,36 @@ def env_restart(rounds: int = 3) -> None:
            ratio=times["released"] / times["held"])
 
 
+def reset(cabinets: int = 12) -> None:
+    """A drawer env's reset (a new cabinet every episode: ManiSkill3 rebuilds the scene and runs a
+    full garbage collection) with a 20-member model in memory, as in an evaluation: the objects
+    alive at start-up walked by every collection (unfrozen) vs moved to the permanent generation,
+    as bagbc.envs.make does (frozen). Mean seconds a reset, interleaved rounds."""
+    import gc
+
+    from bagbc.envs.cabinets import TRAIN_IDS
+    from bagbc.envs.make import make_env
+    from bagbc.model import Ensemble, preset
+
+    model = Ensemble(preset("small", state_dim=25, action_dim=8, num_groups=3, members=20))  # noqa: F841 (held)
+    env = make_env("BagbcOpenDrawer-v1", obs_mode="none")
+    u = env.unwrapped
+    got = {"unfrozen": [], "frozen": []}
+    ids = list(TRAIN_IDS[:cabinets])
+    for r in range(2):
+        for name in ("unfrozen", "frozen"):
+            gc.unfreeze() if name == "unfrozen" else gc.freeze()
+            t0 = time.perf_counter()
+            for cid in ids:
+                u.cabinet_ids = (cid,)
+                env.reset(seed=cid)
+            got[name].append((time.perf_counter() - t0) / len(ids))
+    env.close()
+    unfrozen, frozen = min(got["unfrozen"]), min(got["frozen"])
+    report(f"reset BagbcOpenDrawer-v1 cabinets={cabinets}", unfrozen_s=unfrozen, frozen_s=frozen,
+           ratio=unfrozen / frozen)
+
+
 def _shading_child(env_id: str, shading: str, steps: int = 300) -> None:
     """One fresh process (SAPIEN's shaders not yet compiled): start-up and env steps/s of an
     observed cabinet env with ``shading``; prints one JSON line (the last frame's points too)."""
@@ -259,6 +290,7 @@ def main() -> None:
     policy_latency()
     policy_path()
     env_restart()
+    reset()
     shading()
 
 
@@ -268,7 +300,7 @@ if __name__ == "__main__":
     if len(sys.argv) == 4 and sys.argv[1] == "_shading_child":  # one of shading()'s fresh processes
         _shading_child(sys.argv[2], sys.argv[3])
         sys.exit(0)
-    part = bench_args(__doc__, ["policy_latency", "policy_path", "env_restart", "shading"]).part
+    part = bench_args(__doc__, ["policy_latency", "policy_path", "env_restart", "reset", "shading"]).part
     if part == "shading":
         shading()
     elif part == "policy_latency":
@@ -278,5 +310,7 @@ if __name__ == "__main__":
         policy_path()
     elif part == "env_restart":
         env_restart()
+    elif part == "reset":
+        reset()
     else:
         main()

@@ -11,6 +11,7 @@ import torch
 from conftest import TINY_MODEL, run_cli
 
 from bagbc.envs.cabinets import SPLIT_IDS, TEST_IDS, TRAIN_IDS, VAL_IDS, generate
+from bagbc.envs.make import make_env
 from bagbc.sim.quiet import quiet_maniskill
 
 quiet_maniskill()
@@ -38,7 +39,7 @@ def test_splits_are_fixed_and_disjoint():
 
 @pytest.mark.parametrize("env_id,kind", [("BagbcOpenDrawer-v1", "drawer"), ("BagbcOpenDoor-v1", "door")])
 def test_every_cabinet_loads_and_its_joints_move(env_id, kind):
-    env = gym.make(env_id, obs_mode="none", sim_backend="cpu")
+    env = make_env(env_id, obs_mode="none")
     u = env.unwrapped
     for cid in TRAIN_IDS + VAL_IDS + TEST_IDS:
         u.cabinet_ids = (cid,)
@@ -60,6 +61,30 @@ def test_every_cabinet_loads_and_its_joints_move(env_id, kind):
             u.scene.step()
         # the solver lets a joint sit a hair past its limit (e.g. door 2011: -3e-5 of the range)
         assert torch.isfinite(u.cabinet.qpos).all() and -1e-3 <= float(u.open_fraction()[0]) <= 1 + 1e-3, cid
+    env.close()
+
+
+def test_making_an_env_collects_garbage_first_and_freezes_only_survivors():
+    import gc
+    import weakref
+
+    class Node:
+        pass
+
+    garbage = Node()
+    garbage.self = garbage  # a cycle: only a collection frees it
+    dead = weakref.ref(garbage)
+    del garbage
+    gc.unfreeze()
+    env = make_env("BagbcOpenDrawer-v1", obs_mode="none")
+    assert dead() is None  # collected, not frozen for good
+    assert gc.get_freeze_count() > 0  # what lived before is out of every collection
+    u = env.unwrapped
+    first_scene = weakref.ref(u.scene)
+    for cid in TRAIN_IDS[1:3]:  # a new cabinet each: ManiSkill3 collects before it drops the old scene,
+        u.cabinet_ids = (cid,)  # so the second reset's collection frees the first: it was not frozen
+        env.reset(seed=cid)
+    assert first_scene() is None
     env.close()
 
 

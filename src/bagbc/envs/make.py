@@ -51,6 +51,21 @@ def _keep_renderer(env) -> None:
             return
 
 
+def _freeze_survivors() -> None:
+    """Move every object alive now to the garbage collector's permanent generation.
+
+    ManiSkill3 runs a full ``gc.collect()`` on every reconfigure (a bagbc cabinet or mobile env
+    reconfigures every episode), and a full collection walks every object the process holds:
+    torch, the model, the dataset. Those survive anyway; frozen, a collection walks only what was
+    made since (the env's own scenes), and a reset takes a fifth of the time
+    (``python benchmarks/bench_eval.py reset``). Collected first, so no garbage is frozen.
+    """
+    import gc
+
+    gc.collect()
+    gc.freeze()
+
+
 def make_env(
     env_id: str,
     *,
@@ -90,6 +105,7 @@ def make_env(
         sensors["shader_config"] = unlit_shader()
     if sensors:
         kwargs["sensor_configs"] = sensors
+    _freeze_survivors()
     try:
         env = gym.make(env_id, **kwargs)
     except TypeError as e:
