@@ -1,4 +1,7 @@
-"""Issue 2: collection, conversion (side by side with ManiSkill3's replay tool), storage, reading."""
+"""Issue 2: collection, conversion (side by side with ManiSkill3's replay tool), storage, reading.
+Issue 42: conversion with action conversion (``action_convert``: the demo's PushCube demonstrations,
+motion-planned in joint positions, converted to end-effector deltas), this code beside the code
+before garbage collection left start-up objects alone (``BEFORE_FREEZE``)."""
 
 from __future__ import annotations
 
@@ -11,9 +14,43 @@ import time
 
 import numpy as np
 
-from common import OUT, report, timer
+from common import OUT, bagbc_at, report, source_at, timer
 
 EPISODES = int(os.environ.get("BENCH_EPISODES", "10"))
+BEFORE_FREEZE = "a43ba38^"
+
+
+def action_convert(episodes: int = 8, rounds: int = 2) -> None:
+    """Frames/s of ``bagbc convert --control-mode pd_ee_delta_pos`` (the demo's conversion) of the
+    same PushCube demonstrations by ``BEFORE_FREEZE`` and by this code, one process each,
+    interleaved ``rounds`` times, best of each; and whether both wrote the same frames."""
+    from pathlib import Path
+
+    from bagbc.data import Dataset
+
+    work = OUT / "action-convert"
+    old = source_at(BEFORE_FREEZE)
+    if old is None:
+        print(f"action_convert: skipped ({BEFORE_FREEZE} is not in this checkout's history)")
+        return
+    new = Path(__file__).resolve().parent.parent / "src"
+    raw = work / "demos" / "PushCube-v1.h5"
+    if not raw.exists():
+        bagbc_at(new, "collect", "--env", "PushCube-v1", "--episodes", str(episodes), "--out", str(raw.parent))
+    frames = sum(e["elapsed_steps"] for e in json.loads(raw.with_suffix(".json").read_text())["episodes"])
+    best = {"before": 0.0, "after": 0.0}
+    for _ in range(rounds):
+        for name, src in (("before", old), ("after", new)):
+            t0 = time.perf_counter()
+            bagbc_at(src, "convert", str(raw), "--out", str(work / name), "--control-mode", "pd_ee_delta_pos",
+                     "--obs.points", "512", "--procs", "1", "--overwrite")
+            best[name] = max(best[name], frames / (time.perf_counter() - t0))
+    a, b = Dataset(work / "before"), Dataset(work / "after")
+    ra, rb = a.read(np.arange(a.num_frames)), b.read(np.arange(b.num_frames))
+    same = a.num_frames == b.num_frames and all(np.array_equal(ra[k], rb[k]) for k in ra)
+    report(f"convert action_conversion PushCube-v1 episodes={episodes} frames={frames}",
+           before_frames_per_s=best["before"], after_frames_per_s=best["after"],
+           ratio=best["after"] / best["before"], same_frames=same)
 
 
 def main() -> None:
@@ -85,10 +122,14 @@ def main() -> None:
     per_frame_mapped = ds.frames("state").itemsize * ds.state_dim + ds.frames("action").itemsize * ds.action_dim + 14
     report("memory dataset=1.5M_frames", on_disk_gb=N * bpf / 1e9, if_resident_gb=N * (1200 * 16 + per_frame_mapped) / 1e9,
            streamed_resident_mb=resident_sampler / 1e6, mapped_per_frame_arrays_mb=N * per_frame_mapped / 1e6)
+    action_convert()
 
 
 if __name__ == "__main__":
     from common import bench_args
 
-    bench_args(__doc__)
-    main()
+    part = bench_args(__doc__, ["action_convert"]).part
+    if part == "action_convert":
+        action_convert()
+    else:
+        main()

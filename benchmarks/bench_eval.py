@@ -11,13 +11,11 @@ import json
 import os
 import subprocess
 import sys
-import tarfile
-import tempfile
 import time
 from pathlib import Path
 
 
-from common import OUT, best_mean_seconds, report
+from common import OUT, bagbc_at, best_mean_seconds, report, source_at
 
 ENV = "PushCube-v1"
 
@@ -76,33 +74,23 @@ def policy_path(episodes: int = 6, max_steps: int = 60, rounds: int = 2) -> None
     root = Path(__file__).resolve().parent.parent
     work = OUT / "policy-path"
     work.mkdir(parents=True, exist_ok=True)
-    old = Path(tempfile.mkdtemp(prefix="bagbc-before-policy-"))
-    try:
-        tar = subprocess.run(["git", "-C", str(root), "archive", BEFORE_POLICY, "src"], capture_output=True, check=True)
-    except (OSError, subprocess.CalledProcessError):
+    old = source_at(BEFORE_POLICY)
+    if old is None:
         print(f"policy_path: skipped ({BEFORE_POLICY} is not in this checkout's history)")
         return
-    archive = old / "src.tar"
-    archive.write_bytes(tar.stdout)
-    with tarfile.open(archive) as t:
-        t.extractall(old, filter="data")
-
-    def bagbc(src: Path, *argv: str) -> None:
-        env = {**os.environ, "PYTHONPATH": str(src), "BAGBC_PROGRESS": "0"}
-        subprocess.run([sys.executable, "-m", "bagbc.cli", *argv], env=env, check=True, stdout=subprocess.DEVNULL)
 
     demos, data, run = work / "demos", work / "data", work / "run"
     if not (run / "model").exists():
-        bagbc(old / "src", "collect", "--env", ENV, "--episodes", "4", "--out", str(demos))
-        bagbc(old / "src", "convert", str(demos / f"{ENV}.h5"), "--out", str(data), "--control-mode", "pd_ee_delta_pos",
+        bagbc_at(old, "collect", "--env", ENV, "--episodes", "4", "--out", str(demos))
+        bagbc_at(old, "convert", str(demos / f"{ENV}.h5"), "--out", str(data), "--control-mode", "pd_ee_delta_pos",
               "--obs.points", "512", "--overwrite")
-        bagbc(old / "src", "train", "--data", str(data), "--preset", "cpu-small", "--steps", "20", "--out", str(run),
+        bagbc_at(old, "train", "--data", str(data), "--preset", "cpu-small", "--steps", "20", "--out", str(run),
               "--overwrite")
     best = {"before": 0.0, "after": 0.0}
     for r in range(rounds):
-        for name, src in (("before", old / "src"), ("after", root / "src")):
+        for name, src in (("before", old), ("after", root / "src")):
             out = work / f"eval-{name}"
-            bagbc(src, "eval", str(run), "--episodes", str(episodes), "--max-steps", str(max_steps), "--out", str(out),
+            bagbc_at(src, "eval", str(run), "--episodes", str(episodes), "--max-steps", str(max_steps), "--out", str(out),
                   "--overwrite")
             best[name] = max(best[name], json.loads((out / "results.json").read_text())["timing"]["steps_per_s"])
     report(f"eval_steps before_vs_after_policy episodes={episodes} max_steps={max_steps}",
@@ -149,7 +137,7 @@ def reset(cabinets: int = 12) -> None:
     from bagbc.envs.make import make_env
     from bagbc.model import Ensemble, preset
 
-    model = Ensemble(preset("small", state_dim=25, action_dim=8, num_groups=3, members=20))  # noqa: F841 (held)
+    model = Ensemble(preset("small", state_dim=25, action_dim=8, num_groups=3, members=20))  # held, as in an eval
     env = make_env("BagbcOpenDrawer-v1", obs_mode="none")
     u = env.unwrapped
     got = {"unfrozen": [], "frozen": []}
@@ -163,6 +151,7 @@ def reset(cabinets: int = 12) -> None:
                 env.reset(seed=cid)
             got[name].append((time.perf_counter() - t0) / len(ids))
     env.close()
+    del model
     unfrozen, frozen = min(got["unfrozen"]), min(got["frozen"])
     report(f"reset BagbcOpenDrawer-v1 cabinets={cabinets}", unfrozen_s=unfrozen, frozen_s=frozen,
            ratio=unfrozen / frozen)

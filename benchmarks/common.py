@@ -46,6 +46,35 @@ def best_mean_seconds(f, repeats: int = 30, rounds: int = 3) -> float:
     return best
 
 
+def source_at(commit: str) -> Path | None:
+    """This repository's ``src`` at ``commit`` (``git archive``) in a fresh temporary folder, for
+    benchmarks that run old and new code side by side; None when the commit is not in this
+    checkout's history (a shallow clone)."""
+    import subprocess
+    import tarfile
+    import tempfile
+
+    root = Path(__file__).resolve().parent.parent
+    try:
+        tar = subprocess.run(["git", "-C", str(root), "archive", commit, "src"], capture_output=True, check=True)
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    old = Path(tempfile.mkdtemp(prefix="bagbc-at-"))
+    (old / "src.tar").write_bytes(tar.stdout)
+    with tarfile.open(old / "src.tar") as t:
+        t.extractall(old, filter="data")
+    return old / "src"
+
+
+def bagbc_at(src: Path, *argv: str) -> None:
+    """Run ``bagbc ARGV`` with the package from ``src`` (quiet: no progress, no output)."""
+    import subprocess
+    import sys
+
+    env = {**os.environ, "PYTHONPATH": str(src), "BAGBC_PROGRESS": "0"}
+    subprocess.run([sys.executable, "-m", "bagbc.cli", *argv], env=env, check=True, stdout=subprocess.DEVNULL)
+
+
 def max_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
