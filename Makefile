@@ -24,7 +24,7 @@ demo: setup
 
 bench: setup
 	scripts/system-deps.sh
-	$(BIN)/python benchmarks/run.py
+	$(BIN)/python benchmarks/run.py $(BENCH_ARGS)  # BENCH_ARGS="--record results/speed/speed.json" keeps the figures for the speed page
 
 clean:
 	rm -rf $(VENV) bench-out demo-out

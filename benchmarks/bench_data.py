@@ -1,5 +1,6 @@
-"""Issue 2: collection, conversion (side by side with ManiSkill3's replay tool), storage, reading.
-Issue 42: conversion with action conversion (``action_convert``: the demo's PushCube demonstrations,
+"""Demonstrations: collection, conversion beside ManiSkill3's replay tool, storage and reading.
+
+Also conversion with action conversion (``action_convert``: the demo's PushCube demonstrations,
 motion-planned in joint positions, converted to end-effector deltas), this code beside the code
 before garbage collection left start-up objects alone (``BEFORE_FREEZE``)."""
 

@@ -1,6 +1,7 @@
-"""Issue 5: evaluation env steps/s (1, 2, 4 parallel envs; single vs 20-member ensemble) and the
-env's own point-cloud steps/s against ManiSkill3's default set-up. Issue 14: ``Policy.act``
-latency for one raw observation (``python benchmarks/bench_eval.py policy_latency`` runs it alone)
+"""Evaluation: env steps/s with 1, 2 and 4 parallel envs, single learner vs 20-member ensemble,
+and the env's own point-cloud steps/s against ManiSkill3's default set-up.
+
+Also ``Policy.act`` latency for one raw observation (``python benchmarks/bench_eval.py policy_latency`` runs it alone)
 and ``bagbc eval``'s steps/s before and after it moved onto the Policy object
 (``python benchmarks/bench_eval.py policy_path``). A cabinet env's reset with the start-up objects
 frozen out of garbage collection or not (``reset``)."""

@@ -1,5 +1,7 @@
 """The mobile tasks' cameras, side by side: the task's one head camera against the panoramic rig
-(three head cameras 120 degrees apart, ``--obs.rig panoramic``). For chairs and buckets, the
+(three head cameras 120 degrees apart, ``--obs.rig panoramic``).
+
+For chairs and buckets, the
 expert drives ``EPISODES`` training episodes (seeds 0..) while bagbc's observer makes every frame
 (1200 points, fast unlit rendering, the downsampling included); per rig: env steps/s (the env's
 step and the observer's frame, not the expert's reading), each mask's mean points per frame, and

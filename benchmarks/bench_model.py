@@ -1,4 +1,5 @@
-"""Issue 3: train-step speed of the efficient vs masked form, stacked ensemble vs a loop, latency."""
+"""The model: train-step speed of the efficient vs masked form, stacked ensemble vs a loop of
+members, and inference latency for one observation."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Issue 14: the cost of farthest-point sampling (``--obs.sampling fps``) per frame against the
+"""Point sampling: the cost of farthest-point sampling (``--obs.sampling fps``) per frame against the
 baseline's random choice, at 512 and 1200 points, on real point clouds (each task's default
 camera), one process: PickCube (~1,800 points left after the ground is dropped, nearly all of them
 masks) and bagbc's drawer cabinet (masks and a large background).

@@ -1,22 +1,49 @@
-"""Helpers for the benchmarks: timing, a work folder, printing figures in one format."""
+"""Helpers for the benchmarks: timing, a work folder, printing figures in one format, and keeping
+them in a record (``--record``) that the speed page is generated from (``speed_page.py``)."""
 
 from __future__ import annotations
 
 import os
 import resource
+import sys
 import time
 from contextlib import contextmanager
 from pathlib import Path
 
 OUT = Path(os.environ.get("BAGBC_BENCH_OUT", Path(__file__).resolve().parent.parent / "bench-out"))
 
+#: The record every report() also lands in (``--record``), or None; ``BENCH``: the benchmark running.
+RECORD: Path | None = None
+BENCH = Path(sys.argv[0]).stem
+
 
 def report(name: str, **figures) -> None:
-    """One line per measurement: `name key=value ...` (machine-readable)."""
+    """One line per measurement: `name key=value ...` (machine-readable); kept in RECORD if set."""
     parts = []
     for k, v in figures.items():
         parts.append(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}")
     print(f"{name} " + " ".join(parts), flush=True)
+    if RECORD is not None:
+        keep(RECORD, BENCH, name, figures)
+
+
+def keep(record: Path, bench: str, name: str, figures: dict) -> None:
+    """Put one measurement into ``record`` (JSON: the newest figures per measurement name), with
+    the command, commit, machine and date that made it."""
+    import json
+
+    from bagbc.experiments.runner import provenance
+    from bagbc.files import write_json_atomic
+
+    try:
+        kept = json.loads(record.read_text())
+    except (OSError, ValueError):
+        kept = {"measurements": {}}
+    command = "python benchmarks/" + " ".join([Path(sys.argv[0]).name, *sys.argv[1:]])
+    figures = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in figures.items()}
+    kept["measurements"][name] = {"bench": bench, "figures": figures, **provenance(command)}
+    record.parent.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(record, kept)
 
 
 @contextmanager
@@ -88,4 +115,18 @@ def bench_args(doc: str, parts: list[str] | None = None):
     ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     if parts:
         ap.add_argument("part", nargs="?", choices=parts, help="run only this piece (default: the whole benchmark)")
-    return ap.parse_args()
+    record_arg(ap)
+    args = ap.parse_args()
+    use_record(args)
+    return args
+
+
+def record_arg(ap) -> None:
+    ap.add_argument("--record", type=Path, metavar="JSON",
+                    help="also keep every figure in this record (e.g. results/speed/speed.json), newest per name, "
+                         "for the speed page: python benchmarks/speed_page.py RECORD --page docs/results/speed.md")
+
+
+def use_record(args) -> None:
+    global RECORD
+    RECORD = args.record

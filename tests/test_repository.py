@@ -86,3 +86,33 @@ def test_no_function_in_the_library_is_longer_than_60_lines():
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.end_lineno - node.lineno >= 60:
                 long.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name} ({node.end_lineno - node.lineno + 1} lines)")
     assert not long, long
+
+
+def _benchmarks():
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import common
+    import speed_page
+
+    return common, speed_page
+
+
+def test_a_kept_figure_lands_on_the_speed_page_with_what_made_it(tmp_path, monkeypatch):
+    common, speed_page = _benchmarks()
+    record = tmp_path / "speed.json"
+    monkeypatch.setattr(common, "RECORD", record)
+    monkeypatch.setattr(common, "BENCH", "bench_eval")
+    common.report("reset drawer", unfrozen_s=0.25, frozen_s=0.05, ratio=5.0)
+    common.report("reset drawer", unfrozen_s=0.30, frozen_s=0.05, ratio=6.0)  # the newest figures replace
+    common.report("other", same=True)
+    import json
+
+    kept = json.loads(record.read_text())["measurements"]
+    assert set(kept) == {"reset drawer", "other"} and kept["reset drawer"]["figures"]["ratio"] == 6.0
+    assert kept["reset drawer"]["command"].startswith("python benchmarks/") and kept["other"]["commit"]
+    page = speed_page.speed_page(json.loads(record.read_text()))
+    row = next(line for line in page.splitlines() if line.startswith("| reset drawer"))
+    assert "ratio 6" in row and kept["reset drawer"]["date"] in row and "## bench_eval" in page
+    assert "Evaluation: env steps/s" in page  # the benchmark's own summary heads its table
+
