@@ -7,6 +7,8 @@ import os
 import sys
 import shutil
 
+import pytest
+
 from conftest import run_cli
 
 
@@ -350,3 +352,19 @@ def test_help_into_a_closed_pipe_gives_no_traceback():
     r = subprocess.run(f"{sys.executable} -m bagbc.cli convert --help | true", shell=True, capture_output=True,
                        text=True, env={**os.environ, "COLUMNS": "80"})
     assert "Traceback" not in r.stderr and "BrokenPipe" not in r.stderr, r.stderr
+
+
+def test_every_help_reads_as_plain_text(capsys, monkeypatch):
+    """--help is for users: no reStructuredText roles or double backquotes from the docstrings."""
+    import re
+
+    from bagbc.cli import _commands, main
+
+    monkeypatch.setenv("COLUMNS", "200")
+    for argv in [[]] + [[name] for name in _commands()]:
+        with pytest.raises(SystemExit):
+            main([*argv, "--help"])
+        out = capsys.readouterr().out
+        assert "usage: bagbc" in out, argv
+        markup = re.findall(r"``[^`]*``|:(?:func|mod|class|meth|attr):`[^`]*`", out)
+        assert not markup, (argv, markup)

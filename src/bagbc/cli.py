@@ -1,9 +1,9 @@
-"""The ``bagbc`` command line: one subcommand per stage of the flow.
+"""The `bagbc` command line: one subcommand per stage of the flow.
 
     collect -> convert -> inspect -> train -> assemble -> eval -> report; study runs them all
 
-Every subcommand takes a dataclass of arguments (see ``bagbc SUBCOMMAND --help``). A mistake in
-the input prints one line, ``bagbc: error: ...``, and exits with status 2.
+Every subcommand takes a dataclass of arguments (see `bagbc SUBCOMMAND --help`). A mistake in
+the input prints one line, `bagbc: error: ...`, and exits with status 2.
 """
 
 from __future__ import annotations

@@ -44,7 +44,7 @@ class DemoConfig:
     seed: int = 0
     """Seed of collection, conversion and training."""
     drop_idle_start: bool = False
-    """Convert with ``--drop-idle-start``: drop each demonstration's leading frames in which the arm
+    """Convert with --drop-idle-start: drop each demonstration's leading frames in which the arm
     does not move (ManiSkill3's PushCube expert's first 7, which teach a stall at the start pose).
     Off for the demo, whose figures are the untrimmed data's; the
     distillation study turns it on."""

@@ -58,7 +58,7 @@ class EvalConfig:
     video: int = 0
     """Save mp4 videos of the first K episodes."""
     out: Path | None = None
-    """Output folder (default: MODEL/eval/<name of the settings>, see :func:`eval_name`)."""
+    """Output folder (default: MODEL/eval/<name of the settings>, named by eval_name)."""
     overwrite: bool = False
     """Re-run an evaluation whose results exist with the same settings (without it they are reused),
     or replace results made with other settings in --out."""
@@ -70,8 +70,8 @@ class EvalConfig:
     """Spread the episodes over Ray workers: 'local' or a cluster address."""
     offline: Path | None = None
     """No simulation: the policy's action error on every frame of this converted dataset (e.g.
-    held-out demonstrations of validation or test objects: ``bagbc collect --split val``, then
-    ``bagbc convert`` as the training data was). Seconds instead of minutes, but open-loop: it is
+    held-out demonstrations of validation or test objects: `bagbc collect --split val`, then
+    `bagbc convert` as the training data was). Seconds instead of minutes, but open-loop: it is
     reported beside success rates, never instead of them. Results: MODEL/eval/offline-<dataset>-<hash>/."""
 
 

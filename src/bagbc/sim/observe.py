@@ -101,7 +101,7 @@ class ObsConfig:
     orientation) or 'base' (a mobile robot's: minus its base's position on the floor, turned by
     the inverse of its yaw, so that what the robot sees does not move as it drives; z stays the
     height above the floor). 'centred' and 'tool' need the tool's pose in the observation
-    (extra/tcp_pose, as the Panda tasks' do; another with ``tool``), 'base' a robot with base joints (the chair and
+    (extra/tcp_pose, as the Panda tasks' do; another with `tool`), 'base' a robot with base joints (the chair and
     bucket tasks'; read from agent/qpos). Only the points move: the agent state stays as the
     task gives it. 'centred' is the cabinets' recipe, chosen on validation cabinets (results/cabinets/search.json)."""
     tool: str = "tcp_pose"

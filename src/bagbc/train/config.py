@@ -149,7 +149,7 @@ class TrainConfig:
     checkpoint_every: int = 500
     """Steps between checkpoints (also written at the end)."""
     keep: int = 2
-    """Checkpoints kept: the newest N (``RUN/best/``, the best by periodic evaluation, is kept apart)."""
+    """Checkpoints kept: the newest N (RUN/best/, the best by periodic evaluation, is kept apart)."""
     eval_every: int = 0
     """Steps between rollouts in the simulator during training (0: none): every task, on its
     validation objects where it has object splits; the checkpoint with the best mean success over

@@ -52,7 +52,7 @@ class DistillConfig:
     """The teacher: a run folder (its datasets and training settings come from its run.json), a
     checkpoint or a model folder (datasets from its model.json, settings from --preset)."""
     out: Path = Path("runs/student")
-    """The student's run folder (as ``bagbc train --out``)."""
+    """The student's run folder (as `bagbc train --out`)."""
     data: list[Path] = field(default_factory=list)
     """The frames the student learns from, each labelled by the teacher (default: the teacher's own
     training datasets). Other datasets must be observed as the teacher's were (same tasks, control
