@@ -4,7 +4,8 @@ and the env's own point-cloud steps/s against ManiSkill3's default set-up.
 Also ``Policy.act`` latency for one raw observation (``python benchmarks/bench_eval.py policy_latency`` runs it alone)
 and ``bagbc eval``'s steps/s before and after it moved onto the Policy object
 (``python benchmarks/bench_eval.py policy_path``). A cabinet env's reset with the start-up objects
-frozen out of garbage collection or not (``reset``)."""
+frozen out of garbage collection or not (``reset``). A drawer evaluation by the code before the
+speed work and by this code (``cabinet_eval``)."""
 
 from __future__ import annotations
 
@@ -96,6 +97,51 @@ def policy_path(episodes: int = 6, max_steps: int = 60, rounds: int = 2) -> None
             best[name] = max(best[name], json.loads((out / "results.json").read_text())["timing"]["steps_per_s"])
     report(f"eval_steps before_vs_after_policy episodes={episodes} max_steps={max_steps}",
            before_steps_per_s=best["before"], after_steps_per_s=best["after"], ratio=best["after"] / best["before"])
+
+
+BEFORE_SPEED = "063afa5^"  # the evaluation as the speed issue found it: lit cameras, no one-frame choice, no freeze
+CABINET_MODEL = Path(__file__).resolve().parent.parent / "results" / "cabinets" / "runs" / "drawer" / "single-s0" / "model"
+
+
+def cabinet_eval(episodes: int = 6, rounds: int = 2) -> None:
+    """``bagbc eval`` env steps/s on balanced validation drawers, one shipped drawer policy (lit
+    data): the code at ``BEFORE_SPEED`` in one env; this code in one env on the same lit
+    observation (the code's own gain: the success counts must be equal); and this code as a study
+    evaluates now, the same model relabelled unlit in two envs (the whole gain; the observation
+    changed, so its successes are not compared). Interleaved ``rounds`` times, best of each."""
+    import shutil
+
+    if not CABINET_MODEL.exists():
+        print(f"cabinet_eval: skipped (no {CABINET_MODEL})")
+        return
+    old = source_at(BEFORE_SPEED)
+    if old is None:
+        print(f"cabinet_eval: skipped ({BEFORE_SPEED} is not in this checkout's history)")
+        return
+    new = Path(__file__).resolve().parent.parent / "src"
+    work = OUT / "cabinet-eval"
+    lit, unlit = work / "lit" / "model", work / "unlit" / "model"
+    for folder, shading in ((lit, "lit"), (unlit, "unlit")):
+        shutil.rmtree(folder.parent, ignore_errors=True)
+        shutil.copytree(CABINET_MODEL, folder)
+        meta = json.loads((folder / "model.json").read_text())
+        meta["obs"]["shading"] = shading
+        (folder / "model.json").write_text(json.dumps(meta))
+    arms = {"before": (old, lit, 1), "after_same_obs": (new, lit, 1), "after_as_studies": (new, unlit, 2)}
+    best = {k: 0.0 for k in arms}
+    success = {}
+    for _ in range(rounds):
+        for name, (src, model, n_envs) in arms.items():
+            out = work / f"eval-{name}"
+            bagbc_at(src, "eval", str(model), "--split", "val", "--balanced", "--episodes", str(episodes),
+                     "--num-envs", str(n_envs), "--out", str(out), "--overwrite")
+            res = json.loads((out / "results.json").read_text())
+            best[name] = max(best[name], res["timing"]["steps_per_s"])
+            success[name] = [bool(e["success_once"]) for e in res["episodes"]]
+    report(f"eval_steps BagbcOpenDrawer-v1 val balanced episodes={episodes}", before_steps_per_s=best["before"],
+           after_same_obs_steps_per_s=best["after_same_obs"], after_as_studies_steps_per_s=best["after_as_studies"],
+           code_ratio=best["after_same_obs"] / best["before"], whole_ratio=best["after_as_studies"] / best["before"],
+           same_successes=success["before"] == success["after_same_obs"])
 
 
 def env_restart(rounds: int = 3) -> None:
@@ -281,6 +327,7 @@ def main() -> None:
     policy_path()
     env_restart()
     reset()
+    cabinet_eval()
     shading()
 
 
@@ -290,7 +337,7 @@ if __name__ == "__main__":
     if len(sys.argv) == 4 and sys.argv[1] == "_shading_child":  # one of shading()'s fresh processes
         _shading_child(sys.argv[2], sys.argv[3])
         sys.exit(0)
-    part = bench_args(__doc__, ["policy_latency", "policy_path", "env_restart", "reset", "shading"]).part
+    part = bench_args(__doc__, ["policy_latency", "policy_path", "env_restart", "reset", "cabinet_eval", "shading"]).part
     if part == "shading":
         shading()
     elif part == "policy_latency":
@@ -302,5 +349,7 @@ if __name__ == "__main__":
         env_restart()
     elif part == "reset":
         reset()
+    elif part == "cabinet_eval":
+        cabinet_eval()
     else:
         main()
