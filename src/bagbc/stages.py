@@ -121,10 +121,13 @@ def _resumed(cfg):
 def evaluate_unless_done(cfg, name: str = "evaluate", runner: Runner = _run_unless_done) -> dict:
     """Evaluate ``cfg`` (an EvalConfig, with its env given) unless its results exist; returns the results."""
     from bagbc.evaluate.evaluate import evaluate
-    from bagbc.evaluate.results import results_folder, reusable_results
+    from bagbc.evaluate.results import ResultStore, requested_settings
+    from bagbc.model.io import find_model_folder, weights_hash
 
     if cfg.env is None:
         raise ValueError("evaluate_unless_done needs the EvalConfig's env")
-    results = results_folder(cfg, cfg.env) / "results.json"
-    runner(name, reusable_results(cfg, cfg.env) is not None, lambda: evaluate(cfg))
-    return json.loads(results.read_text())
+    folder = find_model_folder(cfg.model)
+    store = ResultStore.for_eval(cfg, cfg.env, folder)
+    done = store.reusable(requested_settings(cfg, cfg.env), weights_hash(folder), cfg.overwrite) is not None
+    runner(name, done, lambda: evaluate(cfg))
+    return json.loads(store.path.read_text())

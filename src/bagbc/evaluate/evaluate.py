@@ -6,7 +6,6 @@ rollout engine :mod:`bagbc.evaluate.rollout`."""
 
 from __future__ import annotations
 
-import shutil
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -16,8 +15,6 @@ import numpy as np
 import tyro
 
 from bagbc.errors import UserError
-from bagbc.evaluate.results import prepare_out, results_folder, reusable_results, same_model
-from bagbc.files import read_object, write_json_atomic
 from bagbc.evaluate.summary import print_table, summarize
 from bagbc.policy import default_max_steps
 
@@ -225,11 +222,9 @@ def _save_video(frames: list, path: Path) -> None:
     imageio.mimsave(str(path), [np.asarray(f, dtype=np.uint8) for f in frames], fps=20)
 
 
-def _default_env(folder: Path) -> str:
-    """The model's task, read from its model.json (a multi-task model needs --env)."""
-    from bagbc.model.io import read_meta
-
-    tasks = read_meta(folder).get("tasks") or []
+def _default_env(meta: dict) -> str:
+    """The model's task (a multi-task model needs --env)."""
+    tasks = meta.get("tasks") or []
     if len(tasks) != 1:
         raise UserError(f"a multi-task model: choose --env from {', '.join(map(str, tasks))}")
     return tasks[0]
@@ -237,94 +232,45 @@ def _default_env(folder: Path) -> str:
 
 def evaluate(cfg: EvalConfig, runner=None) -> dict:
     """``bagbc eval``: the evaluation of these settings, reused when its results exist for this very
-    model; the results folder is locked while it is written (one writer per folder)."""
+    model; the results folder is locked while it is written (one writer per folder). In order: the
+    arguments, the model (loaded once, its weights hashed once), the result store, the episodes."""
+    from bagbc.evaluate.results import ResultStore, requested_settings
     from bagbc.lock import folder_lock
-    from bagbc.model.io import find_model_folder
+    from bagbc.model.io import find_model_folder, weights_hash
+    from bagbc.policy import Policy
+    from bagbc.progress import console
 
     check_args(cfg)  # before loading the model
     folder = find_model_folder(cfg.model)
     if cfg.offline is not None:
-        from bagbc.evaluate.offline import offline_results
+        from bagbc.evaluate.offline import evaluate_offline
 
-        out = Path(cfg.out) if cfg.out else offline_results(folder, cfg.offline).parent
-        with folder_lock(out, "bagbc eval"):
-            return evaluate_offline(cfg, folder)
-    env_id = cfg.env or _default_env(folder)
-    out = results_folder(cfg, env_id)
-    with folder_lock(out, "bagbc eval"):
-        return _evaluate_in(cfg, folder, env_id, out, runner)
-
-
-def _evaluate_in(cfg: EvalConfig, folder: Path, env_id: str, out: Path, runner=None) -> dict:
-    from bagbc.model.io import weights_hash
-    from bagbc.policy import Policy
-    from bagbc.progress import console
-
+        return evaluate_offline(cfg, folder)
     policy = Policy.load(folder, cfg.device)
-    model = policy.model
-    title = (f"{env_id}: {model.cfg.members}-member policy, {cfg.episodes} episodes x {len(cfg.seeds)} seed(s), "
-             "limit {} steps")
-    old = reusable_results(cfg, env_id)
-    if old is not None:
-        print_table(old["summary"], title.format(old["max_steps"]), model.cfg.members)
-        console.print(f"reusing the evaluation with these settings (pass --overwrite to run it again); "
-                      f"results -> {out / 'results.json'}")
-        return old
-    created = next((p for p in reversed([out, *out.parents]) if not p.exists()), None)
-    prepare_out(out)
-    t0 = time.time()
-    try:
-        res = evaluate_model(policy, env_id, cfg.split, cfg.episodes, list(cfg.seeds), cfg.max_steps,
-                             cfg.num_envs, cfg.video, out / "videos", cfg.allow_seed_overlap,
-                             runner=runner, until_success=cfg.until_success, balanced=cfg.balanced,
-                             objects=cfg.objects)
-    except BaseException:
-        if created is not None:  # leave no empty folder behind
-            shutil.rmtree(created, ignore_errors=True)
-        raise
-    res.update(model=str(folder.resolve()), model_sha256=weights_hash(folder), model_step=policy.meta.get("step"),
-               config={k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()},
-               wall_seconds=time.time() - t0)
-    write_json_atomic(out / "results.json", res)
-    print_table(res["summary"], title.format(res["max_steps"]), model.cfg.members)
-    rendering = f" ({res['render']} rendering)" if res.get("render") else ""
-    console.print(f"{res['timing']['steps_per_s']:.1f} env steps/s{rendering}; results -> {out / 'results.json'}")
-    return res
-
-
-def evaluate_offline(cfg: EvalConfig, folder: Path) -> dict:
-    """``bagbc eval MODEL --offline DATASET`` (see :mod:`bagbc.evaluate.offline`)."""
-    from bagbc.data.dataset import Dataset
-    from bagbc.evaluate.offline import offline_error, offline_results, summary_lines
-    from bagbc.model.io import weights_hash
-    from bagbc.policy import Policy
-    from bagbc.progress import console
-
-    ds = Dataset(cfg.offline)
-    policy = Policy.load(folder, cfg.device)
-    meta = policy.meta
-    if ds.task not in meta["tasks"]:
-        raise UserError(f"{cfg.offline} holds {ds.task} demonstrations; the model acts on {', '.join(meta['tasks'])}")
-    trained = {d.get("content_hash") for d in meta.get("datasets", []) if isinstance(d, dict)}
-    if ds.manifest.get("content_hash") in trained:
-        console.print(f"warning: {cfg.offline} is data the model was trained on: its action error is not held out "
-                      "(give demonstrations it did not train on)")
-    path = Path(cfg.out) / "results.json" if cfg.out else offline_results(folder, cfg.offline)
-    out = path.parent
+    env_id = cfg.env or _default_env(policy.meta)
     here = weights_hash(folder)
-    if path.exists() and not cfg.overwrite:
-        res = read_object(path, "pass --overwrite to evaluate again")
-        if same_model(res, here, path, cfg.out is not None):
-            console.print("\n".join(summary_lines(res)))
-            console.print(f"reusing the offline evaluation of this dataset (pass --overwrite to run it again); "
-                          f"results -> {path}")
-            return res
-    policy = Policy(policy.model, meta, task=ds.task, device=policy.device)
-    t0 = time.time()
-    res = offline_error(policy, ds)
-    res.update(model=str(folder.resolve()), model_sha256=here, offline=True, wall_seconds=time.time() - t0)
-    out.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(path, res)
-    console.print("\n".join(summary_lines(res)))
-    console.print(f"{res['frames'] / max(res['wall_seconds'], 1e-9):.0f} frames/s; results -> {path}")
+    store = ResultStore.for_eval(cfg, env_id, folder)
+    members = policy.model.cfg.members
+    title = (f"{env_id}: {members}-member policy, {cfg.episodes} episodes x {len(cfg.seeds)} seed(s), "
+             "limit {} steps")
+    with folder_lock(store.folder, "bagbc eval"):
+        old = store.reusable(requested_settings(cfg, env_id), here, cfg.overwrite)
+        if old is not None:
+            print_table(old["summary"], title.format(old["max_steps"]), members)
+            console.print(f"reusing the evaluation with these settings (pass --overwrite to run it again); "
+                          f"results -> {store.path}")
+            return old
+        with store.writing():
+            t0 = time.time()
+            res = evaluate_model(policy, env_id, cfg.split, cfg.episodes, list(cfg.seeds), cfg.max_steps,
+                                 cfg.num_envs, cfg.video, store.folder / "videos", cfg.allow_seed_overlap,
+                                 runner=runner, until_success=cfg.until_success, balanced=cfg.balanced,
+                                 objects=cfg.objects)
+            res.update(model=str(folder.resolve()), model_sha256=here, model_step=policy.meta.get("step"),
+                       config={k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()},
+                       wall_seconds=time.time() - t0)
+            store.write(res)
+    print_table(res["summary"], title.format(res["max_steps"]), members)
+    rendering = f" ({res['render']} rendering)" if res.get("render") else ""
+    console.print(f"{res['timing']['steps_per_s']:.1f} env steps/s{rendering}; results -> {store.path}")
     return res

@@ -131,3 +131,47 @@ def summary_lines(res: dict) -> list[str]:
         lines.append(f"  members alone (averaged):      {res['member_action_mse']:.5f} ± {res['member_action_mse_se']:.5f}")
     lines.append("  (squared error in the env's action units, mean over dimensions; per episode, mean ± s.e. over episodes)")
     return lines
+
+
+def evaluate_offline(cfg, folder: Path) -> dict:
+    """``bagbc eval MODEL --offline DATASET``: the action error of the model in ``folder`` on that
+    dataset's frames, kept in its own results folder (locked while written) and reused for the
+    same weights."""
+    import time
+
+    from bagbc.data.dataset import Dataset
+    from bagbc.evaluate.results import same_model
+    from bagbc.files import read_object, write_json_atomic
+    from bagbc.lock import folder_lock
+    from bagbc.model.io import weights_hash
+    from bagbc.policy import Policy
+    from bagbc.progress import console
+
+    path = Path(cfg.out) / "results.json" if cfg.out else offline_results(folder, cfg.offline)
+    with folder_lock(path.parent, "bagbc eval"):
+        ds = Dataset(cfg.offline)
+        policy = Policy.load(folder, cfg.device)
+        meta = policy.meta
+        if ds.task not in meta["tasks"]:
+            raise UserError(f"{cfg.offline} holds {ds.task} demonstrations; the model acts on {', '.join(meta['tasks'])}")
+        trained = {d.get("content_hash") for d in meta.get("datasets", []) if isinstance(d, dict)}
+        if ds.manifest.get("content_hash") in trained:
+            console.print(f"warning: {cfg.offline} is data the model was trained on: its action error is not held "
+                          "out (give demonstrations it did not train on)")
+        here = weights_hash(folder)
+        if path.exists() and not cfg.overwrite:
+            res = read_object(path, "pass --overwrite to evaluate again")
+            if same_model(res, here, path, cfg.out is not None):
+                console.print("\n".join(summary_lines(res)))
+                console.print(f"reusing the offline evaluation of this dataset (pass --overwrite to run it again); "
+                              f"results -> {path}")
+                return res
+        policy = Policy(policy.model, meta, task=ds.task, device=policy.device)
+        t0 = time.time()
+        res = offline_error(policy, ds)
+        res.update(model=str(folder.resolve()), model_sha256=here, offline=True, wall_seconds=time.time() - t0)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(path, res)
+    console.print("\n".join(summary_lines(res)))
+    console.print(f"{res['frames'] / max(res['wall_seconds'], 1e-9):.0f} frames/s; results -> {path}")
+    return res

@@ -4,9 +4,12 @@ settings, its results.json recording the weights it measured (the result store).
 from __future__ import annotations
 
 import json
+import shutil
+from contextlib import contextmanager
 from pathlib import Path
 
 from bagbc.errors import UserError
+from bagbc.files import write_json_atomic
 
 
 #: The settings that make an evaluation's results what they are (its folder name and identity).
@@ -49,56 +52,71 @@ def requested_settings(cfg, env_id: str) -> dict:
             "objects": cfg.objects}
 
 
-def prepare_out(out: Path) -> Path:
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".write-test"
-        probe.write_text("ok")
-        probe.unlink()
-    except OSError as e:
-        raise UserError(f"cannot write to {out}: {e.strerror}") from None
-    return out
+class ResultStore:
+    """One evaluation's folder (results.json, videos): --out, else the model's evaluation folder
+    (``bagbc.model.io.eval_home``) / the eval_name of the settings, so that each evaluation keeps
+    its own results; reused for the same settings of the same weights, written atomically, and
+    removed again when the evaluation ends before writing (one writer: the caller holds its lock)."""
 
+    def __init__(self, folder: Path, explicit: bool):
+        self.folder, self.explicit = Path(folder), explicit
 
-def results_folder(cfg, env_id: str) -> Path:
-    """Where ``bagbc eval`` writes results.json (and videos): --out, else the model's evaluation
-    folder (:func:`bagbc.model.io.eval_home`) / <:func:`eval_name` of the settings>, so that each
-    evaluation keeps its own results."""
-    if cfg.out is not None:
-        return Path(cfg.out)
-    from bagbc.model.io import eval_home, find_model_folder
+    @classmethod
+    def for_eval(cls, cfg, env_id: str, model_folder: Path) -> "ResultStore":
+        if cfg.out is not None:
+            return cls(Path(cfg.out), True)
+        from bagbc.model.io import eval_home
 
-    return eval_home(find_model_folder(cfg.model)) / eval_name(env_id, cfg.split, cfg.episodes, list(cfg.seeds),
-                                                               cfg.max_steps, cfg.until_success, cfg.balanced,
-                                                               cfg.objects)
+        name = eval_name(env_id, cfg.split, cfg.episodes, list(cfg.seeds), cfg.max_steps, cfg.until_success,
+                         cfg.balanced, cfg.objects)
+        return cls(eval_home(model_folder) / name, False)
 
+    @property
+    def path(self) -> Path:
+        return self.folder / "results.json"
 
-def reusable_results(cfg, env_id: str) -> dict | None:
-    """The existing results of an evaluation with these settings of this very model (its weights'
-    hash), None when there are none or with --overwrite. Results of other settings where these
-    would go are refused; results of another model are refused under --out and replaced in the
-    model's own evaluation folder (the run trained on since)."""
-    from bagbc.model.io import find_model_folder, weights_hash
-
-    path = results_folder(cfg, env_id) / "results.json"
-    if not path.exists():
-        return None
-    try:
-        res = json.loads(path.read_text())
-        if not isinstance(res, dict):
+    def reusable(self, want: dict, model_hash: str, overwrite: bool) -> dict | None:
+        """The results kept here if they are of these settings (``want``) and of the weights hashing
+        to ``model_hash``; None when there are none or with ``overwrite``. Results of other settings
+        are refused; results of another model are refused under --out and measured again in the
+        model's own evaluation folder (the run trained on since)."""
+        path = self.path
+        if not path.exists() or overwrite:
+            return None
+        try:
+            res = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError, UnicodeDecodeError):
             res = None
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
-        res = None
-    if cfg.overwrite:
-        return None
-    if res is None:
-        raise UserError(f"{path} is unreadable; pass --overwrite to evaluate again")
-    want, have = requested_settings(cfg, env_id), result_settings(res)
-    if want != have:
-        diff = "; ".join(f"{k}: there {have[k]!r}, asked {want[k]!r}" for k in want if want[k] != have[k])
-        raise UserError(f"{path} holds an evaluation with other settings ({diff}); choose another --out "
-                        "or pass --overwrite to replace it")
-    return res if same_model(res, weights_hash(find_model_folder(cfg.model)), path, cfg.out is not None) else None
+        if not isinstance(res, dict):
+            raise UserError(f"{path} is unreadable; pass --overwrite to evaluate again")
+        have = result_settings(res)
+        if want != have:
+            diff = "; ".join(f"{k}: there {have[k]!r}, asked {want[k]!r}" for k in want if want[k] != have[k])
+            raise UserError(f"{path} holds an evaluation with other settings ({diff}); choose another --out "
+                            "or pass --overwrite to replace it")
+        return res if same_model(res, model_hash, path, self.explicit) else None
+
+    @contextmanager
+    def writing(self):
+        """The folder made writable for the evaluation inside; removed (what this made of it) if the
+        evaluation ends without results, so no empty or half folder looks like one."""
+        created = next((p for p in reversed([self.folder, *self.folder.parents]) if not p.exists()), None)
+        try:
+            self.folder.mkdir(parents=True, exist_ok=True)
+            probe = self.folder / ".write-test"
+            probe.write_text("ok")
+            probe.unlink()
+        except OSError as e:
+            raise UserError(f"cannot write to {self.folder}: {e.strerror}") from None
+        try:
+            yield self
+        except BaseException:
+            if created is not None:
+                shutil.rmtree(created, ignore_errors=True)
+            raise
+
+    def write(self, res: dict) -> None:
+        write_json_atomic(self.path, res)
 
 
 def same_model(res: dict, here: str, path: Path, explicit_out: bool) -> bool:
