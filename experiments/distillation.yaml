@@ -2,8 +2,8 @@
 # teacher labels the demonstrations' frames and their perturbed copies), so that it acts at one
 # learner's cost. Is it as good as its teacher, and better than a learner of the expert's data
 # alone? Every arm on the same balanced episodes of validation and test cabinets. The single and
-bagF pools are the bagging study's: they may name its runs instead of training them again
-(trained: studies/bagging/runs/{task}/bagF-s{seed}).
+# bagF pools are the bagging study's: they may name its runs instead of training them again
+# (trained: studies/bagging/runs/{task}/bagF-s{seed}).
 #   bagbc study run experiments/distillation.yaml --plan
 name: distillation
 question: >-

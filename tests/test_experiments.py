@@ -204,3 +204,14 @@ def test_a_joined_task_trains_one_learner_on_both_and_a_student_learns_its_ensem
     path.write_text(yaml.safe_dump(bad))
     r = run_cli("study", "run", str(path), "--out", str(tmp_path / "o"))
     assert r.returncode == 2 and "joins a task with itself" in r.stderr, r.stderr
+
+
+def test_every_shipped_study_config_reads():
+    """Each config under experiments/ is a valid study (a comment line that lost its '#' is not)."""
+    from bagbc.experiments.config import load_study
+
+    configs = sorted(TINY.parent.glob("*.yaml"))
+    assert len(configs) >= 5
+    for path in configs:
+        cfg = load_study(path)
+        assert cfg.name and cfg.arms and cfg.primary, path
