@@ -124,9 +124,10 @@ def cabinet_eval(episodes: int = 6, rounds: int = 2) -> None:
     for folder, shading in ((lit, "lit"), (unlit, "unlit")):
         shutil.rmtree(folder.parent, ignore_errors=True)
         shutil.copytree(CABINET_MODEL, folder)
-        meta = json.loads((folder / "model.json").read_text())
-        meta["obs"]["shading"] = shading
-        (folder / "model.json").write_text(json.dumps(meta))
+        if shading == "unlit":  # data without the field reads as lit, which the old code knows too
+            meta = json.loads((folder / "model.json").read_text())
+            meta["obs"]["shading"] = shading
+            (folder / "model.json").write_text(json.dumps(meta))
     arms = {"before": (old, lit, 1), "after_same_obs": (new, lit, 1), "after_as_studies": (new, unlit, 2)}
     best = {k: 0.0 for k in arms}
     success = {}
