@@ -27,6 +27,20 @@ def report(name: str, **figures) -> None:
         keep(RECORD, BENCH, name, figures)
 
 
+def bench_command(argv: list[str]) -> str:
+    """The command as a user types it from the repository's root, less ``--record`` (where the
+    figures were kept is not how they were made)."""
+    args, skip = [], False
+    for a in argv[1:]:
+        if skip:
+            skip = False
+        elif a == "--record":
+            skip = True
+        elif not a.startswith("--record="):
+            args.append(a)
+    return " ".join(["python", f"benchmarks/{Path(argv[0]).name}", *args])
+
+
 def keep(record: Path, bench: str, name: str, figures: dict) -> None:
     """Put one measurement into ``record`` (JSON: the newest figures per measurement name), with
     the command, commit, machine and date that made it."""
@@ -39,7 +53,7 @@ def keep(record: Path, bench: str, name: str, figures: dict) -> None:
         kept = json.loads(record.read_text())
     except (OSError, ValueError):
         kept = {"measurements": {}}
-    command = "python benchmarks/" + " ".join([Path(sys.argv[0]).name, *sys.argv[1:]])
+    command = bench_command(sys.argv)
     figures = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in figures.items()}
     kept["measurements"][name] = {"bench": bench, "figures": figures, **provenance(command)}
     record.parent.mkdir(parents=True, exist_ok=True)

@@ -115,4 +115,14 @@ def test_a_kept_figure_lands_on_the_speed_page_with_what_made_it(tmp_path, monke
     row = next(line for line in page.splitlines() if line.startswith("| reset drawer"))
     assert "ratio 6" in row and kept["reset drawer"]["date"] in row and "## bench_eval" in page
     assert "Evaluation: env steps/s" in page  # the benchmark's own summary heads its table
+    assert common.bench_command(["benchmarks/bench_eval.py", "reset", "--record", "r.json"]) == \
+        "python benchmarks/bench_eval.py reset"
 
+
+def test_the_speed_page_regenerates_identically_from_its_record():
+    import json
+
+    _, speed_page = _benchmarks()
+    record, page = ROOT / "results" / "speed" / "speed.json", ROOT / "docs" / "results" / "speed.md"
+    assert record.exists() and page.exists(), "the speed record or its page is missing"
+    assert speed_page.speed_page(json.loads(record.read_text())) == page.read_text(), f"{page} is not what {record} gives"
