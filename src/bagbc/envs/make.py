@@ -58,12 +58,22 @@ def _freeze_survivors() -> None:
     reconfigures every episode), and a full collection walks every object the process holds:
     torch, the model, the dataset. Those survive anyway; frozen, a collection walks only what was
     made since (the env's own scenes), and a reset takes a fifth of the time
-    (``python benchmarks/bench_eval.py reset``). Collected first, so no garbage is frozen.
+    (``python benchmarks/bench_eval.py reset``). Collected first, so no garbage is frozen; thawed
+    again at exit, so that the interpreter's last collection tears SAPIEN's objects down in the
+    order it always did (frozen, an env left open by an interrupt could crash the exit).
     """
+    import atexit
     import gc
 
+    global _THAW_AT_EXIT
     gc.collect()
     gc.freeze()
+    if not _THAW_AT_EXIT:
+        atexit.register(gc.unfreeze)
+        _THAW_AT_EXIT = True
+
+
+_THAW_AT_EXIT = False
 
 
 def make_env(
