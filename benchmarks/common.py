@@ -50,9 +50,9 @@ def keep(record: Path, bench: str, name: str, figures: dict) -> None:
     from bagbc.files import write_json_atomic
 
     try:
-        kept = json.loads(record.read_text())
-    except (OSError, ValueError):
-        kept = {"measurements": {}}
+        kept = json.loads(record.read_text()) if record.exists() else {"measurements": {}}
+    except (OSError, ValueError) as e:  # never start afresh over a record that holds figures
+        sys.exit(f"error: cannot read the benchmark record {record}: {e}; move it aside to start a new one")
     command = bench_command(sys.argv)
     figures = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in figures.items()}
     kept["measurements"][name] = {"bench": bench, "figures": figures, **provenance(command)}
