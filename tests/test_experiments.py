@@ -215,3 +215,71 @@ def test_every_shipped_study_config_reads():
     for path in configs:
         cfg = load_study(path)
         assert cfg.name and cfg.arms and cfg.primary, path
+
+
+def test_a_study_grows_by_arms_and_endpoints_and_keeps_what_it_finished(tiny_study, tmp_path):
+    out, _ = tiny_study
+    grown_out = tmp_path / "grown"
+    shutil.copytree(out, grown_out)
+    cfg = yaml.safe_load(TINY.read_text())
+    cfg["arms"].append({"name": "bag1", "pool": "bag", "members": 1})  # drawn from a trained pool
+    cfg["secondary"] = [{"task": "drawer", "arm": "bag1", "reference": "single", "split": "val"}]
+    path = tmp_path / "grown.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    r = run_cli("study", "run", str(path), "--out", str(grown_out))
+    assert r.returncode == 0, r.stderr
+    log = r.stdout + r.stderr
+    ran = [line for line in log.splitlines() if line.endswith(" ...")]
+    assert "the study grows" in log and "eval drawer bag1-s0 val ..." in " ".join(ran)
+    assert all("bag1" in line for line in ran), ran  # only the new arm was assembled and evaluated
+    study = json.loads((grown_out / "study.json").read_text())
+    assert study["tasks"]["drawer"]["arms"]["bag3"] == json.loads((out / "study.json").read_text())["tasks"][
+        "drawer"]["arms"]["bag3"]
+    sec = study["secondary"][0]
+    assert (sec["arm"], sec["reference"]) == ("bag1", "single") and sec["value"] is not None
+    assert "Secondary endpoints" in run_page(grown_out, tmp_path)
+    # growing means adding after what was declared: an old arm changed is refused
+    cfg["arms"][0]["members"] = 2
+    path.write_text(yaml.safe_dump(cfg))
+    r = run_cli("study", "run", str(path), "--out", str(grown_out))
+    assert r.returncode == 2 and "differing: arms" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def run_page(out: Path, tmp: Path) -> str:
+    r = run_cli("study", "report", str(out), "--page", str(tmp / "page.md"))
+    assert r.returncode == 0, r.stderr
+    return (tmp / "page.md").read_text()
+
+
+def test_a_selection_chooses_on_validation_and_only_its_winner_meets_the_test_objects(tmp_path):
+    cfg = yaml.safe_load(TINY.read_text())
+    cfg["name"] = "tiny-selection"
+    cfg["pools"] = [{"name": "plain", "members": 1, "bootstrap": False, "feature_diversity": False},
+                    {"name": "plain8", "members": 1, "bootstrap": False, "feature_diversity": False, "steps": 8}]
+    cfg["arms"] = [{"name": "single", "pool": "plain", "members": 1}, {"name": "single8", "pool": "plain8", "members": 1}]
+    cfg["selections"] = [{"name": "best", "candidates": ["single", "single8"]}]
+    cfg["primary"] = {"task": "drawer", "arm": "best", "reference": "single", "split": "test"}
+    cfg["evaluation"] = {"splits": ["val", "test"], "episodes_per_object": {"val": 2, "test": 1},
+                         "objects": {"val": 3, "test": 2}, "max_steps": 3}
+    path = tmp_path / "sel.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    out = tmp_path / "sel"
+    r = run_cli("study", "run", str(path), "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    log = r.stdout + r.stderr
+    t = json.loads((out / "study.json").read_text())["tasks"]["drawer"]
+    val = {c: t["arms"][c]["val"]["success"]["value"] for c in ("single", "single8")}
+    won = "single8" if val["single8"] > val["single"] else "single"
+    lost = ({"single", "single8"} - {won}).pop()
+    assert t["selections"]["best"]["chosen"] == won and t["selections"]["best"]["candidates"] == val
+    # every candidate ran on val for every seed before any test episode; the loser never met test
+    assert max(log.index(f"eval drawer {c}-s{s} val ...") for c in val for s in (0, 1)) < log.index(" test ...")
+    assert f"eval drawer {won}-s0 test ..." in log and f"{lost}-s0 test" not in log and "test" not in t["arms"][lost]
+    assert t["arms"]["best"]["test"] == t["arms"][won]["test"]
+    text = run_page(out, tmp_path)
+    assert f"| best (= {won}) |" in text and "recipes chosen on validation objects" in text
+    # test objects choose nothing: a selection on test is refused
+    cfg["selections"][0]["split"] = "test"
+    path.write_text(yaml.safe_dump(cfg))
+    r = run_cli("study", "run", str(path), "--out", str(tmp_path / "x"))
+    assert r.returncode == 2 and "test objects choose nothing" in r.stderr, r.stderr

@@ -5,7 +5,10 @@ A study is a YAML file (``experiments/*.yaml``) read into :class:`StudyConfig`; 
 Learners come from *pools*: per training seed, one run of K stacked members trained alike (the
 members are independent: each has its own initialisation, bootstrap stream, basis and dropout,
 all from the run seed and the member's index). An *arm* is the first M members of a pool, so
-M = 1, 3, 5, 9 of one pool cost one training; every arm is evaluated on the same episodes.
+M = 1, 3, 5, 9 of one pool cost one training; every arm is evaluated on the same episodes. A
+*selection* is an arm whose recipe is chosen on validation objects among candidate arms: the
+candidates run on the selection's split only, the winner on every other split too, so that each arm
+compared gets the same tuning effort and the test objects choose nothing.
 """
 
 from __future__ import annotations
@@ -99,6 +102,19 @@ class Arm:
 
 
 @dataclass
+class Selection:
+    """An arm chosen on validation objects: among ``candidates`` (arms of the study, e.g. one recipe
+    at 2500 and 5000 steps), per task the one with the highest mean over objects of success on
+    ``split`` (training seeds pooled; a tie goes to the first listed). Only the winner is evaluated
+    on the other splits; tables show it under this name."""
+
+    name: str
+    candidates: list[str]
+    split: str = "val"
+    """Where the choice is made: never the test split."""
+
+
+@dataclass
 class Evaluation:
     """The evaluation design, the same for every arm: the same episodes, objects balanced."""
 
@@ -162,6 +178,11 @@ class StudyConfig:
     evaluation: Evaluation = field(default_factory=Evaluation)
     paper: list[PaperRow] = field(default_factory=list)
     """The papers' figures for the same comparison (their protocol may differ: say how in source)."""
+    selections: list[Selection] = field(default_factory=list)
+    """Arms whose recipe is chosen on validation objects among candidate arms."""
+    secondary: list[Endpoint] = field(default_factory=list)
+    """Further comparisons declared before they run (e.g. added when the study grew): reported
+    beside the primary endpoint, never instead of it."""
 
     def env_id(self, task: str) -> str:
         return TASKS[task]
@@ -179,6 +200,14 @@ class StudyConfig:
     def pool(self, name: str) -> Pool:
         return next(p for p in self.pools if p.name == name)
 
+    def selection_of(self, arm: str) -> Selection | None:
+        """The selection ``arm`` is a candidate of (None: an arm evaluated on every split)."""
+        return next((s for s in self.selections if arm in s.candidates), None)
+
+    def compared(self) -> list[str]:
+        """Every name a table row or an endpoint may take: the arms, then the selections."""
+        return [a.name for a in self.arms] + [s.name for s in self.selections]
+
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
@@ -192,12 +221,15 @@ def _build(cls, raw, where: str):
     if unknown:
         raise UserError(f"{where}: unknown field(s) {', '.join(unknown)} (known: {', '.join(fields)})")
     nested = {"pools": Pool, "arms": Arm, "paper": PaperRow, "primary": Endpoint, "data": DataSpec,
-              "recipe": Recipe, "evaluation": Evaluation}
+              "recipe": Recipe, "evaluation": Evaluation, "selections": Selection, "secondary": Endpoint}
+    lists = ("pools", "arms", "paper", "selections", "secondary")
     kw = {}
     for k, v in raw.items():
         if k in nested and cls is StudyConfig:
             sub = nested[k]
-            kw[k] = [_build(sub, x, f"{where}.{k}[{i}]") for i, x in enumerate(v)] if k in ("pools", "arms", "paper") \
+            if k in lists and not isinstance(v, list):
+                raise UserError(f"{where}.{k}: expected a list of {sub.__name__} mappings, got {v!r}")
+            kw[k] = [_build(sub, x, f"{where}.{k}[{i}]") for i, x in enumerate(v)] if k in lists \
                 else _build(sub, v, f"{where}.{k}")
         else:
             kw[k] = _typed(v, fields[k], f"{where}.{k}")
@@ -261,11 +293,11 @@ def check_study(cfg: StudyConfig) -> None:
         raise UserError(f"study {cfg.name}: tasks must be distinct, got {cfg.tasks}")
     if not cfg.seeds or len(set(cfg.seeds)) != len(cfg.seeds) or any(s < 0 for s in cfg.seeds):
         raise UserError(f"study {cfg.name}: seeds must be distinct non-negative integers, got {cfg.seeds}")
-    names = [p.name for p in cfg.pools] + [a.name for a in cfg.arms]
+    names = [p.name for p in cfg.pools] + cfg.compared()
     for n in names + [cfg.name]:
-        safe_component(n, "a study, pool or arm name")
-    if len(set(p.name for p in cfg.pools)) != len(cfg.pools) or len(set(a.name for a in cfg.arms)) != len(cfg.arms):
-        raise UserError(f"study {cfg.name}: pool and arm names must be unique")
+        safe_component(n, "a study, pool, arm or selection name")
+    if len(set(p.name for p in cfg.pools)) != len(cfg.pools) or len(set(cfg.compared())) != len(cfg.compared()):
+        raise UserError(f"study {cfg.name}: pool names, and arm and selection names, must be unique")
     pools = {p.name: p for p in cfg.pools}
     _check_pools(cfg, pools)
     for a in cfg.arms:
@@ -274,19 +306,49 @@ def check_study(cfg: StudyConfig) -> None:
         if not 1 <= a.members <= pools[a.pool].members:
             raise UserError(f"study {cfg.name}: arm {a.name} takes {a.members} members of pool {a.pool}, "
                             f"which trains {pools[a.pool].members}")
-    arms = {a.name for a in cfg.arms}
-    ep = cfg.primary
-    if ep.arm not in arms or ep.reference not in arms or ep.task not in cfg.labels():
-        raise UserError(f"study {cfg.name}: the primary endpoint names arms {ep.arm}, {ep.reference} and task "
-                        f"{ep.task}, which the study must have (tasks evaluated: {', '.join(cfg.labels())})")
     ev = cfg.evaluation
     for s in ev.splits:
         if s not in ("train", "val", "test"):
             raise UserError(f"study {cfg.name}: unknown split {s!r}")
         if int(ev.episodes_per_object.get(s, 0)) < 1:
             raise UserError(f"study {cfg.name}: evaluation.episodes_per_object needs at least 1 for split {s}")
-    if ep.split not in ev.splits:
-        raise UserError(f"study {cfg.name}: the primary endpoint's split {ep.split} is not evaluated")
+    _check_selections(cfg)
+    for ep in [cfg.primary, *cfg.secondary]:
+        if ep.arm not in cfg.compared() or ep.reference not in cfg.compared() or ep.task not in cfg.labels():
+            raise UserError(f"study {cfg.name}: an endpoint names arms {ep.arm}, {ep.reference} and task {ep.task}, "
+                            f"which the study must have (tasks evaluated: {', '.join(cfg.labels())})")
+        if ep.split not in ev.splits:
+            raise UserError(f"study {cfg.name}: an endpoint's split {ep.split} is not evaluated")
+
+
+def _check_selections(cfg: StudyConfig) -> None:
+    """A selection chooses among two or more of the study's arms, each a candidate of one selection
+    only, on an evaluated split other than test."""
+    arms, seen = {a.name for a in cfg.arms}, set()
+    for sel in cfg.selections:
+        if len(sel.candidates) < 2 or len(set(sel.candidates)) != len(sel.candidates):
+            raise UserError(f"study {cfg.name}: selection {sel.name} needs two or more distinct candidates")
+        for c in sel.candidates:
+            if c not in arms:
+                raise UserError(f"study {cfg.name}: selection {sel.name} names {c!r}, which is no arm of the study")
+            if c in seen:
+                raise UserError(f"study {cfg.name}: arm {c} is a candidate of two selections")
+            seen.add(c)
+        if sel.split == "test" or sel.split not in cfg.evaluation.splits:
+            raise UserError(f"study {cfg.name}: selection {sel.name} chooses on {sel.split!r}: it must be an "
+                            "evaluated split other than test (test objects choose nothing)")
+
+
+def grows(old: StudyConfig, new: StudyConfig) -> list[str]:
+    """What keeps ``new`` from being ``old`` grown: it may add pools, arms, selections, secondary
+    endpoints and paper rows, and change nothing ``old`` declared ([]: it only grows). A grown study
+    keeps every finished stage and recorded outcome of the old one."""
+    a, b = old.to_dict(), new.to_dict()
+    differ = [k for k in a if k not in ("pools", "arms", "selections", "secondary", "paper") and a[k] != b.get(k)]
+    for k in ("pools", "arms", "selections", "secondary"):
+        if b[k][:len(a[k])] != a[k]:
+            differ.append(k)
+    return differ
 
 
 def load_study(path: Path) -> StudyConfig:

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from bagbc.errors import UserError
 from bagbc.files import read_object, write_json_atomic
-from bagbc.experiments.config import StudyConfig, study_from_dict
+from bagbc.experiments.config import StudyConfig, grows, study_from_dict
 
 
 class NotFinished(Exception):
@@ -145,25 +145,47 @@ def make_arm(run: Path, members: int, out: Path, stages: Stages, label: str) -> 
     return out
 
 
-def _same_config(old: dict, cfg: StudyConfig) -> bool:
-    """Whether a saved config is ``cfg`` (fields added to the config since count with their defaults)."""
+def _differences(old: dict, cfg: StudyConfig) -> list[str]:
+    """What keeps a saved config from being ``cfg`` or grown into it ([]: the same, or only grown;
+    fields added to the config since count with their defaults)."""
     try:
-        return study_from_dict(old).to_dict() == cfg.to_dict()
+        return grows(study_from_dict(old), cfg)
     except UserError:
-        return False
+        return sorted(k for k in set(old) | set(cfg.to_dict()) if old.get(k) != cfg.to_dict().get(k)) or ["config"]
 
 
 def _check_config(cfg: StudyConfig, out: Path) -> None:
+    """OUT's saved config is this study's, or this study grown from it (then it is saved anew)."""
     saved = out / "study-config.json"
     if saved.exists():
         old = read_object(saved, "give another output folder")
-        if not _same_config(old, cfg):
-            differ = sorted(k for k in set(old) | set(cfg.to_dict()) if old.get(k) != cfg.to_dict().get(k))
+        differ = _differences(old, cfg)
+        if differ:
             raise UserError(f"{out} holds the study {old.get('name')!r} with another config (differing: "
-                            f"{', '.join(differ)}); give another output folder")
+                            f"{', '.join(differ)}); give another output folder (a study may only grow: add "
+                            "pools, arms, selections or secondary endpoints after the ones it has)")
+        if study_from_dict(old).to_dict() != cfg.to_dict():
+            print(f"[{cfg.name}] the study grows: its finished stages are kept", flush=True)
+            write_json_atomic(saved, cfg.to_dict())
     else:
         out.mkdir(parents=True, exist_ok=True)
         write_json_atomic(saved, cfg.to_dict())
+
+
+def wanted(cfg: StudyConfig, outcomes: dict, entry: str) -> set[tuple[str, str, str]]:
+    """The (label, arm, split) evaluations a task entry's seeds need: every arm on every split, but
+    a selection's candidates only on the selection's split until its winner is known (per task,
+    from every seed there), and then the winner on the others too."""
+    from bagbc.experiments.tables import choose
+
+    out = set()
+    for _, label in cfg.evaluated(entry):
+        win = choose(cfg, outcomes.get(label, {}))
+        for a in cfg.arms:
+            sel = cfg.selection_of(a.name)
+            out |= {(label, a.name, split) for split in cfg.evaluation.splits
+                    if sel is None or split == sel.split or win.get(sel.name) == a.name}
+    return out
 
 
 def run_study(cfg: StudyConfig, out: Path, dry: bool = False, command: str = "", record: Path | None = None) -> dict:
@@ -185,40 +207,54 @@ def run_study(cfg: StudyConfig, out: Path, dry: bool = False, command: str = "",
         kept = _kept(cfg, record)
         outcomes, data_hashes = dict(kept.get("episodes", {})), dict(kept.get("data", {}))
         for entry in cfg.tasks:
-            todo = [s for s in cfg.seeds if not _finished(cfg, outcomes, entry, s)]
-            for seed in sorted(set(cfg.seeds) - set(todo)):
-                print(f"[{cfg.name}] {entry} seed {seed}: taken from {record / 'study.json'}", flush=True)
-            if not todo:
-                continue
-            try:
-                needs_data = any(p.trained is None for p in cfg.pools)
-                data = [prepare_data(cfg, out, task, stages) for task, _ in cfg.evaluated(entry)] \
-                    if needs_data and not dry else None
-            except NotFinished as e:
-                print(f"[{cfg.name}] {entry}: not in the table ({e} has not finished)", flush=True)
-                continue
-            for (task, _), d in zip(cfg.evaluated(entry), data or []):
-                data_hashes[task] = _same_data(d, data_hashes.get(task), record)
-            for seed in todo:
-                have = {(label, a, sp) for _, label in cfg.evaluated(entry)
-                        for a, splits in outcomes.get(label, {}).items() for sp, by in splits.items() if str(seed) in by}
-
-                def keep(label, arm, split, eps, seed=seed):
-                    outcomes.setdefault(label, {}).setdefault(arm, {}).setdefault(split, {})[str(seed)] = [
-                        _episode(e) for e in eps]
-                    if record is not None and not dry:  # the record grows with every evaluation
-                        _write_record(cfg, outcomes, data_hashes, out, record, command)
-
-                try:
-                    train_pools(cfg, out, entry, seed, data, stages, have)
-                    evaluate_arms(cfg, out, entry, seed, stages, have, keep)
-                except NotFinished as e:
-                    print(f"[{cfg.name}] {entry} seed {seed}: not in the table ({e} has not finished)", flush=True)
+            _run_entry(cfg, entry, out, stages, outcomes, data_hashes, record, command, dry)
         study = _study(cfg, outcomes, data_hashes, out, record, command, dry)
         write_json_atomic(out / "study.json", study)
         if record is not None and not dry:
             _write_record(cfg, outcomes, data_hashes, out, record, command)
     return study
+
+
+def _run_entry(cfg: StudyConfig, entry: str, out: Path, stages: Stages, outcomes: dict, data_hashes: dict,
+               record: Path | None, command: str, dry: bool) -> None:
+    """One task entry's seeds: their pools trained and arms evaluated unless recorded. A second pass
+    evaluates the selections' winners, known only once every seed's candidates ran."""
+    printed = False
+    for _ in range(2):
+        want = wanted(cfg, outcomes, entry)
+        todo = [s for s in cfg.seeds if not _finished(outcomes, want, s)]
+        if not printed and record is not None:
+            for seed in sorted(set(cfg.seeds) - set(todo)):
+                print(f"[{cfg.name}] {entry} seed {seed}: taken from {record / 'study.json'}", flush=True)
+            printed = True
+        if not todo:
+            return
+        try:
+            needs_data = any(p.trained is None for p in cfg.pools)
+            data = [prepare_data(cfg, out, task, stages) for task, _ in cfg.evaluated(entry)] \
+                if needs_data and not dry else None
+        except NotFinished as e:
+            print(f"[{cfg.name}] {entry}: not in the table ({e} has not finished)", flush=True)
+            return
+        for (task, _), d in zip(cfg.evaluated(entry), data or []):
+            data_hashes[task] = _same_data(d, data_hashes.get(task), record)
+        for seed in todo:
+            have = {(label, a, sp) for _, label in cfg.evaluated(entry)
+                    for a, splits in outcomes.get(label, {}).items() for sp, by in splits.items() if str(seed) in by}
+
+            def keep(label, arm, split, eps, seed=seed):
+                outcomes.setdefault(label, {}).setdefault(arm, {}).setdefault(split, {})[str(seed)] = [
+                    _episode(e) for e in eps]
+                if record is not None and not dry:  # the record grows with every evaluation
+                    _write_record(cfg, outcomes, data_hashes, out, record, command)
+
+            try:
+                train_pools(cfg, out, entry, seed, data, stages, have, want)
+                evaluate_arms(cfg, out, entry, seed, stages, have, keep, want)
+            except NotFinished as e:
+                print(f"[{cfg.name}] {entry} seed {seed}: not in the table ({e} has not finished)", flush=True)
+        if wanted(cfg, outcomes, entry) == want:
+            return
 
 
 def _episode(e: dict) -> dict:
@@ -230,10 +266,9 @@ def _episode(e: dict) -> dict:
             "spread": spread_summary(spread) if isinstance(spread, list) and spread else None}
 
 
-def _finished(cfg: StudyConfig, outcomes: dict, entry: str, seed: int) -> bool:
-    """Every arm of a task entry evaluated on each of its tasks' splits for training seed ``seed``."""
-    return all(str(seed) in outcomes.get(label, {}).get(a.name, {}).get(split, {})
-               for _, label in cfg.evaluated(entry) for a in cfg.arms for split in cfg.evaluation.splits)
+def _finished(outcomes: dict, want: set, seed: int) -> bool:
+    """Every wanted (label, arm, split) evaluation of training seed ``seed`` is in ``outcomes``."""
+    return all(str(seed) in outcomes.get(label, {}).get(arm, {}).get(split, {}) for label, arm, split in want)
 
 
 def _kept(cfg: StudyConfig, record: Path | None) -> dict:
@@ -244,8 +279,10 @@ def _kept(cfg: StudyConfig, record: Path | None) -> dict:
     if not path.exists():
         return {}
     old = read_object(path, "give another --record")
-    if not _same_config(old.get("config") or {}, cfg):
-        raise UserError(f"{path} records the study {old.get('name')!r} with another config; give another --record")
+    differ = _differences(old.get("config") or {}, cfg)
+    if differ:
+        raise UserError(f"{path} records the study {old.get('name')!r} with another config (differing: "
+                        f"{', '.join(differ)}); give another --record")
     return {"episodes": old.get("episodes", {}), "data": old.get("data", {})}
 
 
@@ -295,16 +332,16 @@ def _merge_timings(src: Path, dst: Path) -> None:
 
 
 def train_pools(cfg: StudyConfig, out: Path, entry: str, seed: int, data: list[Path] | None, stages: Stages,
-                have=frozenset()) -> None:
+                have=frozenset(), want=None) -> None:
     """Every pool's run for one task entry and training seed, trained unless done (or found
-    elsewhere), or unless every arm drawn from it is in ``have`` (a set of (label, arm, split) a
-    record holds) and no student still to train learns from it. Teachers train before students."""
+    elsewhere), or unless every wanted evaluation (``want``, a set of (label, arm, split); default
+    :func:`wanted`) of an arm drawn from it is in ``have`` (the ones a record holds) and no student
+    still to train learns from it. Teachers train before students."""
     from bagbc.stages import is_trained, train_unless_done
 
-    labels = [label for _, label in cfg.evaluated(entry)]
-    needed = {p.name for p in cfg.pools if not all((label, a.name, split) in have for a in cfg.arms
-                                                    if a.pool == p.name for label in labels
-                                                    for split in cfg.evaluation.splits)}
+    want = wanted(cfg, {}, entry) if want is None else want
+    missing = {arm for label, arm, split in want if (label, arm, split) not in have}
+    needed = {a.pool for a in cfg.arms if a.name in missing}
     needed |= {p.distill_from for p in cfg.pools if p.name in needed and p.distill_from}
     for pool in sorted(cfg.pools, key=lambda p: p.distill_from is not None):
         if pool.name not in needed:
@@ -324,19 +361,20 @@ def train_pools(cfg: StudyConfig, out: Path, entry: str, seed: int, data: list[P
 
 
 def evaluate_arms(cfg: StudyConfig, out: Path, entry: str, seed: int, stages: Stages, have=frozenset(),
-                  keep=None) -> dict:
+                  keep=None, want=None) -> dict:
     """Every arm of one task entry and training seed, assembled and evaluated on each of its tasks'
-    splits unless done (or in ``have``, a set of (label, arm, split) a record holds); returns
-    (label, arm, split) -> the evaluation's episodes, each also handed to ``keep(label, arm, split,
-    episodes)`` as soon as it is measured."""
+    wanted splits (``want``, default :func:`wanted`) unless done (or in ``have``, a set of (label,
+    arm, split) a record holds); returns (label, arm, split) -> the evaluation's episodes, each also
+    handed to ``keep(label, arm, split, episodes)`` as soon as it is measured."""
     from bagbc.evaluate.evaluate import EvalConfig
     from bagbc.stages import evaluate_unless_done
     from bagbc.tasks import get_task
 
     got, ev = {}, cfg.evaluation
+    want = wanted(cfg, {}, entry) if want is None else want
     for arm in cfg.arms:
         todo = [(task, label, split) for task, label in cfg.evaluated(entry) for split in ev.splits
-                if (label, arm.name, split) not in have]
+                if (label, arm.name, split) in want and (label, arm.name, split) not in have]
         if not todo:
             continue
         run = pool_run(out, cfg.pool(arm.pool), entry, seed)
@@ -428,7 +466,10 @@ def plan(cfg: StudyConfig, member_minutes: float, episode_seconds: float) -> dic
     for task in [t for entry in cfg.tasks for t, _ in cfg.evaluated(entry)]:
         for split in cfg.evaluation.splits:
             k = cfg.evaluation.objects.get(split) or len(get_task(cfg.env_id(task)).objects(split)) or 1
-            episodes += k * int(cfg.evaluation.episodes_per_object[split]) * len(cfg.arms) * len(cfg.seeds)
+            # a selection's candidates run on its split, one of them (the winner) on the others
+            runs = sum(1 for a in cfg.arms if cfg.selection_of(a.name) is None) + \
+                sum(len(s.candidates) if split == s.split else 1 for s in cfg.selections)
+            episodes += k * int(cfg.evaluation.episodes_per_object[split]) * runs * len(cfg.seeds)
     speedup = PLAN_RATES["two_envs_speedup"] if cfg.evaluation.num_envs >= 2 else 1.0
     train_h, eval_h = members * member_minutes / 60, episodes * episode_seconds / 3600 / speedup
     return {"members": members, "episodes": episodes, "train_hours": train_h, "eval_hours": eval_h,

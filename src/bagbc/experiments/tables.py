@@ -5,7 +5,8 @@ its bootstrap interval, and each object's own rate. Per arm against the primary 
 reference arm, on the same episodes: the paired difference (objects resampled once for both arms,
 then each arm's seeds), the unpaired one beside it (what an analysis ignoring the pairing would
 say), McNemar's paired counts and the probability of improvement. Only training seeds finished
-for both arms of a comparison enter it.
+for both arms of a comparison enter it. A selection's row is its winner's, chosen on the
+selection's split by :func:`choose`.
 """
 
 from __future__ import annotations
@@ -69,24 +70,60 @@ def _compare(a: dict, b: dict) -> dict | None:
             "seeds": [common, common]}
 
 
-def tabulate(cfg, outcomes: dict, timings: dict) -> dict:
-    """study.json: the config, every cell, every comparison with the reference, the primary endpoint."""
-    ref = cfg.primary.reference
-    tasks: dict = {}
-    for task, arms in outcomes.items():
-        cells = {arm: {split: _cell(by_seed) for split, by_seed in splits.items()} for arm, splits in arms.items()}
-        diffs = {}
-        for arm in arms:
-            if arm == ref or ref not in arms:
-                continue
-            diffs[arm] = {split: _compare(arms[arm][split], arms[ref][split])
-                          for split in arms[arm] if split in arms[ref]}
-        tasks[task] = {"arms": cells, "vs_reference": diffs}
-    ep = cfg.primary
-    primary = None
+def _success(by_seed: dict) -> float:
+    x, objects = _matrix(by_seed, sorted(by_seed))
+    return stats.object_mean(x, objects).value
+
+
+def choose(cfg, arms: dict) -> dict:
+    """Per selection of ``cfg``, the candidate with the highest mean over objects of success on the
+    selection's split (seeds pooled; a tie goes to the first listed), once every candidate has every
+    declared training seed there; None before. ``arms``: one task's arm -> split -> seed -> episodes."""
+    want = {str(s) for s in cfg.seeds}
+    out = {}
+    for sel in cfg.selections:
+        cells = [arms.get(c, {}).get(sel.split, {}) for c in sel.candidates]
+        if not all(want <= {str(k) for k in by} for by in cells):
+            out[sel.name] = None
+            continue
+        scores = [_success({k: v for k, v in by.items() if str(k) in want}) for by in cells]
+        out[sel.name] = sel.candidates[max(range(len(scores)), key=lambda i: (scores[i], -i))]
+    return out
+
+
+def _endpoint(tasks: dict, ep) -> dict | None:
     got = tasks.get(ep.task, {}).get("vs_reference", {}).get(ep.arm, {}).get(ep.split)
-    if got is not None:
-        primary = {"task": ep.task, "arm": ep.arm, "reference": ep.reference, "split": ep.split, **got["paired"],
-                   "seeds": got["seeds"]}
-    return {"name": cfg.name, "question": cfg.question, "config": cfg.to_dict(), "primary": primary,
-            "timings_seconds": timings, "tasks": tasks}
+    if got is None or ep.reference != tasks[ep.task]["reference"]:
+        return None
+    return {"task": ep.task, "arm": ep.arm, "reference": ep.reference, "split": ep.split, **got["paired"],
+            "seeds": got["seeds"]}
+
+
+def _task(cfg, arms: dict, ref: str) -> dict:
+    """One task's cells and comparisons against ``ref``; a selection's row is its winner's."""
+    win = choose(cfg, arms)
+    chosen = {s.name: {"split": s.split, "chosen": win[s.name],
+                       "candidates": {c: (_success(arms[c][s.split]) if s.split in arms.get(c, {}) else None)
+                                      for c in s.candidates}} for s in cfg.selections}
+    arms = {**arms, **{name: arms[w] for name, w in win.items() if w is not None}}
+    cells = {arm: {split: _cell(by_seed) for split, by_seed in splits.items()} for arm, splits in arms.items()}
+    diffs = {}
+    for arm in arms:
+        if arm == ref or ref not in arms:
+            continue
+        diffs[arm] = {split: _compare(arms[arm][split], arms[ref][split]) for split in arms[arm] if split in arms[ref]}
+    return {"arms": cells, "vs_reference": diffs, "reference": ref, "selections": chosen}
+
+
+def tabulate(cfg, outcomes: dict, timings: dict) -> dict:
+    """study.json: the config, every cell, every comparison with the reference, the primary endpoint
+    and the secondary ones (each against its own reference)."""
+    tasks = {task: _task(cfg, arms, cfg.primary.reference) for task, arms in outcomes.items()}
+    secondary = []
+    for ep in cfg.secondary:
+        t = {ep.task: _task(cfg, outcomes[ep.task], ep.reference)} if ep.task in outcomes else {}
+        secondary.append(_endpoint(t, ep) or {"task": ep.task, "arm": ep.arm, "reference": ep.reference,
+                                              "split": ep.split, "value": None})
+    return {"name": cfg.name, "question": cfg.question, "config": cfg.to_dict(),
+            "primary": _endpoint(tasks, cfg.primary), "secondary": secondary, "timings_seconds": timings,
+            "tasks": tasks}

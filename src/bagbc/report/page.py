@@ -52,6 +52,7 @@ def study_page(study: dict) -> str:
               + (f"**{_diff(p)}** (seeds {p['seeds'][0]} vs {p['seeds'][1]})" if p else "not finished yet"), ""]
     if p:
         lines += [answer(p, ep) if len(p["seeds"][0]) >= len(cfg["seeds"]) else interim(p, cfg), ""]
+    lines += _secondary(study.get("secondary") or [], cfg)
     for task, t in study["tasks"].items():
         lines += _task_tables(cfg, task, t, arms, ref)
     sources = sorted({r["source"] for r in cfg.get("paper", [])})
@@ -71,6 +72,22 @@ def study_page(study: dict) -> str:
                   "| stage | minutes |", "|---|---|"]
         lines += [f"| {k} | {v / 60:.1f} |" for k, v in tm.items()] + [""]
     return "\n".join(lines)
+
+
+def _secondary(eps: list[dict], cfg: dict) -> list[str]:
+    """The secondary endpoints, each read like the primary one."""
+    if not eps:
+        return []
+    lines = ["## Secondary endpoints (declared before they ran)", ""]
+    for p in eps:
+        head = f"- {p['arm']} − {p['reference']}, {p['split']} objects of {p['task']}: "
+        if p.get("value") is None:
+            lines.append(head + "not finished yet")
+            continue
+        done = len(p["seeds"][0]) >= len(cfg["seeds"])
+        lines.append(head + f"**{_diff(p)}** (seeds {p['seeds'][0]}); "
+                     + (answer(p, p)[len("**Answer:** "):] if done else "interim"))
+    return lines + [""]
 
 
 def interim(p: dict, cfg: dict) -> str:
@@ -106,16 +123,35 @@ def _task_tables(cfg: dict, task: str, t: dict, arms: dict, ref: str) -> list[st
         for arm in have:
             c = t["arms"][arm][split]
             d = t["vs_reference"].get(arm, {}).get(split)
-            m, b, f = arms.get(arm, ("?", "?", "?"))
+            won = t.get("selections", {}).get(arm, {}).get("chosen")
+            m, b, f = arms.get(won or arm, ("?", "?", "?"))
+            label = f"{arm} (= {won})" if won else arm
             mc = (f"{d['counts']['only_a']} / {d['counts']['only_b']}, {d['counts']['mcnemar_exact_p']:.2f}"
                   if d else "")
-            lines.append(f"| {arm} | {m} | {b} | {f} | {len(c['seeds'])} | {_pct(c['success'])} | "
+            lines.append(f"| {label} | {m} | {b} | {f} | {len(c['seeds'])} | {_pct(c['success'])} | "
                          f"{_diff(d['paired']) if d else ''} | {mc} | {_pct(d['p_improvement']) if d else ''} | "
                          f"{_paper(cfg, arm, task, split)} |")
         lines.append("")
+    lines += _selection_table(task, t)
     lines += _objects_table(task, t, ev["splits"])
     lines += _warning_table(task, t, ev["splits"])
     return lines
+
+
+def _selection_table(task: str, t: dict) -> list[str]:
+    """Each selection's candidates with their success on the split it chooses on, the winner marked."""
+    sels = t.get("selections") or {}
+    if not sels:
+        return []
+    lines = [f"### {task}: recipes chosen on validation objects", "",
+             "The winner's row above carries its own selection's optimism on the split it was chosen on; "
+             "on the other splits it is measured afresh.", "",
+             "| selection | candidate | success on the choosing split | chosen |", "|---|---|---|---|"]
+    for name, sel in sels.items():
+        for c, v in sel["candidates"].items():
+            lines.append(f"| {name} ({sel['split']}) | {c} | {'–' if v is None else f'{v:.3f}'} | "
+                         f"{'✓' if sel['chosen'] == c else ''} |")
+    return lines + [""]
 
 
 def _design(cfg: dict, ref: str) -> list[str]:
@@ -145,6 +181,11 @@ def _design(cfg: dict, ref: str) -> list[str]:
                      f"{q.get('steps') or r['steps']} | {q.get('batch_size') or r['batch_size']} | "
                      f"{q.get('lr') or r['lr']} | {'`' + q['trained'] + '`' if q.get('trained') else 'here'} |")
     lines.append("")
+    for sel in cfg.get("selections") or []:
+        lines.append(f"- selection {sel['name']}: per task the best of {', '.join(sel['candidates'])} on "
+                     f"{sel['split']} objects; only it runs on the other splits")
+    if cfg.get("selections"):
+        lines.append("")
     return lines
 
 
