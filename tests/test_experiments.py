@@ -255,10 +255,12 @@ def test_a_selection_chooses_on_validation_and_only_its_winner_meets_the_test_ob
     cfg = yaml.safe_load(TINY.read_text())
     cfg["name"] = "tiny-selection"
     cfg["pools"] = [{"name": "plain", "members": 1, "bootstrap": False, "feature_diversity": False},
-                    {"name": "plain8", "members": 1, "bootstrap": False, "feature_diversity": False, "steps": 8}]
-    cfg["arms"] = [{"name": "single", "pool": "plain", "members": 1}, {"name": "single8", "pool": "plain8", "members": 1}]
+                    {"name": "plain8", "members": 1, "bootstrap": False, "feature_diversity": False, "steps": 8},
+                    {"name": "bag", "members": 2}]
+    cfg["arms"] = [{"name": "single", "pool": "plain", "members": 1}, {"name": "single8", "pool": "plain8", "members": 1},
+                   {"name": "bag2", "pool": "bag", "members": 2}]
     cfg["selections"] = [{"name": "best", "candidates": ["single", "single8"]}]
-    cfg["primary"] = {"task": "drawer", "arm": "best", "reference": "single", "split": "test"}
+    cfg["primary"] = {"task": "drawer", "arm": "best", "reference": "bag2", "split": "test"}
     cfg["evaluation"] = {"splits": ["val", "test"], "episodes_per_object": {"val": 2, "test": 1},
                          "objects": {"val": 3, "test": 2}, "max_steps": 3}
     path = tmp_path / "sel.yaml"
@@ -272,10 +274,13 @@ def test_a_selection_chooses_on_validation_and_only_its_winner_meets_the_test_ob
     won = "single8" if val["single8"] > val["single"] else "single"
     lost = ({"single", "single8"} - {won}).pop()
     assert t["selections"]["best"]["chosen"] == won and t["selections"]["best"]["candidates"] == val
-    # every candidate ran on val for every seed before any test episode; the loser never met test
-    assert max(log.index(f"eval drawer {c}-s{s} val ...") for c in val for s in (0, 1)) < log.index(" test ...")
-    assert f"eval drawer {won}-s0 test ..." in log and f"{lost}-s0 test" not in log and "test" not in t["arms"][lost]
+    # every candidate ran on val for every seed before the winner met test; the loser never did
+    assert max(log.index(f"eval drawer {c}-s{s} val ...") for c in val for s in (0, 1)) < \
+        log.index(f"eval drawer {won}-s0 test ...")
+    assert f"{lost}-s0 test" not in log and "test" not in t["arms"][lost] and "test" in t["arms"]["bag2"]
     assert t["arms"]["best"]["test"] == t["arms"][won]["test"]
+    p = json.loads((out / "study.json").read_text())["primary"]
+    assert (p["arm"], p["reference"], p["split"]) == ("best", "bag2", "test") and p["value"] is not None
     text = run_page(out, tmp_path)
     assert f"| best (= {won}) |" in text and "recipes chosen on validation objects" in text
     # test objects choose nothing: a selection on test is refused
@@ -283,3 +288,37 @@ def test_a_selection_chooses_on_validation_and_only_its_winner_meets_the_test_ob
     path.write_text(yaml.safe_dump(cfg))
     r = run_cli("study", "run", str(path), "--out", str(tmp_path / "x"))
     assert r.returncode == 2 and "test objects choose nothing" in r.stderr, r.stderr
+
+
+def test_the_primary_endpoints_arms_run_first_and_an_endpoints_arm_runs_on_every_split():
+    from bagbc.experiments.config import Arm, Endpoint, Pool, Selection, StudyConfig, check_study
+    from bagbc.experiments.runner import wanted
+
+    cfg = StudyConfig(name="s", question="q", tasks=["drawer"], seeds=[0], primary=Endpoint("drawer", "ens", "one"),
+                      pools=[Pool("p", 5)], arms=[Arm(n, "p", m) for n, m in (("one", 1), ("a3", 3), ("a5", 5), ("x", 2))],
+                      selections=[Selection("ens", ["a3", "a5"])], secondary=[Endpoint("drawer", "x", "one", "val")])
+    check_study(cfg)
+    splits = cfg.evaluation.splits  # train, val, test
+    first = wanted(cfg, {}, "drawer", first=True)
+    assert first == {("drawer", "one", s) for s in splits} | {("drawer", "a3", "val"), ("drawer", "a5", "val")}
+    assert wanted(cfg, {}, "drawer") == first | {("drawer", "x", s) for s in splits}  # x: named by an endpoint
+
+
+def test_a_selection_on_some_seeds_leaves_the_others_to_its_winner_and_the_plan_counts_steps():
+    from bagbc.experiments.config import Arm, Endpoint, Pool, Selection, StudyConfig, check_study
+    from bagbc.experiments.runner import plan, wanted
+
+    pools = [Pool("p", 1), Pool("long", 1, steps=5000), Pool("ref", 1)]
+    arms = [Arm("a", "p", 1), Arm("b", "long", 1), Arm("r", "ref", 1)]
+    cfg = StudyConfig(name="s", question="q", tasks=["drawer"], seeds=[0, 1], pools=pools, arms=arms,
+                      primary=Endpoint("drawer", "best", "r"), selections=[Selection("best", ["a", "b"], seeds=[0])])
+    check_study(cfg)
+    assert {arm for _, arm, _ in wanted(cfg, {}, "drawer", seed=0)} == {"a", "b", "r"}
+    assert {arm for _, arm, _ in wanted(cfg, {}, "drawer", seed=1)} == {"r"}  # the winner is not known yet
+    assert ("drawer", "b", "test") in wanted(cfg, {}, "drawer", seed=1, win={"best": "b"})
+    # costed at the costliest candidate winning: b trains on both seeds at twice the steps, a on seed 0
+    c = plan(cfg, member_minutes=60.0, episode_seconds=1.0)
+    assert c["members"] == 5 and c["train_hours"] == 1 + 2 * 2 + 2  # a: 1, b: 2 x 2, r: 2 (hours)
+    bad = StudyConfig(**{**cfg.__dict__, "selections": [Selection("best", ["a", "b"], seeds=[7])]})
+    with pytest.raises(Exception, match="some of the study's"):
+        check_study(bad)

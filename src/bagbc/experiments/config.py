@@ -112,6 +112,9 @@ class Selection:
     candidates: list[str]
     split: str = "val"
     """Where the choice is made: never the test split."""
+    seeds: list[int] | None = None
+    """The training seeds the choice is made on (None: all of the study's); the candidates train
+    and run only for these, the winner for every seed."""
 
 
 @dataclass
@@ -334,6 +337,9 @@ def _check_selections(cfg: StudyConfig) -> None:
             if c in seen:
                 raise UserError(f"study {cfg.name}: arm {c} is a candidate of two selections")
             seen.add(c)
+        if sel.seeds is not None and (not sel.seeds or not set(sel.seeds) <= set(cfg.seeds)):
+            raise UserError(f"study {cfg.name}: selection {sel.name} chooses on seeds {sel.seeds}, which must be "
+                            f"some of the study's {cfg.seeds}")
         if sel.split == "test" or sel.split not in cfg.evaluation.splits:
             raise UserError(f"study {cfg.name}: selection {sel.name} chooses on {sel.split!r}: it must be an "
                             "evaluated split other than test (test objects choose nothing)")

@@ -172,19 +172,30 @@ def _check_config(cfg: StudyConfig, out: Path) -> None:
         write_json_atomic(saved, cfg.to_dict())
 
 
-def wanted(cfg: StudyConfig, outcomes: dict, entry: str) -> set[tuple[str, str, str]]:
-    """The (label, arm, split) evaluations a task entry's seeds need: every arm on every split, but
-    a selection's candidates only on the selection's split until its winner is known (per task,
-    from every seed there), and then the winner on the others too."""
+def wanted(cfg: StudyConfig, outcomes: dict, entry: str, first: bool = False, seed: int | None = None,
+           win: dict | None = None) -> set[tuple[str, str, str]]:
+    """The (label, arm, split) evaluations a task entry's training seed ``seed`` needs: every arm on
+    every split, but a selection's candidates only on the selection's split (and only for the seeds
+    it chooses on) until its winner is known (per task, from all of those), and then the winner on
+    every split; an arm an endpoint names runs on every split. ``first``: only the primary
+    endpoint's arms (a study runs those first). ``win``: the selections' winners, as assumed (a
+    plan); default: as chosen from ``outcomes``."""
     from bagbc.experiments.tables import choose
 
+    named = {x for ep in [cfg.primary, *cfg.secondary] for x in (ep.arm, ep.reference)}
+    primary = {cfg.primary.arm, cfg.primary.reference}
+    primary |= {c for s in cfg.selections if s.name in primary for c in s.candidates}
     out = set()
     for _, label in cfg.evaluated(entry):
-        win = choose(cfg, outcomes.get(label, {}))
+        won = choose(cfg, outcomes.get(label, {})) if win is None else win
         for a in cfg.arms:
+            if first and a.name not in primary:
+                continue
             sel = cfg.selection_of(a.name)
+            choosing = sel is not None and (sel.seeds is None or seed is None or seed in sel.seeds)
             out |= {(label, a.name, split) for split in cfg.evaluation.splits
-                    if sel is None or split == sel.split or win.get(sel.name) == a.name}
+                    if sel is None or a.name in named or won.get(sel.name) == a.name
+                    or (choosing and split == sel.split)}
     return out
 
 
@@ -200,14 +211,15 @@ def run_study(cfg: StudyConfig, out: Path, dry: bool = False, command: str = "",
     from bagbc.lock import folder_lock
 
     out = Path(out)
-    _check_config(cfg, out)
     stages = Stages(cfg.name, out / "timings.jsonl", dry=dry)
     with folder_lock(out, "bagbc study run"), \
             (folder_lock(Path(record), "bagbc study run --record") if record is not None else nullcontext()):
+        _check_config(cfg, out)  # under the lock: a second runner must not rewrite the config
         kept = _kept(cfg, record)
         outcomes, data_hashes = dict(kept.get("episodes", {})), dict(kept.get("data", {}))
-        for entry in cfg.tasks:
-            _run_entry(cfg, entry, out, stages, outcomes, data_hashes, record, command, dry)
+        for first in (True, False):  # the primary endpoint's arms on every task first, then the rest
+            for entry in cfg.tasks:
+                _run_entry(cfg, entry, out, stages, outcomes, data_hashes, record, command, dry, first)
         study = _study(cfg, outcomes, data_hashes, out, record, command, dry)
         write_json_atomic(out / "study.json", study)
         if record is not None and not dry:
@@ -216,13 +228,14 @@ def run_study(cfg: StudyConfig, out: Path, dry: bool = False, command: str = "",
 
 
 def _run_entry(cfg: StudyConfig, entry: str, out: Path, stages: Stages, outcomes: dict, data_hashes: dict,
-               record: Path | None, command: str, dry: bool) -> None:
-    """One task entry's seeds: their pools trained and arms evaluated unless recorded. A second pass
-    evaluates the selections' winners, known only once every seed's candidates ran."""
-    printed = False
+               record: Path | None, command: str, dry: bool, first: bool = False) -> None:
+    """One task entry's seeds: their pools trained and arms evaluated unless recorded (``first``:
+    only the primary endpoint's arms). A second pass evaluates the selections' winners, known only
+    once every seed's candidates ran."""
+    printed = not first
     for _ in range(2):
-        want = wanted(cfg, outcomes, entry)
-        todo = [s for s in cfg.seeds if not _finished(outcomes, want, s)]
+        want = {s: wanted(cfg, outcomes, entry, first, s) for s in cfg.seeds}
+        todo = [s for s in cfg.seeds if not _finished(outcomes, want[s], s)]
         if not printed and record is not None:
             for seed in sorted(set(cfg.seeds) - set(todo)):
                 print(f"[{cfg.name}] {entry} seed {seed}: taken from {record / 'study.json'}", flush=True)
@@ -249,11 +262,11 @@ def _run_entry(cfg: StudyConfig, entry: str, out: Path, stages: Stages, outcomes
                     _write_record(cfg, outcomes, data_hashes, out, record, command)
 
             try:
-                train_pools(cfg, out, entry, seed, data, stages, have, want)
-                evaluate_arms(cfg, out, entry, seed, stages, have, keep, want)
+                train_pools(cfg, out, entry, seed, data, stages, have, want[seed])
+                evaluate_arms(cfg, out, entry, seed, stages, have, keep, want[seed])
             except NotFinished as e:
                 print(f"[{cfg.name}] {entry} seed {seed}: not in the table ({e} has not finished)", flush=True)
-        if wanted(cfg, outcomes, entry) == want:
+        if {s: wanted(cfg, outcomes, entry, first, s) for s in cfg.seeds} == want:
             return
 
 
@@ -339,7 +352,7 @@ def train_pools(cfg: StudyConfig, out: Path, entry: str, seed: int, data: list[P
     still to train learns from it. Teachers train before students."""
     from bagbc.stages import is_trained, train_unless_done
 
-    want = wanted(cfg, {}, entry) if want is None else want
+    want = wanted(cfg, {}, entry, seed=seed) if want is None else want
     missing = {arm for label, arm, split in want if (label, arm, split) not in have}
     needed = {a.pool for a in cfg.arms if a.name in missing}
     needed |= {p.distill_from for p in cfg.pools if p.name in needed and p.distill_from}
@@ -371,7 +384,7 @@ def evaluate_arms(cfg: StudyConfig, out: Path, entry: str, seed: int, stages: St
     from bagbc.tasks import get_task
 
     got, ev = {}, cfg.evaluation
-    want = wanted(cfg, {}, entry) if want is None else want
+    want = wanted(cfg, {}, entry, seed=seed) if want is None else want
     for arm in cfg.arms:
         todo = [(task, label, split) for task, label in cfg.evaluated(entry) for split in ev.splits
                 if (label, arm.name, split) in want and (label, arm.name, split) not in have]
@@ -458,21 +471,31 @@ PLAN_RATES = {"member_minutes": 7.0, "episode_seconds": 5.2, "two_envs_speedup":
 
 def plan(cfg: StudyConfig, member_minutes: float, episode_seconds: float) -> dict:
     """What the study costs before it runs: members to train, episodes to evaluate, and the hours
-    they take at the given rates (a member's training, an episode's evaluation)."""
+    they take at the given rates (a member's training at 2500 x 128 steps, scaled by each pool's
+    steps x batch; an episode's evaluation). A selection is costed at its costliest candidate winning."""
     from bagbc.tasks import get_task
 
-    members = sum(p.members for p in cfg.pools if p.trained is None) * len(cfg.seeds) * len(cfg.tasks)
-    episodes = 0
-    for task in [t for entry in cfg.tasks for t, _ in cfg.evaluated(entry)]:
-        for split in cfg.evaluation.splits:
-            k = cfg.evaluation.objects.get(split) or len(get_task(cfg.env_id(task)).objects(split)) or 1
-            # a selection's candidates run on its split, one of them (the winner) on the others
-            runs = sum(1 for a in cfg.arms if cfg.selection_of(a.name) is None) + \
-                sum(len(s.candidates) if split == s.split else 1 for s in cfg.selections)
-            episodes += k * int(cfg.evaluation.episodes_per_object[split]) * runs * len(cfg.seeds)
+    r = cfg.recipe
+    size = {p.name: (p.steps or r.steps) * (p.batch_size or r.batch_size) / (2500 * 128) for p in cfg.pools}
+    pool_of = {a.name: a.pool for a in cfg.arms}
+    winners = {s.name: max(s.candidates, key=lambda c: cfg.pool(pool_of[c]).members * size[pool_of[c]])
+               for s in cfg.selections}
+    members, units, episodes = 0, 0.0, 0
+    for entry in cfg.tasks:
+        tasks = dict((label, task) for task, label in cfg.evaluated(entry))
+        for seed in cfg.seeds:
+            want = wanted(cfg, {}, entry, seed=seed, win=winners)
+            pools = {pool_of[arm] for _, arm, _ in want}
+            pools |= {cfg.pool(p).distill_from for p in pools if cfg.pool(p).distill_from}
+            trained = [cfg.pool(p) for p in pools if cfg.pool(p).trained is None]
+            members += sum(p.members for p in trained)
+            units += sum(p.members * size[p.name] for p in trained)
+            for label, _, split in want:
+                task = tasks[label]
+                k = cfg.evaluation.objects.get(split) or len(get_task(cfg.env_id(task)).objects(split)) or 1
+                episodes += k * int(cfg.evaluation.episodes_per_object[split])
     speedup = PLAN_RATES["two_envs_speedup"] if cfg.evaluation.num_envs >= 2 else 1.0
-    train_h, eval_h = members * member_minutes / 60, episodes * episode_seconds / 3600 / speedup
+    train_h, eval_h = units * member_minutes / 60, episodes * episode_seconds / 3600 / speedup
     return {"members": members, "episodes": episodes, "train_hours": train_h, "eval_hours": eval_h,
             "hours": train_h + eval_h, "member_minutes": member_minutes, "episode_seconds": episode_seconds,
             "envs_speedup": speedup}
-

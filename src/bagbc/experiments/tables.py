@@ -77,11 +77,11 @@ def _success(by_seed: dict) -> float:
 
 def choose(cfg, arms: dict) -> dict:
     """Per selection of ``cfg``, the candidate with the highest mean over objects of success on the
-    selection's split (seeds pooled; a tie goes to the first listed), once every candidate has every
-    declared training seed there; None before. ``arms``: one task's arm -> split -> seed -> episodes."""
-    want = {str(s) for s in cfg.seeds}
+    selection's split (its seeds pooled; a tie goes to the first listed), once every candidate has
+    each of them there; None before. ``arms``: one task's arm -> split -> seed -> episodes."""
     out = {}
     for sel in cfg.selections:
+        want = {str(s) for s in (cfg.seeds if sel.seeds is None else sel.seeds)}
         cells = [arms.get(c, {}).get(sel.split, {}) for c in sel.candidates]
         if not all(want <= {str(k) for k in by} for by in cells):
             out[sel.name] = None
@@ -89,6 +89,15 @@ def choose(cfg, arms: dict) -> dict:
         scores = [_success({k: v for k, v in by.items() if str(k) in want}) for by in cells]
         out[sel.name] = sel.candidates[max(range(len(scores)), key=lambda i: (scores[i], -i))]
     return out
+
+
+def _chosen_on(arms: dict, arm: str, sel, cfg) -> float | None:
+    """A candidate's success on the seeds and split its selection chooses on (None: not all in)."""
+    want = {str(s) for s in (cfg.seeds if sel.seeds is None else sel.seeds)}
+    by = arms.get(arm, {}).get(sel.split, {})
+    if not want <= {str(k) for k in by}:
+        return None
+    return _success({k: v for k, v in by.items() if str(k) in want})
 
 
 def _endpoint(tasks: dict, ep) -> dict | None:
@@ -103,8 +112,8 @@ def _task(cfg, arms: dict, ref: str) -> dict:
     """One task's cells and comparisons against ``ref``; a selection's row is its winner's."""
     win = choose(cfg, arms)
     chosen = {s.name: {"split": s.split, "chosen": win[s.name],
-                       "candidates": {c: (_success(arms[c][s.split]) if s.split in arms.get(c, {}) else None)
-                                      for c in s.candidates}} for s in cfg.selections}
+                       "seeds": cfg.seeds if s.seeds is None else s.seeds,
+                       "candidates": {c: _chosen_on(arms, c, s, cfg) for c in s.candidates}} for s in cfg.selections}
     arms = {**arms, **{name: arms[w] for name, w in win.items() if w is not None}}
     cells = {arm: {split: _cell(by_seed) for split, by_seed in splits.items()} for arm, splits in arms.items()}
     diffs = {}
