@@ -126,6 +126,8 @@ def test_bad_eval_input(runs, tmp_path):
     fails([run, "--seeds", "5", "5"], "repeats 5")
     fails([run, "--max-steps", "0"], "--max-steps must be at least 1")
     fails([run, "--num-envs", "0"], "--num-envs must be at least 1")
+    fails([run, "--dropout-samples", "1"], "2 or more passes")
+    fails([run, "--dropout-samples", "4", "--ray", "local"], "local env processes only")
     blocker = tmp_path / "file"
     blocker.write_text("")
     fails([run, "--episodes", "1", "--out", blocker / "sub"], "cannot write")

@@ -223,6 +223,7 @@ def test_a_study_grows_by_arms_and_endpoints_and_keeps_what_it_finished(tiny_stu
     shutil.copytree(out, grown_out)
     cfg = yaml.safe_load(TINY.read_text())
     cfg["arms"].append({"name": "bag1", "pool": "bag", "members": 1})  # drawn from a trained pool
+    cfg["arms"].append({"name": "single-mc", "pool": "plain", "members": 1, "dropout_samples": 3, "splits": ["val"]})
     cfg["secondary"] = [{"task": "drawer", "arm": "bag1", "reference": "single", "split": "val"}]
     path = tmp_path / "grown.yaml"
     path.write_text(yaml.safe_dump(cfg))
@@ -231,10 +232,16 @@ def test_a_study_grows_by_arms_and_endpoints_and_keeps_what_it_finished(tiny_stu
     log = r.stdout + r.stderr
     ran = [line for line in log.splitlines() if line.endswith(" ...")]
     assert "the study grows" in log and "eval drawer bag1-s0 val ..." in " ".join(ran)
-    assert all("bag1" in line for line in ran), ran  # only the new arm was assembled and evaluated
+    assert all("bag1" in line or "single-mc" in line for line in ran), ran  # only the new arms ran
     study = json.loads((grown_out / "study.json").read_text())
     assert study["tasks"]["drawer"]["arms"]["bag3"] == json.loads((out / "study.json").read_text())["tasks"][
         "drawer"]["arms"]["bag3"]
+    # passes with dropout on measure the learner's own spread and leave its actions alone
+    arms = study["tasks"]["drawer"]["arms"]
+    assert arms["single-mc"]["val"]["outcomes"] == arms["single"]["val"]["outcomes"]
+    assert arms["single-mc"]["val"]["mean_length"] == arms["single"]["val"]["mean_length"]
+    eps = study["episodes"]["drawer"]["single-mc"]["val"]["0"]
+    assert all(e["dropout"]["max"] > 0 for e in eps) and "dropout" not in study["episodes"]["drawer"]["single"]["val"]["0"][0]
     sec = study["secondary"][0]
     assert (sec["arm"], sec["reference"]) == ("bag1", "single") and sec["value"] is not None
     assert "Secondary endpoints" in run_page(grown_out, tmp_path)

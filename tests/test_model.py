@@ -158,3 +158,19 @@ def test_shared_input_path_equals_per_member_path():
     masked = m(xyz[0], rgb[0], group[0], state[0], form="masked")
     torch.testing.assert_close(shared, per_member, atol=1e-12, rtol=0)
     torch.testing.assert_close(shared, masked, atol=1e-10, rtol=0)
+
+
+def test_dropout_spread_samples_masks_reproducibly_and_leaves_the_action_alone():
+    m = Ensemble(ModelConfig(**TINY, members=1, dropout=0.2)).eval()
+    m.set_normalization(np.zeros(10), np.ones(10), np.zeros(4), np.full(4, 2.0), -np.ones(4) * 3, np.ones(4) * 3)
+    xyz, rgb, group, state = _inputs(1, 3, 25, dtype=torch.float32)
+    before = m.act(xyz[0], rgb[0], group[0], state[0])["action"]
+    a = m.dropout_spread(xyz[0], rgb[0], group[0], state[0], samples=4, step=7)
+    assert a.shape == (3, 4) and (a > 0).all()
+    torch.testing.assert_close(a, m.dropout_spread(xyz[0], rgb[0], group[0], state[0], samples=4, step=7))
+    assert not torch.allclose(a, m.dropout_spread(xyz[0], rgb[0], group[0], state[0], samples=4, step=8))
+    assert not any(x.training for x in m.modules())  # dropout is off again
+    torch.testing.assert_close(m.act(xyz[0], rgb[0], group[0], state[0])["action"], before)
+    with pytest.raises(ValueError, match="dropout"):
+        Ensemble(ModelConfig(**{**TINY, "dropout": 0.0}, members=1)).dropout_spread(
+            xyz[0], rgb[0], group[0], state[0], samples=4)

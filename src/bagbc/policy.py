@@ -281,16 +281,21 @@ class Policy:
                 raise UserError(f"the observation's {key} holds NaN or infinite values: the policy acts only on "
                                 "finite observations (is the env's state valid?)")
 
-    def act_frames(self, frames: dict) -> dict[str, torch.Tensor]:
+    def act_frames(self, frames: dict, dropout_samples: int = 0, step: int = 0) -> dict[str, torch.Tensor]:
         """Act on a batch of frames: ``{"action" (B,A), "members" (M,B,A), "spread" (B,A)}``, on
         the policy's device (the one step every caller shares, ``bagbc eval`` included). The frames
-        hold the arrays the model reads (``model.inputs``; others are ignored)."""
+        hold the arrays the model reads (``model.inputs``; others are ignored). With
+        ``dropout_samples`` K >= 2 also ``"dropout_spread"`` (B,A): the action's std over K passes
+        with dropout on (masks from ``step``), the action itself unchanged."""
         self.check_frames(frames)
         x = {k: torch.as_tensor(frames[k]).to(self.device) for k in self.model.inputs}
         task = None
         if self.model.cfg.num_tasks > 1:
             task = torch.full((x["state"].shape[0],), self.task_index, dtype=torch.long, device=self.device)
-        return self.model.act(**x, task=task)
+        out = self.model.act(**x, task=task)
+        if dropout_samples:
+            out["dropout_spread"] = self.model.dropout_spread(**x, task=task, samples=dropout_samples, step=step)
+        return out
 
     def act(self, obs, return_members: bool = False):
         """The action for ``env.step`` of a raw, batched observation (B envs -> (B, A)); with

@@ -52,6 +52,10 @@ class EvalConfig:
     smaller, cheaper sample of the split's objects. Default: all of them."""
     num_envs: int = 1
     """Parallel environments (CPU: worker processes)."""
+    dropout_samples: int = 0
+    """Per step, also the action's std over this many passes with dropout on (>= 2; 0: off): a
+    learner's own uncertainty, the length-free baseline for the members' disagreement as a warning
+    of failure. The actions, and so the outcomes, are the same either way."""
     video: int = 0
     """Save mp4 videos of the first K episodes."""
     out: Path | None = None
@@ -106,6 +110,10 @@ def check_args(cfg: "EvalConfig") -> None:
         raise UserError("--video must be 0 or more")
     if cfg.objects is not None and (cfg.objects < 1 or not cfg.balanced):
         raise UserError("--objects N needs --balanced and N >= 1 (the first N objects of each split)")
+    if cfg.dropout_samples == 1 or cfg.dropout_samples < 0:
+        raise UserError("--dropout-samples needs 2 or more passes (0: off)")
+    if cfg.dropout_samples and cfg.ray:
+        raise UserError("--dropout-samples runs in local env processes only; leave out --ray")
 
 
 def check_seeds(meta: dict, task: str, seeds: dict[int, list[int]], allow: bool) -> None:
@@ -120,12 +128,13 @@ def evaluate_model(policy, env_id: str, split: str, episodes: int, rounds: list[
                    max_steps: int | None = None, num_envs: int = 1, video: int = 0,
                    video_dir: Path | None = None, allow_seed_overlap: bool = False,
                    label: str = "eval", runner=None, until_success: bool = True,
-                   balanced: bool = False, objects: int | None = None) -> dict:
+                   balanced: bool = False, objects: int | None = None, dropout_samples: int = 0) -> dict:
     """The whole evaluation of a :class:`bagbc.policy.Policy` on ``env_id`` (one of its tasks, which
     it is set to); returns the results dict (also what results.json holds). ``runner``: the episodes'
     backend, ``runner(policy, spec, seeds, on_episode=, until_success=, objects=) -> (episodes,
     timing)`` (None: local env processes, :func:`bagbc.evaluate.rollout.run_episodes`)."""
     from bagbc.evaluate.rollout import run_episodes
+    from bagbc.model.layers import StackedDropout
     from bagbc.progress import progress
     from bagbc.envs.make import check_env_id
 
@@ -134,7 +143,10 @@ def evaluate_model(policy, env_id: str, split: str, episodes: int, rounds: list[
     policy.set_task(env_id)
     task = env_id
     check_args(EvalConfig(model=Path("."), episodes=episodes, seeds=list(rounds), max_steps=max_steps,
-                          num_envs=num_envs, video=video))
+                          num_envs=num_envs, video=video, dropout_samples=dropout_samples,
+                          ray="backend" if dropout_samples and runner is not None else None))
+    if dropout_samples and not any(isinstance(m, StackedDropout) for m in model.modules()):
+        raise UserError("--dropout-samples: this model has no dropout to sample")
     splits = _splits(env_id, split)
     seeds = episode_seeds(rounds, episodes)
     check_seeds(meta, task, seeds, allow_seed_overlap)
@@ -162,13 +174,15 @@ def evaluate_model(policy, env_id: str, split: str, episodes: int, rounds: list[
                 else:
                     eps, tm = run_episodes(policy, spec, seeds[r], num_envs,
                                            video_first=video if r == rounds[0] else 0, on_episode=on_episode,
-                                           until_success=until_success, objects=assigned)
+                                           until_success=until_success, objects=assigned,
+                                           dropout_samples=dropout_samples)
                 all_eps.extend(_labelled(eps, sp, r, video_dir))
                 for k in timing:
                     timing[k] += tm[k]
     timing["steps_per_s"] = timing["env_steps"] / max(timing["seconds"], 1e-9)
     return {"env_id": env_id, "task": task, "split": split, "max_steps": steps, "num_envs": num_envs,
-            "until_success": until_success, "balanced": bool(balanced), "objects": objects, "render": _rendering(meta),
+            "until_success": until_success, "balanced": bool(balanced), "objects": objects,
+            "dropout_samples": dropout_samples, "render": _rendering(meta),
             "rounds": rounds, "episodes_per_round": episodes, "summary": summarize(all_eps), "timing": timing,
             "members": model.cfg.members, "episodes": all_eps}
 
@@ -265,7 +279,7 @@ def evaluate(cfg: EvalConfig, runner=None) -> dict:
             res = evaluate_model(policy, env_id, cfg.split, cfg.episodes, list(cfg.seeds), cfg.max_steps,
                                  cfg.num_envs, cfg.video, store.folder / "videos", cfg.allow_seed_overlap,
                                  runner=runner, until_success=cfg.until_success, balanced=cfg.balanced,
-                                 objects=cfg.objects)
+                                 objects=cfg.objects, dropout_samples=cfg.dropout_samples)
             res.update(model=str(folder.resolve()), model_sha256=here, model_step=policy.meta.get("step"),
                        config={k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()},
                        wall_seconds=time.time() - t0)

@@ -14,7 +14,7 @@ from bagbc.files import write_json_atomic
 
 #: The settings that make an evaluation's results what they are (its folder name and identity).
 RESULT_SETTINGS = ("env_id", "split", "rounds", "episodes_per_round", "max_steps", "until_success", "balanced",
-                   "objects")
+                   "objects", "dropout_samples")
 
 
 def _seed_text(seeds: list[int]) -> str:
@@ -25,15 +25,16 @@ def _seed_text(seeds: list[int]) -> str:
 
 
 def eval_name(env_id: str, split: str, episodes: int, seeds: list[int], max_steps: int | None,
-              until_success: bool, balanced: bool = False, objects: int | None = None) -> str:
+              until_success: bool, balanced: bool = False, objects: int | None = None,
+              dropout_samples: int = 0) -> str:
     """An evaluation's folder name, made of its settings, e.g.
     ``PickCube-v1-all-50ep-seeds0-auto-steps-once`` (``auto``: the model's default step limit;
     ``once``: episodes end at their first success, ``full``: they run to the limit; ``-balanced``:
-    objects balanced over the episodes)."""
+    objects balanced over the episodes; ``-dropoutK``: K passes with dropout on per step)."""
     steps = "auto" if max_steps is None else str(max_steps)
     return (f"{env_id}-{split}-{episodes}ep-seeds{_seed_text(seeds)}-{steps}-steps-"
             f"{'once' if until_success else 'full'}{'-balanced' if balanced else ''}"
-            f"{f'-{objects}objects' if objects else ''}")
+            f"{f'-{objects}objects' if objects else ''}{f'-dropout{dropout_samples}' if dropout_samples else ''}")
 
 
 def result_settings(res: dict) -> dict:
@@ -43,13 +44,13 @@ def result_settings(res: dict) -> dict:
             "episodes_per_round": res.get("episodes_per_round"),
             "max_steps": cfg.get("max_steps", res.get("max_steps")),
             "until_success": res.get("until_success", True), "balanced": bool(res.get("balanced", False)),
-            "objects": res.get("objects")}
+            "objects": res.get("objects"), "dropout_samples": int(res.get("dropout_samples") or 0)}
 
 
 def requested_settings(cfg, env_id: str) -> dict:
     return {"env_id": env_id, "split": cfg.split, "rounds": list(cfg.seeds), "episodes_per_round": cfg.episodes,
             "max_steps": cfg.max_steps, "until_success": cfg.until_success, "balanced": cfg.balanced,
-            "objects": cfg.objects}
+            "objects": cfg.objects, "dropout_samples": int(getattr(cfg, "dropout_samples", 0) or 0)}
 
 
 class ResultStore:
@@ -68,7 +69,7 @@ class ResultStore:
         from bagbc.model.io import eval_home
 
         name = eval_name(env_id, cfg.split, cfg.episodes, list(cfg.seeds), cfg.max_steps, cfg.until_success,
-                         cfg.balanced, cfg.objects)
+                         cfg.balanced, cfg.objects, cfg.dropout_samples)
         return cls(eval_home(model_folder) / name, False)
 
     @property

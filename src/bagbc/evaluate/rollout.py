@@ -22,7 +22,8 @@ def _new_episode(index: int, seed: int, obj: str, video: bool) -> dict:
             "success_at_end": False, "spread": [], "video": [] if video else None}
 
 
-def _record_step(ep: dict, r: dict, spread: float, max_steps: int, until_success: bool) -> bool:
+def _record_step(ep: dict, r: dict, spread: float, max_steps: int, until_success: bool,
+                 dropout_spread: float | None = None) -> bool:
     """One env step into its episode's record; True when the episode ends with it (the step limit,
     or with ``until_success`` its first success)."""
     ep["return"] += r["reward"]
@@ -30,11 +31,15 @@ def _record_step(ep: dict, r: dict, spread: float, max_steps: int, until_success
     ep["success_once"] |= r["success"]
     ep["success_at_end"] = r["success"]
     ep["spread"].append(spread)
+    if dropout_spread is not None:
+        ep.setdefault("dropout_spread", []).append(dropout_spread)
     if ep["video"] is not None and "image" in r:
         ep["video"].append(r["image"])
     if ep["length"] >= max_steps or (until_success and r["success"]):
         ep["disagreement"] = float(np.mean(ep["spread"]))
-        ep["spread"] = [float(f"{v:.4g}") for v in ep["spread"]]  # per step, 4 digits (results.json)
+        for k in ("spread", "dropout_spread"):  # per step, 4 digits (results.json)
+            if k in ep:
+                ep[k] = [float(f"{v:.4g}") for v in ep[k]]
         return True
     return False
 
@@ -48,11 +53,14 @@ def run_episodes(
     on_episode: Callable[[dict], None] | None = None,
     until_success: bool = False,
     objects: list[int] | None = None,
+    dropout_samples: int = 0,
 ) -> tuple[list[dict], dict]:
     """Returns (one dict per episode in seed order, timing). With ``until_success`` an episode ends
     at its first success (success once is then final; the rest of the episode would cost render
     time and change nothing the challenge counts). ``objects``: per episode, the index of its object
-    in the split (balanced evaluation); None: the env draws it from the episode seed."""
+    in the split (balanced evaluation); None: the env draws it from the episode seed.
+    ``dropout_samples`` K >= 2: each episode also records, per step, the norm of the action's std
+    over K passes with dropout on (``dropout_spread``; the actions are the same either way)."""
     num_envs = max(1, min(num_envs, len(seeds)))
     if objects is not None and len(objects) != len(seeds):
         raise ValueError("objects must name one object per episode seed")
@@ -79,15 +87,17 @@ def run_episodes(
             batch = {key: torch.from_numpy(np.concatenate([frames[i][key] for i in ids]))
                      for key in frames[ids[0]]}  # a point cloud's arrays, or a state
             tp = time.perf_counter()
-            out = policy.act_frames(batch)
+            out = policy.act_frames(batch, dropout_samples, step=steps_done)
             t_policy += time.perf_counter() - tp
             actions = out["action"].float().cpu().numpy()
             spread = out["spread"].float().norm(dim=-1).cpu().numpy()
+            mc = out["dropout_spread"].float().norm(dim=-1).cpu().numpy() if dropout_samples else None
             res = envs.step({i: actions[j] for j, i in enumerate(ids)})
             steps_done += len(ids)
             for j, i in enumerate(ids):
                 frames[i] = res[i]["frame"]
-                if _record_step(active[i], res[i], float(spread[j]), spec.max_steps, until_success):
+                if _record_step(active[i], res[i], float(spread[j]), spec.max_steps, until_success,
+                                None if mc is None else float(mc[j])):
                     ep = active.pop(i)
                     results[ep["index"]] = ep
                     if on_episode is not None:

@@ -47,6 +47,8 @@ def summarize(episodes: list[dict]) -> dict:
         }
     # disagreement as a warning: the members' spread (per episode: max, mean) vs failure, as AUROCs
     out["warning"] = failure_warning(episodes)
+    if any(e.get("dropout_spread") for e in episodes):  # the learner's own uncertainty, as a baseline
+        out["warning_dropout"] = failure_warning(episodes, key="dropout_spread")
     s = out["splits"]
     if "train" in s and "test" in s:  # the challenge's score: training and unseen objects alike
         out["challenge_score"] = (s["train"]["success_mean"] + s["test"]["success_mean"]) / 2
@@ -75,10 +77,12 @@ def print_table(summary: dict, title: str, members: int = 1) -> None:
             t.add_row(f"[bold]{split}", f"[bold]mean of {len(s['objects'])} objects", str(s["episodes"]),
                       f"[bold]{s['success_object_mean']:.2f} [{olo:.2f}, {ohi:.2f}]", "", "", "", "")
     console.print(t)
-    if members > 1:
-        from bagbc.evaluate.warning import warning_line
+    from bagbc.evaluate.warning import warning_line
 
+    if members > 1:
         console.print(warning_line(summary.get("warning")))
+    if summary.get("warning_dropout"):
+        console.print(warning_line(summary["warning_dropout"]).replace("disagreement", "dropout spread", 1))
     if "challenge_score" in summary:
         console.print(f"challenge score (mean of train and test success): {summary['challenge_score']:.3f}")
     console.print("s.e.: binomial standard error over all episodes; CI: Wilson 95% interval; mean of objects: "

@@ -49,7 +49,7 @@ def spread_summary(spread: list[float], horizon: int = HORIZON) -> dict:
             "first": float(np.mean(spread[:horizon])) if len(spread) >= horizon else None}
 
 
-def failure_warning(episodes: list[dict], horizon: int = HORIZON) -> dict:
+def failure_warning(episodes: list[dict], horizon: int = HORIZON, key: str = "spread") -> dict:
     """Per-episode max and mean spread vs failure, as AUROCs, over the episodes that carry a
     per-step ``spread`` or its :func:`spread_summary` (results from before it was kept carry none
     and are left out).
@@ -57,10 +57,11 @@ def failure_warning(episodes: list[dict], horizon: int = HORIZON) -> dict:
     Whole-episode scores are confounded by length: failures run to the step limit, successes stop
     early, so the episode's length alone separates them (``auroc_length``, its AUROC). The
     length-free score is the mean spread over the first ``horizon`` steps, on the episodes that
-    lasted that long (``episodes_at_horizon``; one that succeeded sooner is left out)."""
+    lasted that long (``episodes_at_horizon``; one that succeeded sooner is left out). ``key``:
+    the per-step score read (``dropout_spread``: a learner's own spread over dropout masks)."""
     eps = []
     for e in episodes:
-        sp = e.get("spread")
+        sp = e.get(key)
         if isinstance(sp, list) and sp:
             eps.append((spread_summary(sp, horizon), not bool(e["success_once"])))
         elif isinstance(sp, dict) and sp.get("horizon") == horizon:

@@ -99,6 +99,11 @@ class Arm:
     name: str
     pool: str
     members: int
+    splits: list[str] | None = None
+    """Only these of the study's splits (None: all of them); for an arm that answers a side question."""
+    dropout_samples: int = 0
+    """Evaluated with this many passes with dropout on per step (bagbc eval --dropout-samples): the
+    learner's own uncertainty beside the members' disagreement; its actions are the plain arm's."""
 
 
 @dataclass
@@ -309,6 +314,11 @@ def check_study(cfg: StudyConfig) -> None:
         if not 1 <= a.members <= pools[a.pool].members:
             raise UserError(f"study {cfg.name}: arm {a.name} takes {a.members} members of pool {a.pool}, "
                             f"which trains {pools[a.pool].members}")
+        if a.splits is not None and (not a.splits or not set(a.splits) <= set(cfg.evaluation.splits)):
+            raise UserError(f"study {cfg.name}: arm {a.name} runs on splits {a.splits}, which must be some of the "
+                            f"study's {cfg.evaluation.splits}")
+        if a.dropout_samples == 1 or a.dropout_samples < 0:
+            raise UserError(f"study {cfg.name}: arm {a.name}: dropout_samples needs 2 or more passes (0: off)")
     ev = cfg.evaluation
     for s in ev.splits:
         if s not in ("train", "val", "test"):
@@ -322,6 +332,10 @@ def check_study(cfg: StudyConfig) -> None:
                             f"which the study must have (tasks evaluated: {', '.join(cfg.labels())})")
         if ep.split not in ev.splits:
             raise UserError(f"study {cfg.name}: an endpoint's split {ep.split} is not evaluated")
+        for name in (ep.arm, ep.reference):
+            arm = next((a for a in cfg.arms if a.name == name), None)
+            if arm is not None and arm.splits is not None and ep.split not in arm.splits:
+                raise UserError(f"study {cfg.name}: an endpoint compares arm {name} on {ep.split}, where it does not run")
 
 
 def _check_selections(cfg: StudyConfig) -> None:
@@ -336,6 +350,9 @@ def _check_selections(cfg: StudyConfig) -> None:
                 raise UserError(f"study {cfg.name}: selection {sel.name} names {c!r}, which is no arm of the study")
             if c in seen:
                 raise UserError(f"study {cfg.name}: arm {c} is a candidate of two selections")
+            if next(a for a in cfg.arms if a.name == c).splits is not None:
+                raise UserError(f"study {cfg.name}: candidate {c} of selection {sel.name} must run on every split "
+                                "(its winner does)")
             seen.add(c)
         if sel.seeds is not None and (not sel.seeds or not set(sel.seeds) <= set(cfg.seeds)):
             raise UserError(f"study {cfg.name}: selection {sel.name} chooses on seeds {sel.seeds}, which must be "

@@ -193,7 +193,7 @@ def wanted(cfg: StudyConfig, outcomes: dict, entry: str, first: bool = False, se
                 continue
             sel = cfg.selection_of(a.name)
             choosing = sel is not None and (sel.seeds is None or seed is None or seed in sel.seeds)
-            out |= {(label, a.name, split) for split in cfg.evaluation.splits
+            out |= {(label, a.name, split) for split in (a.splits or cfg.evaluation.splits)
                     if sel is None or a.name in named or won.get(sel.name) == a.name
                     or (choosing and split == sel.split)}
     return out
@@ -274,9 +274,12 @@ def _episode(e: dict) -> dict:
     """What a study keeps of an evaluated episode (bagbc.experiments.tables reads it)."""
     from bagbc.evaluate.warning import spread_summary
 
-    spread = e.get("spread")
-    return {"seed": e["seed"], "object": e["object"], "success": bool(e["success_once"]), "length": int(e["length"]),
-            "spread": spread_summary(spread) if isinstance(spread, list) and spread else None}
+    spread, mc = e.get("spread"), e.get("dropout_spread")
+    out = {"seed": e["seed"], "object": e["object"], "success": bool(e["success_once"]), "length": int(e["length"]),
+           "spread": spread_summary(spread) if isinstance(spread, list) and spread else None}
+    if isinstance(mc, list) and mc:
+        out["dropout"] = spread_summary(mc)
+    return out
 
 
 def _finished(outcomes: dict, want: set, seed: int) -> bool:
@@ -399,7 +402,7 @@ def evaluate_arms(cfg: StudyConfig, out: Path, entry: str, seed: int, stages: St
             k = n or len(get_task(env).objects(split)) or 1
             ecfg = EvalConfig(model=folder, env=env, split=split, seeds=[0],
                               episodes=k * int(ev.episodes_per_object[split]), balanced=ev.balanced, objects=n,
-                              max_steps=ev.max_steps, num_envs=ev.num_envs)
+                              max_steps=ev.max_steps, num_envs=ev.num_envs, dropout_samples=arm.dropout_samples)
             name = f"eval {label} {folder.name} {split}"
             res = evaluate_unless_done(ecfg, runner=lambda n, done, fn, name=name: stages(name, done, fn))
             got[label, arm.name, split] = res["episodes"]

@@ -37,16 +37,18 @@ def _cell(by_seed: dict) -> dict:
             "per_object": {n: float(v) for n, v in zip(names, rates.mean(axis=0))},
             "outcomes": {str(s): "".join("1" if e["success"] else "0" for e in by_seed[s]) for s in seeds},
             "mean_length": float(np.mean([e["length"] for s in seeds for e in by_seed[s]])),
-            "warning": _warning([e for s in seeds for e in by_seed[s]])}
+            "warning": _warning([e for s in seeds for e in by_seed[s]]),
+            **({"warning_dropout": w} if (w := _warning([e for s in seeds for e in by_seed[s]], "dropout")) else {})}
 
 
-def _warning(episodes: list[dict]) -> dict | None:
-    """The members' spread as a warning of failure (bagbc.evaluate.warning), episodes pooled over
-    seeds; None for a single learner (its spread is 0)."""
+def _warning(episodes: list[dict], key: str = "spread") -> dict | None:
+    """The members' spread (``key`` "dropout": a learner's own spread over dropout masks) as a
+    warning of failure (bagbc.evaluate.warning), episodes pooled over seeds; None when there is
+    none (a single learner's members' spread is 0)."""
     from bagbc.evaluate.warning import failure_warning, spread_summary
 
-    eps = [{"spread": e["spread"] if isinstance(e["spread"], dict) else spread_summary(e["spread"]),
-            "success_once": e["success"]} for e in episodes if e.get("spread")]
+    eps = [{"spread": e[key] if isinstance(e[key], dict) else spread_summary(e[key]),
+            "success_once": e["success"]} for e in episodes if e.get(key)]
     if not eps or max(e["spread"]["max"] for e in eps) == 0:
         return None
     return failure_warning(eps)

@@ -131,6 +131,31 @@ class StackedModel(nn.Module):
         return {"action": members.mean(0), "members": members,
                 "spread": members.std(0, unbiased=False) if self.cfg.members > 1 else torch.zeros_like(members[0])}
 
+    @torch.no_grad()
+    def dropout_spread(self, *args, samples: int, step: int = 0, **kwargs) -> torch.Tensor:
+        """(B, A): the std (env units) of the action over ``samples`` forward passes with dropout on
+        and everything else as at inference (each member's, averaged over members): a learner's own
+        uncertainty, beside the members' disagreement. ``step`` picks the masks (see DropoutRng), so
+        the same call gives the same spread; the actions ``act`` gives are untouched."""
+        from bagbc.model.layers import StackedDropout
+
+        drops = [m for m in self.modules() if isinstance(m, StackedDropout)]
+        if samples < 2 or not drops:
+            raise ValueError("dropout_spread needs samples >= 2 and a model with dropout")
+        rep = lambda t: t.repeat(samples, *([1] * (t.dim() - 1))) if torch.is_tensor(t) else t  # noqa: E731
+        was = [m.training for m in drops]
+        self.set_step(step)
+        try:
+            for m in drops:
+                m.train(True)
+            out = self.forward(*[rep(a) for a in args], **{k: rep(v) for k, v in kwargs.items()})
+        finally:
+            for m, w in zip(drops, was):
+                m.train(w)
+        a = self.denormalize_action(out)  # (M, K * B, A), sample k's batch at [k * B: (k + 1) * B]
+        a = a.view(a.shape[0], samples, -1, a.shape[-1])
+        return a.std(1, unbiased=False).mean(0)
+
     # -- members --------------------------------------------------------------------------------
     def member(self, j: int) -> "StackedModel":
         """Member j as a one-member model (a single learner)."""

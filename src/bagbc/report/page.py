@@ -191,26 +191,28 @@ def _design(cfg: dict, ref: str) -> list[str]:
 
 def _warning_table(task: str, t: dict, splits: list[str]) -> list[str]:
     """The members' spread as a warning of failure (AUROCs), whole-episode against fixed-horizon."""
-    rows = []
+    rows, ks = [], set()
+    f = lambda v: "–" if v is None else f"{v:.2f}"  # noqa: E731
     for split in splits:
         for arm, cells in t["arms"].items():
-            w = cells.get(split, {}).get("warning")
-            if not w:
-                continue
-            f = lambda v: "–" if v is None else f"{v:.2f}"  # noqa: E731
-            rows.append(f"| {split} | {arm} | {w['failures']} of {w['episodes']} | {f(w['auroc_mean_spread'])} | "
-                        f"{f(w['auroc_length'])} | {f(w['auroc_first_steps_spread'])} ({w['episodes_at_horizon']} "
-                        f"episodes) |")
+            for key, what in (("warning", "members"), ("warning_dropout", "dropout")):
+                w = cells.get(split, {}).get(key)
+                if not w:
+                    continue
+                ks.add(w["horizon"])
+                rows.append(f"| {split} | {arm} | {what} | {w['failures']} of {w['episodes']} | "
+                            f"{f(w['auroc_mean_spread'])} | {f(w['auroc_length'])} | "
+                            f"{f(w['auroc_first_steps_spread'])} ({w['episodes_at_horizon']} episodes) |")
     if not rows:
         return []
-    h = t["arms"][next(a for a in t["arms"] for s in splits if t["arms"][a].get(s, {}).get("warning"))]
-    k = next(c["warning"]["horizon"] for c in h.values() if c.get("warning"))
+    k = "/".join(map(str, sorted(ks)))
     return [f"### {task}: the members' disagreement as a warning of failure (AUROC)", "",
             "Whole-episode spread is confounded by length (failures run to the step limit); the "
             f"episode's length alone is the second column; the length-free score is the spread over the first {k} "
-            "steps of the episodes that lasted that long.", "",
-            "| split | arm | failed | mean spread, whole episode | length alone | "
-            f"mean spread, first {k} steps |", "|---|---|---|---|---|---|", *rows, ""]
+            "steps of the episodes that lasted that long. Spread of the members' actions, or (dropout) of one "
+            "learner's action over passes with dropout on: its own uncertainty, the baseline.", "",
+            "| split | arm | spread of | failed | mean spread, whole episode | length alone | "
+            f"mean spread, first {k} steps |", "|---|---|---|---|---|---|---|", *rows, ""]
 
 
 def _objects_table(task: str, t: dict, splits: list[str]) -> list[str]:
