@@ -78,6 +78,9 @@ def test_a_record_keeps_finished_seeds_for_a_later_sitting_without_the_working_f
     eps = rec["episodes"]["drawer"]["bag3"]["val"]["0"]
     assert len(eps) == 6 and {"seed", "object", "success", "length", "spread"} <= set(eps[0])
     assert set(eps[0]["spread"]) >= {"max", "mean", "first"}  # a summary, not every step
+    r = run_cli("study", "run", str(TINY), "--plan", "--record", str(record), "--out", str(tmp_path / "gone"))
+    said = " ".join((r.stdout + r.stderr).split())  # the console wraps its lines
+    assert r.returncode == 0 and "left: 0 members to train" in said and " 0 episodes to evaluate" in said, said
     # a later sitting, its working folder gone: every seed is taken from the record, nothing runs
     r = run_cli("study", "run", str(TINY), "--out", str(tmp_path / "new"), "--record", str(record))
     assert r.returncode == 0, r.stderr
@@ -93,6 +96,9 @@ def test_a_record_keeps_finished_seeds_for_a_later_sitting_without_the_working_f
         return rec
 
     (record / "study.json").write_text(json.dumps(drop_single_seed1()))
+    r = run_cli("study", "run", str(TINY), "--plan", "--record", str(record), "--out", str(tmp_path / "gone"))
+    said = " ".join((r.stdout + r.stderr).split())
+    assert "left: 2 members to train" in said and "6 episodes to evaluate" in said.split("left:")[1], said  # plain's 2
     r = run_cli("study", "run", str(TINY), "--out", str(tmp_path / "third"), "--record", str(record))
     assert r.returncode == 0, r.stderr
     log = r.stdout + r.stderr

@@ -37,7 +37,8 @@ class StudyCommand:
     """report: where the results page goes (default: the study folder's table.md), e.g.
     docs/results/bagging.md."""
     plan: bool = False
-    """run: start nothing; print what the study costs (members, episodes, hours at the rates below)."""
+    """run: start nothing; print what the study costs (members, episodes, hours at the rates below)
+    and, with --record, what is left of it (what the record lacks, less the runs --out has trained)."""
     member_minutes: float = PLAN_RATES["member_minutes"]
     """--plan: minutes to train one member (cpu-small, 2500 steps x 128, on 2 CPU cores)."""
     episode_seconds: float = PLAN_RATES["episode_seconds"]
@@ -65,10 +66,15 @@ def study(cfg: StudyCommand) -> Path:
         if cfg.plan:
             from bagbc.experiments.runner import plan
 
-            c = plan(sc, cfg.member_minutes, cfg.episode_seconds)
-            console.print(f"{sc.name}: {c['members']} members to train ({c['train_hours']:.1f} h at "
-                          f"{c['member_minutes']:g} min each), {c['episodes']} episodes to evaluate "
-                          f"({c['eval_hours']:.1f} h at {c['episode_seconds']:g} s each): {c['hours']:.1f} h in all")
+            def say(what: str, c: dict) -> None:
+                console.print(f"{what}: {c['members']} members to train ({c['train_hours']:.1f} h at "
+                              f"{c['member_minutes']:g} min each), {c['episodes']} episodes to evaluate "
+                              f"({c['eval_hours']:.1f} h at {c['episode_seconds']:g} s each): {c['hours']:.1f} h in all")
+
+            say(sc.name, plan(sc, cfg.member_minutes, cfg.episode_seconds))
+            if cfg.record is not None:
+                say("left", plan(sc, cfg.member_minutes, cfg.episode_seconds, record=cfg.record,
+                                 out=cfg.out or Path("studies") / sc.name))
             return target
         out = cfg.out or Path("studies") / sc.name
         rec = f" --record {cfg.record}" if cfg.record is not None else ""

@@ -472,11 +472,17 @@ def load_record(out: Path) -> tuple[StudyConfig, dict]:
 PLAN_RATES = {"member_minutes": 7.0, "episode_seconds": 5.2, "two_envs_speedup": 1.25}
 
 
-def plan(cfg: StudyConfig, member_minutes: float, episode_seconds: float) -> dict:
+def plan(cfg: StudyConfig, member_minutes: float, episode_seconds: float, record: Path | None = None,
+         out: Path | None = None) -> dict:
     """What the study costs before it runs: members to train, episodes to evaluate, and the hours
     they take at the given rates (a member's training at 2500 x 128 steps, scaled by each pool's
-    steps x batch; an episode's evaluation). A selection is costed at its costliest candidate winning."""
+    steps x batch; an episode's evaluation). A selection is costed at its costliest candidate
+    winning. With ``record`` (and ``out``, the working folder): only what is left, the evaluations
+    the record lacks and the pools they need that ``out`` has not trained."""
+    from bagbc.stages import is_trained
     from bagbc.tasks import get_task
+
+    outcomes = _kept(cfg, record).get("episodes", {}) if record is not None else {}
 
     r = cfg.recipe
     size = {p.name: (p.steps or r.steps) * (p.batch_size or r.batch_size) / (2500 * 128) for p in cfg.pools}
@@ -487,10 +493,12 @@ def plan(cfg: StudyConfig, member_minutes: float, episode_seconds: float) -> dic
     for entry in cfg.tasks:
         tasks = dict((label, task) for task, label in cfg.evaluated(entry))
         for seed in cfg.seeds:
-            want = wanted(cfg, {}, entry, seed=seed, win=winners)
+            want = {(label, arm, split) for label, arm, split in wanted(cfg, {}, entry, seed=seed, win=winners)
+                    if str(seed) not in outcomes.get(label, {}).get(arm, {}).get(split, {})}
             pools = {pool_of[arm] for _, arm, _ in want}
             pools |= {cfg.pool(p).distill_from for p in pools if cfg.pool(p).distill_from}
-            trained = [cfg.pool(p) for p in pools if cfg.pool(p).trained is None]
+            trained = [cfg.pool(p) for p in pools if cfg.pool(p).trained is None
+                       and not (out is not None and is_trained(pool_run(out, cfg.pool(p), entry, seed)))]
             members += sum(p.members for p in trained)
             units += sum(p.members * size[p.name] for p in trained)
             for label, _, split in want:
