@@ -16,13 +16,14 @@ seeds: [0, 1, 2, 3, 4]
 data: {demos: 100, points: 512, per_group: 50, frame: centred}
 recipe: {preset: cpu-small, steps: 2500, batch_size: 128, lr: 0.002}
 # The study grew on 2026-12-23 (drawer seeds 0-2 recorded, seed 3 training; the door not begun),
-# before any of the added pools trained: the -long pools, the single-dropout arm, the selections
-# and the secondary endpoints below. The primary endpoint is as first declared.
+# before any of the added pools trained: the -long and deep pools, the single-dropout arm, the
+# selections and the secondary endpoints below. The primary endpoint is as first declared.
 pools:
   - {name: single, members: 1, bootstrap: false, feature_diversity: false}
   - {name: bagF, members: 5, bootstrap: true, feature_diversity: true}
   - {name: single-long, members: 1, bootstrap: false, feature_diversity: false, steps: 5000}
   - {name: bagF-long, members: 5, bootstrap: true, feature_diversity: true, steps: 5000}
+  - {name: deep, members: 5, bootstrap: false, feature_diversity: false}
 arms:
   - {name: single, pool: single, members: 1}
   - {name: bagF1, pool: bagF, members: 1}
@@ -33,6 +34,9 @@ arms:
   # the length-free baseline of the disagreement warning: the single learner's own spread over 8
   # passes with dropout on (its actions, and so its outcomes, are the single arm's)
   - {name: single-dropout, pool: single, members: 1, dropout_samples: 8, splits: [val]}
+  # a deep ensemble: five independent members on all the frames (no bootstrap, no F), to tell the
+  # bootstrap's cost at 100 demonstrations from the averaging's gain
+  - {name: deep5, pool: deep, members: 5}
 # The same tuning effort for both: per task, steps 2500 or 5000 chosen on the validation cabinets
 # (the recipe above was chosen for the single learner alone), on training seeds 0-2; only the
 # winner trains for the other seeds and meets the test cabinets.
@@ -44,6 +48,7 @@ secondary:
   - {task: door, arm: bagF5, reference: single, split: test}
   - {task: drawer, arm: bagF5-tuned, reference: single-tuned, split: test}
   - {task: door, arm: bagF5-tuned, reference: single-tuned, split: test}
+  - {task: drawer, arm: deep5, reference: single, split: test}
 evaluation:
   num_envs: 2
   splits: [val, test]
