@@ -176,7 +176,10 @@ def _design(cfg: dict, ref: str) -> list[str]:
               "|---|---|---|---|---|---|---|---|"]
     for a in cfg["arms"]:
         q = pools[a["pool"]]
-        lines.append(f"| {a['name']} | {a['members']} of {q['name']} ({q['members']}) | "
+        notes = ([f"{'/'.join(a['splits'])} only"] if a.get("splits") else []) + \
+            ([f"{a['dropout_samples']} dropout passes a step"] if a.get("dropout_samples") else [])
+        name = f"{a['name']} ({'; '.join(notes)})" if notes else a["name"]
+        lines.append(f"| {name} | {a['members']} of {q['name']} ({q['members']}) | "
                      f"{'✓' if q['bootstrap'] else '✗'} | {'✓' if q['feature_diversity'] else '✗'} | "
                      f"{q.get('steps') or r['steps']} | {q.get('batch_size') or r['batch_size']} | "
                      f"{q.get('lr') or r['lr']} | {'`' + q['trained'] + '`' if q.get('trained') else 'here'} |")
