@@ -134,7 +134,6 @@ def evaluate_model(policy, env_id: str, split: str, episodes: int, rounds: list[
     backend, ``runner(policy, spec, seeds, on_episode=, until_success=, objects=) -> (episodes,
     timing)`` (None: local env processes, :func:`bagbc.evaluate.rollout.run_episodes`)."""
     from bagbc.evaluate.rollout import run_episodes
-    from bagbc.model.layers import StackedDropout
     from bagbc.progress import progress
     from bagbc.envs.make import check_env_id
 
@@ -145,8 +144,7 @@ def evaluate_model(policy, env_id: str, split: str, episodes: int, rounds: list[
     check_args(EvalConfig(model=Path("."), episodes=episodes, seeds=list(rounds), max_steps=max_steps,
                           num_envs=num_envs, video=video, dropout_samples=dropout_samples,
                           ray="backend" if dropout_samples and runner is not None else None))
-    if dropout_samples and not any(isinstance(m, StackedDropout) for m in model.modules()):
-        raise UserError("--dropout-samples: this model has no dropout to sample")
+    _check_dropout(model, dropout_samples)
     splits = _splits(env_id, split)
     seeds = episode_seeds(rounds, episodes)
     check_seeds(meta, task, seeds, allow_seed_overlap)
@@ -185,6 +183,14 @@ def evaluate_model(policy, env_id: str, split: str, episodes: int, rounds: list[
             "dropout_samples": dropout_samples, "render": _rendering(meta),
             "rounds": rounds, "episodes_per_round": episodes, "summary": summarize(all_eps), "timing": timing,
             "members": model.cfg.members, "episodes": all_eps}
+
+
+def _check_dropout(model, samples: int) -> None:
+    """--dropout-samples needs a model with dropout to sample."""
+    from bagbc.model.layers import StackedDropout
+
+    if samples and not any(isinstance(m, StackedDropout) for m in model.modules()):
+        raise UserError("--dropout-samples: this model has no dropout to sample")
 
 
 def _check_objects(env_id: str, split: str, objects: int | None) -> None:

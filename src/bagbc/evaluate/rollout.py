@@ -44,6 +44,18 @@ def _record_step(ep: dict, r: dict, spread: float, max_steps: int, until_success
     return False
 
 
+def _act(policy: Policy, frames: list[dict], dropout_samples: int, step: int):
+    """One policy call on the active envs' frames: (actions, the members' spread, the dropout
+    spread or None), as numpy, one row per env."""
+    batch = {key: torch.from_numpy(np.concatenate([f[key] for f in frames]))
+             for key in frames[0]}  # a point cloud's arrays, or a state
+    # a caller's own policy (DAgger's recorder) takes the frames alone
+    out = policy.act_frames(batch, dropout_samples, step=step) if dropout_samples else policy.act_frames(batch)
+    norm = lambda t: t.float().norm(dim=-1).cpu().numpy()  # noqa: E731
+    return (out["action"].float().cpu().numpy(), norm(out["spread"]),
+            norm(out["dropout_spread"]) if dropout_samples else None)
+
+
 def run_episodes(
     policy: Policy,
     spec: EnvSpec,
@@ -84,14 +96,9 @@ def run_episodes(
                 start(i)
         while active:
             ids = sorted(active)
-            batch = {key: torch.from_numpy(np.concatenate([frames[i][key] for i in ids]))
-                     for key in frames[ids[0]]}  # a point cloud's arrays, or a state
             tp = time.perf_counter()
-            out = policy.act_frames(batch, dropout_samples, step=steps_done)
+            actions, spread, mc = _act(policy, [frames[i] for i in ids], dropout_samples, steps_done)
             t_policy += time.perf_counter() - tp
-            actions = out["action"].float().cpu().numpy()
-            spread = out["spread"].float().norm(dim=-1).cpu().numpy()
-            mc = out["dropout_spread"].float().norm(dim=-1).cpu().numpy() if dropout_samples else None
             res = envs.step({i: actions[j] for j, i in enumerate(ids)})
             steps_done += len(ids)
             for j, i in enumerate(ids):
