@@ -83,13 +83,9 @@ def choose(cfg, arms: dict) -> dict:
     each of them there; None before. ``arms``: one task's arm -> split -> seed -> episodes."""
     out = {}
     for sel in cfg.selections:
-        want = {str(s) for s in (cfg.seeds if sel.seeds is None else sel.seeds)}
-        cells = [arms.get(c, {}).get(sel.split, {}) for c in sel.candidates]
-        if not all(want <= {str(k) for k in by} for by in cells):
-            out[sel.name] = None
-            continue
-        scores = [_success({k: v for k, v in by.items() if str(k) in want}) for by in cells]
-        out[sel.name] = sel.candidates[max(range(len(scores)), key=lambda i: (scores[i], -i))]
+        scores = [_chosen_on(arms, c, sel, cfg) for c in sel.candidates]
+        out[sel.name] = None if None in scores else \
+            sel.candidates[max(range(len(scores)), key=lambda i: (scores[i], -i))]
     return out
 
 
