@@ -86,13 +86,13 @@ def test_no_module_imports_underscore_names():
 
 def test_the_walk_sees_local_imports():
     graph, _ = _graph()
-    assert "bagbc.scale.ray_train" in graph["bagbc.train.cli"]  # imported inside train()
+    assert "bagbc.scale.ray_train" in graph["bagbc.commands"]  # imported inside train()
     assert "bagbc.registry" in graph["bagbc.envs.open_cabinet"]
 
 
 #: bagbc's layers, lowest first (the README's layout): a module imports only from its own layer or
-#: below. A subcommand's module (``*.cli``) is the command layer: it chooses backends (Ray) and
-#: passes them down, so nothing below it imports ``scale``.
+#: below. The commands that choose a backend (Ray) sit above ``scale`` and pass it down, so nothing
+#: below them imports ``scale``.
 LAYERS = [
     {"errors", "files", "streams", "safety", "lock", "progress", "logs", "given", "device", "stats"},
     {"sim"},
@@ -106,14 +106,12 @@ LAYERS = [
     {"report"},
     {"scale"},
     {"experiments", "demo", "doctor"},
-    {"cli"},
+    {"commands", "cli"},
 ]
 
 
 def _layer(module: str) -> int:
     parts = module.split(".")
-    if len(parts) > 2 and parts[-1] == "cli":
-        return len(LAYERS) - 1
     top = parts[1] if len(parts) > 1 else "cli"
     found = [i for i, layer in enumerate(LAYERS) if top in layer]
     assert found, f"{module} belongs to no declared layer: add its package to LAYERS"

@@ -52,7 +52,7 @@ def test_a_toy_task_collects_converts_trains_and_evaluates(tmp_path):
     from bagbc.convert.convert import ConvertConfig, convert
     from bagbc.evaluate.evaluate import EvalConfig, evaluate
     from bagbc.sim.observe import ObsConfig
-    from bagbc.train.cli import train
+    from bagbc.commands import train
     from bagbc.train.config import ModelOverrides, TrainConfig
 
     raw = collect(CollectConfig(env=TOY, episodes=2, out=tmp_path / "raw", max_episode_steps=10))

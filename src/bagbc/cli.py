@@ -24,8 +24,9 @@ def _commands() -> dict[str, tuple[type, Callable]]:
         "convert": (ConvertConfig, convert),
         "inspect": (InspectConfig, inspect),
     }
-    for extra in ("bagbc.model.info", "bagbc.train.cli", "bagbc.evaluate.cli", "bagbc.report.cli", "bagbc.demo",
-                  "bagbc.scale.cli", "bagbc.experiments.cli", "bagbc.experiments.gauge", "bagbc.doctor"):
+    for extra in ("bagbc.model.info", "bagbc.commands", "bagbc.train.distill", "bagbc.train.assemble",
+                  "bagbc.report.cli", "bagbc.demo", "bagbc.scale.cli", "bagbc.experiments.cli",
+                  "bagbc.experiments.gauge", "bagbc.doctor"):
         try:
             mod = __import__(extra, fromlist=["COMMANDS"])
         except ModuleNotFoundError as e:
