@@ -42,7 +42,7 @@ def _readers(where: dict) -> dict:
     from bagbc.policy import Policy
     from bagbc.report.report import load_run
     from bagbc.train.checkpoint import load_checkpoint
-    from bagbc.train.config import TrainConfig
+    from bagbc.train.config import train_config
     from bagbc.train.run import prepare_run
 
     run, data = where["run"], where["data"]
@@ -50,7 +50,7 @@ def _readers(where: dict) -> dict:
         "run/model/model.json": lambda: Policy.load(run),
         "run/checkpoints/step_0000002/model/model.json": lambda: load_checkpoint(run / "checkpoints/step_0000002", "cpu"),
         "run/checkpoints/step_0000002/trainer.pt": lambda: load_checkpoint(run / "checkpoints/step_0000002", "cpu"),
-        "run/run.json": lambda: prepare_run(TrainConfig(resume=run)),
+        "run/run.json": lambda: prepare_run(train_config(resume=run)),
         "run/eval/PickCube-v1-all-1ep-seeds0-2-steps-once/results.json": lambda: load_run(run),
         "data/manifest.json": lambda: Dataset(data, verify=False),
         "data/stats.json": lambda: Dataset(data, verify=False),

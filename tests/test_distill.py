@@ -173,16 +173,16 @@ def test_runs_from_before_the_new_fields_count_as_trained_with_their_defaults(tm
 
     from bagbc.report.report import seed_groups
     from bagbc.stages import trained_with
-    from bagbc.train.config import TrainConfig, config_dict
+    from bagbc.train.config import config_dict, train_config
 
-    cfg = TrainConfig(data=[tmp_path / "d"], out=tmp_path / "run", steps=7)
+    cfg = train_config(data=[tmp_path / "d"], out=tmp_path / "run", steps=7)
     old = {k: v for k, v in {**config_dict(cfg), "data": [str((tmp_path / "d").resolve())]}.items()
            if k not in ("augment_share", "teacher")}
     (tmp_path / "run" / "model").mkdir(parents=True)
     (tmp_path / "run" / "model" / "model.safetensors").write_bytes(b"")
     (tmp_path / "run" / "run.json").write_text(json.dumps({"config": old}))
     assert trained_with(Path(cfg.out), cfg)
-    assert not trained_with(Path(cfg.out), TrainConfig(data=cfg.data, out=cfg.out, steps=7, augment_share=0.5))
+    assert not trained_with(Path(cfg.out), train_config(data=cfg.data, out=cfg.out, steps=7, augment_share=0.5))
     assert len(seed_groups([{"config": old}, {"config": {**config_dict(cfg), "data": old["data"], "seed": 1}}])) == 1
 
 
@@ -200,12 +200,14 @@ def test_student_settings_come_from_the_teacher_run(tmp_path):
                    "bootstrap": True, "model": {"embed_dim": 32}, "seed": 3, "wandb": "teacher-project"},
         "resolved": {"val_fraction": 0.1}}))
     tc = student_config(DistillConfig(teacher=run, out=tmp_path / "s"))
-    assert tc.wandb is None  # the teacher's W&B project is not the student's
-    assert (tc.members, tc.bootstrap, tc.feature_diversity, tc.steps, tc.batch_size, tc.model.embed_dim, tc.seed) == \
+    assert tc.log.wandb is None  # the teacher's W&B project is not the student's
+    e, o = tc.ensemble, tc.optim
+    assert (e.members, e.bootstrap, e.feature_diversity, o.steps, o.batch_size, tc.model.embed_dim, tc.seed) == \
         (1, None, None, 30, 16, 32, 3)  # the teacher's architecture and optimisation, one member
-    assert tc.teacher == (run / "model").resolve() and tc.data == [data] and tc.augment and tc.augment_share == 0.5
+    assert tc.distill.teacher == (run / "model").resolve() and tc.data == [data]
+    assert tc.inputs.augment and tc.inputs.augment_share == 0.5
     tc = student_config(DistillConfig(teacher=run, out=tmp_path / "s", preset="baseline", steps=9))
-    assert (tc.preset, tc.steps, tc.batch_size, tc.model.embed_dim, tc.seed, tc.val_fraction) == \
+    assert (tc.preset, tc.optim.steps, tc.optim.batch_size, tc.model.embed_dim, tc.seed, tc.inputs.val_fraction) == \
         ("baseline", 9, None, None, 3, 0.1)  # the preset's settings; the teacher's validation episodes held out
 
 

@@ -41,22 +41,22 @@ def test_attention_output_has_its_own_dropout_site():
 
 
 def test_paper_presets_use_raw_loss_and_state_and_all_the_data():
-    from bagbc.train.config import TrainConfig, effective_settings
+    from bagbc.train.config import effective_settings, train_config
 
     for name in PAPER_PRESETS:
-        s = effective_settings(TrainConfig(preset=name))
+        s = effective_settings(train_config(preset=name))
         assert (s.loss, s.state_input, s.val_fraction, s.task_sampling) == ("raw", "raw", 0.0, "pooled"), name
-    s = effective_settings(TrainConfig(preset="cpu-small"))
+    s = effective_settings(train_config(preset="cpu-small"))
     assert (s.loss, s.state_input, s.val_fraction, s.task_sampling) == ("standardised", "standardised", 0.1, "balanced")
-    assert effective_settings(TrainConfig(preset="cpu-small", val_data=[Path("v")])).val_fraction == 0.0
+    assert effective_settings(train_config(preset="cpu-small", val_data=[Path("v")])).val_fraction == 0.0
 
 
 def test_validation_never_both_from_training_and_apart():
     from bagbc.errors import UserError
-    from bagbc.train.config import TrainConfig, effective_settings
+    from bagbc.train.config import effective_settings, train_config
 
     with pytest.raises(UserError, match="--val-data or --val-fraction"):
-        effective_settings(TrainConfig(preset="cpu-small", val_data=[Path("v")], val_fraction=0.1))
+        effective_settings(train_config(preset="cpu-small", val_data=[Path("v")], val_fraction=0.1))
 
 
 def test_raw_loss_and_state_leave_the_units_alone_and_survive_saving(tmp_path):
@@ -156,3 +156,22 @@ def test_train_with_raw_loss_pooled_tasks_and_separate_validation(pick_small, pu
     assert resolved["val_fraction"] == 0.0 and resolved["task_sampling"] == "pooled"
     rows = [json.loads(l) for l in (run / "metrics.jsonl").read_text().splitlines()]
     assert "val_loss" in rows[-1]
+
+
+def test_train_options_keep_their_names_in_groups_by_concern_and_save_flat():
+    import tyro
+
+    from bagbc.given import option_fields
+    from bagbc.train.config import TrainConfig, config_dict, config_from_dict
+
+    argv = ["--lr", "0.01", "--members", "3", "--log-every", "7", "--val-data", "v", "--aug.xyz-jitter", "0.1",
+            "--seed", "2"]
+    cfg = tyro.cli(TrainConfig, args=argv)
+    assert (cfg.optim.lr, cfg.ensemble.members, cfg.log.log_every, cfg.inputs.val_data, cfg.aug.xyz_jitter,
+            cfg.seed) == (0.01, 3, 7, [Path("v")], 0.1, 2)
+    flat = config_dict(cfg)  # run.json's form, which resumption, reuse and sweeps compare
+    assert (flat["lr"], flat["members"], flat["log_every"], flat["val_data"], flat["aug"]["xyz_jitter"]) == \
+        (0.01, 3, 7, ["v"], 0.1)
+    assert not {"optim", "ensemble", "inputs", "log", "distill"} & set(flat)
+    assert config_from_dict(flat) == cfg
+    assert option_fields(TrainConfig, argv) == {"lr", "members", "log_every", "val_data", "aug.xyz_jitter", "seed"}

@@ -53,13 +53,13 @@ def test_a_toy_task_collects_converts_trains_and_evaluates(tmp_path):
     from bagbc.evaluate.evaluate import EvalConfig, evaluate
     from bagbc.sim.observe import ObsConfig
     from bagbc.commands import train
-    from bagbc.train.config import ModelOverrides, TrainConfig
+    from bagbc.train.config import ModelOverrides, train_config
 
     raw = collect(CollectConfig(env=TOY, episodes=2, out=tmp_path / "raw", max_episode_steps=10))
     ds = convert(ConvertConfig(raw=raw, out=tmp_path / "ds", obs=ObsConfig(points=64, camera=(32, 32))))
     manifest = json.loads((ds / "manifest.json").read_text())
     assert manifest["group_names"] == ["cube", "robot"] and manifest["objects"] == ["toy-cube"]
-    run = train(TrainConfig(data=[ds], out=tmp_path / "run", steps=5, batch_size=4, log_every=5, checkpoint_every=5,
+    run = train(train_config(data=[ds], out=tmp_path / "run", steps=5, batch_size=4, log_every=5, checkpoint_every=5,
                             model=ModelOverrides(pn_hidden=16, embed_dim=16, heads=1, head_dim=8, mlp_dim=16, blocks=1,
                                                  head_hidden=16)))
     res = evaluate(EvalConfig(model=run, episodes=1, max_steps=3))

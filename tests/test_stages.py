@@ -8,7 +8,7 @@ import pytest
 
 from bagbc.errors import UserError
 from bagbc.stages import settings_differ, train_unless_done, trained_with
-from bagbc.train.config import ModelOverrides, TrainConfig, config_dict
+from bagbc.train.config import ModelOverrides, TrainConfig, config_dict, train_config
 
 
 def _finished_run(tmp_path: Path, saved: dict) -> Path:
@@ -26,19 +26,19 @@ def _saved(cfg: TrainConfig) -> dict:
 def test_a_run_from_before_a_new_nested_field_is_reused(tmp_path):
     """A run.json that predates a field inside ``model`` (``model.mlp_hidden``) must not compare
     unequal and get a finished learner retrained."""
-    cfg = TrainConfig(data=[tmp_path / "d"], out=tmp_path / "run", steps=7, model=ModelOverrides(embed_dim=16))
+    cfg = train_config(data=[tmp_path / "d"], out=tmp_path / "run", steps=7, model=ModelOverrides(embed_dim=16))
     old = _saved(cfg)
     del old["model"]["mlp_hidden"], old["wandb"]
     run = _finished_run(tmp_path, old)
     assert settings_differ(run, cfg) == [] and trained_with(run, cfg)
-    other = TrainConfig(data=cfg.data, out=cfg.out, steps=7, model=ModelOverrides(embed_dim=32))
+    other = train_config(data=cfg.data, out=cfg.out, steps=7, model=ModelOverrides(embed_dim=32))
     assert settings_differ(run, other) == ["model"]
 
 
 def test_a_study_refuses_to_replace_a_finished_run_of_other_settings(tmp_path):
-    cfg = TrainConfig(data=[tmp_path / "d"], out=tmp_path / "run", steps=7, overwrite=True)
+    cfg = train_config(data=[tmp_path / "d"], out=tmp_path / "run", steps=7, overwrite=True)
     run = _finished_run(tmp_path, _saved(cfg))
-    changed = TrainConfig(data=cfg.data, out=cfg.out, steps=9, overwrite=True)
+    changed = train_config(data=cfg.data, out=cfg.out, steps=9, overwrite=True)
     ran = []
     with pytest.raises(UserError, match=r"other settings \(steps\)"):
         train_unless_done(changed, runner=lambda name, done, fn: ran.append(done), replace=False)
@@ -54,7 +54,7 @@ def test_a_run_trained_on_data_that_changed_since_is_not_reused(tmp_path):
     data = tmp_path / "d"
     data.mkdir()
     (data / "manifest.json").write_text(json.dumps({"content_hash": "aaaa"}))
-    cfg = TrainConfig(data=[data], out=tmp_path / "run", steps=7, overwrite=True)
+    cfg = train_config(data=[data], out=tmp_path / "run", steps=7, overwrite=True)
     run = _finished_run(tmp_path, _saved(cfg))
     (run / "model" / "model.json").write_text(json.dumps(
         {"datasets": [{"path": str(data.resolve()), "content_hash": "aaaa"}]}))
@@ -67,9 +67,9 @@ def test_a_run_trained_on_data_that_changed_since_is_not_reused(tmp_path):
     moved = tmp_path / "elsewhere"
     moved.mkdir()
     (moved / "manifest.json").write_text(json.dumps({"content_hash": "aaaa"}))
-    assert settings_differ(run, TrainConfig(data=[moved], out=run, steps=7, overwrite=True)) == []
+    assert settings_differ(run, train_config(data=[moved], out=run, steps=7, overwrite=True)) == []
     (moved / "manifest.json").write_text(json.dumps({"content_hash": "cccc"}))
-    assert settings_differ(run, TrainConfig(data=[moved], out=run, steps=7, overwrite=True)) == ["data"]
+    assert settings_differ(run, train_config(data=[moved], out=run, steps=7, overwrite=True)) == ["data"]
 
 
 def test_an_unfinished_run_of_the_same_settings_is_resumed_not_restarted(pick_small, tmp_path):
@@ -81,7 +81,7 @@ def test_an_unfinished_run_of_the_same_settings_is_resumed_not_restarted(pick_sm
     from safetensors.torch import load_file
 
     def cfg(out):
-        return TrainConfig(data=[pick_small], out=out, preset="cpu-small", steps=6, batch_size=4,
+        return train_config(data=[pick_small], out=out, preset="cpu-small", steps=6, batch_size=4,
                            checkpoint_every=3, log_every=3, seed=5, overwrite=True,
                            model=ModelOverrides(pn_hidden=8, embed_dim=8, heads=1, head_dim=8, mlp_dim=8, blocks=1,
                                                 head_hidden=8))

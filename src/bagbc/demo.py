@@ -68,7 +68,7 @@ def demo(cfg: DemoConfig) -> dict:
     from bagbc.progress import console
     from bagbc.report.report import ReportConfig, report
     from bagbc.stages import evaluate_unless_done, train_unless_done
-    from bagbc.train.config import TrainConfig
+    from bagbc.train.config import train_config
 
     out = Path(cfg.out)
     if cfg.fresh and out.exists():
@@ -101,9 +101,9 @@ def demo(cfg: DemoConfig) -> dict:
           lambda: convert(conversion(cfg, data, cfg.drop_idle_start)))
     runs = {"single": 1, f"ensemble{cfg.members}": cfg.members}
     for name, members in runs.items():
-        train_unless_done(TrainConfig(data=[data], out=out / "runs" / name, preset="cpu-small", steps=cfg.steps,
-                                      members=members, seed=cfg.seed, overwrite=True, log_every=100,
-                                      checkpoint_every=cfg.steps), name=f"3/5 train {name}", runner=stage)
+        train_unless_done(train_config(data=[data], out=out / "runs" / name, preset="cpu-small", steps=cfg.steps,
+                                       members=members, seed=cfg.seed, overwrite=True, log_every=100,
+                                       checkpoint_every=cfg.steps), name=f"3/5 train {name}", runner=stage)
     results = {}
     for name in runs:
         results[name] = evaluate_unless_done(EvalConfig(model=out / "runs" / name, env=cfg.env, episodes=cfg.episodes,

@@ -14,7 +14,9 @@ _ATTR = "_bagbc_given_fields"
 
 
 def option_fields(cls, argv: list[str]) -> set[str]:
-    """Dotted field paths (``seed``, ``model.pn_hidden``) that the options in ``argv`` set."""
+    """Dotted field paths (``seed``, ``model.pn_hidden``) that the options in ``argv`` set. A group
+    whose flags carry no prefix (``tyro.conf.OmitArgPrefixes``: ``--lr`` sets ``optim.lr``) is
+    passed through: its fields go by their own names (``lr``), as the flat saved form has them."""
     out: set[str] = set()
     for tok in argv:
         if not tok.startswith("--") or tok == "--":
@@ -25,27 +27,39 @@ def option_fields(cls, argv: list[str]) -> set[str]:
             if not (isinstance(t, type) and dataclasses.is_dataclass(t)):
                 path = []
                 break
-            fields = {f.name: f for f in dataclasses.fields(t)}
+            fields = _fields(t)
             if part not in fields and part.startswith("no_") and part[3:] in fields:
                 part = part[3:]
             if part not in fields:
                 path = []
                 break
             path.append(part)
-            ftype = fields[part].type
-            t = ftype if isinstance(ftype, type) else _resolve(t, part)
+            t = fields[part]
         if path:
             out.add(".".join(path))
     return out
 
 
-def _resolve(cls, name: str):
+def _fields(cls) -> dict:
+    """``cls``'s fields by name with their types, the fields of its unprefixed groups among them."""
     import typing
 
+    import tyro
+
     try:
-        return typing.get_type_hints(cls).get(name)
+        hints = typing.get_type_hints(cls, include_extras=True)
     except Exception:
-        return None
+        hints = {}
+    out = {}
+    for f in dataclasses.fields(cls):
+        hint = hints.get(f.name, f.type)
+        inner = typing.get_args(hint)[0] if typing.get_origin(hint) is typing.Annotated else hint
+        if typing.get_origin(hint) is typing.Annotated and tyro.conf.OmitArgPrefixes in hint.__metadata__ \
+                and dataclasses.is_dataclass(inner):
+            out.update(_fields(inner))
+        else:
+            out[f.name] = inner
+    return out
 
 
 def mark_given(cfg, argv: list[str]) -> None:

@@ -108,14 +108,14 @@ def _resumed(cfg):
     """``cfg`` as a resumption of its run folder, when that holds an unfinished run of the same
     settings with a complete checkpoint (a stopped study loses only the steps since it); else None."""
     from bagbc.train.checkpoint import latest_checkpoint
-    from bagbc.train.config import TrainConfig
+    from bagbc.train.config import train_config
 
     run = Path(cfg.out)
     if cfg.resume is not None or is_trained(run) or not run.is_dir() or latest_checkpoint(run) is None:
         return None
     if _differences(run, cfg) != []:
         return None
-    return TrainConfig(resume=run, log_every=cfg.log_every, device=cfg.device)
+    return train_config(resume=run, log_every=cfg.log.log_every, device=cfg.device)
 
 
 def evaluate_unless_done(cfg, name: str = "evaluate", runner: Runner = _run_unless_done) -> dict:

@@ -290,7 +290,7 @@ def _state_learner(cfg: GaugeConfig, env_id: str, out: Path) -> Path:
     from bagbc.files import read_object
     from bagbc.sim.observe import ObsConfig
     from bagbc.stages import train_unless_done
-    from bagbc.train.config import TrainConfig
+    from bagbc.train.config import train_config
 
     timed = Stages("gauge", out / "timings.jsonl")
     raw = out / "demos" / f"{env_id}.h5"
@@ -306,8 +306,8 @@ def _state_learner(cfg: GaugeConfig, env_id: str, out: Path) -> Path:
     timed("convert", (data / "manifest.json").exists(), lambda: convert(ConvertConfig(
         raw=raw, out=data, obs=ObsConfig(mode="state"), overwrite=True, procs=cfg.procs)))
     run = out / f"state-learner-s{cfg.seed}"
-    tcfg = TrainConfig(data=[data], preset="state-mlp", steps=cfg.steps, seed=cfg.seed, out=run, overwrite=True,
-                       log_every=max(1, min(500, cfg.steps)), checkpoint_every=max(1, min(2500, cfg.steps)))
+    tcfg = train_config(data=[data], preset="state-mlp", steps=cfg.steps, seed=cfg.seed, out=run, overwrite=True,
+                        log_every=max(1, min(500, cfg.steps)), checkpoint_every=max(1, min(2500, cfg.steps)))
     train_unless_done(tcfg, replace=False, runner=lambda n, done, fn: timed("train", done, fn))
     return run
 

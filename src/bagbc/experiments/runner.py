@@ -90,7 +90,8 @@ def prepare_data(cfg: StudyConfig, out: Path, task: str, stages: Stages) -> Path
 
 def train_config(cfg: StudyConfig, pool, data: list[Path], run: Path, seed: int):
     """The TrainConfig of one pool's run for one training seed (on one task's dataset, or a join's)."""
-    from bagbc.train.config import ModelOverrides, TrainConfig
+    from bagbc.train.config import ModelOverrides
+    from bagbc.train.config import train_config as flat
 
     r = cfg.recipe
     dropout = pool.head_dropout if pool.head_dropout is not None else r.head_dropout
@@ -98,19 +99,17 @@ def train_config(cfg: StudyConfig, pool, data: list[Path], run: Path, seed: int)
         if r.tiny else {}
     extra = {"model": ModelOverrides(**model, head_dropout=dropout)} if model or dropout is not None else {}
     steps = pool.steps or r.steps
-    return TrainConfig(data=list(data), out=run, preset=r.preset, steps=steps,
-                       batch_size=pool.batch_size or r.batch_size, lr=pool.lr or r.lr, members=pool.members,
-                       bootstrap=pool.bootstrap, feature_diversity=pool.feature_diversity, seed=seed,
-                       log_every=max(1, min(100, steps)), checkpoint_every=max(1, min(500, steps // 4 or 1)),
-                       overwrite=True, **extra)
+    return flat(data=list(data), out=run, preset=r.preset, steps=steps,
+                batch_size=pool.batch_size or r.batch_size, lr=pool.lr or r.lr, members=pool.members,
+                bootstrap=pool.bootstrap, feature_diversity=pool.feature_diversity, seed=seed,
+                log_every=max(1, min(100, steps)), checkpoint_every=max(1, min(500, steps // 4 or 1)),
+                overwrite=True, **extra)
 
 
 def student_config(cfg: StudyConfig, pool, teacher: Path, data: list[Path], run: Path, seed: int):
     """The TrainConfig of a student pool's run: ``bagbc distill`` of the teacher run, at this pool's
     (else the recipe's) steps, batch and learning rate."""
-    import dataclasses
-
-    from bagbc.train.config import ModelOverrides
+    from bagbc.train.config import ModelOverrides, replace_fields
     from bagbc.train.distill import DistillConfig
     from bagbc.train.distill import student_config as distilled
 
@@ -122,7 +121,7 @@ def student_config(cfg: StudyConfig, pool, teacher: Path, data: list[Path], run:
                        dagger_episodes=pool.dagger_episodes, seed=seed, log_every=max(1, min(100, steps)),
                        checkpoint_every=max(1, min(500, steps // 4 or 1)), overwrite=True,
                        model=ModelOverrides(head_dropout=dropout))
-    return dataclasses.replace(distilled(dc), bootstrap=pool.bootstrap, feature_diversity=pool.feature_diversity)
+    return replace_fields(distilled(dc), bootstrap=pool.bootstrap, feature_diversity=pool.feature_diversity)
 
 
 def pool_run(out: Path, pool, entry: str, seed: int) -> Path:

@@ -95,12 +95,12 @@ def train_on_ray(cfg) -> Path:
     open_datasets(cfg.data)  # fail early, here, on bad datasets
     settings = effective_settings(cfg)
     wandb = None
-    if cfg.wandb is not None:  # started before the workers: a W&B problem shows before the training
+    if cfg.log.wandb is not None:  # started before the workers: a W&B problem shows before the training
         from bagbc.train.config import config_dict
         from bagbc.train.wandb_log import WandbLog
 
         cdict = {**config_dict(cfg), "data": [str(Path(p).resolve()) for p in cfg.data]}
-        wandb = WandbLog(cfg, run, {**cdict, "resolved": dataclasses.asdict(settings)}, resuming)
+        wandb = WandbLog(cfg.log, run, {**cdict, "resolved": dataclasses.asdict(settings)}, resuming)
     try:
         _train_shares(cfg, run, settings)
     except BaseException:

@@ -85,26 +85,13 @@ class ModelOverrides:
 
 
 @dataclass
-class TrainConfig:
-    """Train a policy (one learner or a bagged ensemble) on one or more datasets."""
+class OptimConfig:
+    """How the weights move: steps, batch, optimiser and learning-rate schedule (unset: the preset's)."""
 
-    data: Annotated[list[Path], tyro.conf.UseAppendAction] = field(default_factory=list)
-    """Dataset folder; repeat (--data A --data B) for a multi-task model of tasks with one action space."""
-    out: Path = Path("runs/run")
-    """Run folder: config, checkpoints, TensorBoard logs, metrics and the final model."""
-    preset: str = "cpu-small"
-    """Training preset: baseline, robust, ensemble, onecycle, multitask, multitask-large, cpu-small
-    (point clouds), or state-mlp (ManiSkill3's state vector: datasets converted with --obs.mode state)."""
     steps: int | None = None
     """Gradient steps (preset default)."""
     batch_size: int | None = None
     """Samples per step per member (preset default)."""
-    members: int | None = None
-    """Ensemble members M (preset default; 1 is a single learner)."""
-    bootstrap: bool | None = None
-    """Each member trains on its own bootstrap resample (default: on when members > 1)."""
-    feature_diversity: bool | None = None
-    """Per-member orthogonal projection of the global feature (default: on when members > 1)."""
     optimizer: Literal["adam", "adamw"] | None = None
     """Optimiser (preset default)."""
     schedule: Literal["constant", "onecycle"] | None = None
@@ -119,14 +106,27 @@ class TrainConfig:
     """OneCycle: initial lr = max_lr / div_factor."""
     final_div_factor: float = 1e4
     """OneCycle: final lr = initial lr / final_div_factor."""
-    augment: bool | None = None
-    """All three augmentations at the super-convergence paper's sizes (preset default); the fields below refine it."""
-    aug: AugmentConfig = field(default_factory=AugmentConfig)
-    """Individual augmentations (override --augment)."""
-    augment_share: float = 1.0
-    """Share of each batch that is augmented (its last samples); the rest is trained on as recorded."""
-    model: ModelOverrides = field(default_factory=ModelOverrides)
-    """Architecture overrides."""
+
+
+@dataclass
+class EnsembleConfig:
+    """The members and what makes them differ (the ensemble paper's bagging and feature diversity)."""
+
+    members: int | None = None
+    """Ensemble members M (preset default; 1 is a single learner)."""
+    bootstrap: bool | None = None
+    """Each member trains on its own bootstrap resample (default: on when members > 1)."""
+    feature_diversity: bool | None = None
+    """Per-member orthogonal projection of the global feature (default: on when members > 1)."""
+    first_member: int = 0
+    """Index of this run's first member within a larger ensemble (set for each Ray worker's share)."""
+
+
+@dataclass
+class InputsConfig:
+    """What the network learns from and in which units: validation data, task shares, augmentation,
+    the scaling of state and actions (each augmentation's size: ``TrainConfig.aug``)."""
+
     loss: Literal["raw", "standardised"] | None = None
     """MSE on raw actions (ManiSkill-Learn's BC; the paper presets) or on per-dimension standardised
     actions (bagbc's; cpu-small). Preset default; saved with the model."""
@@ -144,6 +144,16 @@ class TrainConfig:
     choice; cpu-small); 'pooled' shares each batch in proportion to the tasks' training frames, as
     uniform sampling from all datasets pooled (ManiSkill-Learn's single replay buffer; the paper
     presets). Neither paper says how tasks are mixed."""
+    augment: bool | None = None
+    """All three augmentations at the super-convergence paper's sizes (preset default); --aug.* refine it."""
+    augment_share: float = 1.0
+    """Share of each batch that is augmented (its last samples); the rest is trained on as recorded."""
+
+
+@dataclass
+class LogConfig:
+    """What a run writes as it trains: metrics, checkpoints, periodic rollouts, Weights & Biases."""
+
     log_every: int = 50
     """Steps between logged metrics (loss, lr, validation loss)."""
     checkpoint_every: int = 500
@@ -156,18 +166,6 @@ class TrainConfig:
     tasks is kept in RUN/best/ (a model folder: bagbc eval RUN/best)."""
     eval_episodes: int = 10
     """Episodes per periodic evaluation."""
-    seed: int = 0
-    """Run seed: initialisation, bootstrap, batches, augmentation, dropout."""
-    device: Literal["auto", "cpu", "cuda"] = "auto"
-    """Where to train (auto: CUDA when present)."""
-    resume: Path | None = None
-    """Continue the run in this folder from its last checkpoint."""
-    overwrite: bool = False
-    """Replace an existing run folder."""
-    ray: str | None = None
-    """Train the members on Ray workers: 'local' starts a local Ray instance, else a cluster address."""
-    ray_workers: int | None = None
-    """Ray workers to spread the members over (default: one per GPU, else per CPU, at most M)."""
     wandb: str | None = None
     """Also log to Weights & Biases, in this project: the run's config and the scalars TensorBoard
     gets, at the same steps (needs the extra: pip install 'bagbc[wandb]'). The W&B run's id is kept
@@ -179,21 +177,95 @@ class TrainConfig:
     """W&B run name (default: the run folder's name)."""
     wandb_mode: Literal["online", "offline"] | None = None
     """W&B mode: offline keeps the run in RUN/wandb/ for wandb sync (default: $WANDB_MODE, else online)."""
-    first_member: int = 0
-    """Index of this run's first member within a larger ensemble (set for each Ray worker's share)."""
-    teacher: tyro.conf.Suppress[Path | None] = None
-    """Distillation (set by ``bagbc distill``, kept in run.json for --resume): the targets are this
-    model's mean action on each (augmented) frame instead of the recorded action."""
-    dagger_episodes: tyro.conf.Suppress[int] = 0
-    """Distillation: episodes per task and DAgger round (0: none; see bagbc.train.dagger)."""
-    dagger_rounds: tyro.conf.Suppress[int] = 1
-    """Distillation: DAgger rounds (round 0 rolls the teacher out, later ones the student)."""
-    dagger_max_steps: tyro.conf.Suppress[int | None] = None
-    """Distillation: step limit of a DAgger episode (default: evaluation's, 1.2 x the longest demonstration,
-    at most the task's own limit)."""
+
+
+@dataclass
+class DistillFields:
+    """Distillation's part of a run, set by ``bagbc distill`` (kept in run.json for --resume)."""
+
+    teacher: Path | None = None
+    """The targets are this model's mean action on each (augmented) frame instead of the recorded action."""
+    dagger_episodes: int = 0
+    """Episodes per task and DAgger round (0: none; see bagbc.train.dagger)."""
+    dagger_rounds: int = 1
+    """DAgger rounds (round 0 rolls the teacher out, later ones the student)."""
+    dagger_max_steps: int | None = None
+    """Step limit of a DAgger episode (default: evaluation's, 1.2 x the longest demonstration, at
+    most the task's own limit)."""
+
+
+@dataclass
+class TrainConfig:
+    """Train a policy (one learner or a bagged ensemble) on one or more datasets."""
+
+    data: Annotated[list[Path], tyro.conf.UseAppendAction] = field(default_factory=list)
+    """Dataset folder; repeat (--data A --data B) for a multi-task model of tasks with one action space."""
+    out: Path = Path("runs/run")
+    """Run folder: config, checkpoints, TensorBoard logs, metrics and the final model."""
+    preset: str = "cpu-small"
+    """Training preset: baseline, robust, ensemble, onecycle, multitask, multitask-large, cpu-small
+    (point clouds), or state-mlp (ManiSkill3's state vector: datasets converted with --obs.mode state)."""
+    seed: int = 0
+    """Run seed: initialisation, bootstrap, batches, augmentation, dropout."""
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    """Where to train (auto: CUDA when present)."""
+    resume: Path | None = None
+    """Continue the run in this folder from its last checkpoint."""
+    overwrite: bool = False
+    """Replace an existing run folder."""
     config: Path | None = None
     """Start from a saved run's config (RUN/run.json or RUN): rerun it, or change it with the options
     given here, which override the saved ones (e.g. --config runs/a/run.json --out runs/b --seed 1)."""
+    ray: str | None = None
+    """Train the members on Ray workers: 'local' starts a local Ray instance, else a cluster address."""
+    ray_workers: int | None = None
+    """Ray workers to spread the members over (default: one per GPU, else per CPU, at most M)."""
+    optim: Annotated[OptimConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=OptimConfig)
+    """How the weights move (unset: the preset's)."""
+    ensemble: Annotated[EnsembleConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=EnsembleConfig)
+    """The members and what makes them differ."""
+    inputs: Annotated[InputsConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=InputsConfig)
+    """What the network learns from, and in which units."""
+    aug: AugmentConfig = field(default_factory=AugmentConfig)
+    """Individual augmentations (override --augment)."""
+    model: ModelOverrides = field(default_factory=ModelOverrides)
+    """Architecture overrides."""
+    log: Annotated[LogConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=LogConfig)
+    """What the run writes as it trains."""
+    distill: tyro.conf.Suppress[DistillFields] = field(default_factory=DistillFields)
+    """Distillation's settings (bagbc distill sets them)."""
+
+
+#: TrainConfig's groups by concern. On the command line, in run.json and in the studies' and
+#: sweeps' keys their fields go by their own names (``--lr``, ``"lr"``): the saved form is flat.
+GROUPS: dict[str, type] = {"optim": OptimConfig, "ensemble": EnsembleConfig, "inputs": InputsConfig,
+                           "log": LogConfig, "distill": DistillFields}
+#: The group of each grouped field.
+GROUP_OF: dict[str, str] = {f.name: g for g, c in GROUPS.items() for f in dataclasses.fields(c)}
+
+
+def setting_of(cfg: TrainConfig, name: str):
+    """A field of ``cfg`` by its flat name (``"lr"`` is ``cfg.optim.lr``)."""
+    return getattr(getattr(cfg, GROUP_OF[name]), name) if name in GROUP_OF else getattr(cfg, name)
+
+
+def replace_fields(cfg: TrainConfig, **flat) -> TrainConfig:
+    """``cfg`` with fields replaced by their flat names (``replace_fields(cfg, lr=1e-3, seed=1)``)."""
+    top = {f.name for f in dataclasses.fields(TrainConfig)} - set(GROUPS)
+    unknown = sorted(set(flat) - top - set(GROUP_OF))
+    if unknown:
+        raise TypeError(f"TrainConfig has no field {', '.join(unknown)}")
+    parts: dict[str, dict] = {}
+    for k, v in flat.items():
+        if k in GROUP_OF:
+            parts.setdefault(GROUP_OF[k], {})[k] = v
+    groups = {g: dataclasses.replace(getattr(cfg, g), **kv) for g, kv in parts.items()}
+    return dataclasses.replace(cfg, **{k: v for k, v in flat.items() if k in top}, **groups)
+
+
+def train_config(**flat) -> TrainConfig:
+    """A :class:`TrainConfig` from flat field names (``train_config(data=[ds], steps=5, members=3)``)."""
+    return replace_fields(TrainConfig(), **flat)
 
 
 #: Fields that may differ between a run and its resumption.
@@ -229,7 +301,7 @@ def effective_settings(cfg: TrainConfig) -> EffectiveSettings:
 
     def setting(name: str, default=None):
         """The command line's value, else the preset's, else ``default``."""
-        given = getattr(cfg, name)
+        given = setting_of(cfg, name)
         return given if given is not None else preset_values.get(name, default)
 
     members = setting("members", 1)
@@ -242,14 +314,14 @@ def effective_settings(cfg: TrainConfig) -> EffectiveSettings:
         optimizer=setting("optimizer"), schedule=setting("schedule"), lr=setting("lr"),
         weight_decay=setting("weight_decay"), augment=aug, loss=setting("loss", "standardised"),
         state_input=setting("state_input", "standardised"),
-        val_fraction=0.0 if cfg.val_data and cfg.val_fraction is None else setting("val_fraction", 0.0),
+        val_fraction=0.0 if cfg.inputs.val_data and cfg.inputs.val_fraction is None else setting("val_fraction", 0.0),
         task_sampling=setting("task_sampling", "balanced"),
     )
     if settings.steps < 1 or settings.batch_size < 1 or settings.members < 1:
         raise UserError("--steps, --batch-size and --members must be at least 1")
     if not 0 <= settings.val_fraction < 1:
         raise UserError("--val-fraction must be in [0, 1)")
-    if cfg.val_data and settings.val_fraction > 0:
+    if cfg.inputs.val_data and settings.val_fraction > 0:
         raise UserError("give either --val-data or --val-fraction, not both: validation comes from a "
                         "separate dataset or from held-out training episodes")
     return settings
@@ -257,42 +329,46 @@ def effective_settings(cfg: TrainConfig) -> EffectiveSettings:
 
 def check_arguments(cfg: TrainConfig) -> None:
     """Values no run can use, refused before anything is read or written."""
-    if cfg.log_every < 1 or cfg.checkpoint_every < 1:
+    o, log = cfg.optim, cfg.log
+    if log.log_every < 1 or log.checkpoint_every < 1:
         raise UserError("--log-every and --checkpoint-every must be at least 1")
-    if cfg.keep < 1:
+    if log.keep < 1:
         raise UserError("--keep must be at least 1 (checkpoints kept)")
-    if cfg.eval_every < 0:
+    if log.eval_every < 0:
         raise UserError("--eval-every must be 0 (none) or more")
-    if cfg.eval_episodes < 1:
+    if log.eval_episodes < 1:
         raise UserError("--eval-episodes must be at least 1")
-    if cfg.lr is not None and not cfg.lr > 0:
-        raise UserError(f"--lr must be positive, not {cfg.lr}")
-    if cfg.weight_decay is not None and not cfg.weight_decay >= 0:
-        raise UserError(f"--weight-decay must be 0 or more, not {cfg.weight_decay}")
-    if not 0 < cfg.pct_start < 1:
+    if o.lr is not None and not o.lr > 0:
+        raise UserError(f"--lr must be positive, not {o.lr}")
+    if o.weight_decay is not None and not o.weight_decay >= 0:
+        raise UserError(f"--weight-decay must be 0 or more, not {o.weight_decay}")
+    if not 0 < o.pct_start < 1:
         raise UserError("--pct-start must be in (0, 1)")
-    if not (cfg.div_factor > 0 and cfg.final_div_factor > 0):
+    if not (o.div_factor > 0 and o.final_div_factor > 0):
         raise UserError("--div-factor and --final-div-factor must be positive")
-    if cfg.first_member < 0:
+    if cfg.ensemble.first_member < 0:
         raise UserError("--first-member must be 0 or more")
     if cfg.ray_workers is not None and cfg.ray_workers < 1:
         raise UserError("--ray-workers must be at least 1")
-    if not 0 < cfg.augment_share <= 1:
-        raise UserError(f"--augment-share must be in (0, 1], not {cfg.augment_share}")
+    if not 0 < cfg.inputs.augment_share <= 1:
+        raise UserError(f"--augment-share must be in (0, 1], not {cfg.inputs.augment_share}")
     from bagbc.train.wandb_log import check_wandb
 
-    check_wandb(cfg)
-    if cfg.teacher is not None and cfg.ray is not None:
+    check_wandb(log)
+    d = cfg.distill
+    if d.teacher is not None and cfg.ray is not None:
         raise UserError("distillation trains in this process; it does not run on Ray")
-    if cfg.dagger_episodes:
+    if d.dagger_episodes:
         from bagbc.train.dagger import check_dagger
 
-        if cfg.teacher is None:
+        if d.teacher is None:
             raise UserError("DAgger needs a teacher: it is part of bagbc distill")
-        check_dagger(cfg.dagger_episodes, cfg.dagger_rounds, cfg.dagger_max_steps)
+        check_dagger(d.dagger_episodes, d.dagger_rounds, d.dagger_max_steps)
 
 
 def config_dict(cfg: TrainConfig) -> dict:
+    """``cfg`` as JSON holds it, in the flat form (the groups' fields by their own names; ``aug`` and
+    ``model`` nested): what run.json saves and what resumption, reuse and sweeps compare."""
     def conv(v):
         if isinstance(v, Path):
             return str(v)
@@ -302,7 +378,10 @@ def config_dict(cfg: TrainConfig) -> dict:
             return {f.name: conv(getattr(v, f.name)) for f in dataclasses.fields(v)}
         return v
 
-    return conv(cfg)
+    d = conv(cfg)
+    for g in GROUPS:
+        d.update(d.pop(g))
+    return d
 
 
 def with_defaults(saved: dict) -> dict:
@@ -324,26 +403,28 @@ def config_from_dict(d: dict, strict: bool = False, **fields) -> TrainConfig:
     ``fields`` replace entries. ``strict``: a field TrainConfig does not know is a UserError (a grid
     cell's typo); else it is ignored (a run folder written by another version)."""
     d = {**d, **fields}
-    names = {f.name for f in dataclasses.fields(TrainConfig)}
+    known = ({f.name for f in dataclasses.fields(TrainConfig)} - set(GROUPS)) | set(GROUP_OF)
+    unknown = sorted(set(d) - known)
+    if unknown and strict:
+        raise UserError(f"a grid cell has a field TrainConfig does not know: {', '.join(unknown)}")
+    d = {k: v for k, v in d.items() if k in known}
+    for name in ("data", "val_data"):
+        d[name] = [Path(p) for p in d.get(name, [])]
+    d["out"] = Path(d.get("out", TrainConfig.out))
+    for name in ("resume", "teacher", "config"):
+        d[name] = Path(d[name]) if d.get(name) else None
     try:
-        d["data"] = [Path(p) for p in d.get("data", [])]
-        d["val_data"] = [Path(p) for p in d.get("val_data", [])]
-        d["out"] = Path(d.get("out", TrainConfig.out))
-        d["resume"] = Path(d["resume"]) if d.get("resume") else None
-        d["teacher"] = Path(d["teacher"]) if d.get("teacher") else None
         d["aug"] = d["aug"] if isinstance(d.get("aug"), AugmentConfig) else AugmentConfig(**d.get("aug", {}))
         if not isinstance(d.get("model"), ModelOverrides):
             model = dict(d.get("model", {}))
             if model.get("mlp_hidden") is not None:
                 model["mlp_hidden"] = tuple(model["mlp_hidden"])
             d["model"] = ModelOverrides(**model)
-        if strict:
-            return TrainConfig(**d)
     except TypeError as e:
         if not strict:
             raise
         raise UserError(f"a grid cell has a field TrainConfig does not know: {e}") from None
-    return TrainConfig(**{k: v for k, v in d.items() if k in names})
+    return train_config(**d)
 
 
 def apply_saved_config(cfg: TrainConfig) -> TrainConfig:

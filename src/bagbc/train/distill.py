@@ -42,7 +42,7 @@ import tyro
 
 from bagbc.errors import UserError
 from bagbc.train.augment import AugmentConfig
-from bagbc.train.config import ModelOverrides, TrainConfig, config_from_dict
+from bagbc.train.config import ModelOverrides, TrainConfig, config_from_dict, replace_fields, train_config
 
 @dataclass
 class DistillConfig:
@@ -133,8 +133,8 @@ def student_config(cfg: DistillConfig) -> TrainConfig:
             raise UserError("--resume continues the student's run as it was set up; give only --resume and "
                             "--log-every, --eval-every, --eval-episodes or --device"
                             + (f" (not {', '.join('--' + e.replace('_', '-') for e in extra)})" if extra else ""))
-        return TrainConfig(resume=cfg.resume, log_every=cfg.log_every, eval_every=cfg.eval_every,
-                           eval_episodes=cfg.eval_episodes, device=cfg.device)
+        return train_config(resume=cfg.resume, log_every=cfg.log_every, eval_every=cfg.eval_every,
+                            eval_episodes=cfg.eval_episodes, device=cfg.device)
     if cfg.teacher is None:
         raise UserError("give the teacher: bagbc distill RUN --out STUDENT (or --resume STUDENT)")
     if cfg.members < 1:
@@ -159,15 +159,16 @@ def student_config(cfg: DistillConfig) -> TrainConfig:
     if cfg.preset is not None:  # another student: the preset's settings, not the teacher run's, but the
         # teacher's validation episodes held out alike (its resolved share, whatever the new preset's)
         resolved = (run or {}).get("resolved", {})
-        val_fraction = base.val_fraction if base.val_data else resolved.get("val_fraction", base.val_fraction)
-        base = TrainConfig(val_fraction=val_fraction, val_data=base.val_data, task_sampling=base.task_sampling,
-                           seed=base.seed, preset=cfg.preset)
+        given = base.inputs
+        val_fraction = given.val_fraction if given.val_data else resolved.get("val_fraction", given.val_fraction)
+        base = train_config(val_fraction=val_fraction, val_data=given.val_data, task_sampling=given.task_sampling,
+                            seed=base.seed, preset=cfg.preset)
     aug_given = cfg.aug != AugmentConfig()
-    return dataclasses.replace(
+    return replace_fields(
         base, data=data, out=cfg.out, members=cfg.members, bootstrap=None, feature_diversity=None,
-        steps=cfg.steps if cfg.steps is not None else base.steps,
-        batch_size=cfg.batch_size if cfg.batch_size is not None else base.batch_size,
-        lr=cfg.lr if cfg.lr is not None else base.lr,
+        steps=cfg.steps if cfg.steps is not None else base.optim.steps,
+        batch_size=cfg.batch_size if cfg.batch_size is not None else base.optim.batch_size,
+        lr=cfg.lr if cfg.lr is not None else base.optim.lr,
         augment=cfg.augment, aug=cfg.aug if aug_given else AugmentConfig(), augment_share=cfg.augment_share,
         model=_merge_overrides(base.model, cfg.model),
         seed=cfg.seed if cfg.seed is not None else base.seed,

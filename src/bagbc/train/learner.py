@@ -65,7 +65,7 @@ def build_model(cfg: TrainConfig, settings: EffectiveSettings, datasets):
     ov = {k: v for k, v in dataclasses.asdict(cfg.model).items() if v is not None}
     mcfg = preset(settings.model_preset, state_dim=datasets[0].state_dim, action_dim=datasets[0].action_dim,
                   num_groups=datasets[0].num_groups, num_tasks=T if T > 1 else 0, members=settings.members,
-                  feature_diversity=settings.feature_diversity, seed=cfg.seed, member_offset=cfg.first_member,
+                  feature_diversity=settings.feature_diversity, seed=cfg.seed, member_offset=cfg.ensemble.first_member,
                   loss=settings.loss, state_input=settings.state_input, **ov)
     if mcfg.family == "pointnet-transformer" and (mcfg.embed_dim % 2 or mcfg.pn_hidden % 2):
         raise UserError("pn_hidden and embed_dim must be even (max/mean pooling splits them in halves)")
@@ -85,8 +85,8 @@ def make_optimizer(model, settings: EffectiveSettings, cfg: TrainConfig):
     sched = None
     if settings.schedule == "onecycle":
         sched = torch.optim.lr_scheduler.OneCycleLR(
-            opt, max_lr=settings.lr, total_steps=settings.steps, pct_start=cfg.pct_start,
-            div_factor=cfg.div_factor, final_div_factor=cfg.final_div_factor,
+            opt, max_lr=settings.lr, total_steps=settings.steps, pct_start=cfg.optim.pct_start,
+            div_factor=cfg.optim.div_factor, final_div_factor=cfg.optim.final_div_factor,
         )
     return opt, sched
 
@@ -158,7 +158,7 @@ class Learner:
     def __init__(self, cfg: TrainConfig, settings: EffectiveSettings, datasets, device, target=None):
         self.seed = cfg.seed
         self.augment = settings.augment
-        self.augment_share = cfg.augment_share
+        self.augment_share = cfg.inputs.augment_share
         self.target = target  # None: the recorded actions; else a target function (module docstring)
         self._val_target = None  # the target function's actions on the (fixed) validation frames
         self.autocast = torch.device(device).type == "cuda"

@@ -24,7 +24,7 @@ from bagbc.errors import UserError
 from bagbc.files import field, read_object, write_text_atomic
 from bagbc.given import given_fields
 from bagbc.train.config import (RESUME_FREE, TrainConfig, check_arguments, config_dict, config_from_dict,
-                                effective_settings)
+                                effective_settings, replace_fields, setting_of)
 
 
 #: What a run folder holds (one of them marks a folder that --overwrite may replace).
@@ -45,7 +45,7 @@ def _fresh_run_folder(cfg: TrainConfig) -> Path:
     from bagbc.safety import refuse_overlap
 
     run = Path(cfg.out)
-    inputs = list(cfg.data) + [p for p in (cfg.teacher, cfg.config) if p is not None]
+    inputs = list(cfg.data) + [p for p in (cfg.distill.teacher, cfg.config) if p is not None]
     if cfg.config is not None and Path(cfg.config).name == "run.json":
         inputs.append(Path(cfg.config).parent)  # the saved run itself (its evaluations, its model)
     refuse_overlap(run, inputs)
@@ -112,7 +112,7 @@ def _resumed_config(cfg: TrainConfig) -> tuple[TrainConfig, Path, bool]:
         if k in ("resume", "out"):
             continue
         if was_given(k) or k not in saved:  # else the run's own value (its --log-every, ...)
-            setattr(merged, k, getattr(cfg, k))
+            merged = replace_fields(merged, **{k: setting_of(cfg, k)})
     if was_given("data"):
         merged.data = cfg.data
     merged.resume, merged.out = run, run
@@ -278,16 +278,16 @@ def _train_in(cfg: TrainConfig, run: Path, resuming: bool) -> Path:
     val = segments.streams.val_batch()
     val = to_torch(val, device) if val is not None else None
     wandb = None
-    if cfg.wandb is not None:
+    if cfg.log.wandb is not None:
         from bagbc.train.wandb_log import WandbLog
 
-        wandb = WandbLog(cfg, run, {**saved_config, "resolved": dataclasses.asdict(settings)}, resuming)
+        wandb = WandbLog(cfg.log, run, {**saved_config, "resolved": dataclasses.asdict(settings)}, resuming)
     log = _MetricsLog(run, purge_step=start if resuming else None, wandb=wandb)
     evaluator = None
-    if cfg.eval_every > 0:
+    if cfg.log.eval_every > 0:
         from bagbc.evaluate.periodic import PeriodicEval
 
-        evaluator = PeriodicEval(meta, cfg.eval_episodes, device, seed=cfg.seed)
+        evaluator = PeriodicEval(meta, cfg.log.eval_episodes, device, seed=cfg.seed)
     finished = False
     try:
         _steps(cfg, settings, run, learner, segments, start, val, log, evaluator, meta,
@@ -308,12 +308,13 @@ def _learner(cfg: TrainConfig, settings, datasets, device):
 
     meta = model_meta(datasets)
     target = None
-    if cfg.teacher is not None:  # distillation: the same learner, the teacher's actions as its target
+    d = cfg.distill
+    if d.teacher is not None:  # distillation: the same learner, the teacher's actions as its target
         from bagbc.train.teacher import load_teacher
 
-        target = load_teacher(cfg.teacher, meta, device)
-        dagger = ({"dagger_episodes": cfg.dagger_episodes, "dagger_rounds": cfg.dagger_rounds}
-                  if cfg.dagger_episodes else {})
+        target = load_teacher(d.teacher, meta, device)
+        dagger = ({"dagger_episodes": d.dagger_episodes, "dagger_rounds": d.dagger_rounds}
+                  if d.dagger_episodes else {})
         meta = {**meta, "distilled_from": {**target.info, **dagger}}
     torch.manual_seed(cfg.seed)
     return Learner(cfg, settings, datasets, device, target=target), meta, target
@@ -345,11 +346,11 @@ class _Segments:
 
         self.cfg, self.settings, self.run, self.datasets = cfg, settings, run, datasets
         self.model, self.meta, self.target, self.device = model, meta, target, device
-        self.val_datasets = open_datasets(cfg.val_data) if cfg.val_data else None
+        self.val_datasets = open_datasets(cfg.inputs.val_data) if cfg.inputs.val_data else None
         self.streams = TaskStreams(datasets, settings.members, cfg.seed, settings.bootstrap, settings.val_fraction,
-                                   member_offset=cfg.first_member, task_sampling=settings.task_sampling,
+                                   member_offset=cfg.ensemble.first_member, task_sampling=settings.task_sampling,
                                    val_datasets=self.val_datasets)
-        self.rounds = cfg.dagger_rounds if target is not None and cfg.dagger_episodes > 0 else 0
+        self.rounds = cfg.distill.dagger_rounds if target is not None and cfg.distill.dagger_episodes > 0 else 0
         if self.rounds:
             from bagbc.train.dagger import round_starts
 
@@ -373,10 +374,10 @@ class _Segments:
                 if not path.exists() and k != bounds[j]:
                     raise UserError(f"{path} is missing: the run cannot resume exactly; start it again")
                 got.append(collect_round(path, self.target.teacher if j == 0 else self.model, self.target, self.meta,
-                                         j, cfg.dagger_episodes, cfg.dagger_max_steps, self.device))
+                                         j, cfg.distill.dagger_episodes, cfg.distill.dagger_max_steps, self.device))
             pools = [FramePool(ds, [g[t] for g in got]) for t, ds in enumerate(self.datasets)]
             cur = TaskStreams(pools, settings.members, cfg.seed, settings.bootstrap, settings.val_fraction,
-                              member_offset=cfg.first_member, task_sampling=settings.task_sampling,
+                              member_offset=cfg.ensemble.first_member, task_sampling=settings.task_sampling,
                               val_datasets=self.val_datasets)
         return Prefetcher(cur, settings.batch_size, k, bounds[r + 1]), bounds[r + 1]
 
@@ -406,12 +407,12 @@ def _steps(cfg: TrainConfig, settings, run: Path, learner, segments: _Segments, 
                 loss_acc += out["loss"]
                 n_acc += 1
                 step = k + 1
-                if step % cfg.log_every == 0 or step == settings.steps:
+                if step % cfg.log.log_every == 0 or step == settings.steps:
                     now = time.perf_counter()
                     sps = (step - k_last) * samples_per_step / max(now - t_last, 1e-9)
                     row = {"step": step, "loss": loss_acc / n_acc, "lr": out["lr"], "samples_per_s": sps}
                     row.update(learner.validation_loss(val))
-                    if evaluator is not None and (step % cfg.eval_every == 0 or step == settings.steps):
+                    if evaluator is not None and (step % cfg.log.eval_every == 0 or step == settings.steps):
                         row.update(evaluator(model))
                         best = _keep_best(run, model, meta, row, best)
                     row["time"] = time.time()
@@ -420,8 +421,8 @@ def _steps(cfg: TrainConfig, settings, run: Path, learner, segments: _Segments, 
                     bar.update(task_bar, info=f"{info} lr {out['lr']:.2e} {sps:.0f} samples/s")
                     t_last, k_last, loss_acc, n_acc = now, step, 0.0, 0
                 bar.advance(task_bar)  # after the step's metrics: a log file's line carries them
-                if step % cfg.checkpoint_every == 0 or step == settings.steps:
-                    save_checkpoint(run, step, model, learner.optimizer, learner.scheduler, meta, keep=cfg.keep)
+                if step % cfg.log.checkpoint_every == 0 or step == settings.steps:
+                    save_checkpoint(run, step, model, learner.optimizer, learner.scheduler, meta, keep=cfg.log.keep)
     finally:
         if prefetch is not None:
             prefetch.close()

@@ -25,7 +25,7 @@ INSTALL = "pip install 'bagbc[wandb]'"
 
 
 def check_wandb(cfg) -> None:
-    """The W&B options of ``cfg``, refused before anything is read or written."""
+    """The W&B options of ``cfg`` (a run's :class:`~bagbc.train.config.LogConfig`), refused before anything is read or written."""
     if cfg.wandb is None:
         companions = [f"--{n.replace('_', '-')}" for n in ("wandb_entity", "wandb_name", "wandb_mode")
                       if getattr(cfg, n) is not None]
@@ -52,6 +52,7 @@ class WandbLog:
     """One W&B run, continued from its id on --resume; rows go to it at their training step."""
 
     def __init__(self, cfg, run: Path, config: dict, resuming: bool):
+        """``cfg``: the run's :class:`~bagbc.train.config.LogConfig`."""
         try:
             import wandb
             from wandb.errors import Error as WandbError
