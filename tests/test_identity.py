@@ -237,6 +237,23 @@ def test_sigterm_ends_an_evaluation_and_leaves_no_results_folder(stopped, tmp_pa
     assert not (tmp_path / "ev").exists()  # nothing complete-looking, not even the folder
 
 
+def test_sigterm_ends_a_collection_like_ctrl_c_and_leaves_nothing(tmp_path):
+    """The in-thread worker ends its attempt and closes its env: no simulator thread is left to abort
+    the process at exit (which would end it by SIGABRT, not with Ctrl-C's 130)."""
+    out = tmp_path / "demos"
+    p = subprocess.Popen([sys.executable, "-m", "bagbc.cli", "collect", "--env", "BagbcOpenDrawer-v1", "--episodes",
+                          "200", "--out", str(out)], stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
+    deadline = time.time() + 120
+    while not (out.exists() and any(out.iterdir())) and time.time() < deadline:
+        time.sleep(0.2)
+    time.sleep(3)  # into the episodes
+    p.send_signal(signal.SIGTERM)
+    err = p.communicate(timeout=120)[1]
+    assert p.returncode == 130 and "interrupted" in err, err
+    assert "terminate called" not in err and "Traceback" not in err, err
+    assert not out.exists()  # no half-collected trajectory left behind
+
+
 def test_report_refuses_one_run_twice(stopped):
     r = run_cli("report", str(stopped), str(stopped) + "/", "--out", str(stopped.parent / "rep"))
     assert r.returncode == 2 and "given twice" in r.stderr, r.stderr

@@ -74,8 +74,10 @@ def _parse_env_kwargs(text: str) -> dict:
     return kw
 
 
-def _worker(args: dict, queue) -> None:
-    """One collection process; reports ('ok'|'fail'|'error', seed, info) per attempt."""
+def _worker(args: dict, queue, stop=None) -> None:
+    """One collection process; reports ('ok'|'fail'|'error', seed, info) per attempt. ``stop`` (a
+    threading.Event, the in-thread worker's): set, the worker ends after its current attempt and
+    closes its env, so that no simulator thread is left running when the process exits."""
     try:
         from bagbc.sim.quiet import quiet_maniskill
 
@@ -113,7 +115,7 @@ def _worker(args: dict, queue) -> None:
         )
         kept = 0
         for k in range(args["max_attempts"]):
-            if kept >= args["quota"]:
+            if kept >= args["quota"] or (stop is not None and stop.is_set()):
                 break
             seed = args["start"] + k * args["stride"]
             try:
@@ -203,9 +205,10 @@ def _run_workers(env_id: str, jobs: list[dict], episodes: int) -> tuple[int, int
         import threading
 
         queue = queue_mod.Queue()
-        workers = [threading.Thread(target=_worker, args=(jobs[0], queue), daemon=True)]
+        stop = threading.Event()
+        workers = [threading.Thread(target=_worker, args=(jobs[0], queue, stop), daemon=True)]
     else:
-        ctx = mp.get_context("spawn")
+        ctx, stop = mp.get_context("spawn"), None
         queue = ctx.Queue()
         workers = [ctx.Process(target=_worker, args=(j, queue), daemon=True) for j in jobs]
     for w in workers:
@@ -242,6 +245,9 @@ def _run_workers(env_id: str, jobs: list[dict], episodes: int) -> tuple[int, int
         for w in workers:
             if w.is_alive() and hasattr(w, "terminate"):
                 w.terminate()
+            elif w.is_alive():  # the thread: its attempt ends, its env closes (else the exit aborts)
+                stop.set()
+                w.join(timeout=60)
     return ok, fail, notes
 
 
