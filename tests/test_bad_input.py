@@ -326,7 +326,9 @@ def test_bad_sweep_grids_name_file_and_cell(tmp_path):
                          ({"grid": {"preset": ["cpu-small", "nope"]}}, "cell preset=nope: unknown training preset"),
                          ({"grid": {"members": [1]}, "eval": {"episode": 3}}, "eval has unknown key"),
                          ({"grid": {"members": [1]}, "eval": {"seeds": [1, 1]}}, "repeats 1"),
-                         ({"grid": {"members": [1]}, "bse": {}}, "unknown top-level key")]:
+                         ({"grid": {"members": [1]}, "bse": {}}, "unknown top-level key"),
+                         ({"grid": {"members": [1]}, "base": {"val_data": None}}, "cell members=1: .*another type"),
+                         ({"grid": {"members": [1]}, "base": {"aug": {"xyz": 1}}}, "cell members=1: .*does not know")]:
         g.write_text(json.dumps(grid))
         with pytest.raises(UserError, match=needle):
             sweep(SweepConfig(grid=str(g), dry_run=True))

@@ -408,12 +408,12 @@ def config_from_dict(d: dict, strict: bool = False, **fields) -> TrainConfig:
     if unknown and strict:
         raise UserError(f"a grid cell has a field TrainConfig does not know: {', '.join(unknown)}")
     d = {k: v for k, v in d.items() if k in known}
-    for name in ("data", "val_data"):
-        d[name] = [Path(p) for p in d.get(name, [])]
-    d["out"] = Path(d.get("out", TrainConfig.out))
-    for name in ("resume", "teacher", "config"):
-        d[name] = Path(d[name]) if d.get(name) else None
     try:
+        for name in ("data", "val_data"):
+            d[name] = [Path(p) for p in d.get(name, [])]
+        d["out"] = Path(d.get("out", TrainConfig.out))
+        for name in ("resume", "teacher", "config"):
+            d[name] = Path(d[name]) if d.get(name) else None
         d["aug"] = d["aug"] if isinstance(d.get("aug"), AugmentConfig) else AugmentConfig(**d.get("aug", {}))
         if not isinstance(d.get("model"), ModelOverrides):
             model = dict(d.get("model", {}))
@@ -423,7 +423,7 @@ def config_from_dict(d: dict, strict: bool = False, **fields) -> TrainConfig:
     except TypeError as e:
         if not strict:
             raise
-        raise UserError(f"a grid cell has a field TrainConfig does not know: {e}") from None
+        raise UserError(f"a grid cell has a field TrainConfig does not know or a value of another type: {e}") from None
     return train_config(**d)
 
 
