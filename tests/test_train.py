@@ -107,6 +107,21 @@ def test_bootstrap_members_see_different_frames(pick_small):
     assert off.samplers[0].unique_fraction(1) == 1.0
 
 
+def test_a_closed_prefetcher_has_no_thread_left_reading(pick_small):
+    """A thread still inside an h5py read when the process exits holds h5py's lock, and the exit's
+    own h5py clean-up waits for it for ever: close() must leave no thread behind."""
+    from bagbc.data import Dataset
+    from bagbc.train.data import Prefetcher, TaskStreams
+
+    streams = TaskStreams([Dataset(pick_small)], members=3, seed=0, bootstrap=True, val_fraction=0)
+    for got in (0, 1, 3):  # closed at once (mid-read), after a batch, with the queue full behind it
+        p = Prefetcher(streams, 64, 0, 1000, depth=2)
+        for k in range(got):
+            assert p.get(k)["xyz"].shape[:2] == (3, 64)
+        p.close()
+        assert not p.thread.is_alive()
+
+
 def test_augmentation_bounds_and_targets_untouched():
     g = torch.Generator().manual_seed(0)
     xyz = torch.rand(4, 2, 500, 3)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import queue
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -270,13 +271,19 @@ class Prefetcher:
         assert k == step, f"prefetcher out of order: {k} != {step}"
         return batch
 
-    def close(self) -> None:
+    def close(self, timeout: float = 60.0) -> None:
+        """Stop the thread and wait for it: its batch in progress is finished and dropped. A thread
+        left reading would hold h5py's lock while the interpreter exits, and the exit's own h5py
+        clean-up would wait for that lock for ever: an interrupted run would hang at exit."""
         self._stop.set()
-        try:
-            while True:
-                self.q.get_nowait()
-        except queue.Empty:
-            pass
+        deadline = time.monotonic() + timeout
+        while self.thread.is_alive() and time.monotonic() < deadline:
+            try:
+                while True:  # room for the batch it is putting, so that it reaches the stop check
+                    self.q.get_nowait()
+            except queue.Empty:
+                pass
+            self.thread.join(0.05)
 
 
 def to_torch(batch: dict[str, np.ndarray], device) -> dict[str, torch.Tensor]:
