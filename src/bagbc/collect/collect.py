@@ -75,9 +75,8 @@ def _parse_env_kwargs(text: str) -> dict:
 
 
 def _worker(args: dict, queue, stop=None) -> None:
-    """One collection process; reports ('ok'|'fail'|'error', seed, info) per attempt. ``stop`` (a
-    threading.Event, the in-thread worker's): set, the worker ends after its current attempt and
-    closes its env, so that no simulator thread is left running when the process exits."""
+    """One collection process; reports ('ok'|'fail'|'error', seed, info) per attempt. ``stop`` set
+    (the in-thread worker's Event): it ends after this attempt and closes its env before the exit."""
     try:
         from bagbc.sim.quiet import quiet_maniskill
 
