@@ -307,3 +307,22 @@ def test_resume_elsewhere_is_refused_and_training_data_as_validation_is_named(st
                 "--preset", "cpu-small", "--batch-size", "8", "--steps", "2", *TINY_MODEL)
     said = " ".join((r.stdout + r.stderr).split())
     assert r.returncode == 0 and "holds the same frames as a training dataset: its loss is not held out" in said, said
+
+
+def test_a_policy_names_the_weights_it_loaded_even_once_its_folder_is_saved_again(tmp_path):
+    import torch
+
+    from bagbc import Policy
+    from bagbc.model import Ensemble, ModelConfig
+    from bagbc.model.io import save_model, weights_hash
+
+    model = Ensemble(ModelConfig(state_dim=10, action_dim=4, num_groups=3, pn_hidden=32, embed_dim=32, heads=2,
+                                 head_dim=8, mlp_dim=64, blocks=2, head_hidden=32))
+    save_model(model, tmp_path / "model", {"tasks": ["PickCube-v1"]})
+    loaded = weights_hash(tmp_path / "model")
+    policy = Policy.load(tmp_path, device="cpu")  # a run folder: its model/
+    with torch.no_grad():
+        next(model.parameters()).add_(1.0)
+    save_model(model, tmp_path / "model", {"tasks": ["PickCube-v1"]})  # trained on since
+    assert policy.source.sha256 == loaded != weights_hash(tmp_path / "model")
+    assert (policy.source.path, policy.source.eval_home) == (tmp_path / "model", tmp_path / "eval")

@@ -151,9 +151,13 @@ class Policy:
     disagreement. Actions are in the env's units, on the observation's device, for ``env.step``.
     """
 
-    def __init__(self, model, meta: dict, task: str | None = None, device: str | torch.device | None = None):
+    def __init__(self, model, meta: dict, task: str | None = None, device: str | torch.device | None = None,
+                 source=None):
         self.model = model.eval()
         self.meta = meta
+        #: The :class:`bagbc.model.io.ModelFolder` it was loaded from (its folder and weights' hash);
+        #: None for a policy built in memory.
+        self.source = source
         self.device = torch.device(device) if device is not None else model.device
         self.observer: PolicyObserver | None = None
         self._task = None
@@ -165,11 +169,11 @@ class Policy:
         folder. ``device``: "auto" (CUDA when present, else the CPU), "cpu", "cuda" or a torch
         device. ``task``: the env id a multi-task model acts for (default: its first task)."""
         from bagbc.device import select_device
-        from bagbc.model.io import find_model_folder, load_model
+        from bagbc.model.io import load_model_folder
 
         dev = select_device(device) if isinstance(device, str) and device in ("auto", "cpu", "cuda") else torch.device(device)
-        model, meta = load_model(find_model_folder(Path(path)), dev)
-        return cls(model, meta, task=task, device=dev)
+        model, found = load_model_folder(Path(path), dev)
+        return cls(model, found.meta, task=task, device=dev, source=found)
 
     # -- the task ---------------------------------------------------------------------------------
     @property

@@ -122,12 +122,12 @@ def evaluate_unless_done(cfg, name: str = "evaluate", runner: Runner = _run_unle
     """Evaluate ``cfg`` (an EvalConfig, with its env given) unless its results exist; returns the results."""
     from bagbc.evaluate.evaluate import evaluate
     from bagbc.evaluate.results import ResultStore, requested_settings
-    from bagbc.model.io import find_model_folder, weights_hash
+    from bagbc.model.io import open_model
 
     if cfg.env is None:
         raise ValueError("evaluate_unless_done needs the EvalConfig's env")
-    folder = find_model_folder(cfg.model)
-    store = ResultStore.for_eval(cfg, cfg.env, folder)
-    done = store.reusable(requested_settings(cfg, cfg.env), weights_hash(folder), cfg.overwrite) is not None
+    found = open_model(cfg.model)
+    store = ResultStore.for_eval(cfg, cfg.env, found.eval_home)
+    done = store.reusable(requested_settings(cfg, cfg.env), found.sha256, cfg.overwrite) is not None
     runner(name, done, lambda: evaluate(cfg))
     return json.loads(store.path.read_text())

@@ -253,23 +253,21 @@ def _default_env(meta: dict) -> str:
 def evaluate(cfg: EvalConfig, runner=None) -> dict:
     """``bagbc eval``: the evaluation of these settings, reused when its results exist for this very
     model; the results folder is locked while it is written (one writer per folder). In order: the
-    arguments, the model (loaded once, its weights hashed once), the result store, the episodes."""
+    arguments, the model (loaded once, the bytes loaded hashed), the result store, the episodes."""
     from bagbc.evaluate.results import ResultStore, requested_settings
     from bagbc.lock import folder_lock
-    from bagbc.model.io import find_model_folder, weights_hash
     from bagbc.policy import Policy
     from bagbc.progress import console
 
     check_args(cfg)  # before loading the model
-    folder = find_model_folder(cfg.model)
     if cfg.offline is not None:
         from bagbc.evaluate.offline import evaluate_offline
 
-        return evaluate_offline(cfg, folder)
-    policy = Policy.load(folder, cfg.device)
+        return evaluate_offline(cfg)
+    policy = Policy.load(cfg.model, cfg.device)
     env_id = cfg.env or _default_env(policy.meta)
-    here = weights_hash(folder)
-    store = ResultStore.for_eval(cfg, env_id, folder)
+    source, here = policy.source, policy.source.sha256
+    store = ResultStore.for_eval(cfg, env_id, source.eval_home)
     members = policy.model.cfg.members
     title = (f"{env_id}: {members}-member policy, {cfg.episodes} episodes x {len(cfg.seeds)} seed(s), "
              "limit {} steps")
@@ -286,7 +284,7 @@ def evaluate(cfg: EvalConfig, runner=None) -> dict:
                                  cfg.num_envs, cfg.video, store.folder / "videos", cfg.allow_seed_overlap,
                                  runner=runner, until_success=cfg.until_success, balanced=cfg.balanced,
                                  objects=cfg.objects, dropout_samples=cfg.dropout_samples)
-            res.update(model=str(folder.resolve()), model_sha256=here, model_step=policy.meta.get("step"),
+            res.update(model=str(source.path.resolve()), model_sha256=here, model_step=policy.meta.get("step"),
                        config={k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()},
                        wall_seconds=time.time() - t0)
             store.write(res)

@@ -15,7 +15,6 @@ the policy executes) and, averaged, for the members alone: their gap is what ave
 from __future__ import annotations
 
 import hashlib
-import json
 import math
 from pathlib import Path
 
@@ -26,25 +25,13 @@ from bagbc.errors import UserError
 from bagbc.sim.observe import obs_config
 
 
-def offline_results(model: Path, data: Path) -> Path:
+def offline_results(home: Path, data: Path) -> Path:
     """Where ``bagbc eval MODEL --offline DATA`` keeps its results by default:
-    ``<the model's evaluation folder>/offline-<dataset folder>-<first 8 of its content hash>/results.json``."""
+    ``<the model's evaluation folder home>/offline-<dataset folder>-<first 8 of its content hash>/results.json``."""
     from bagbc.data.format import recorded_content_hash
 
-    from bagbc.model.io import eval_home, find_model_folder
-
     tag = (recorded_content_hash(data) or hashlib.sha256(str(Path(data).resolve()).encode()).hexdigest())[:8]
-    home = eval_home(find_model_folder(model))
-    return home / f"offline-{Path(data).resolve().name}-{tag}" / "results.json"
-
-
-def recorded_offline_results(model: Path, data: Path, split: str) -> list[Path]:
-    """The results :func:`offline_results` placed for a dataset at ``data``'s folder name whose
-    episodes were of ``split``, found without the dataset (its content hash names the folder)."""
-    from bagbc.model.io import eval_home, find_model_folder
-
-    found = sorted(eval_home(find_model_folder(model)).glob(f"offline-{Path(data).name}-*/results.json"))
-    return [p for p in found if json.loads(p.read_text()).get("split") == split]
+    return Path(home) / f"offline-{Path(data).resolve().name}-{tag}" / "results.json"
 
 
 def check_compatible(policy, ds) -> None:
@@ -133,32 +120,29 @@ def summary_lines(res: dict) -> list[str]:
     return lines
 
 
-def evaluate_offline(cfg, folder: Path) -> dict:
-    """``bagbc eval MODEL --offline DATASET``: the action error of the model in ``folder`` on that
-    dataset's frames, kept in its own results folder (locked while written) and reused for the
-    same weights."""
+def evaluate_offline(cfg) -> dict:
+    """``bagbc eval MODEL --offline DATASET``: the action error of the model on that dataset's
+    frames, kept in its own results folder (locked while written) and reused for the same weights."""
     import time
 
     from bagbc.data.dataset import Dataset
     from bagbc.evaluate.results import same_model
     from bagbc.files import read_object, write_json_atomic
     from bagbc.lock import folder_lock
-    from bagbc.model.io import weights_hash
     from bagbc.policy import Policy
     from bagbc.progress import console
 
-    path = Path(cfg.out) / "results.json" if cfg.out else offline_results(folder, cfg.offline)
+    policy = Policy.load(cfg.model, cfg.device)
+    meta, here = policy.meta, policy.source.sha256
+    path = Path(cfg.out) / "results.json" if cfg.out else offline_results(policy.source.eval_home, cfg.offline)
     with folder_lock(path.parent, "bagbc eval"):
         ds = Dataset(cfg.offline)
-        policy = Policy.load(folder, cfg.device)
-        meta = policy.meta
         if ds.task not in meta["tasks"]:
             raise UserError(f"{cfg.offline} holds {ds.task} demonstrations; the model acts on {', '.join(meta['tasks'])}")
         trained = {d.get("content_hash") for d in meta.get("datasets", []) if isinstance(d, dict)}
         if ds.manifest.get("content_hash") in trained:
             console.print(f"warning: {cfg.offline} is data the model was trained on: its action error is not held "
                           "out (give demonstrations it did not train on)")
-        here = weights_hash(folder)
         if path.exists() and not cfg.overwrite:
             res = read_object(path, "pass --overwrite to evaluate again")
             if same_model(res, here, path, cfg.out is not None):
@@ -166,10 +150,10 @@ def evaluate_offline(cfg, folder: Path) -> dict:
                 console.print(f"reusing the offline evaluation of this dataset (pass --overwrite to run it again); "
                               f"results -> {path}")
                 return res
-        policy = Policy(policy.model, meta, task=ds.task, device=policy.device)
+        policy.set_task(ds.task)
         t0 = time.time()
         res = offline_error(policy, ds)
-        res.update(model=str(folder.resolve()), model_sha256=here, offline=True, wall_seconds=time.time() - t0)
+        res.update(model=str(policy.source.path.resolve()), model_sha256=here, offline=True, wall_seconds=time.time() - t0)
         path.parent.mkdir(parents=True, exist_ok=True)
         write_json_atomic(path, res)
     console.print("\n".join(summary_lines(res)))

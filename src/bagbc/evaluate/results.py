@@ -55,7 +55,7 @@ def requested_settings(cfg, env_id: str) -> dict:
 
 class ResultStore:
     """One evaluation's folder (results.json, videos): --out, else the model's evaluation folder
-    (``bagbc.model.io.eval_home``) / the eval_name of the settings, so that each evaluation keeps
+    (``ModelFolder.eval_home``) / the eval_name of the settings, so that each evaluation keeps
     its own results; reused for the same settings of the same weights, written atomically, and
     removed again when the evaluation ends before writing (one writer: the caller holds its lock)."""
 
@@ -63,14 +63,14 @@ class ResultStore:
         self.folder, self.explicit = Path(folder), explicit
 
     @classmethod
-    def for_eval(cls, cfg, env_id: str, model_folder: Path) -> "ResultStore":
+    def for_eval(cls, cfg, env_id: str, home: Path) -> "ResultStore":
+        """The store of ``cfg``'s evaluation on ``env_id``: --out, else under the model's evaluation
+        folder ``home`` (:attr:`bagbc.model.io.ModelFolder.eval_home`)."""
         if cfg.out is not None:
             return cls(Path(cfg.out), True)
-        from bagbc.model.io import eval_home
-
         name = eval_name(env_id, cfg.split, cfg.episodes, list(cfg.seeds), cfg.max_steps, cfg.until_success,
                          cfg.balanced, cfg.objects, cfg.dropout_samples)
-        return cls(eval_home(model_folder) / name, False)
+        return cls(Path(home) / name, False)
 
     @property
     def path(self) -> Path:

@@ -182,7 +182,6 @@ def gauge(cfg: GaugeConfig) -> Path:
     from bagbc import Policy
     from bagbc.files import read_object, write_json_atomic
     from bagbc.lock import folder_lock
-    from bagbc.model.io import find_model_folder, weights_hash
     from bagbc.progress import console
     from bagbc.tasks import get_task
 
@@ -206,7 +205,7 @@ def gauge(cfg: GaugeConfig) -> Path:
         record.update(task=cfg.task, learner=str(cfg.policy) if cfg.policy is not None else
                       f"privileged-state learner (state-mlp, {cfg.steps} steps, {cfg.demos} demonstrations, "
                       f"action noise {cfg.action_noise}, seed {cfg.seed})")
-        model = weights_hash(find_model_folder(run))
+        model = policy.source.sha256
         for split in cfg.splits:
             env = None
             for part in cfg.expert_drives:

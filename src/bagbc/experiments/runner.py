@@ -133,11 +133,11 @@ def pool_run(out: Path, pool, entry: str, seed: int) -> Path:
 
 def make_arm(run: Path, members: int, out: Path, stages: Stages, label: str) -> Path:
     """The arm's ensemble (the run's first ``members`` members), rebuilt when the run's weights changed."""
-    from bagbc.model.io import find_model_folder, weights_hash
+    from bagbc.model.io import open_model
     from bagbc.train.assemble import assembly_sources, first_members
 
     src = assembly_sources(out)
-    want = weights_hash(find_model_folder(run)) if (run / "model").exists() else None
+    want = open_model(run).sha256 if (run / "model").exists() else None
     done = bool(src) and want is not None and src[0].get("model_sha256") == want and \
         len(src[0].get("taken", [])) == members
     stages(f"assemble {label}", done, lambda: first_members(run, members, out))

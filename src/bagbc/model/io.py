@@ -7,9 +7,11 @@ mode, cameras, point budget, groups, state layout), taken from the training data
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -65,8 +67,6 @@ def find_model_folder(path: Path) -> Path:
 
 def weights_hash(folder: Path) -> str:
     """The sha256 of a model folder's weights file: the identity of what an evaluation measured."""
-    import hashlib
-
     h = hashlib.sha256()
     with open(Path(folder) / WEIGHTS, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
@@ -94,9 +94,38 @@ def read_meta(folder: Path) -> dict:
     return read_object(Path(folder) / META, DAMAGED)
 
 
+@dataclass(frozen=True)
+class ModelFolder:
+    """A model on disk, found once: its folder, its description (model.json) and the sha256 of its
+    weights file, the identity an evaluation records of what it measured."""
+
+    path: Path
+    meta: dict
+    sha256: str
+
+    @property
+    def eval_home(self) -> Path:
+        """Where this model's evaluations live by default (:func:`eval_home`)."""
+        return eval_home(self.path)
+
+
+def open_model(path: Path) -> ModelFolder:
+    """The model at ``path`` (see :func:`find_model_folder`), its description read and weights hashed,
+    without loading it."""
+    folder = find_model_folder(path)
+    return ModelFolder(folder, read_meta(folder), weights_hash(folder))
+
+
 def load_model(path: Path, device: str | torch.device = "cpu") -> tuple[StackedModel, dict]:
     """The model (of the family its config names) and its meta."""
-    from safetensors.torch import load_file
+    model, found = load_model_folder(path, device)
+    return model, found.meta
+
+
+def load_model_folder(path: Path, device: str | torch.device = "cpu") -> tuple[StackedModel, ModelFolder]:
+    """The model and where it came from; the hash is of the very bytes loaded, so that an evaluation's
+    record names the weights it ran even if the folder is saved again meanwhile."""
+    from safetensors.torch import load
 
     from bagbc.model import FAMILIES
 
@@ -110,8 +139,8 @@ def load_model(path: Path, device: str | torch.device = "cpu") -> tuple[StackedM
         raise UserError(f"{folder}: a model of family {cfg.family!r}, which this bagbc does not know: update bagbc")
     model = FAMILIES[cfg.family](cfg)
     try:
-        state = load_file(str(folder / WEIGHTS))
-        model.load_state_dict(state)
+        data = (folder / WEIGHTS).read_bytes()
+        model.load_state_dict(load(data))
     except Exception as e:  # a truncated or foreign file
         raise UserError(f"{folder / WEIGHTS} cannot be loaded: {e}") from None
-    return model.to(device).eval(), meta
+    return model.to(device).eval(), ModelFolder(folder, meta, hashlib.sha256(data).hexdigest())

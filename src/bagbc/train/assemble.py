@@ -42,14 +42,13 @@ class AssembleConfig:
 
 
 def _source(path: Path) -> tuple[Path, object, dict, str]:
-    from bagbc.model.io import WEIGHTS, find_model_folder, load_model, weights_hash
+    from bagbc.model.io import WEIGHTS, load_model_folder
 
     path = Path(path)
     if not path.exists():
         raise UserError(f"{path} does not exist")
-    folder = path / "model" if (path / "model" / WEIGHTS).exists() else find_model_folder(path)
-    model, meta = load_model(folder)
-    return folder, model, meta, weights_hash(folder)
+    model, found = load_model_folder(path / "model" if (path / "model" / WEIGHTS).exists() else path)
+    return found.path, model, found.meta, found.sha256
 
 
 def _check_sources(sources: list) -> None:
