@@ -195,7 +195,7 @@ def reset(cabinets: int = 12) -> None:
             gc.unfreeze() if name == "unfrozen" else gc.freeze()
             t0 = time.perf_counter()
             for cid in ids:
-                u.cabinet_ids = (cid,)
+                u.object_ids = (cid,)
                 env.reset(seed=cid)
             got[name].append((time.perf_counter() - t0) / len(ids))
     env.close()

@@ -42,7 +42,7 @@ def test_every_cabinet_loads_and_its_joints_move(env_id, kind):
     env = make_env(env_id, obs_mode="none")
     u = env.unwrapped
     for cid in TRAIN_IDS + VAL_IDS + TEST_IDS:
-        u.cabinet_ids = (cid,)
+        u.object_ids = (cid,)
         env.reset(seed=cid)
         assert u.bagbc_object_id == [f"{kind}-{cid}"]
         spec = u.specs[0]
@@ -82,7 +82,7 @@ def test_making_an_env_collects_garbage_first_and_freezes_only_survivors():
     u = env.unwrapped
     first_scene = weakref.ref(u.scene)
     for cid in TRAIN_IDS[1:3]:  # a new cabinet each: ManiSkill3 collects before it drops the old scene,
-        u.cabinet_ids = (cid,)  # so the second reset's collection frees the first: it was not frozen
+        u.object_ids = (cid,)  # so the second reset's collection frees the first: it was not frozen
         env.reset(seed=cid)
     assert first_scene() is None
     env.close()

@@ -44,6 +44,32 @@ def test_a_study_runs_end_to_end_and_every_arm_sees_the_same_episodes(tiny_study
     assert "eval drawer bag3-s1 val:" in log  # each stage timed
 
 
+def test_objects_without_balance_draw_among_the_first_n_as_a_split_of_n_would(tiny_study, tmp_path):
+    """bagbc eval --objects N without --balanced: each episode draws its object among the split's
+    first N, exactly the draw of an env whose split holds those N (how an earlier, smaller split's
+    episodes are run again)."""
+    import gymnasium as gym
+
+    from bagbc.tasks import get_task
+
+    out, _ = tiny_study
+    seeds = [0, 1, 2, 3, 4, 5]
+    r = run_cli("eval", str(out / "arms" / "drawer" / "single-s0"), "--split", "val", "--episodes", str(len(seeds)),
+                "--objects", "2", "--max-steps", "2", "--out", str(tmp_path / "ev"))
+    assert r.returncode == 0, r.stderr
+    res = json.loads((tmp_path / "ev" / "results.json").read_text())
+    assert not res["balanced"] and res["objects"] == 2
+    first = list(get_task("BagbcOpenDrawer-v1").objects("val")[:2])
+    env = gym.make("BagbcOpenDrawer-v1", obs_mode="none", sim_backend="cpu", object_ids=first)
+    want = []
+    for e in res["episodes"]:
+        env.reset(seed=e["seed"])
+        want.append(env.unwrapped.bagbc_object_id[0])
+    env.close()
+    assert [e["object"] for e in res["episodes"]] == want
+    assert set(want) <= {f"drawer-{i}" for i in first} and len(set(want)) == 2
+
+
 def test_a_rerun_reuses_every_stage_and_the_page_regenerates_identically(tiny_study, tmp_path):
     out, _ = tiny_study
     before = (out / "study.json").read_text()

@@ -50,7 +50,7 @@ class CollectConfig:
     split: str | None = None
     """Object split for tasks that declare splits (bagbc's cabinets, chairs, buckets: train, val or test; default: the task's own, train)."""
     env_kwargs: str = "{}"
-    """Extra gym.make keyword arguments as JSON, e.g. '{"cabinet_ids": [0, 1]}' for bagbc's cabinets."""
+    """Extra gym.make keyword arguments as JSON, e.g. '{"object_ids": [0, 1]}' for bagbc's procedural tasks."""
     action_noise: float = 0.0
     """Std of Gaussian noise added to the executed actions (not to the recorded ones; the gripper's
     dimension is left alone): the data then shows how the expert recovers from small errors (DART).
@@ -70,7 +70,7 @@ def _parse_env_kwargs(text: str) -> dict:
     except json.JSONDecodeError as e:
         raise UserError(f"--env-kwargs is not valid JSON: {e}") from None
     if not isinstance(kw, dict):
-        raise UserError("--env-kwargs must be a JSON object, e.g. '{\"cabinet_ids\": [0, 1]}'")
+        raise UserError("--env-kwargs must be a JSON object, e.g. '{\"object_ids\": [0, 1]}'")
     return kw
 
 

@@ -148,12 +148,12 @@ class _CabinetEnv(BaseEnv):
     agent: Panda
     kind = "drawer"
 
-    def __init__(self, *args, robot_uids="panda", split: str = "train", cabinet_ids=None,
+    def __init__(self, *args, robot_uids="panda", split: str = "train", object_ids=None,
                  robot_init_qpos_noise=0.02, reconfiguration_freq=None, num_envs=1, **kwargs):
         if split not in SPLIT_IDS:
             raise ValueError(f"split must be one of {list(SPLIT_IDS)}, not {split!r}")
         self.split = split
-        self.cabinet_ids = tuple(cabinet_ids) if cabinet_ids is not None else SPLIT_IDS[split]
+        self.object_ids = tuple(object_ids) if object_ids is not None else SPLIT_IDS[split]
         self.robot_init_qpos_noise = robot_init_qpos_noise
         if reconfiguration_freq is None:  # a new cabinet every episode (one env); fixed per env when batched
             reconfiguration_freq = 1 if num_envs == 1 else 0
@@ -178,7 +178,7 @@ class _CabinetEnv(BaseEnv):
         self.table_scene = TableSceneBuilder(self, robot_init_qpos_noise=self.robot_init_qpos_noise)
         self.table_scene.build()
         rng = self._batched_episode_rng
-        ids = episode_objects(rng, self.cabinet_ids, options)
+        ids = episode_objects(rng, self.object_ids, options)
         picks = rng.randint(0, 2**31)
         self.specs: list[CabinetSpec] = [generate(int(i), self.kind) for i in ids]
         cabinets, targets, handles = [], [], []

@@ -48,8 +48,9 @@ class EvalConfig:
     the episode seed), so every object gets the same episodes and every policy evaluated so sees
     exactly the same ones (what a paired comparison needs). Off: each episode draws its object."""
     objects: int | None = None
-    """With --balanced: only the first N objects of each split (episode i runs object i mod N); a
-    smaller, cheaper sample of the split's objects. Default: all of them."""
+    """Only the first N objects of each split, a smaller, cheaper sample of its objects: with
+    --balanced episode i runs object i mod N; without, each episode draws among the N as a split of
+    N objects would. Default: all of them."""
     num_envs: int = 1
     """Parallel environments (CPU: worker processes)."""
     dropout_samples: int = 0
@@ -108,8 +109,8 @@ def check_args(cfg: "EvalConfig") -> None:
         raise UserError("--num-envs must be at least 1")
     if cfg.video < 0:
         raise UserError("--video must be 0 or more")
-    if cfg.objects is not None and (cfg.objects < 1 or not cfg.balanced):
-        raise UserError("--objects N needs --balanced and N >= 1 (the first N objects of each split)")
+    if cfg.objects is not None and cfg.objects < 1:
+        raise UserError("--objects N needs N >= 1 (the first N objects of each split)")
     if cfg.dropout_samples == 1 or cfg.dropout_samples < 0:
         raise UserError("--dropout-samples needs 2 or more passes (0: off)")
     if cfg.dropout_samples and cfg.ray:
@@ -162,9 +163,7 @@ def evaluate_model(policy, env_id: str, split: str, episodes: int, rounds: list[
             bar.update(t, advance=1, info=f"success {done['ok']}/{done['n']}")
 
         for sp in splits:
-            spec = policy.env_spec(steps, split=None if sp == "all" else sp)
-            _check_objects(env_id, sp, objects)
-            assigned = balanced_objects(episodes, objects) if balanced and sp != "all" else None
+            spec, assigned = _split_episodes(policy, env_id, sp, steps, episodes, balanced, objects)
             for r in rounds:
                 if runner is not None:  # another backend, chosen by the command layer (Ray)
                     eps, tm = runner(policy, spec, seeds[r], on_episode=on_episode, until_success=until_success,
@@ -193,13 +192,28 @@ def _check_dropout(model, samples: int) -> None:
         raise UserError("--dropout-samples: this model has no dropout to sample")
 
 
-def _check_objects(env_id: str, split: str, objects: int | None) -> None:
-    """--objects N takes the split's first N objects: there must be as many."""
+def _split_episodes(policy, env_id: str, split: str, steps: int, episodes: int, balanced: bool,
+                    objects: int | None):
+    """One split's env spec and each episode's object index (balanced: episode i runs object i mod
+    N; else None, and with ``objects`` the env draws among the split's first N only)."""
+    first = _check_objects(env_id, split, objects)
+    spec = policy.env_spec(steps, split=None if split == "all" else split,
+                           **({"object_ids": first} if first and not balanced else {}))
+    return spec, (balanced_objects(episodes, objects) if balanced and split != "all" else None)
+
+
+def _check_objects(env_id: str, split: str, objects: int | None) -> list | None:
+    """--objects N takes the split's first N objects (returned): there must be as many."""
     from bagbc.tasks import get_task
 
+    if not objects:
+        return None
     known = get_task(env_id).objects(split)
-    if objects and known and objects > len(known):
+    if not known:
+        raise UserError(f"--objects {objects}: {env_id} has no objects declared for its {split} split")
+    if objects > len(known):
         raise UserError(f"--objects {objects}: the {split} split of {env_id} has only {len(known)} objects")
+    return list(known[:objects])
 
 
 def _labelled(eps: list[dict], split: str, rnd: int, video_dir: Path | None) -> list[dict]:

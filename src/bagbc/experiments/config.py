@@ -155,14 +155,15 @@ class Endpoint:
 
 @dataclass
 class PaperRow:
-    """A published figure the study's results page shows beside its own cell (same arm and split)."""
+    """A published or recorded figure the study's results page shows beside its own cell (same arm
+    and split)."""
 
     arm: str
     task: str
     split: str
     value: float
     source: str
-    """Where it is published, e.g. "the ensemble paper, Table 3, row 3 (M = 3, F)"."""
+    """Where it is published or recorded, e.g. "the ensemble paper, Table 3, row 3 (M = 3, F)"."""
 
 
 @dataclass
@@ -185,7 +186,8 @@ class StudyConfig:
     recipe: Recipe = field(default_factory=Recipe)
     evaluation: Evaluation = field(default_factory=Evaluation)
     paper: list[PaperRow] = field(default_factory=list)
-    """The papers' figures for the same comparison (their protocol may differ: say how in source)."""
+    """Figures to set beside the study's own cells: a paper's, or an earlier record's (their
+    protocol may differ: say how in source)."""
     selections: list[Selection] = field(default_factory=list)
     """Arms whose recipe is chosen on validation objects among candidate arms."""
     secondary: list[Endpoint] = field(default_factory=list)

@@ -27,6 +27,12 @@ def _arm_rows(cfg: dict) -> dict:
     return out
 
 
+def _won(cell: dict) -> str:
+    """Successful episodes of all the cell's seeds, out of its episodes."""
+    runs = list((cell.get("outcomes") or {}).values())
+    return f"{sum(r.count('1') for r in runs)} / {sum(len(r) for r in runs)}" if runs else "–"
+
+
 def _paper(cfg: dict, arm: str, task: str, split: str) -> str:
     rows = [r for r in cfg.get("paper", []) if r["arm"] == arm and r["task"] == task and r["split"] == split]
     return ", ".join(f"{r['value']:.3f}" for r in rows) or ""
@@ -57,7 +63,7 @@ def study_page(study: dict) -> str:
         lines += _task_tables(cfg, task, t, arms, ref)
     sources = sorted({r["source"] for r in cfg.get("paper", [])})
     if sources:
-        lines += ["Paper column: " + "; ".join(sources) + ".", ""]
+        lines += ["Paper or record column: " + "; ".join(sources) + ".", ""]
     pl = study.get("plan")
     if pl:
         lines += ["## Cost", "",
@@ -118,8 +124,8 @@ def _task_tables(cfg: dict, task: str, t: dict, arms: dict, ref: str) -> list[st
         if not have:
             continue
         lines += [f"## {task}, {split} objects", "",
-                  "| arm | M | bootstrap | F | seeds | success | Δ vs " + ref + " | McNemar (arm / ref, p) "
-                  "| P(>) | paper |", "|---|---|---|---|---|---|---|---|---|---|"]
+                  "| arm | M | bootstrap | F | seeds | success | episodes won | Δ vs " + ref + " | McNemar (arm / ref, p) "
+                  "| P(>) | paper or record |", "|---|---|---|---|---|---|---|---|---|---|---|"]
         for arm in have:
             c = t["arms"][arm][split]
             d = t["vs_reference"].get(arm, {}).get(split)
@@ -128,7 +134,7 @@ def _task_tables(cfg: dict, task: str, t: dict, arms: dict, ref: str) -> list[st
             label = f"{arm} (= {won})" if won else arm
             mc = (f"{d['counts']['only_a']} / {d['counts']['only_b']}, {d['counts']['mcnemar_exact_p']:.2f}"
                   if d else "")
-            lines.append(f"| {label} | {m} | {b} | {f} | {len(c['seeds'])} | {_pct(c['success'])} | "
+            lines.append(f"| {label} | {m} | {b} | {f} | {len(c['seeds'])} | {_pct(c['success'])} | {_won(c)} | "
                          f"{_diff(d['paired']) if d else ''} | {mc} | {_pct(d['p_improvement']) if d else ''} | "
                          f"{_paper(cfg, arm, task, split)} |")
         lines.append("")
