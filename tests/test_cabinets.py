@@ -125,7 +125,7 @@ def test_balanced_episodes_name_their_object_and_keep_the_seeds_start():
     """Episode i of a balanced split runs object i mod K; the rest of its start (target part, pose
     jitter) is the episode seed's, exactly as when the object is drawn."""
     from bagbc.envs.objects import OBJECT_OPTION
-    from bagbc.evaluate.evaluate import balanced_objects
+    from bagbc.evaluate.episodes import balanced_objects
 
     env = gym.make("BagbcOpenDrawer-v1", obs_mode="none", sim_backend="cpu", split="val")
     u = env.unwrapped

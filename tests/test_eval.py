@@ -8,7 +8,7 @@ import shutil
 import pytest
 from conftest import TINY_MODEL, run_cli
 
-from bagbc.evaluate.evaluate import EVAL_SEED_BASE
+from bagbc.evaluate.episodes import EVAL_SEED_BASE
 
 
 def _train(data, out, *extra):

@@ -189,6 +189,12 @@ class Policy:
     def task_index(self) -> int:
         return self.tasks.index(self._task)
 
+    def trained_task(self) -> str:
+        """The one task the model was trained on (a multi-task model needs the task named)."""
+        if len(self.tasks) != 1:
+            raise UserError(f"a multi-task model: choose --env from {', '.join(map(str, self.tasks))}")
+        return self.tasks[0]
+
     def set_task(self, task: str | None) -> None:
         if task is None:
             task = self.tasks[0]

@@ -1,6 +1,6 @@
 """Which object an episode of a procedural task runs: drawn from the episode seed, or named.
 
-Balanced evaluation (:func:`bagbc.evaluate.evaluate.balanced_objects`) names the object of every episode by its index
+Balanced evaluation (:func:`bagbc.evaluate.episodes.balanced_objects`) names the object of every episode by its index
 in the split (``reset(options={OBJECT_OPTION: k})``); the draw is still made, so that the rest of
 the episode's start (target part, pose jitter) comes from the episode seed exactly as without it.
 """

@@ -1,8 +1,9 @@
 """``bagbc eval``: success rates in the simulator, on training objects and on unseen ones.
 
-The evaluation's settings and episodes are here; where its results are kept and reused is
-:mod:`bagbc.evaluate.results`, its summary :mod:`bagbc.evaluate.summary`, the stepping of envs the
-rollout engine :mod:`bagbc.evaluate.rollout`."""
+The evaluation's settings and its order are here; which episodes it runs is
+:mod:`bagbc.evaluate.episodes`, where its results are kept and reused :mod:`bagbc.evaluate.results`,
+its summary :mod:`bagbc.evaluate.summary`, the stepping of envs the rollout engine
+:mod:`bagbc.evaluate.rollout`."""
 
 from __future__ import annotations
 
@@ -15,11 +16,9 @@ import numpy as np
 import tyro
 
 from bagbc.errors import UserError
+from bagbc.evaluate.episodes import check_seeds, episode_seeds, object_splits, split_episodes
 from bagbc.evaluate.summary import print_table, summarize
 from bagbc.policy import default_max_steps
-
-#: Evaluation episode seeds live far from collection's (which start at 0): round r, episode i.
-EVAL_SEED_BASE = 1_000_000
 
 
 @dataclass
@@ -77,17 +76,6 @@ class EvalConfig:
     reported beside success rates, never instead of them. Results: MODEL/eval/offline-<dataset>-<hash>/."""
 
 
-def balanced_objects(episodes: int, objects: int | None = None) -> list[int]:
-    """Balanced evaluation's object of each episode of a split, by index: episode i runs object
-    i mod N of the split's first N objects (all K of them by default: the env takes the index
-    modulo K), the same for every policy and round."""
-    return [i % objects if objects else i for i in range(episodes)]
-
-
-def episode_seeds(rounds: list[int], episodes: int) -> dict[int, list[int]]:
-    return {r: [EVAL_SEED_BASE * (r + 1) + i for i in range(episodes)] for r in rounds}
-
-
 def check_episodes(episodes: int) -> None:
     if episodes < 1:
         raise UserError("--episodes must be at least 1")
@@ -117,14 +105,6 @@ def check_args(cfg: "EvalConfig") -> None:
         raise UserError("--dropout-samples runs in local env processes only; leave out --ray")
 
 
-def check_seeds(meta: dict, task: str, seeds: dict[int, list[int]], allow: bool) -> None:
-    train = set(meta.get("train_seeds", {}).get(task, []))
-    overlap = sorted(train & {s for v in seeds.values() for s in v})
-    if overlap and not allow:
-        raise UserError(f"{len(overlap)} evaluation episode seed(s) appear in the training data "
-                        f"(e.g. {overlap[:3]}); pick other --seeds, or --allow-seed-overlap for a non-honest check")
-
-
 def evaluate_model(policy, env_id: str, split: str, episodes: int, rounds: list[int],
                    max_steps: int | None = None, num_envs: int = 1, video: int = 0,
                    video_dir: Path | None = None, allow_seed_overlap: bool = False,
@@ -146,7 +126,7 @@ def evaluate_model(policy, env_id: str, split: str, episodes: int, rounds: list[
                           num_envs=num_envs, video=video, dropout_samples=dropout_samples,
                           ray="backend" if dropout_samples and runner is not None else None))
     _check_dropout(model, dropout_samples)
-    splits = _splits(env_id, split)
+    splits = object_splits(env_id, split)
     seeds = episode_seeds(rounds, episodes)
     check_seeds(meta, task, seeds, allow_seed_overlap)
     steps = max_steps or default_max_steps(meta, task)
@@ -163,7 +143,7 @@ def evaluate_model(policy, env_id: str, split: str, episodes: int, rounds: list[
             bar.update(t, advance=1, info=f"success {done['ok']}/{done['n']}")
 
         for sp in splits:
-            spec, assigned = _split_episodes(policy, env_id, sp, steps, episodes, balanced, objects)
+            spec, assigned = split_episodes(policy, env_id, sp, steps, episodes, balanced, objects)
             for r in rounds:
                 if runner is not None:  # another backend, chosen by the command layer (Ray)
                     eps, tm = runner(policy, spec, seeds[r], on_episode=on_episode, until_success=until_success,
@@ -192,30 +172,6 @@ def _check_dropout(model, samples: int) -> None:
         raise UserError("--dropout-samples: this model has no dropout to sample")
 
 
-def _split_episodes(policy, env_id: str, split: str, steps: int, episodes: int, balanced: bool,
-                    objects: int | None):
-    """One split's env spec and each episode's object index (balanced: episode i runs object i mod
-    N; else None, and with ``objects`` the env draws among the split's first N only)."""
-    first = _check_objects(env_id, split, objects)
-    spec = policy.env_spec(steps, split=None if split == "all" else split,
-                           **({"object_ids": first} if first and not balanced else {}))
-    return spec, (balanced_objects(episodes, objects) if balanced and split != "all" else None)
-
-
-def _check_objects(env_id: str, split: str, objects: int | None) -> list | None:
-    """--objects N takes the split's first N objects (returned): there must be as many."""
-    from bagbc.tasks import get_task
-
-    if not objects:
-        return None
-    known = get_task(env_id).objects(split)
-    if not known:
-        raise UserError(f"--objects {objects}: {env_id} has no objects declared for its {split} split")
-    if objects > len(known):
-        raise UserError(f"--objects {objects}: the {split} split of {env_id} has only {len(known)} objects")
-    return list(known[:objects])
-
-
 def _labelled(eps: list[dict], split: str, rnd: int, video_dir: Path | None) -> list[dict]:
     """The episodes of one split and seed round, labelled so; their videos written to ``video_dir``."""
     for e in eps:
@@ -224,21 +180,6 @@ def _labelled(eps: list[dict], split: str, rnd: int, video_dir: Path | None) -> 
         if frames and video_dir is not None:
             _save_video(frames, video_dir / f"{split}-seed{e['seed']}.mp4")
     return eps
-
-
-def _splits(env_id: str, split: str) -> list[str]:
-    """The object splits ``--split`` names for ``env_id`` ("all": each of them, or the one "all" of
-    a task without splits)."""
-    from bagbc.tasks import get_task, split_env_ids
-
-    avail = get_task(env_id).splits
-    if not avail:
-        if split != "all":
-            raise UserError(f"{env_id} has no object splits; --split {split} applies to: {', '.join(split_env_ids())}")
-        return ["all"]
-    if split != "all" and split not in avail:
-        raise UserError(f"{env_id} has the splits {', '.join(avail)}, not '{split}'")
-    return list(avail) if split == "all" else [split]
 
 
 def _rendering(meta: dict) -> str | None:
@@ -256,14 +197,6 @@ def _save_video(frames: list, path: Path) -> None:
     imageio.mimsave(str(path), [np.asarray(f, dtype=np.uint8) for f in frames], fps=20)
 
 
-def _default_env(meta: dict) -> str:
-    """The model's task (a multi-task model needs --env)."""
-    tasks = meta.get("tasks") or []
-    if len(tasks) != 1:
-        raise UserError(f"a multi-task model: choose --env from {', '.join(map(str, tasks))}")
-    return tasks[0]
-
-
 def evaluate(cfg: EvalConfig, runner=None) -> dict:
     """``bagbc eval``: the evaluation of these settings, reused when its results exist for this very
     model; the results folder is locked while it is written (one writer per folder). In order: the
@@ -279,7 +212,7 @@ def evaluate(cfg: EvalConfig, runner=None) -> dict:
 
         return evaluate_offline(cfg)
     policy = Policy.load(cfg.model, cfg.device)
-    env_id = cfg.env or _default_env(policy.meta)
+    env_id = cfg.env or policy.trained_task()
     source, here = policy.source, policy.source.sha256
     store = ResultStore.for_eval(cfg, env_id, source.eval_home)
     members = policy.model.cfg.members
