@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 
-from common import OUT, bagbc_at, best_mean_seconds, report, source_at
+from common import BEFORE_SPEED, OUT, bagbc_at, best_mean_seconds, report, source_at
 
 ENV = "PushCube-v1"
 
@@ -99,7 +99,6 @@ def policy_path(episodes: int = 6, max_steps: int = 60, rounds: int = 2) -> None
            before_steps_per_s=best["before"], after_steps_per_s=best["after"], ratio=best["after"] / best["before"])
 
 
-BEFORE_SPEED = "063afa5^"  # the evaluation as the speed issue found it: lit cameras, no one-frame choice, no freeze
 CABINET_MODEL = Path(__file__).resolve().parent.parent / "results" / "cabinets" / "runs" / "drawer" / "single-s0" / "model"
 
 

@@ -1,17 +1,28 @@
 """Training samples/s per member for M = 1, 5, 20 (cpu-small and baseline presets); on CUDA also the
 ensemble paper's scale (its robust learner at 1200 points, M = 20, batch 1024): samples/s, GPU memory
-and the hours its 150k-step schedule would take."""
+and the hours its 150k-step schedule would take.
+
+Also ``recipe``: ``bagbc train`` at the studies' recipe (cpu-small, 512 points, batch 128) by the code
+before the speed work (``BEFORE_SPEED``) and by this code on the same drawer data, side by side, with
+whether both logged the same losses."""
 
 from __future__ import annotations
 
+import json
 import time
 
 import torch
 
-from common import report
+from common import BEFORE_SPEED, OUT, bagbc_at, report, source_at
+
+DRAWER = "BagbcOpenDrawer-v1"
 
 
-def main() -> None:
+def main(part: str | None = None) -> None:
+    if part in (None, "recipe"):
+        recipe()
+    if part == "recipe":
+        return
     from bagbc.model import Ensemble, preset
     from bagbc.train.augment import AugmentConfig
     from bagbc.train.learner import batch_loss
@@ -51,6 +62,41 @@ def main() -> None:
                    samples_per_s_per_member=B / dt, samples_per_s_total=M * B / dt)
 
 
+def recipe(steps: int = 300, log_every: int = 50, rounds: int = 2) -> None:
+    """Samples/s of one member trained by ``bagbc train`` at the studies' recipe on the same drawer
+    data (4 demonstrations, collected and converted by the old code, which both codes read), by the
+    code at ``BEFORE_SPEED`` and by this code, interleaved ``rounds`` times, best of each. The rate of
+    a run is its logged rows' after the first (start-up and warm-up excluded); no validation frames
+    (--val-fraction 0), so only training steps are timed. Same seed and data: the losses must agree."""
+    from pathlib import Path
+
+    old = source_at(BEFORE_SPEED)
+    if old is None:
+        print(f"recipe: skipped ({BEFORE_SPEED} is not in this checkout's history)")
+        return
+    new = Path(__file__).resolve().parent.parent / "src"
+    work = OUT / "train-recipe"
+    demos, data = work / "demos", work / "data"
+    if not (data / "manifest.json").exists():
+        bagbc_at(old, "collect", "--env", DRAWER, "--episodes", "4", "--out", str(demos))
+        bagbc_at(old, "convert", str(demos / f"{DRAWER}.h5"), "--out", str(data), "--obs.points", "512",
+                 "--obs.per-group", "50", "--obs.frame", "centred", "--overwrite")
+    best, losses = {"before": 0.0, "after": 0.0}, {}
+    for _ in range(rounds):
+        for name, src in (("before", old), ("after", new)):
+            run = work / f"run-{name}"
+            bagbc_at(src, "train", "--data", str(data), "--preset", "cpu-small", "--steps", str(steps),
+                     "--batch-size", "128", "--lr", "0.002", "--val-fraction", "0", "--log-every", str(log_every),
+                     "--seed", "0", "--out", str(run), "--overwrite")
+            rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines() if line.strip()]
+            rows = [r for r in rows if "samples_per_s" in r]
+            best[name] = max(best[name], sum(r["samples_per_s"] for r in rows[1:]) / max(len(rows) - 1, 1))
+            losses[name] = [r["loss"] for r in rows]
+    report(f"train_recipe {DRAWER} preset=cpu-small points=512 batch=128 steps={steps}",
+           before_samples_per_s=best["before"], after_samples_per_s=best["after"],
+           ratio=best["after"] / best["before"], same_losses=losses["before"] == losses["after"])
+
+
 def paper_scale(dev: str, aug, steps: int = 150_000) -> None:
     """The ensemble paper's run: 20 robust learners, batch 1024, 1200 points, 150k steps."""
     from bagbc.model import Ensemble, preset
@@ -86,5 +132,4 @@ def paper_scale(dev: str, aug, steps: int = 150_000) -> None:
 if __name__ == "__main__":
     from common import bench_args
 
-    bench_args(__doc__)
-    main()
+    main(bench_args(__doc__, ["recipe"]).part)

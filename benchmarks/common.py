@@ -12,6 +12,10 @@ from pathlib import Path
 
 OUT = Path(os.environ.get("BAGBC_BENCH_OUT", Path(__file__).resolve().parent.parent / "bench-out"))
 
+#: The code as the speed issue found it (lit cameras, no one-frame choice, no collection freeze, the
+#: training loop before any speed work): the "before" of the benchmarks that compare old and new.
+BEFORE_SPEED = "063afa5^"
+
 #: The record every report() also lands in (``--record``), or None; ``BENCH``: the benchmark running.
 RECORD: Path | None = None
 BENCH = Path(sys.argv[0]).stem
