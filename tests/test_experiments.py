@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 import yaml
 from conftest import run_cli
+from bagbc.errors import UserError
 
 TINY = Path(__file__).resolve().parent.parent / "experiments" / "tiny-bagging.yaml"
 
@@ -259,12 +260,18 @@ def test_a_study_grows_by_arms_and_endpoints_and_keeps_what_it_finished(tiny_stu
     cfg["secondary"] = [{"task": "drawer", "arm": "bag1", "reference": "single", "split": "val"}]
     path = tmp_path / "grown.yaml"
     path.write_text(yaml.safe_dump(cfg))
-    r = run_cli("study", "run", str(path), "--out", str(grown_out))
+    # --arms: this run evaluates bag1 alone; single-mc waits for the next run
+    r = run_cli("study", "run", str(path), "--out", str(grown_out), "--arms", "bag1")
     assert r.returncode == 0, r.stderr
     log = r.stdout + r.stderr
     ran = [line for line in log.splitlines() if line.endswith(" ...")]
     assert "the study grows" in log and "eval drawer bag1-s0 val ..." in " ".join(ran)
-    assert all("bag1" in line or "single-mc" in line for line in ran), ran  # only the new arms ran
+    assert ran and all("bag1" in line for line in ran), ran  # only the new arm asked for ran
+    assert "single-mc" not in json.loads((grown_out / "study.json").read_text())["tasks"]["drawer"]["arms"]
+    r = run_cli("study", "run", str(path), "--out", str(grown_out))
+    assert r.returncode == 0, r.stderr
+    ran = [line for line in (r.stdout + r.stderr).splitlines() if line.endswith(" ...")]
+    assert ran and all("single-mc" in line for line in ran), ran  # then only what was left
     study = json.loads((grown_out / "study.json").read_text())
     assert study["tasks"]["drawer"]["arms"]["bag3"] == json.loads((out / "study.json").read_text())["tasks"][
         "drawer"]["arms"]["bag3"]
@@ -358,6 +365,13 @@ def test_a_selection_on_some_seeds_leaves_the_others_to_its_winner_and_the_plan_
     # costed at the costliest candidate winning: b trains on both seeds at twice the steps, a on seed 0
     c = plan(cfg, member_minutes=60.0, episode_seconds=1.0)
     assert c["members"] == 5 and c["train_hours"] == 1 + 2 * 2 + 2  # a: 1, b: 2 x 2, r: 2 (hours)
+    # --arms: a selection stands for its candidates; the plan and the evaluations are of those alone
+    only = cfg.only(["best"])
+    assert only == {"a", "b"} and cfg.only([]) is None
+    assert {arm for _, arm, _ in wanted(cfg, {}, "drawer", seed=0, only=cfg.only(["r"]))} == {"r"}
+    assert plan(cfg, member_minutes=60.0, episode_seconds=1.0, only=only)["train_hours"] == 1 + 2 * 2
+    with pytest.raises(UserError, match="no such arm or selection"):
+        cfg.only(["nope"])
     bad = StudyConfig(**{**cfg.__dict__, "selections": [Selection("best", ["a", "b"], seeds=[7])]})
     with pytest.raises(Exception, match="some of the study's"):
         check_study(bad)

@@ -3,6 +3,7 @@ from its record (``report DIR``)."""
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Literal
@@ -31,6 +32,10 @@ class StudyCommand:
     """run: a record folder under results/ (e.g. results/bagging) that keeps every finished training
     seed's episodes: those are taken from it as they are, and it is rewritten after each seed, so a
     study longer than one sitting accumulates there even when --out is lost in between."""
+    arms: list[str] = dataclasses.field(default_factory=list)
+    """run: only these arms (a selection: its candidates) this time, with the pools they are drawn
+    from, e.g. --arms bagF1 bagF3 to run the cheap evaluations first; the rest waits for a later
+    run (default: every arm). --plan then costs only them."""
     table_only: bool = False
     """run: start nothing; tabulate the training seeds whose stages have all finished."""
     page: Path | None = None
@@ -63,6 +68,7 @@ def study(cfg: StudyCommand) -> Path:
         if cfg.page is not None:
             raise UserError("--page belongs to `bagbc study report`")
         sc = load_study(target)
+        only = sc.only(cfg.arms)
         if cfg.plan:
             from bagbc.experiments.runner import plan
 
@@ -71,18 +77,19 @@ def study(cfg: StudyCommand) -> Path:
                               f"{c['member_minutes']:g} min each), {c['episodes']} episodes to evaluate "
                               f"({c['eval_hours']:.1f} h at {c['episode_seconds']:g} s each): {c['hours']:.1f} h in all")
 
-            say(sc.name, plan(sc, cfg.member_minutes, cfg.episode_seconds))
+            say(sc.name + (f" ({', '.join(cfg.arms)})" if only else ""), plan(sc, cfg.member_minutes,
+                                                                              cfg.episode_seconds, only=only))
             if cfg.record is not None:
                 say("left", plan(sc, cfg.member_minutes, cfg.episode_seconds, record=cfg.record,
-                                 out=cfg.out or Path("studies") / sc.name))
+                                 out=cfg.out or Path("studies") / sc.name, only=only))
             return target
         out = cfg.out or Path("studies") / sc.name
         rec = f" --record {cfg.record}" if cfg.record is not None else ""
         record = run_study(sc, out, dry=cfg.table_only, command=f"bagbc study run {target} --out {out}{rec}",
-                           record=cfg.record)
+                           record=cfg.record, only=only)
     else:
-        if cfg.table_only or cfg.out is not None or cfg.record is not None:
-            raise UserError("--table-only, --out and --record belong to `bagbc study run`")
+        if cfg.table_only or cfg.out is not None or cfg.record is not None or cfg.arms:
+            raise UserError("--table-only, --out, --record and --arms belong to `bagbc study run`")
         out = Path(target)
         legacy = _record(out) if not (out / "study-config.json").exists() else None
         if legacy is not None:

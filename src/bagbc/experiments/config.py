@@ -214,6 +214,22 @@ class StudyConfig:
         """The selection ``arm`` is a candidate of (None: an arm evaluated on every split)."""
         return next((s for s in self.selections if arm in s.candidates), None)
 
+    def only(self, names: list[str]) -> frozenset[str] | None:
+        """The arms a run is limited to (``bagbc study run --arms``): each name an arm, or a
+        selection standing for its candidates; None (every arm) for no names. An unknown name is
+        one line."""
+        if not names:
+            return None
+        arms = {a.name for a in self.arms}
+        out = set()
+        for n in names:
+            sel = next((s for s in self.selections if s.name == n), None)
+            if sel is None and n not in arms:
+                raise UserError(f"--arms {n}: study {self.name} has no such arm or selection "
+                                f"(known: {', '.join(self.compared())})")
+            out |= set(sel.candidates) if sel is not None else {n}
+        return frozenset(out)
+
     def compared(self) -> list[str]:
         """Every name a table row or an endpoint may take: the arms, then the selections."""
         return [a.name for a in self.arms] + [s.name for s in self.selections]

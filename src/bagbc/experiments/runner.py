@@ -172,13 +172,13 @@ def _check_config(cfg: StudyConfig, out: Path) -> None:
 
 
 def wanted(cfg: StudyConfig, outcomes: dict, entry: str, first: bool = False, seed: int | None = None,
-           win: dict | None = None) -> set[tuple[str, str, str]]:
+           win: dict | None = None, only: frozenset[str] | None = None) -> set[tuple[str, str, str]]:
     """The (label, arm, split) evaluations a task entry's training seed ``seed`` needs: every arm on
     every split, but a selection's candidates only on the selection's split (and only for the seeds
     it chooses on) until its winner is known (per task, from all of those), and then the winner on
     every split; an arm an endpoint names runs on every split. ``first``: only the primary
     endpoint's arms (a study runs those first). ``win``: the selections' winners, as assumed (a
-    plan); default: as chosen from ``outcomes``."""
+    plan); default: as chosen from ``outcomes``. ``only``: of these arms alone (``--arms``)."""
     from bagbc.experiments.tables import choose
 
     named = {x for ep in [cfg.primary, *cfg.secondary] for x in (ep.arm, ep.reference)}
@@ -188,7 +188,7 @@ def wanted(cfg: StudyConfig, outcomes: dict, entry: str, first: bool = False, se
     for _, label in cfg.evaluated(entry):
         won = choose(cfg, outcomes.get(label, {})) if win is None else win
         for a in cfg.arms:
-            if first and a.name not in primary:
+            if (first and a.name not in primary) or (only is not None and a.name not in only):
                 continue
             sel = cfg.selection_of(a.name)
             choosing = sel is not None and (sel.seeds is None or seed is None or seed in sel.seeds)
@@ -198,13 +198,16 @@ def wanted(cfg: StudyConfig, outcomes: dict, entry: str, first: bool = False, se
     return out
 
 
-def run_study(cfg: StudyConfig, out: Path, dry: bool = False, command: str = "", record: Path | None = None) -> dict:
+def run_study(cfg: StudyConfig, out: Path, dry: bool = False, command: str = "", record: Path | None = None,
+              only: frozenset[str] | None = None) -> dict:
     """Run (or, with ``dry``, only tabulate what has finished) the study into ``out``; returns study.json.
     ``command``: how it was started, for the record. ``record``: a folder (e.g. results/NAME) whose
     study.json keeps every finished evaluation's episodes: those are taken as they are, without
     their models, and the record is rewritten after each evaluation, so that a study too long for
     one sitting accumulates there (its working folder ``out`` may be lost between sittings; a seed
-    whose arms are partly recorded trains again only the pools its missing arms are drawn from)."""
+    whose arms are partly recorded trains again only the pools its missing arms are drawn from).
+    ``only``: run these arms' evaluations (and their pools) alone this time (``--arms``); the
+    tables are of whatever has finished."""
     from contextlib import nullcontext
 
     from bagbc.lock import folder_lock
@@ -218,7 +221,7 @@ def run_study(cfg: StudyConfig, out: Path, dry: bool = False, command: str = "",
         outcomes, data_hashes = dict(kept.get("episodes", {})), dict(kept.get("data", {}))
         for first in (True, False):  # the primary endpoint's arms on every task first, then the rest
             for entry in cfg.tasks:
-                _run_entry(cfg, entry, out, stages, outcomes, data_hashes, record, command, dry, first)
+                _run_entry(cfg, entry, out, stages, outcomes, data_hashes, record, command, dry, first, only)
         study = _study(cfg, outcomes, data_hashes, out, record, command, dry)
         write_json_atomic(out / "study.json", study)
         if record is not None and not dry:
@@ -227,13 +230,14 @@ def run_study(cfg: StudyConfig, out: Path, dry: bool = False, command: str = "",
 
 
 def _run_entry(cfg: StudyConfig, entry: str, out: Path, stages: Stages, outcomes: dict, data_hashes: dict,
-               record: Path | None, command: str, dry: bool, first: bool = False) -> None:
+               record: Path | None, command: str, dry: bool, first: bool = False,
+               only: frozenset[str] | None = None) -> None:
     """One task entry's seeds: their pools trained and arms evaluated unless recorded (``first``:
     only the primary endpoint's arms). A second pass evaluates the selections' winners, known only
     once every seed's candidates ran."""
     printed = not first
     for _ in range(2):
-        want = {s: wanted(cfg, outcomes, entry, first, s) for s in cfg.seeds}
+        want = {s: wanted(cfg, outcomes, entry, first, s, only=only) for s in cfg.seeds}
         todo = [s for s in cfg.seeds if not _finished(outcomes, want[s], s)]
         if not printed and record is not None:
             for seed in sorted(set(cfg.seeds) - set(todo)):
@@ -265,7 +269,7 @@ def _run_entry(cfg: StudyConfig, entry: str, out: Path, stages: Stages, outcomes
                 evaluate_arms(cfg, out, entry, seed, stages, have, keep, want[seed])
             except NotFinished as e:
                 print(f"[{cfg.name}] {entry} seed {seed}: not in the table ({e} has not finished)", flush=True)
-        if {s: wanted(cfg, outcomes, entry, first, s) for s in cfg.seeds} == want:
+        if {s: wanted(cfg, outcomes, entry, first, s, only=only) for s in cfg.seeds} == want:
             return
 
 
@@ -472,12 +476,12 @@ PLAN_RATES = {"member_minutes": 7.0, "episode_seconds": 5.2, "two_envs_speedup":
 
 
 def plan(cfg: StudyConfig, member_minutes: float, episode_seconds: float, record: Path | None = None,
-         out: Path | None = None) -> dict:
+         out: Path | None = None, only: frozenset[str] | None = None) -> dict:
     """What the study costs before it runs: members to train, episodes to evaluate, and the hours
     they take at the given rates (a member's training at 2500 x 128 steps, scaled by each pool's
     steps x batch; an episode's evaluation). A selection is costed at its costliest candidate
     winning. With ``record`` (and ``out``, the working folder): only what is left, the evaluations
-    the record lacks and the pools they need that ``out`` has not trained."""
+    the record lacks and the pools they need that ``out`` has not trained. ``only``: of these arms."""
     from bagbc.stages import is_trained
     from bagbc.tasks import get_task
 
@@ -492,7 +496,7 @@ def plan(cfg: StudyConfig, member_minutes: float, episode_seconds: float, record
     for entry in cfg.tasks:
         tasks = dict((label, task) for task, label in cfg.evaluated(entry))
         for seed in cfg.seeds:
-            want = {(label, arm, split) for label, arm, split in wanted(cfg, {}, entry, seed=seed, win=winners)
+            want = {(label, arm, split) for label, arm, split in wanted(cfg, {}, entry, seed=seed, win=winners, only=only)
                     if str(seed) not in outcomes.get(label, {}).get(arm, {}).get(split, {})}
             pools = {pool_of[arm] for _, arm, _ in want}
             pools |= {cfg.pool(p).distill_from for p in pools if cfg.pool(p).distill_from}
