@@ -180,6 +180,35 @@ def test_the_pages_answer_follows_the_paired_interval():
     assert "no difference" in text and "-0.100 to +0.050" in text
 
 
+def test_what_more_members_add_is_each_arm_against_its_own_pools_one_member_arm():
+    from bagbc.experiments.config import Arm, Endpoint, Pool, StudyConfig, check_study
+    from bagbc.experiments.tables import one_member_arms, tabulate
+    from bagbc.report.page import study_page
+
+    arms = [Arm("single", "plain", 1), Arm("bag1", "bag", 1), Arm("bag1-mc", "bag", 1, dropout_samples=4),
+            Arm("bag3", "bag", 3), Arm("deep3", "deep", 3)]
+    cfg = StudyConfig(name="s", question="q", tasks=["drawer"], seeds=[0, 1], arms=arms,
+                      pools=[Pool("plain", 1, bootstrap=False), Pool("bag", 3), Pool("deep", 3, bootstrap=False)],
+                      primary=Endpoint("drawer", "bag3", "single", "val"))
+    check_study(cfg)
+    assert one_member_arms(cfg) == {"bag3": "bag1"}  # deep has no one-member arm; a dropout arm is no member
+    rng = __import__("random").Random(0)
+
+    def episodes(won):  # 4 objects x 3 episodes, the same objects for every arm and seed
+        return [{"seed": i, "object": f"o{i % 4}", "success": w, "length": 5} for i, w in enumerate(won)]
+
+    base = {s: [rng.random() < 0.5 for _ in range(12)] for s in ("0", "1")}
+    outcomes = {"drawer": {a: {"val": {s: episodes(w) for s, w in base.items()}} for a in ("single", "bag1")}}
+    outcomes["drawer"]["bag3"] = {"val": {s: episodes([True] * 12) for s in base}}  # wins every episode
+    study = tabulate(cfg, outcomes, {})
+    d = study["tasks"]["drawer"]["vs_one_member"]["bag3"]
+    gain = 1 - sum(map(sum, base.values())) / 24
+    assert d["of"] == "bag1" and abs(d["splits"]["val"]["paired"]["value"] - gain) < 1e-9
+    assert d["splits"]["val"]["counts"]["only_b"] == 0  # bag1 never wins where bag3 fails
+    text = study_page(study)
+    assert "### drawer: what more members add" in text and "| val | bag3 − bag1 | 2 |" in text
+
+
 def test_a_study_with_seeds_still_to_run_gives_no_answer(tiny_study):
     from bagbc.report.page import study_page
 

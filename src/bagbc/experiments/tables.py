@@ -119,7 +119,22 @@ def _task(cfg, arms: dict, ref: str) -> dict:
         if arm == ref or ref not in arms:
             continue
         diffs[arm] = {split: _compare(arms[arm][split], arms[ref][split]) for split in arms[arm] if split in arms[ref]}
-    return {"arms": cells, "vs_reference": diffs, "reference": ref, "selections": chosen}
+    members = {arm: {"of": one, "splits": {split: d for split in arms[arm] if split in arms[one]
+                                             and (d := _compare(arms[arm][split], arms[one][split]))}}
+               for arm, one in one_member_arms(cfg).items() if arm in arms and one in arms}
+    return {"arms": cells, "vs_reference": diffs, "reference": ref, "selections": chosen,
+            **({"vs_one_member": members} if members else {})}
+
+
+def one_member_arms(cfg) -> dict[str, str]:
+    """Each arm of several members -> the arm of its own pool's first member alone, where the study
+    declares one (bagF5 -> bagF1): the pair that tells what averaging more members adds, on the
+    same members' data and recipe."""
+    ones = {}
+    for a in cfg.arms:
+        if a.members == 1 and not a.dropout_samples:
+            ones.setdefault(a.pool, a.name)
+    return {a.name: ones[a.pool] for a in cfg.arms if a.members > 1 and a.pool in ones}
 
 
 def tabulate(cfg, outcomes: dict, timings: dict) -> dict:

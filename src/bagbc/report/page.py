@@ -139,6 +139,7 @@ def _task_tables(cfg: dict, task: str, t: dict, arms: dict, ref: str) -> list[st
                          f"{_paper(cfg, arm, task, split)} |")
         lines.append("")
     lines += _selection_table(task, t)
+    lines += _members_table(task, t, ev["splits"])
     lines += _objects_table(task, t, ev["splits"])
     lines += _warning_table(task, t, ev["splits"])
     return lines
@@ -196,6 +197,26 @@ def _design(cfg: dict, ref: str) -> list[str]:
     if cfg.get("selections"):
         lines.append("")
     return lines
+
+
+def _members_table(task: str, t: dict, splits: list[str]) -> list[str]:
+    """Each arm of several members against its own pool's one-member arm, paired: what averaging
+    adds, apart from what bootstrapping costs (descriptive, not an endpoint)."""
+    rows = []
+    for split in splits:
+        for arm, m in (t.get("vs_one_member") or {}).items():
+            d = m["splits"].get(split)
+            if d:
+                c = d["counts"]
+                rows.append(f"| {split} | {arm} − {m['of']} | {len(d['seeds'][0])} | {_diff(d['paired'])} | "
+                            f"{c['only_a']} / {c['only_b']}, {c['mcnemar_exact_p']:.2f} | {_pct(d['p_improvement'])} |")
+    if not rows:
+        return []
+    return [f"### {task}: what more members add", "",
+            "Each arm of several members against its own pool's first member alone, on the same episodes "
+            "(paired bootstrap over objects, then seeds): the averaging's gain, apart from what the pool's "
+            "bootstrap and F cost against the reference. Descriptive, not an endpoint.", "",
+            "| split | arms | seeds | Δ | McNemar (arm / one, p) | P(>) |", "|---|---|---|---|---|---|", *rows, ""]
 
 
 def _warning_table(task: str, t: dict, splits: list[str]) -> list[str]:
