@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from common import OUT, bagbc_at, report, source_at, timer
+from common import OUT, SRC, bagbc_at, report, source_at, timer
 
 EPISODES = int(os.environ.get("BENCH_EPISODES", "10"))
 BEFORE_FREEZE = "a43ba38^"
@@ -25,16 +25,13 @@ def action_convert(episodes: int = 8, rounds: int = 2) -> None:
     """Frames/s of ``bagbc convert --control-mode pd_ee_delta_pos`` (the demo's conversion) of the
     same PushCube demonstrations by ``BEFORE_FREEZE`` and by this code, one process each,
     interleaved ``rounds`` times, best of each; and whether both wrote the same frames."""
-    from pathlib import Path
-
     from bagbc.data import Dataset
 
     work = OUT / "action-convert"
-    old = source_at(BEFORE_FREEZE)
+    old = source_at(BEFORE_FREEZE, "action_convert")
     if old is None:
-        print(f"action_convert: skipped ({BEFORE_FREEZE} is not in this checkout's history)")
         return
-    new = Path(__file__).resolve().parent.parent / "src"
+    new = SRC
     raw = work / "demos" / "PushCube-v1.h5"
     if not raw.exists():
         bagbc_at(new, "collect", "--env", "PushCube-v1", "--episodes", str(episodes), "--out", str(raw.parent))

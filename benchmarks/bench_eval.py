@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 
-from common import BEFORE_SPEED, OUT, bagbc_at, best_mean_seconds, report, source_at
+from common import BEFORE_SPEED, OUT, SRC, bagbc_at, best_mean_seconds, report, source_at
 
 ENV = "PushCube-v1"
 
@@ -73,12 +73,10 @@ def policy_path(episodes: int = 6, max_steps: int = 60, rounds: int = 2) -> None
     from this repository's history with ``git archive``) and of this code, on the same model and
     episode seeds, interleaved ``rounds`` times, best of each. The model is made by the old code
     (collect 4 PushCube demonstrations, convert, 20 training steps), which both codes load."""
-    root = Path(__file__).resolve().parent.parent
     work = OUT / "policy-path"
     work.mkdir(parents=True, exist_ok=True)
-    old = source_at(BEFORE_POLICY)
+    old = source_at(BEFORE_POLICY, "policy_path")
     if old is None:
-        print(f"policy_path: skipped ({BEFORE_POLICY} is not in this checkout's history)")
         return
 
     demos, data, run = work / "demos", work / "data", work / "run"
@@ -90,7 +88,7 @@ def policy_path(episodes: int = 6, max_steps: int = 60, rounds: int = 2) -> None
               "--overwrite")
     best = {"before": 0.0, "after": 0.0}
     for r in range(rounds):
-        for name, src in (("before", old), ("after", root / "src")):
+        for name, src in (("before", old), ("after", SRC)):
             out = work / f"eval-{name}"
             bagbc_at(src, "eval", str(run), "--episodes", str(episodes), "--max-steps", str(max_steps), "--out", str(out),
                   "--overwrite")
@@ -113,11 +111,10 @@ def cabinet_eval(episodes: int = 6, rounds: int = 2) -> None:
     if not CABINET_MODEL.exists():
         print(f"cabinet_eval: skipped (no {CABINET_MODEL})")
         return
-    old = source_at(BEFORE_SPEED)
+    old = source_at(BEFORE_SPEED, "cabinet_eval")
     if old is None:
-        print(f"cabinet_eval: skipped ({BEFORE_SPEED} is not in this checkout's history)")
         return
-    new = Path(__file__).resolve().parent.parent / "src"
+    new = SRC
     work = OUT / "cabinet-eval"
     lit, unlit = work / "lit" / "model", work / "unlit" / "model"
     for folder, shading in ((lit, "lit"), (unlit, "unlit")):

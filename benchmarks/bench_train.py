@@ -13,7 +13,7 @@ import time
 
 import torch
 
-from common import BEFORE_SPEED, OUT, bagbc_at, report, source_at
+from common import BEFORE_SPEED, OUT, SRC, bagbc_at, report, source_at
 
 DRAWER = "BagbcOpenDrawer-v1"
 
@@ -68,13 +68,10 @@ def recipe(steps: int = 300, log_every: int = 50, rounds: int = 2) -> None:
     code at ``BEFORE_SPEED`` and by this code, interleaved ``rounds`` times, best of each. The rate of
     a run is its logged rows' after the first (start-up and warm-up excluded); no validation frames
     (--val-fraction 0), so only training steps are timed. Same seed and data: the losses must agree."""
-    from pathlib import Path
-
-    old = source_at(BEFORE_SPEED)
+    old = source_at(BEFORE_SPEED, "recipe")
     if old is None:
-        print(f"recipe: skipped ({BEFORE_SPEED} is not in this checkout's history)")
         return
-    new = Path(__file__).resolve().parent.parent / "src"
+    new = SRC
     work = OUT / "train-recipe"
     demos, data = work / "demos", work / "data"
     if not (data / "manifest.json").exists():

@@ -91,10 +91,14 @@ def best_mean_seconds(f, repeats: int = 30, rounds: int = 3) -> float:
     return best
 
 
-def source_at(commit: str) -> Path | None:
+#: This checkout's own ``src``: the "after" of the benchmarks that compare old and new code.
+SRC = Path(__file__).resolve().parent.parent / "src"
+
+
+def source_at(commit: str, part: str) -> Path | None:
     """This repository's ``src`` at ``commit`` (``git archive``) in a fresh temporary folder, for
-    benchmarks that run old and new code side by side; None when the commit is not in this
-    checkout's history (a shallow clone)."""
+    benchmarks that run old and new code side by side; None, saying that ``part`` is skipped, when
+    the commit is not in this checkout's history (a shallow clone)."""
     import subprocess
     import tarfile
     import tempfile
@@ -103,6 +107,7 @@ def source_at(commit: str) -> Path | None:
     try:
         tar = subprocess.run(["git", "-C", str(root), "archive", commit, "src"], capture_output=True, check=True)
     except (OSError, subprocess.CalledProcessError):
+        print(f"{part}: skipped ({commit} is not in this checkout's history)", flush=True)
         return None
     old = Path(tempfile.mkdtemp(prefix="bagbc-at-"))
     (old / "src.tar").write_bytes(tar.stdout)
