@@ -46,13 +46,12 @@ class DemoConfig:
     drop_idle_start: bool = False
     """Convert with --drop-idle-start: drop each demonstration's leading frames in which the arm
     does not move (ManiSkill3's PushCube expert's first 7, which teach a stall at the start pose).
-    Off for the demo, whose figures are the untrimmed data's; the
-    distillation study turns it on."""
+    Off by default: the demo's figures are the untrimmed data's."""
 
 
 def conversion(cfg: DemoConfig, out: Path, drop_idle_start: bool):
     """The ``ConvertConfig`` of the demo's demonstrations into ``out``: its control mode, points and
-    seed (``drop_idle_start`` as asked; the distillation study converts them both ways)."""
+    seed, leading idle frames dropped or not as ``drop_idle_start`` asks."""
     from bagbc.convert.convert import ConvertConfig
     from bagbc.sim.observe import ObsConfig
 
