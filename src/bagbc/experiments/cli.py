@@ -3,8 +3,7 @@ from its record (``report DIR``)."""
 
 from __future__ import annotations
 
-import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -32,7 +31,7 @@ class StudyCommand:
     """run: a record folder under results/ (e.g. results/bagging) that keeps every finished training
     seed's episodes: those are taken from it as they are, and it is rewritten after each seed, so a
     study longer than one sitting accumulates there even when --out is lost in between."""
-    arms: list[str] = dataclasses.field(default_factory=list)
+    arms: list[str] = field(default_factory=list)
     """run: only these arms (a selection: its candidates) this time, with the pools they are drawn
     from, e.g. --arms bagF1 bagF3 to run the cheap evaluations first; the rest waits for a later
     run (default: every arm). --plan then costs only them."""
