@@ -75,7 +75,7 @@ def recipe(steps: int = 300, log_every: int = 50, rounds: int = 2) -> None:
     work = OUT / "train-recipe"
     demos, data = work / "demos", work / "data"
     if not (data / "manifest.json").exists():
-        bagbc_at(old, "collect", "--env", DRAWER, "--episodes", "4", "--out", str(demos))
+        bagbc_at(old, "collect", "--env", DRAWER, "--episodes", "4", "--out", str(demos), "--overwrite")
         bagbc_at(old, "convert", str(demos / f"{DRAWER}.h5"), "--out", str(data), "--obs.points", "512",
                  "--obs.per-group", "50", "--obs.frame", "centred", "--overwrite")
     best, losses = {"before": 0.0, "after": 0.0}, {}

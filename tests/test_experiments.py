@@ -296,7 +296,10 @@ def test_a_study_grows_by_arms_and_endpoints_and_keeps_what_it_finished(tiny_stu
     ran = [line for line in log.splitlines() if line.endswith(" ...")]
     assert "the study grows" in log and "eval drawer bag1-s0 val ..." in " ".join(ran)
     assert ran and all("bag1" in line for line in ran), ran  # only the new arm asked for ran
-    assert "single-mc" not in json.loads((grown_out / "study.json").read_text())["tasks"]["drawer"]["arms"]
+    partial = json.loads((grown_out / "study.json").read_text())
+    # the arms left alone keep their finished evaluations in the tables; single-mc has none yet
+    assert set(partial["tasks"]["drawer"]["arms"]) == {"single", "bag3", "bag1"}
+    assert partial["primary"]["value"] is not None and partial["secondary"][0]["value"] is not None
     r = run_cli("study", "run", str(path), "--out", str(grown_out))
     assert r.returncode == 0, r.stderr
     ran = [line for line in (r.stdout + r.stderr).splitlines() if line.endswith(" ...")]

@@ -32,9 +32,10 @@ class StudyCommand:
     seed's episodes: those are taken from it as they are, and it is rewritten after each seed, so a
     study longer than one sitting accumulates there even when --out is lost in between."""
     arms: list[str] = field(default_factory=list)
-    """run: only these arms (a selection: its candidates) this time, with the pools they are drawn
-    from, e.g. --arms bagF1 bagF3 to run the cheap evaluations first; the rest waits for a later
-    run (default: every arm). --plan then costs only them."""
+    """run: only these arms (a selection: its candidates) this time, with the pools
+    they are drawn from, e.g. --arms bagF1 bagF3 (drawn from a pool already trained: evaluations
+    only) to run the cheap parts first; the rest waits for a later run (default: every arm). --plan
+    then costs only them."""
     table_only: bool = False
     """run: start nothing; tabulate the training seeds whose stages have all finished."""
     page: Path | None = None
@@ -68,6 +69,8 @@ def study(cfg: StudyCommand) -> Path:
             raise UserError("--page belongs to `bagbc study report`")
         sc = load_study(target)
         only = sc.only(cfg.arms)
+        if only is not None and cfg.table_only:
+            raise UserError("--arms chooses what a run starts; --table-only starts nothing")
         if cfg.plan:
             from bagbc.experiments.runner import plan
 

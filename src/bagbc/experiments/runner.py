@@ -222,6 +222,8 @@ def run_study(cfg: StudyConfig, out: Path, dry: bool = False, command: str = "",
         for first in (True, False):  # the primary endpoint's arms on every task first, then the rest
             for entry in cfg.tasks:
                 _run_entry(cfg, entry, out, stages, outcomes, data_hashes, record, command, dry, first, only)
+        if only is not None:
+            _take_finished(cfg, out, outcomes, data_hashes, record, command, dry)
         study = _study(cfg, outcomes, data_hashes, out, record, command, dry)
         write_json_atomic(out / "study.json", study)
         if record is not None and not dry:
@@ -240,7 +242,7 @@ def _run_entry(cfg: StudyConfig, entry: str, out: Path, stages: Stages, outcomes
         want = {s: wanted(cfg, outcomes, entry, first, s, only=only) for s in cfg.seeds}
         todo = [s for s in cfg.seeds if not _finished(outcomes, want[s], s)]
         if not printed and record is not None:
-            for seed in sorted(set(cfg.seeds) - set(todo)):
+            for seed in sorted(s for s in cfg.seeds if s not in todo and want[s]):
                 print(f"[{cfg.name}] {entry} seed {seed}: taken from {record / 'study.json'}", flush=True)
             printed = True
         if not todo:
@@ -258,12 +260,7 @@ def _run_entry(cfg: StudyConfig, entry: str, out: Path, stages: Stages, outcomes
             have = {(label, a, sp) for _, label in cfg.evaluated(entry)
                     for a, splits in outcomes.get(label, {}).items() for sp, by in splits.items() if str(seed) in by}
 
-            def keep(label, arm, split, eps, seed=seed):
-                outcomes.setdefault(label, {}).setdefault(arm, {}).setdefault(split, {})[str(seed)] = [
-                    _episode(e) for e in eps]
-                if record is not None and not dry:  # the record grows with every evaluation
-                    _write_record(cfg, outcomes, data_hashes, out, record, command)
-
+            keep = _keeper(cfg, outcomes, data_hashes, out, record if not dry else None, command, seed)
             try:
                 train_pools(cfg, out, entry, seed, data, stages, have, want[seed])
                 evaluate_arms(cfg, out, entry, seed, stages, have, keep, want[seed])
@@ -271,6 +268,37 @@ def _run_entry(cfg: StudyConfig, entry: str, out: Path, stages: Stages, outcomes
                 print(f"[{cfg.name}] {entry} seed {seed}: not in the table ({e} has not finished)", flush=True)
         if {s: wanted(cfg, outcomes, entry, first, s, only=only) for s in cfg.seeds} == want:
             return
+
+
+def _keeper(cfg: StudyConfig, outcomes: dict, data_hashes: dict, out: Path, record: Path | None, command: str,
+            seed: int):
+    """``keep(label, arm, split, episodes)`` of one training seed: into ``outcomes`` and, with a
+    ``record``, into the record at once (the record grows with every evaluation)."""
+    def keep(label, arm, split, eps):
+        outcomes.setdefault(label, {}).setdefault(arm, {}).setdefault(split, {})[str(seed)] = [_episode(e) for e in eps]
+        if record is not None:
+            _write_record(cfg, outcomes, data_hashes, out, record, command)
+    return keep
+
+
+def _take_finished(cfg: StudyConfig, out: Path, outcomes: dict, data_hashes: dict, record: Path | None,
+                   command: str, dry: bool) -> None:
+    """Every wanted evaluation finished in ``out`` that ``outcomes`` lacks (the arms a run with
+    ``--arms`` left alone), taken as it is: nothing runs, so the tables are of whatever has finished."""
+    look = Stages(cfg.name, out / "timings.jsonl", dry=True)
+    for entry in cfg.tasks:
+        for task, _ in cfg.evaluated(entry):
+            data = out / "data" / cfg.env_id(task)
+            if (data / "manifest.json").exists():
+                data_hashes[task] = _same_data(data, data_hashes.get(task), record)
+        for seed in cfg.seeds:
+            keep = _keeper(cfg, outcomes, data_hashes, out, record if not dry else None, command, seed)
+            for label, arm, split in sorted(wanted(cfg, outcomes, entry, seed=seed)):
+                if str(seed) not in outcomes.get(label, {}).get(arm, {}).get(split, {}):
+                    try:
+                        evaluate_arms(cfg, out, entry, seed, look, keep=keep, want={(label, arm, split)})
+                    except NotFinished:
+                        pass
 
 
 def _episode(e: dict) -> dict:
