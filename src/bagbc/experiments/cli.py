@@ -72,18 +72,7 @@ def study(cfg: StudyCommand) -> Path:
         if only is not None and cfg.table_only:
             raise UserError("--arms chooses what a run starts; --table-only starts nothing")
         if cfg.plan:
-            from bagbc.experiments.runner import plan
-
-            def say(what: str, c: dict) -> None:
-                console.print(f"{what}: {c['members']} members to train ({c['train_hours']:.1f} h at "
-                              f"{c['member_minutes']:g} min each), {c['episodes']} episodes to evaluate "
-                              f"({c['eval_hours']:.1f} h at {c['episode_seconds']:g} s each): {c['hours']:.1f} h in all")
-
-            say(sc.name + (f" ({', '.join(cfg.arms)})" if only else ""), plan(sc, cfg.member_minutes,
-                                                                              cfg.episode_seconds, only=only))
-            if cfg.record is not None:
-                say("left", plan(sc, cfg.member_minutes, cfg.episode_seconds, record=cfg.record,
-                                 out=cfg.out or Path("studies") / sc.name, only=only))
+            _print_plan(cfg, sc, only)
             return target
         out = cfg.out or Path("studies") / sc.name
         rec = f" --record {cfg.record}" if cfg.record is not None else ""
@@ -112,6 +101,23 @@ def study(cfg: StudyCommand) -> Path:
                   f"[{p['ci95'][0]:+.3f}, {p['ci95'][1]:+.3f}]" if p else "primary endpoint: not finished yet")
     console.print(f"page -> {page}")
     return out
+
+
+def _print_plan(cfg: StudyCommand, sc, only) -> None:
+    """--plan: what the study (its --arms) costs, and with --record what is left of it."""
+    from bagbc.experiments.runner import plan
+    from bagbc.progress import console
+
+    def say(what: str, c: dict) -> None:
+        console.print(f"{what}: {c['members']} members to train ({c['train_hours']:.1f} h at "
+                      f"{c['member_minutes']:g} min each), {c['episodes']} episodes to evaluate "
+                      f"({c['eval_hours']:.1f} h at {c['episode_seconds']:g} s each): {c['hours']:.1f} h in all")
+
+    say(sc.name + (f" ({', '.join(cfg.arms)})" if only else ""),
+        plan(sc, cfg.member_minutes, cfg.episode_seconds, only=only))
+    if cfg.record is not None:
+        say("left", plan(sc, cfg.member_minutes, cfg.episode_seconds, record=cfg.record,
+                         out=cfg.out or Path("studies") / sc.name, only=only))
 
 
 def _record(folder: Path) -> dict:
