@@ -32,10 +32,9 @@ class StudyCommand:
     seed's episodes: those are taken from it as they are, and it is rewritten after each seed, so a
     study longer than one sitting accumulates there even when --out is lost in between."""
     arms: list[str] = field(default_factory=list)
-    """run: only these arms (a selection: its candidates) this time, with the pools
-    they are drawn from, e.g. --arms bagF1 bagF3 (drawn from a pool already trained: evaluations
-    only) to run the cheap parts first; the rest waits for a later run (default: every arm). --plan
-    then costs only them."""
+    """run: only these arms this time (a selection: its candidates), with their pools, e.g. --arms
+    bagF1 bagF3 (a pool already trained: evaluations only); the rest waits for a later run. --plan
+    then costs only them. Default: every arm."""
     table_only: bool = False
     """run: start nothing; tabulate the training seeds whose stages have all finished."""
     page: Path | None = None
