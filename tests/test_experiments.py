@@ -167,7 +167,33 @@ def test_a_study_refuses_bad_configs_and_another_study_in_its_folder(tiny_study,
     fails(lambda c: c.update(colour="red"), "unknown field")
     fails(lambda c: c["arms"][0].update(name=".."), "cannot name a folder")
     fails(lambda c: c["recipe"].update(steps=5), "another config", where=out)
+    fails(lambda c: c.update(tasks=["PushCube-v1"]), "has no object splits")  # its start states are split all
+    fails(lambda c: c["evaluation"].update(splits=["all"], episodes_per_object={"all": 2}), "has object splits")
+    fails(lambda c: c.update(tasks=["NoSuchTask-v1"]), "unknown task")
     assert not (tmp_path / "o").exists()
+
+
+def test_a_task_without_objects_runs_as_a_study_on_its_start_states(tmp_path):
+    """A ManiSkill3 task (PushCube: motion-planned demonstrations converted to the demo's control
+    mode) runs as a study: its episodes' start states are the units the tables resample."""
+    cfg = yaml.safe_load(TINY.read_text())
+    cfg.update(name="tiny-pushcube", tasks=["PushCube-v1"],
+               primary={"task": "PushCube-v1", "arm": "bag3", "reference": "single", "split": "all"})
+    cfg["data"].update(control_mode="pd_ee_delta_pos", frame="world")
+    cfg["evaluation"] = {"splits": ["all"], "episodes_per_object": {"all": 3}, "max_steps": 3}
+    path = tmp_path / "push.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    out = tmp_path / "push"
+    r = run_cli("study", "run", str(path), "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    manifest = json.loads((out / "data" / "PushCube-v1" / "manifest.json").read_text())
+    assert manifest["control_mode"] == "pd_ee_delta_pos"
+    study = json.loads((out / "study.json").read_text())
+    eps = study["episodes"]["PushCube-v1"]["single"]["all"]["0"]
+    assert [e["object"] for e in eps] == [f"start {e['seed']}" for e in eps] and len({e["seed"] for e in eps}) == 3
+    assert study["tasks"]["PushCube-v1"]["arms"]["bag3"]["all"]["objects"] == 3 and study["primary"]["value"] is not None
+    text = run_page(out, tmp_path)
+    assert "## PushCube-v1, start states" in text and "success per object" not in text
 
 
 def test_the_pages_answer_follows_the_paired_interval():

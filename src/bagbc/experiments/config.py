@@ -19,7 +19,8 @@ from pathlib import Path
 
 from bagbc.errors import UserError
 
-#: The procedural tasks by the short names studies use.
+#: The procedural tasks by the short names studies use (any other task with an expert, such as
+#: ManiSkill3's PushCube-v1, goes by its env id).
 TASKS = {"drawer": "BagbcOpenDrawer-v1", "door": "BagbcOpenDoor-v1",
          "chair": "BagbcPushChair-v1", "bucket": "BagbcMoveBucket-v1"}
 
@@ -42,6 +43,10 @@ class DataSpec:
     """Whose pose the 'centred' and 'tool' frames take (--obs.tool)."""
     rig: str = "task"
     """The cameras (--obs.rig): the task's own, or the mobile robot's panoramic three."""
+    control_mode: str | None = None
+    """The control mode the learners act in (bagbc convert --control-mode; None: the
+    demonstrations' own). PushCube's expert plans in joint positions; its learners act in
+    pd_ee_delta_pos, as the demo's."""
 
 
 @dataclass
@@ -129,7 +134,8 @@ class Evaluation:
     splits: list[str] = field(default_factory=lambda: ["train", "val", "test"])
     """Object splits evaluated (test: only in the final table; recipes are chosen on val)."""
     episodes_per_object: dict[str, int] = field(default_factory=lambda: {"train": 1, "val": 2, "test": 2})
-    """Episodes per object of each split: a split of K objects gets K x this many episodes."""
+    """Episodes per object of each split: a split of K objects gets K x this many episodes (split
+    all of a task without objects: this many start states)."""
     balanced: bool = True
     """Episode i of a split runs object i mod K (see bagbc eval --balanced)."""
     objects: dict[str, int] = field(default_factory=dict)
@@ -174,9 +180,10 @@ class StudyConfig:
     question: str
     """The question the study answers, in one sentence (the head of its results page)."""
     tasks: list[str]
-    """Short task names (drawer, door, chair, bucket); a join such as chair+bucket is one multi-task
-    learner (the super-convergence paper's task one-hot) on both tasks' demonstrations, evaluated on
-    each of them."""
+    """Short task names (drawer, door, chair, bucket), or the env id of another task with an expert
+    (PushCube-v1: evaluated on the start states of split "all"); a join such as chair+bucket is one
+    multi-task learner (the super-convergence paper's task one-hot) on both tasks' demonstrations,
+    evaluated on each of them."""
     seeds: list[int]
     """Training seeds; every pool trains one run per seed."""
     pools: list[Pool]
@@ -195,7 +202,7 @@ class StudyConfig:
     beside the primary endpoint, never instead of it."""
 
     def env_id(self, task: str) -> str:
-        return TASKS[task]
+        return TASKS.get(task, task)
 
     def evaluated(self, entry: str) -> list[tuple[str, str]]:
         """(task, label) for each task the learners of an entry of ``tasks`` are evaluated on: the
@@ -310,9 +317,7 @@ def check_study(cfg: StudyConfig) -> None:
     for entry in cfg.tasks:
         parts = entry.split("+")
         for t in parts:
-            if t not in TASKS:
-                raise UserError(f"study {cfg.name}: unknown task {t!r} in {entry!r} (known: {', '.join(TASKS)}, "
-                                "or a join of them such as chair+bucket)")
+            _check_task(cfg, t, entry)
         if len(set(parts)) != len(parts):
             raise UserError(f"study {cfg.name}: {entry!r} joins a task with itself")
     if len(set(cfg.tasks)) != len(cfg.tasks):
@@ -339,7 +344,7 @@ def check_study(cfg: StudyConfig) -> None:
             raise UserError(f"study {cfg.name}: arm {a.name}: dropout_samples needs 2 or more passes (0: off)")
     ev = cfg.evaluation
     for s in ev.splits:
-        if s not in ("train", "val", "test"):
+        if s not in ("train", "val", "test", "all"):  # all: a task without objects, its start states
             raise UserError(f"study {cfg.name}: unknown split {s!r}")
         if int(ev.episodes_per_object.get(s, 0)) < 1:
             raise UserError(f"study {cfg.name}: evaluation.episodes_per_object needs at least 1 for split {s}")
@@ -354,6 +359,24 @@ def check_study(cfg: StudyConfig) -> None:
             arm = next((a for a in cfg.arms if a.name == name), None)
             if arm is not None and arm.splits is not None and ep.split not in arm.splits:
                 raise UserError(f"study {cfg.name}: an endpoint compares arm {name} on {ep.split}, where it does not run")
+
+
+def _check_task(cfg: StudyConfig, task: str, entry: str) -> None:
+    """A known task with an expert, evaluated on splits it has: its object splits, or for a task
+    without them the start states of split "all"."""
+    has = True  # the procedural tasks have object splits
+    if task not in TASKS:
+        from bagbc.tasks import expert_env_ids, get_task
+
+        if task not in expert_env_ids():
+            raise UserError(f"study {cfg.name}: unknown task {task!r} in {entry!r} (known: {', '.join(TASKS)}, a "
+                            "join of them such as chair+bucket, or the env id of a task with an expert: bagbc collect --list)")
+        has = bool(get_task(task).splits)
+    wrong = [s for s in cfg.evaluation.splits if (s == "all") == has]
+    if wrong:
+        raise UserError(f"study {cfg.name}: {task} " + ("has object splits; evaluate it on them, not on 'all'"
+                        if has else "has no object splits: evaluate it on the start states of split 'all', "
+                        f"not on {', '.join(wrong)}"))
 
 
 def _check_selections(cfg: StudyConfig) -> None:

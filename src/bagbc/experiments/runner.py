@@ -65,8 +65,11 @@ def _obs(cfg: StudyConfig):
 def _same_conversion(data: Path, cfg: StudyConfig) -> None:
     from bagbc.sim.observe import obs_config
 
-    got, want = obs_config(json.loads((data / "manifest.json").read_text())["obs"]), _obs(cfg)
+    manifest = json.loads((data / "manifest.json").read_text())
+    got, want = obs_config(manifest["obs"]), _obs(cfg)
     differ = [k for k in ("points", "per_group", "frame", "tool", "shading", "rig") if getattr(got, k) != getattr(want, k)]
+    if cfg.data.control_mode is not None and manifest.get("control_mode") != cfg.data.control_mode:
+        differ.append("control_mode")
     if differ:
         raise UserError(f"{data} was converted otherwise than the study asks ({', '.join(differ)}); "
                         "give another output folder, or delete it")
@@ -77,13 +80,16 @@ def prepare_data(cfg: StudyConfig, out: Path, task: str, stages: Stages) -> Path
     from bagbc.collect.collect import CollectConfig, collect
     from bagbc.convert.convert import ConvertConfig, convert
 
+    from bagbc.tasks import get_task
+
     env = cfg.env_id(task)
     raw = out / "demos" / env / f"{env}.h5"
     data = out / "data" / env
+    split = "train" if get_task(env).splits else None  # a task without objects: its own start states
     stages(f"collect {env}", raw.exists(), lambda: collect(CollectConfig(
-        env=env, episodes=cfg.data.demos, out=raw.parent, split="train", action_noise=cfg.data.action_noise)))
+        env=env, episodes=cfg.data.demos, out=raw.parent, split=split, action_noise=cfg.data.action_noise)))
     stages(f"convert {env}", (data / "manifest.json").exists(), lambda: convert(ConvertConfig(
-        raw=raw, out=data, obs=_obs(cfg), overwrite=True)))
+        raw=raw, out=data, obs=_obs(cfg), control_mode=cfg.data.control_mode, overwrite=True)))
     _same_conversion(data, cfg)
     return data
 
@@ -275,7 +281,8 @@ def _keeper(cfg: StudyConfig, outcomes: dict, data_hashes: dict, out: Path, reco
     """``keep(label, arm, split, episodes)`` of one training seed: into ``outcomes`` and, with a
     ``record``, into the record at once (the record grows with every evaluation)."""
     def keep(label, arm, split, eps):
-        outcomes.setdefault(label, {}).setdefault(arm, {}).setdefault(split, {})[str(seed)] = [_episode(e) for e in eps]
+        outcomes.setdefault(label, {}).setdefault(arm, {}).setdefault(split, {})[str(seed)] = [
+            _episode(e, by_start=split == "all") for e in eps]
         if record is not None:
             _write_record(cfg, outcomes, data_hashes, out, record, command)
     return keep
@@ -301,12 +308,14 @@ def _take_finished(cfg: StudyConfig, out: Path, outcomes: dict, data_hashes: dic
                         pass
 
 
-def _episode(e: dict) -> dict:
-    """What a study keeps of an evaluated episode (bagbc.experiments.tables reads it)."""
+def _episode(e: dict, by_start: bool = False) -> dict:
+    """What a study keeps of an evaluated episode (bagbc.experiments.tables reads it). ``by_start``:
+    a task without objects, whose unit is the episode's start state (its seed) in the object's place."""
     from bagbc.evaluate.warning import spread_summary
 
     spread, mc = e.get("spread"), e.get("dropout_spread")
-    out = {"seed": e["seed"], "object": e["object"], "success": bool(e["success_once"]), "length": int(e["length"]),
+    unit = f"start {e['seed']}" if by_start else e["object"]
+    out = {"seed": e["seed"], "object": unit, "success": bool(e["success_once"]), "length": int(e["length"]),
            "spread": spread_summary(spread) if isinstance(spread, list) and spread else None}
     if isinstance(mc, list) and mc:
         out["dropout"] = spread_summary(mc)

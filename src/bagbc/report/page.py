@@ -123,7 +123,7 @@ def _task_tables(cfg: dict, task: str, t: dict, arms: dict, ref: str) -> list[st
         have = [a for a in t["arms"] if split in t["arms"][a]]
         if not have:
             continue
-        lines += [f"## {task}, {split} objects", "",
+        lines += [f"## {task}, " + ("start states" if split == "all" else f"{split} objects"), "",
                   "| arm | M | bootstrap | F | seeds | success | episodes won | Δ vs " + ref + " | McNemar (arm / ref, p) "
                   "| P(>) | paper or record |", "|---|---|---|---|---|---|---|---|---|---|---|"]
         for arm in have:
@@ -248,7 +248,7 @@ def _warning_table(task: str, t: dict, splits: list[str]) -> list[str]:
 def _objects_table(task: str, t: dict, splits: list[str]) -> list[str]:
     """Per-object success of every arm, one table per split (the object is the unit)."""
     out = []
-    for split in splits:
+    for split in (s for s in splits if s != "all"):  # a task without objects: its start states are the units
         arms = [a for a in t["arms"] if split in t["arms"][a]]
         if not arms:
             continue

@@ -1,0 +1,31 @@
+# PushCube (ManiSkill3's task, the demo's): the demo's two policies as a study. PushCube has no
+# objects to hold out; what a learner never saw is the start state (cube and goal placed by the
+# episode's seed), so the evaluation runs the same 100 start states, from seeds no demonstration
+# used, for every arm and training seed, and the tables resample start states, then training
+# seeds. The recipe is the demo's (150 motion-planned demonstrations converted to
+# pd_ee_delta_pos, cpu-small, 2000 steps at batch 64), the same for every arm.
+#   bagbc study run experiments/pushcube.yaml --plan
+#   bagbc study run experiments/pushcube.yaml --record results/pushcube
+#   bagbc study report results/pushcube --page docs/results/pushcube.md
+name: pushcube
+question: >-
+  On PushCube start states it never saw, does a bagged ensemble with feature diversity succeed
+  more often than one learner trained on the same 150 demonstrations?
+tasks: [PushCube-v1]
+seeds: [0, 1, 2, 3, 4]
+data: {demos: 150, control_mode: pd_ee_delta_pos, points: 512, per_group: 50, frame: world}
+recipe: {preset: cpu-small, steps: 2000, batch_size: 64, lr: 0.002}
+pools:
+  - {name: single, members: 1, bootstrap: false, feature_diversity: false}
+  - {name: bagF, members: 5, bootstrap: true, feature_diversity: true}
+arms:
+  - {name: single, pool: single, members: 1}
+  - {name: bagF1, pool: bagF, members: 1}
+  - {name: bagF3, pool: bagF, members: 3}
+  - {name: bagF5, pool: bagF, members: 5}
+primary: {task: PushCube-v1, arm: bagF5, reference: single, split: all}
+evaluation:
+  num_envs: 2
+  splits: [all]
+  episodes_per_object: {all: 100}
+  max_steps: 100
