@@ -79,7 +79,6 @@ def prepare_data(cfg: StudyConfig, out: Path, task: str, stages: Stages) -> Path
     """Collect (training objects) and convert one task's demonstrations; returns the dataset."""
     from bagbc.collect.collect import CollectConfig, collect
     from bagbc.convert.convert import ConvertConfig, convert
-
     from bagbc.tasks import get_task
 
     env = cfg.env_id(task)
