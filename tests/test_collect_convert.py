@@ -65,15 +65,24 @@ def test_stats_match_the_data(pick_dataset):
     np.testing.assert_allclose(ds.stats["state"]["max"], ds.frames("state").max(0), atol=1e-6)
 
 
-def test_random_access_without_loading(pick_dataset):
-    ds = Dataset(pick_dataset)
-    assert isinstance(ds.frames("state"), np.memmap)  # per-frame arrays are mapped, not read
-    idx = np.array([17, 3, 17, ds.num_frames - 1])
-    got = ds.read(idx)
+def test_random_access_in_memory_and_from_disk_agree(pick_dataset, monkeypatch):
+    from bagbc.data import dataset as module
+
+    held, disk = Dataset(pick_dataset), Dataset(pick_dataset, in_memory=False)
+    assert isinstance(held.frames("state"), np.memmap)  # per-frame arrays are mapped, not read
+    idx = np.array([17, 3, 17, held.num_frames - 1])
+    got, got_disk = held.read(idx), disk.read(idx)
+    assert held._points is not None and disk._points is None  # small: decompressed once, held
+    for k in got:
+        np.testing.assert_array_equal(got[k], got_disk[k])
     for j, i in enumerate(idx):
-        one = ds[int(i)]
+        one = disk[int(i)]
         np.testing.assert_array_equal(got["xyz"][j], one["xyz"])
         np.testing.assert_array_equal(got["state"][j], one["state"])
+    monkeypatch.setattr(module, "IN_MEMORY_BYTES", held.points_bytes - 1)  # past the budget: on disk
+    over = Dataset(pick_dataset)
+    np.testing.assert_array_equal(over.read(idx)["rgb"], got["rgb"])
+    assert over._points is None
     with h5py.File(pick_dataset / "data.h5") as f:
         assert f["frames/xyz"].chunks == (1, 1200, 3) and f["frames/xyz"].compression == "gzip"
 

@@ -86,6 +86,27 @@ def test_a_damaged_file_is_one_line_naming_it(made, tmp_path, kind, damage):
     assert "\n" not in msg and target.name in msg, msg
 
 
+@pytest.mark.parametrize("in_memory", [True, False])
+def test_a_damaged_chunk_of_points_is_one_line_naming_the_dataset(made, tmp_path, in_memory):
+    import h5py
+    import numpy as np
+
+    from bagbc.data import Dataset
+
+    data = tmp_path / "data"
+    shutil.copytree(made["data"], data)
+    with h5py.File(data / "data.h5", "r") as f:
+        chunk = f["frames/xyz"].id.get_chunk_info(0)  # frame 0's compressed points
+    with open(data / "data.h5", "r+b") as f:
+        f.seek(chunk.byte_offset)
+        f.write(b"\xff" * chunk.size)
+    ds = Dataset(data, verify=False, in_memory=in_memory)
+    with pytest.raises(UserError) as e:
+        ds.read(np.array([0]))
+    msg = str(e.value)
+    assert "\n" not in msg and "data.h5 is corrupt" in msg and "convert the dataset again" in msg, msg
+
+
 def test_a_full_disk_is_one_line_and_leaves_no_temporary(tmp_path, monkeypatch):
     import builtins
 

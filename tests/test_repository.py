@@ -126,3 +126,27 @@ def test_the_speed_page_regenerates_identically_from_its_record():
     record, page = ROOT / "results" / "speed" / "speed.json", ROOT / "docs" / "results" / "speed.md"
     assert record.exists() and page.exists(), "the speed record or its page is missing"
     assert speed_page.speed_page(json.loads(record.read_text())) == page.read_text(), f"{page} is not what {record} gives"
+
+
+def test_a_record_made_by_changed_code_says_so(tmp_path):
+    """provenance() names the commit, and marks it "+changes" when the package's code differs."""
+    import os
+    import sys
+
+    _tracked()
+    clone = tmp_path / "clone"
+    subprocess.run(["git", "clone", "-q", "--no-hardlinks", str(ROOT), str(clone)], check=True)
+    env = {**os.environ, "PYTHONPATH": str(clone / "src")}
+
+    def commit() -> str:
+        ask = "from bagbc.experiments.runner import provenance; print(provenance('x')['commit'])"
+        return subprocess.run([sys.executable, "-c", ask], env=env, capture_output=True, text=True,
+                              check=True).stdout.strip()
+
+    head = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=clone, capture_output=True,
+                          text=True).stdout.strip()
+    (clone / "results" / "speed" / "speed.json").write_text("{}")  # a record rewritten beside the code
+    assert commit() == head
+    with open(clone / "src" / "bagbc" / "stats.py", "a") as f:
+        f.write("\n# changed\n")
+    assert commit() == head + "+changes"

@@ -1,4 +1,4 @@
-"""Reading a bagbc dataset: random access without loading it into memory."""
+"""Reading a bagbc dataset: random access, its points held decompressed in memory when they fit."""
 
 from __future__ import annotations
 
@@ -9,6 +9,12 @@ import numpy as np
 
 from bagbc.errors import UserError
 from bagbc.files import read_object
+
+
+#: The largest decompressed point arrays (bytes) a Dataset holds in memory; above it each frame's
+#: points are decompressed when read. Decompressing a batch's frames one by one costs a training
+#: step about a third of its time on two cores (docs/results/speed.md, train_recipe).
+IN_MEMORY_BYTES = 2 * 2**30
 
 
 def _first_line(e: BaseException) -> str:
@@ -39,10 +45,12 @@ class Dataset:
     ``read(indices)`` returns a dict of numpy arrays for those frames: the observation's arrays
     (``obs_keys``), the action, episode, t and object. The file is opened lazily
     in each process (h5py handles do not survive a fork), the per-frame state/action arrays are
-    memory-mapped, and each frame's points decompress on their own.
+    memory-mapped, and the points are decompressed once, at the first read, when they fit in
+    ``IN_MEMORY_BYTES`` (``in_memory``: True or False to decide instead); otherwise each frame's
+    points decompress on their own when read.
     """
 
-    def __init__(self, path: str | Path, verify: bool = True):
+    def __init__(self, path: str | Path, verify: bool = True, in_memory: bool | None = None):
         from bagbc.data.format import FORMAT
 
         self.path = Path(path)
@@ -59,6 +67,8 @@ class Dataset:
         self._pid = None
         self._f = None
         self._mm: dict[str, np.ndarray] = {}
+        self._points: dict[str, np.ndarray] | None = None
+        self._in_memory = in_memory
         try:
             f = self._file()
             ep = f["episodes"]
@@ -219,7 +229,7 @@ class Dataset:
         if self._f is None or self._pid != os.getpid():
             self._f = h5py.File(self.path / "data.h5", "r")
             self._pid = os.getpid()
-            self._mm = {}
+            self._mm, self._points = {}, None
             for k in ("state", "action", "episode", "t", "object"):
                 ds = self._f["frames"][k]
                 offset = ds.id.get_offset()
@@ -234,6 +244,28 @@ class Dataset:
         self._file()
         return self._mm[key]
 
+    @property
+    def points_bytes(self) -> int:
+        """The size of the decompressed point arrays."""
+        from bagbc.data.format import point_keys
+
+        frames = self._file()["frames"]
+        return int(sum(frames[k].size * frames[k].dtype.itemsize for k in point_keys(self.obs_mode)))
+
+    def _points_in_memory(self) -> dict[str, np.ndarray] | None:
+        """The point arrays decompressed, read once per process, or None when they stay on disk."""
+        from bagbc.data.format import point_keys
+
+        f = self._file()
+        if self._points is None and (self._in_memory if self._in_memory is not None
+                                     else self.points_bytes <= IN_MEMORY_BYTES):
+            try:
+                self._points = {k: f["frames"][k][()] for k in point_keys(self.obs_mode)}
+            except OSError as e:
+                raise UserError(f"{self.path / 'data.h5'} is corrupt (its points cannot be read: "
+                                f"{_first_line(e)}); convert the dataset again") from None
+        return self._points
+
     def read(self, indices) -> dict[str, np.ndarray]:
         """Frames at ``indices`` (any order, repeats allowed), as a dict of numpy arrays."""
         idx = np.asarray(indices, dtype=np.int64).reshape(-1)
@@ -243,6 +275,9 @@ class Dataset:
 
         f = self._file()
         out = {k: self._mm[k][idx] for k in ("state", "action", "episode", "t", "object")}
+        held = self._points_in_memory()
+        if held is not None:
+            return {**out, **{k: v[idx] for k, v in held.items()}}
         uniq, inverse = np.unique(idx, return_inverse=True)
         for k in point_keys(self.obs_mode):
             ds = f["frames"][k]

@@ -451,14 +451,21 @@ def evaluate_arms(cfg: StudyConfig, out: Path, entry: str, seed: int, stages: St
 
 
 def provenance(command: str) -> dict:
-    """What made a record: the command, the commit, the machine, the date (UTC)."""
+    """What made a record: the command, the commit (with "+changes" when the package's code
+    differs from it), the machine, the date (UTC)."""
     import datetime
     import platform
     import subprocess
 
+    here = Path(__file__).resolve().parent.parent  # the package's code, not the records beside it
+
+    def git(*argv: str) -> str:
+        return subprocess.run(["git", *argv], capture_output=True, text=True, timeout=10, cwd=here).stdout.strip()
+
     try:
-        commit = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], capture_output=True, text=True,
-                                timeout=10, cwd=Path(__file__).parent).stdout.strip() or "unknown"
+        commit = git("rev-parse", "--short=12", "HEAD") or "unknown"
+        if commit != "unknown" and git("status", "--porcelain", "--untracked-files=no", "--", "."):
+            commit += "+changes"
     except (OSError, subprocess.SubprocessError):
         commit = "unknown"
     import torch
