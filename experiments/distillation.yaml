@@ -3,7 +3,8 @@
 # learner's cost. Is it as good as its teacher, and better than a learner of the expert's data
 # alone? Every arm on the same balanced episodes of validation and test cabinets. The single and
 # bagF pools are the bagging study's runs (same data, recipe and seeds), so only the students
-# train here: run experiments/bagging.yaml first.
+# train and are evaluated here (the single and bagF5 arms' evaluations are the bagging study's,
+# evaluation.reuse): run experiments/bagging.yaml first.
 #   bagbc study run experiments/distillation.yaml --plan
 name: distillation
 question: >-
@@ -26,3 +27,4 @@ evaluation:
   num_envs: 2
   splits: [val, test]
   episodes_per_object: {val: 1, test: 2}
+  reuse: [studies/bagging]

@@ -349,6 +349,42 @@ def test_a_study_grows_by_arms_and_endpoints_and_keeps_what_it_finished(tiny_stu
     assert r.returncode == 2 and "differing: arms" in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
+def test_a_study_of_another_studys_pools_takes_its_evaluations_of_the_same_weights(tiny_study, tmp_path):
+    out, _ = tiny_study
+    cfg = yaml.safe_load(TINY.read_text())
+    cfg["name"] = "tiny-reuse"
+    for pool in cfg["pools"]:
+        pool["trained"] = str(out / "runs" / "{task}" / (pool["name"] + "-s{seed}"))
+    cfg["arms"].append({"name": "bag1", "pool": "bag", "members": 1})  # not evaluated there
+    cfg["evaluation"]["reuse"] = [str(out)]
+    path = tmp_path / "reuse.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    r = run_cli("study", "run", str(path), "--out", str(tmp_path / "reuse"))
+    assert r.returncode == 0, r.stderr
+    log = r.stdout + r.stderr
+    ran = [line for line in log.splitlines() if line.endswith(" ...")]
+    evals = [line for line in ran if "] eval " in line]
+    assert evals and all("bag1" in line for line in evals), evals  # only the arm the other study lacks
+    assert "eval drawer bag3-s1 val: taken from" in log and "] train " not in " ".join(ran)
+    mine = json.loads((tmp_path / "reuse" / "study.json").read_text())["tasks"]["drawer"]["arms"]
+    theirs = json.loads((out / "study.json").read_text())["tasks"]["drawer"]["arms"]
+    assert mine["bag3"] == theirs["bag3"] and mine["single"] == theirs["single"]
+    copied = json.loads(next((tmp_path / "reuse/arms/drawer/bag3-s0/eval").glob("*/results.json")).read_text())
+    assert copied["taken_from"].startswith(str(out / "arms" / "drawer" / "bag3-s0"))
+    # other weights, other settings or other envs are not taken
+    from bagbc.evaluate.results import find_elsewhere, result_settings
+
+    name, want = copied["taken_from"].split("/")[-2], result_settings(copied)
+    assert find_elsewhere([out], name, want, copied["model_sha256"], copied["num_envs"])[0] == Path(copied["taken_from"])
+    assert find_elsewhere([out], name, want, "0" * 64, copied["num_envs"]) is None
+    assert find_elsewhere([out], name, {**want, "max_steps": 4}, copied["model_sha256"], copied["num_envs"]) is None
+    assert find_elsewhere([out], name, want, copied["model_sha256"], copied["num_envs"] + 1) is None
+    cfg["evaluation"]["reuse"] = [str(tmp_path / "nowhere")]
+    path.write_text(yaml.safe_dump(cfg))
+    r = run_cli("study", "run", str(path), "--out", str(tmp_path / "reuse"))
+    assert r.returncode == 2 and "evaluation.reuse:" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
 def run_page(out: Path, tmp: Path) -> str:
     r = run_cli("study", "report", str(out), "--page", str(tmp / "page.md"))
     assert r.returncode == 0, r.stderr

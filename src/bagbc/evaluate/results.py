@@ -120,6 +120,22 @@ class ResultStore:
         write_json_atomic(self.path, res)
 
 
+def find_elsewhere(folders, name: str, want: dict, model_hash: str, num_envs: int) -> tuple[Path, dict] | None:
+    """The first results.json under ``folders`` (at any depth, in an evaluation folder named
+    ``name``) that measured the weights hashing to ``model_hash`` with these settings (``want``) and
+    as many parallel envs, with its results; None when there is none."""
+    for folder in folders:
+        for path in sorted(Path(folder).glob(f"**/eval/{name}/results.json")):
+            try:
+                res = json.loads(path.read_text())
+            except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+                continue
+            if isinstance(res, dict) and res.get("model_sha256") == model_hash and res.get("num_envs") == num_envs \
+                    and result_settings(res) == want:
+                return path, res
+    return None
+
+
 def same_model(res: dict, here: str, path: Path, explicit_out: bool) -> bool:
     """Whether results measured the model whose weights hash to ``here``. Another model's results
     are refused under an explicit --out; in the model's own evaluation folder they are of an earlier

@@ -146,6 +146,10 @@ class Evaluation:
     """Parallel environments (worker processes) per evaluation, the same for every arm: on a 2-core
     CPU, 2 step about 1.25x faster than 1 (``python benchmarks/bench_eval.py``); the episodes are
     the same ones either way, their outcomes may differ by a step's rounding."""
+    reuse: list[str] = field(default_factory=list)
+    """Other studies' folders whose finished evaluations of the same weights, with the same
+    settings and envs, are taken instead of run again (e.g. a study of pools another study trained:
+    its arms of those pools are that study's arms)."""
 
 
 @dataclass
@@ -405,9 +409,12 @@ def _check_selections(cfg: StudyConfig) -> None:
 
 def grows(old: StudyConfig, new: StudyConfig) -> list[str]:
     """What keeps ``new`` from being ``old`` grown: it may add pools, arms, selections, secondary
-    endpoints and paper rows, and change nothing ``old`` declared ([]: it only grows). A grown study
-    keeps every finished stage and recorded outcome of the old one."""
+    endpoints and paper rows, and change nothing ``old`` declared but the studies its evaluations
+    are taken from ([]: it only grows). A grown study keeps every finished stage and recorded
+    outcome of the old one."""
     a, b = old.to_dict(), new.to_dict()
+    for d in (a, b):
+        d["evaluation"] = {k: v for k, v in d.get("evaluation", {}).items() if k != "reuse"}
     differ = [k for k in a if k not in ("pools", "arms", "selections", "secondary", "paper") and a[k] != b.get(k)]
     for k in ("pools", "arms", "selections", "secondary"):
         if b[k][:len(a[k])] != a[k]:

@@ -221,6 +221,10 @@ def run_study(cfg: StudyConfig, out: Path, dry: bool = False, command: str = "",
     stages = Stages(cfg.name, out / "timings.jsonl", dry=dry)
     with folder_lock(out, "bagbc study run"), \
             (folder_lock(Path(record), "bagbc study run --record") if record is not None else nullcontext()):
+        for folder in cfg.evaluation.reuse:
+            if not dry and not Path(folder).is_dir():
+                raise UserError(f"evaluation.reuse: {folder} is not a folder (another study's output folder, "
+                                "e.g. studies/bagging)")
         _check_config(cfg, out)  # under the lock: a second runner must not rewrite the config
         kept = _kept(cfg, record)
         outcomes, data_hashes = dict(kept.get("episodes", {})), dict(kept.get("data", {}))
@@ -253,7 +257,10 @@ def _run_entry(cfg: StudyConfig, entry: str, out: Path, stages: Stages, outcomes
         if not todo:
             return
         try:
-            needs_data = any(p.trained is None for p in cfg.pools)
+            arm_pool = {a.name: cfg.pool(a.pool) for a in cfg.arms}
+            pools = {arm_pool[arm].name for s in todo for _, arm, _ in want[s]}
+            pools |= {cfg.pool(p).distill_from for p in pools if cfg.pool(p).distill_from}
+            needs_data = any(cfg.pool(p).trained is None for p in pools)  # demonstrations to train on
             data = [prepare_data(cfg, out, task, stages) for task, _ in cfg.evaluated(entry)] \
                 if needs_data and not dry else None
         except NotFinished as e:
@@ -305,6 +312,24 @@ def _take_finished(cfg: StudyConfig, out: Path, outcomes: dict, data_hashes: dic
                         evaluate_arms(cfg, out, entry, seed, look, keep=keep, want={(label, arm, split)})
                     except NotFinished:
                         pass
+
+
+def _take_elsewhere(cfg: StudyConfig, ecfg, name: str) -> None:
+    """The evaluation ``ecfg`` copied into its arm's folder from a study of ``evaluation.reuse``
+    that measured the same weights alike, unless the arm has it already."""
+    from bagbc.evaluate.results import ResultStore, find_elsewhere, requested_settings
+    from bagbc.model.io import open_model
+
+    found = open_model(ecfg.model)
+    store = ResultStore.for_eval(ecfg, ecfg.env, found.eval_home)
+    want = requested_settings(ecfg, ecfg.env)
+    if store.reusable(want, found.sha256, ecfg.overwrite) is not None:
+        return
+    hit = find_elsewhere(cfg.evaluation.reuse, store.folder.name, want, found.sha256, ecfg.num_envs)
+    if hit is not None:
+        path, res = hit
+        write_json_atomic(store.path, {**res, "taken_from": str(path)})
+        print(f"[{cfg.name}] {name}: taken from {path}", flush=True)
 
 
 def _episode(e: dict, by_start: bool = False) -> dict:
@@ -443,6 +468,8 @@ def evaluate_arms(cfg: StudyConfig, out: Path, entry: str, seed: int, stages: St
                               episodes=k * int(ev.episodes_per_object[split]), balanced=ev.balanced, objects=n,
                               max_steps=ev.max_steps, num_envs=ev.num_envs, dropout_samples=arm.dropout_samples)
             name = f"eval {label} {folder.name} {split}"
+            if ev.reuse and not stages.dry:
+                _take_elsewhere(cfg, ecfg, name)
             res = evaluate_unless_done(ecfg, runner=lambda n, done, fn, name=name: stages(name, done, fn))
             got[label, arm.name, split] = res["episodes"]
             if keep is not None:
@@ -511,11 +538,12 @@ def load_record(out: Path) -> tuple[StudyConfig, dict]:
 
 
 #: The rates a plan is made at by default: a cpu-small member's 2500 x 128 steps and a cabinet
-#: episode in one env on a 2-core CPU (the cabinet study's timings.jsonl: 6.5-8.8 min a member,
-#: ~6.5 s an episode with lit cameras; unlit ones step 1.24x faster, ``bench_eval.py shading``).
+#: episode in one env on a 2-core CPU (a member: 320k samples at ~1240 samples/s, ``bench_train.py
+#: recipe``, and start-up; an episode: the cabinet study's timings.jsonl, ~6.5 s with lit cameras;
+#: unlit ones step 1.24x faster, ``bench_eval.py shading``).
 #: Two envs (``Evaluation.num_envs``) step 1.25x faster than one on that CPU (a 10-episode drawer
 #: evaluation, 52.8 vs 65.9 env steps/s); more do not help (the renderer uses both cores).
-PLAN_RATES = {"member_minutes": 7.0, "episode_seconds": 5.2, "two_envs_speedup": 1.25}
+PLAN_RATES = {"member_minutes": 4.5, "episode_seconds": 5.2, "two_envs_speedup": 1.25}
 
 
 def plan(cfg: StudyConfig, member_minutes: float, episode_seconds: float, record: Path | None = None,
