@@ -54,7 +54,7 @@ def study_page(study: dict) -> str:
     p = study.get("primary")
     ep = cfg["primary"]
     lines += ["## Primary endpoint (declared before the run)", "",
-              f"{ep['arm']} − {ep['reference']}, {ep['split']} objects of {ep['task']}: "
+              f"{ep['arm']} − {ep['reference']}, {_where(ep)}: "
               + (f"**{_diff(p)}** (seeds {p['seeds'][0]} vs {p['seeds'][1]})" if p else "not finished yet"), ""]
     if p:
         lines += [answer(p, ep) if len(p["seeds"][0]) >= len(cfg["seeds"]) else interim(p, cfg), ""]
@@ -86,7 +86,7 @@ def _secondary(eps: list[dict], cfg: dict) -> list[str]:
         return []
     lines = ["## Secondary endpoints (declared before they ran)", ""]
     for p in eps:
-        head = f"- {p['arm']} − {p['reference']}, {p['split']} objects of {p['task']}: "
+        head = f"- {p['arm']} − {p['reference']}, {_where(p)}: "
         if p.get("value") is None:
             lines.append(head + "not finished yet")
             continue
@@ -102,10 +102,18 @@ def interim(p: dict, cfg: dict) -> str:
             "seeds are in; the primary endpoint is answered when all of them are.")
 
 
+def _where(ep: dict) -> str:
+    """What an endpoint is measured on: a split's objects, or (split all of a task without
+    objects, such as ManiSkill3's) its start states."""
+    if ep["split"] == "all":
+        return f"start states of {ep['task']}"
+    return f"{ep['split']} objects of {ep['task']}"
+
+
 def answer(p: dict, ep: dict) -> str:
     """The primary endpoint in one sentence, read off its paired interval."""
     lo, hi = p["ci95"]
-    where = f"on the {ep['split']} objects of {ep['task']}"
+    where = f"on the {_where(ep)}"
     if lo > 0:
         verdict = f"{ep['arm']} succeeds more often than {ep['reference']} {where}: the interval excludes 0"
     elif hi < 0:
