@@ -278,7 +278,7 @@ def test_a_joined_task_trains_one_learner_on_both_and_a_student_learns_its_ensem
     assert evals == ["BagbcOpenDoor-v1", "BagbcOpenDrawer-v1"]  # one evaluation per task
     # the plan counts the join's training once and its evaluation on both tasks
     r = run_cli("study", "run", str(path), "--plan")
-    said = r.stdout + r.stderr  # 2 arms x 2 tasks x 3 objects
+    said = " ".join((r.stdout + r.stderr).split())  # 2 arms x 2 tasks x 3 objects; the console wraps its lines
     assert r.returncode == 0 and "3 members to train" in said and "12 episodes to evaluate" in said, said
     # a student of a student, or of a pool the study lacks, is refused before anything runs
     for teacher in ("student", "nope"):
