@@ -203,6 +203,13 @@ def wanted(cfg: StudyConfig, outcomes: dict, entry: str, first: bool = False, se
     return out
 
 
+def _pools_for(cfg: StudyConfig, evaluations) -> set[str]:
+    """The pools that these (label, arm, split) evaluations draw on, with their students' teachers."""
+    pool_of = {a.name: a.pool for a in cfg.arms}
+    pools = {pool_of[arm] for _, arm, _ in evaluations}
+    return pools | {cfg.pool(p).distill_from for p in pools if cfg.pool(p).distill_from}
+
+
 def run_study(cfg: StudyConfig, out: Path, dry: bool = False, command: str = "", record: Path | None = None,
               only: frozenset[str] | None = None) -> dict:
     """Run (or, with ``dry``, only tabulate what has finished) the study into ``out``; returns study.json.
@@ -257,9 +264,7 @@ def _run_entry(cfg: StudyConfig, entry: str, out: Path, stages: Stages, outcomes
         if not todo:
             return
         try:
-            arm_pool = {a.name: cfg.pool(a.pool) for a in cfg.arms}
-            pools = {arm_pool[arm].name for s in todo for _, arm, _ in want[s]}
-            pools |= {cfg.pool(p).distill_from for p in pools if cfg.pool(p).distill_from}
+            pools = _pools_for(cfg, {w for s in todo for w in want[s]})
             needs_data = any(cfg.pool(p).trained is None for p in pools)  # demonstrations to train on
             data = [prepare_data(cfg, out, task, stages) for task, _ in cfg.evaluated(entry)] \
                 if needs_data and not dry else None
@@ -569,8 +574,7 @@ def plan(cfg: StudyConfig, member_minutes: float, episode_seconds: float, record
         for seed in cfg.seeds:
             want = {(label, arm, split) for label, arm, split in wanted(cfg, {}, entry, seed=seed, win=winners, only=only)
                     if str(seed) not in outcomes.get(label, {}).get(arm, {}).get(split, {})}
-            pools = {pool_of[arm] for _, arm, _ in want}
-            pools |= {cfg.pool(p).distill_from for p in pools if cfg.pool(p).distill_from}
+            pools = _pools_for(cfg, want)
             trained = [cfg.pool(p) for p in pools if cfg.pool(p).trained is None
                        and not (out is not None and is_trained(pool_run(out, cfg.pool(p), entry, seed)))]
             members += sum(p.members for p in trained)
