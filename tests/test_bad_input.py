@@ -370,3 +370,17 @@ def test_every_help_reads_as_plain_text(capsys, monkeypatch):
         assert "usage: bagbc" in out, argv
         markup = re.findall(r"``[^`]*``|:(?:func|mod|class|meth|attr):`[^`]*`", out)
         assert not markup, (argv, markup)
+
+
+def test_help_joins_a_docstring_broken_across_source_lines(capsys, monkeypatch):
+    """A field's help is its docstring as running text: the source's line breaks (continuation lines
+    indented, as every attribute docstring's are) do not break the help's lines."""
+    from bagbc.cli import main, unwrap
+
+    monkeypatch.setenv("COLUMNS", "1000")  # so wide that the terminal never wraps a line
+    with pytest.raises(SystemExit):
+        main(["distill", "--help"])
+    out = capsys.readouterr().out
+    assert "its run.json), a checkpoint or a model folder" in out  # the teacher's docstring, lines 1-2
+    assert "the teacher's own training datasets). Other datasets" in out  # --data, lines 1-2
+    assert unwrap("one\n    two\n\n    - a\n    - b\n    c") == "one two\n\n- a\n- b c"

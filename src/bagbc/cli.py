@@ -61,11 +61,51 @@ def _sigterm_as_interrupt() -> None:
         signal.signal(signal.SIGTERM, stop)
 
 
+def unwrap(doc: str) -> str:
+    """A docstring as running text: its single line breaks joined, paragraphs and list items
+    ("- " lines) kept."""
+    import re
+
+    paragraphs = re.split(r"\n\s*\n", doc.strip())
+    out = []
+    for para in paragraphs:
+        lines = [line.strip() for line in para.splitlines()]
+        joined = [lines[0]]
+        for line in lines[1:]:
+            if line.startswith("- "):
+                joined.append(line)
+            else:
+                joined[-1] += " " + line
+        out.append("\n".join(joined))
+    return "\n\n".join(out)
+
+
+def _plain_field_help() -> None:
+    """Field help from docstrings as running text. tyro joins a docstring's single line breaks only
+    where the next line starts with a letter, and an attribute docstring's continuation lines start
+    with their indentation, so its help would break wherever the source does."""
+    try:
+        from tyro import _docstrings
+    except ImportError:  # another tyro: its help as it makes it
+        return
+    found = getattr(_docstrings, "get_field_docstring", None)
+    if found is None or getattr(found, "bagbc_unwraps", False):
+        return
+
+    def field_docstring(*args, **kwargs):
+        doc = found(*args, **kwargs)
+        return unwrap(doc) if isinstance(doc, str) else doc
+
+    field_docstring.bagbc_unwraps = True
+    _docstrings.get_field_docstring = field_docstring
+
+
 def main(argv: list[str] | None = None) -> int:
     import tyro
 
     argv = sys.argv[1:] if argv is None else argv
     _sigterm_as_interrupt()
+    _plain_field_help()
     cmds = _commands()
     if argv and argv[0] == "collect" and "--list" in argv:
         from bagbc.tasks import expert_env_ids
