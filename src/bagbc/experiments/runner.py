@@ -504,8 +504,20 @@ def provenance(command: str) -> dict:
 
     device = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
     return {"command": command or "bagbc study run", "commit": commit,
-            "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores, {device}",
+            "machine": f"{platform.machine()}{_cpu_model()}, {os.cpu_count()} CPU cores, {device}",
             "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d")}
+
+
+def _cpu_model() -> str:
+    """" (the CPU's model name)" from /proc/cpuinfo, "" where it does not say: stage times and
+    speeds differ between machines that share an architecture and a core count."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name") and ":" in line:
+                return f" ({line.split(':', 1)[1].strip()})"
+    except OSError:
+        pass
+    return ""
 
 
 def _old_provenance(out: Path) -> dict:
