@@ -9,7 +9,9 @@
 #   bagbc study report results/pushcube --page docs/results/pushcube.md
 # The student (bagbc distill of each seed's 5-member bagged pool into one learner, on the same
 # demonstrations and their perturbed frames) asks whether the ensemble's gain survives at one
-# learner's cost; its two endpoints were declared before any student trained.
+# learner's cost; its two endpoints were declared before any student trained. The deep ensemble
+# (5 members from independent initialisations, each on all the data: no bootstrap, no F) asks
+# whether the gain needs bagging at all; its endpoints too were declared before it trained.
 name: pushcube
 question: >-
   On PushCube start states it never saw, does a bagged ensemble with feature diversity succeed
@@ -22,16 +24,20 @@ pools:
   - {name: single, members: 1, bootstrap: false, feature_diversity: false}
   - {name: bagF, members: 5, bootstrap: true, feature_diversity: true}
   - {name: student, members: 1, bootstrap: false, feature_diversity: false, distill_from: bagF}
+  - {name: deep, members: 5, bootstrap: false, feature_diversity: false}
 arms:
   - {name: single, pool: single, members: 1}
   - {name: bagF1, pool: bagF, members: 1}
   - {name: bagF3, pool: bagF, members: 3}
   - {name: bagF5, pool: bagF, members: 5}
   - {name: student, pool: student, members: 1}
+  - {name: deep5, pool: deep, members: 5}
 primary: {task: PushCube-v1, arm: bagF5, reference: single, split: all}
 secondary:
   - {task: PushCube-v1, arm: student, reference: single, split: all}
   - {task: PushCube-v1, arm: student, reference: bagF5, split: all}
+  - {task: PushCube-v1, arm: deep5, reference: single, split: all}
+  - {task: PushCube-v1, arm: bagF5, reference: deep5, split: all}
 evaluation:
   num_envs: 2
   splits: [all]
