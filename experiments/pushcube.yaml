@@ -11,7 +11,10 @@
 # demonstrations and their perturbed frames) asks whether the ensemble's gain survives at one
 # learner's cost; its two endpoints were declared before any student trained. The deep ensemble
 # (5 members from independent initialisations, each on all the data: no bootstrap, no F) asks
-# whether the gain needs bagging at all; its endpoints too were declared before it trained.
+# whether the gain needs bagging at all; its endpoints too were declared before it trained. The
+# DAgger student (4 rounds of 20 episodes from training start states, rolled out by the teacher,
+# then by the student so far, every visited frame labelled by the teacher) asks whether the
+# student's loss is its drift off the demonstrations' states; declared before it trained.
 name: pushcube
 question: >-
   On PushCube start states it never saw, does a bagged ensemble with feature diversity succeed
@@ -25,6 +28,8 @@ pools:
   - {name: bagF, members: 5, bootstrap: true, feature_diversity: true}
   - {name: student, members: 1, bootstrap: false, feature_diversity: false, distill_from: bagF}
   - {name: deep, members: 5, bootstrap: false, feature_diversity: false}
+  - {name: student-dagger, members: 1, bootstrap: false, feature_diversity: false, distill_from: bagF,
+     dagger_episodes: 20, dagger_rounds: 4}
 arms:
   - {name: single, pool: single, members: 1}
   - {name: bagF1, pool: bagF, members: 1}
@@ -32,12 +37,15 @@ arms:
   - {name: bagF5, pool: bagF, members: 5}
   - {name: student, pool: student, members: 1}
   - {name: deep5, pool: deep, members: 5}
+  - {name: student-dagger, pool: student-dagger, members: 1}
 primary: {task: PushCube-v1, arm: bagF5, reference: single, split: all}
 secondary:
   - {task: PushCube-v1, arm: student, reference: single, split: all}
   - {task: PushCube-v1, arm: student, reference: bagF5, split: all}
   - {task: PushCube-v1, arm: deep5, reference: single, split: all}
   - {task: PushCube-v1, arm: bagF5, reference: deep5, split: all}
+  - {task: PushCube-v1, arm: student-dagger, reference: student, split: all}
+  - {task: PushCube-v1, arm: student-dagger, reference: bagF5, split: all}
 evaluation:
   num_envs: 2
   splits: [all]

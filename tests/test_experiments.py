@@ -268,6 +268,15 @@ def test_a_joined_task_trains_one_learner_on_both_and_a_student_learns_its_ensem
     student = json.loads((out / "runs/door+drawer/student-s0/run.json").read_text())["config"]
     assert Path(student["teacher"]) == (out / "runs/door+drawer/bag-s0/model").resolve()
     assert student["members"] == 1 and student["data"] == bag["data"]
+    from bagbc.experiments.config import study_from_dict
+    from bagbc.experiments.runner import student_config
+
+    dagger = json.loads(json.dumps(cfg))  # a student pool's DAgger reaches its distillation as declared
+    dagger["pools"][1].update(dagger_episodes=3, dagger_rounds=2)
+    sc = study_from_dict(dagger)
+    tc = student_config(sc, sc.pool("student"), out / "runs/door+drawer/bag-s0", [Path(d) for d in bag["data"]],
+                        tmp_path / "dagger-student", 0)
+    assert (tc.dagger_episodes, tc.dagger_rounds) == (3, 2)
     study = json.loads((out / "study.json").read_text())
     assert set(study["tasks"]) == {"door in door+drawer", "drawer in door+drawer"}
     for label, obj in (("door in door+drawer", "door-2000"), ("drawer in door+drawer", "drawer-2000")):
@@ -287,6 +296,12 @@ def test_a_joined_task_trains_one_learner_on_both_and_a_student_learns_its_ensem
         path.write_text(yaml.safe_dump(bad))
         r = run_cli("study", "run", str(path), "--out", str(tmp_path / "o"))
         assert r.returncode == 2 and "no student itself" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    for pool in ({"dagger_rounds": 2, "dagger_episodes": 0}, {"dagger_rounds": 0}):  # rounds without episodes
+        bad = json.loads(json.dumps(cfg))
+        bad["pools"][1].update(pool)
+        path.write_text(yaml.safe_dump(bad))
+        r = run_cli("study", "run", str(path), "--out", str(tmp_path / "o"))
+        assert r.returncode == 2 and "dagger_rounds must be >= 1" in r.stderr, r.stderr
     bad = json.loads(json.dumps(cfg))
     bad["tasks"] = ["drawer+drawer"]
     path.write_text(yaml.safe_dump(bad))

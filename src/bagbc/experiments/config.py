@@ -95,6 +95,9 @@ class Pool:
     their perturbed frames; the pool's other fields are the student's."""
     dagger_episodes: int = 0
     """Students only: DAgger episodes with the teacher per task (``bagbc distill --dagger-episodes``)."""
+    dagger_rounds: int = 1
+    """Students only: DAgger rounds, the later ones rolled out by the student trained so far
+    (``bagbc distill --dagger-rounds``)."""
 
 
 @dataclass
@@ -301,9 +304,9 @@ def _check_pools(cfg: StudyConfig, pools: dict) -> None:
         if p.members < 1:
             raise UserError(f"study {cfg.name}: pool {p.name} needs at least one member")
         if p.distill_from is None:
-            if p.dagger_episodes:
-                raise UserError(f"study {cfg.name}: pool {p.name} sets dagger_episodes but is no student "
-                                "(give distill_from)")
+            if p.dagger_episodes or p.dagger_rounds != 1:
+                raise UserError(f"study {cfg.name}: pool {p.name} sets dagger_episodes or dagger_rounds but is no "
+                                "student (give distill_from)")
             continue
         teacher = pools.get(p.distill_from)
         if teacher is None or teacher.distill_from is not None or p.trained is not None:
@@ -312,6 +315,9 @@ def _check_pools(cfg: StudyConfig, pools: dict) -> None:
                             "`trained` elsewhere)")
         if p.dagger_episodes < 0:
             raise UserError(f"study {cfg.name}: pool {p.name}: dagger_episodes must be >= 0")
+        if p.dagger_rounds < 1 or (p.dagger_rounds > 1 and not p.dagger_episodes):
+            raise UserError(f"study {cfg.name}: pool {p.name}: dagger_rounds must be >= 1, and more than 1 only "
+                            "with dagger_episodes")
 
 
 def check_study(cfg: StudyConfig) -> None:
