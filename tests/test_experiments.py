@@ -276,7 +276,7 @@ def test_a_joined_task_trains_one_learner_on_both_and_a_student_learns_its_ensem
     sc = study_from_dict(dagger)
     tc = student_config(sc, sc.pool("student"), out / "runs/door+drawer/bag-s0", [Path(d) for d in bag["data"]],
                         tmp_path / "dagger-student", 0)
-    assert (tc.dagger_episodes, tc.dagger_rounds) == (3, 2)
+    assert (tc.distill.dagger_episodes, tc.distill.dagger_rounds) == (3, 2)
     study = json.loads((out / "study.json").read_text())
     assert set(study["tasks"]) == {"door in door+drawer", "drawer in door+drawer"}
     for label, obj in (("door in door+drawer", "door-2000"), ("drawer in door+drawer", "drawer-2000")):
