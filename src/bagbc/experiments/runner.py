@@ -123,7 +123,8 @@ def student_config(cfg: StudyConfig, pool, teacher: Path, data: list[Path], run:
     dropout = pool.head_dropout if pool.head_dropout is not None else r.head_dropout
     dc = DistillConfig(teacher=teacher, out=run, data=list(data), members=pool.members, steps=steps,
                        batch_size=pool.batch_size or r.batch_size, lr=pool.lr or r.lr,
-                       dagger_episodes=pool.dagger_episodes, dagger_rounds=pool.dagger_rounds, seed=seed, log_every=max(1, min(100, steps)),
+                       dagger_episodes=pool.dagger_episodes, dagger_rounds=pool.dagger_rounds, seed=seed,
+                       log_every=max(1, min(100, steps)),
                        checkpoint_every=max(1, min(500, steps // 4 or 1)), overwrite=True,
                        model=ModelOverrides(head_dropout=dropout))
     return replace_fields(distilled(dc), bootstrap=pool.bootstrap, feature_diversity=pool.feature_diversity)
@@ -509,8 +510,8 @@ def provenance(command: str) -> dict:
 
 
 def _cpu_model() -> str:
-    """" (the CPU's model name)" from /proc/cpuinfo, "" where it does not say: stage times and
-    speeds differ between machines that share an architecture and a core count."""
+    """The CPU's model name from /proc/cpuinfo, as ' (NAME)', or '' where it does not say: stage
+    times and speeds differ between machines that share an architecture and a core count."""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name") and ":" in line:
