@@ -484,3 +484,35 @@ def test_a_selection_on_some_seeds_leaves_the_others_to_its_winner_and_the_plan_
     bad = StudyConfig(**{**cfg.__dict__, "selections": [Selection("best", ["a", "b"], seeds=[7])]})
     with pytest.raises(Exception, match="some of the study's"):
         check_study(bad)
+
+
+def test_the_plan_prices_each_pool_and_task_at_the_study_s_own_stage_times(tmp_path):
+    from bagbc.experiments.config import Arm, Endpoint, Evaluation, Pool, StudyConfig, check_study
+    from bagbc.experiments.runner import PLAN_RATES, measured_rates, plan
+
+    pools = [Pool("one", 1), Pool("five", 5, steps=1250)]
+    arms = [Arm("a", "one", 1), Arm("b", "five", 5)]
+    ev = Evaluation(splits=["val"], episodes_per_object={"val": 2}, objects={"val": 3}, num_envs=1)
+    cfg = StudyConfig(name="s", question="q", tasks=["drawer"], seeds=[0, 1], pools=pools, arms=arms,
+                      primary=Endpoint("drawer", "b", "a", split="val"), evaluation=ev)
+    check_study(cfg)
+    rows = [{"stage": "train drawer one-s0", "seconds": 600.0},  # 1 member at 2500 x 128: 10 min
+            {"stage": "train drawer five-s0", "seconds": 750.0},  # 5 members at half the steps: 5 min per 2500 x 128
+            {"stage": "eval drawer a-s0 val", "seconds": 60.0},  # 3 objects x 2 episodes
+            {"stage": "eval drawer b-s0 val", "seconds": 120.0},
+            {"stage": "assemble drawer b-s0", "seconds": 1.0}]
+    log, one = tmp_path / "timings.jsonl", tmp_path / "one.jsonl"
+    log.write_text("\n".join(json.dumps(r) for r in rows + rows[:1]) + "\nnot json\n")  # a repeated line counts once
+    one.write_text(json.dumps(rows[0]) + "\n")
+    rates = measured_rates(cfg, log)
+    assert rates["member_minutes"] == {"one": pytest.approx(10.0), "five": pytest.approx(5.0)}
+    assert rates["episode_seconds"] == {"drawer": pytest.approx(15.0)}  # 180 s over 12 episodes
+    # two seeds, each: one (1 x 10 min) and five (5 members x half the steps x 5 min); 12 episodes x 15 s
+    c = plan(cfg, logs=[log])
+    assert c["rates"] == "measured" and c["train_hours"] == pytest.approx(2 * (10 + 12.5) / 60)
+    assert c["eval_hours"] == pytest.approx(2 * 12 * 15 / 3600)
+    assert plan(cfg, 60.0, 1.0, logs=[log])["train_hours"] == pytest.approx(2 * (1 + 2.5))  # given rates win
+    d = plan(cfg, logs=[tmp_path / "none.jsonl"])
+    assert d["rates"] == "default" and d["eval_hours"] == pytest.approx(24 * PLAN_RATES["episode_seconds"] / 3600)
+    # a pool not timed yet is priced at the mean of the measured ones
+    assert plan(cfg, logs=[one])["train_hours"] == pytest.approx(2 * (10 + 2.5 * 10) / 60)

@@ -43,10 +43,13 @@ class StudyCommand:
     plan: bool = False
     """run: start nothing; print what the study costs (members, episodes, hours at the rates below)
     and, with --record, what is left of it (what the record lacks, less the runs --out has trained)."""
-    member_minutes: float = PLAN_RATES["member_minutes"]
-    """--plan: minutes to train one member (cpu-small, 2500 steps x 128, on 2 CPU cores)."""
-    episode_seconds: float = PLAN_RATES["episode_seconds"]
-    """--plan: seconds per evaluation episode (a cabinet episode on 2 CPU cores, one env)."""
+    member_minutes: float | None = None
+    """--plan: minutes to train one member at 2500 steps x 128 (scaled by each pool's steps x
+    batch). Default: measured from the study's own stage times (--record, --out) where they have
+    them, each pool its own, else 4.5 (cpu-small on 2 CPU cores)."""
+    episode_seconds: float | None = None
+    """--plan: seconds per evaluation episode in one env. Default: measured from the study's own
+    stage times where they have them, each task its own, else 5.2 (a cabinet episode on 2 CPU cores)."""
 
 
 def study(cfg: StudyCommand) -> Path:
@@ -108,15 +111,28 @@ def _print_plan(cfg: StudyCommand, sc, only) -> None:
     from bagbc.progress import console
 
     def say(what: str, c: dict) -> None:
-        console.print(f"{what}: {c['members']} members to train ({c['train_hours']:.1f} h at "
-                      f"{c['member_minutes']:g} min each), {c['episodes']} episodes to evaluate "
-                      f"({c['eval_hours']:.1f} h at {c['episode_seconds']:g} s each): {c['hours']:.1f} h in all")
+        console.print(f"{what}: {c['members']} members to train ({c['train_hours']:.1f} h), {c['episodes']} episodes "
+                      f"to evaluate ({c['eval_hours']:.1f} h): {c['hours']:.1f} h in all")
 
-    say(sc.name + (f" ({', '.join(cfg.arms)})" if only else ""),
-        plan(sc, cfg.member_minutes, cfg.episode_seconds, only=only))
+    out = cfg.out or Path("studies") / sc.name
+    logs = [Path(f) / "timings.jsonl" for f in (cfg.record, out) if f is not None]
+    whole = plan(sc, cfg.member_minutes, cfg.episode_seconds, only=only, logs=logs)
+    say(sc.name + (f" ({', '.join(cfg.arms)})" if only else ""), whole)
     if cfg.record is not None:
-        say("left", plan(sc, cfg.member_minutes, cfg.episode_seconds, record=cfg.record,
-                         out=cfg.out or Path("studies") / sc.name, only=only))
+        say("left", plan(sc, cfg.member_minutes, cfg.episode_seconds, record=cfg.record, out=out, only=only))
+    console.print("rates: " + _rates_line(cfg, whole))
+
+
+def _rates_line(cfg: StudyCommand, c: dict) -> str:
+    """Which rates a plan was made at: given, the study's own stage times, or the defaults."""
+    m, e = c["measured"]["member_minutes"], c["measured"]["episode_seconds"]
+    train = (f"{cfg.member_minutes:g} min a member (given)" if cfg.member_minutes is not None else
+             "a member at 2500 x 128 steps, measured (min): " + ", ".join(f"{p} {v:.1f}" for p, v in sorted(m.items())) if m else
+             f"{PLAN_RATES['member_minutes']:g} min a member (default; --member-minutes)")
+    evals = (f"{cfg.episode_seconds:g} s an episode (given)" if cfg.episode_seconds is not None else
+             "an episode, measured (s): " + ", ".join(f"{t} {v:.1f}" for t, v in sorted(e.items())) if e else
+             f"{PLAN_RATES['episode_seconds']:g} s an episode (default; --episode-seconds)")
+    return f"{train}; {evals}"
 
 
 def _record(folder: Path) -> dict:

@@ -532,18 +532,9 @@ def _timings(*paths: Path) -> dict:
     """Seconds per stage kind (collect, convert, train, assemble, eval), summed over the logs (a
     line in more than one counted once)."""
     total: dict[str, float] = {}
-    seen: set[str] = set()
-    for path in paths:
-        for line in (path.read_text().splitlines() if path.exists() else []):
-            if line in seen:
-                continue
-            seen.add(line)
-            try:
-                row = json.loads(line)
-            except json.JSONDecodeError:
-                continue
-            kind = row["stage"].split()[0]
-            total[kind] = total.get(kind, 0.0) + float(row["seconds"])
+    for row in _stage_rows(*paths):
+        kind = row["stage"].split()[0]
+        total[kind] = total.get(kind, 0.0) + float(row["seconds"])
     return total
 
 
@@ -564,24 +555,86 @@ def load_record(out: Path) -> tuple[StudyConfig, dict]:
 PLAN_RATES = {"member_minutes": 4.5, "episode_seconds": 5.2, "two_envs_speedup": 1.25}
 
 
-def plan(cfg: StudyConfig, member_minutes: float, episode_seconds: float, record: Path | None = None,
-         out: Path | None = None, only: frozenset[str] | None = None) -> dict:
+def _stage_rows(*paths: Path) -> list[dict]:
+    """The stage-time rows of timings logs (a line in more than one counted once)."""
+    rows, seen = [], set()
+    for path in paths:
+        for line in (path.read_text().splitlines() if path.exists() else []):
+            if line in seen:
+                continue
+            seen.add(line)
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue
+    return rows
+
+
+def measured_rates(cfg: StudyConfig, *logs: Path) -> dict:
+    """The rates the study's own stage times give: minutes per member at 2500 x 128 steps for each
+    pool that has trained (``train`` stages), and seconds per episode for each evaluated label, as
+    the study's evaluations ran them (``eval`` stages, its ``num_envs`` included)."""
+    from bagbc.tasks import get_task
+
+    r, ev = cfg.recipe, cfg.evaluation
+    pools = {p.name: p for p in cfg.pools}
+    tasks = {label: task for entry in cfg.tasks for task, label in cfg.evaluated(entry)}
+    train: dict[str, list[float]] = {}
+    evals: dict[str, list[float]] = {}
+    for row in _stage_rows(*logs):
+        kind, _, rest = str(row.get("stage", "")).partition(" ")
+        seconds = float(row.get("seconds", 0.0))
+        if kind == "train":
+            pool = pools.get(rest.rsplit(" ", 1)[-1].rsplit("-s", 1)[0])
+            if pool is not None and seconds > 0:
+                units = pool.members * (pool.steps or r.steps) * (pool.batch_size or r.batch_size) / (2500 * 128)
+                train.setdefault(pool.name, [0.0, 0.0])
+                train[pool.name][0] += seconds / 60
+                train[pool.name][1] += units
+        elif kind == "eval":
+            parts = rest.rsplit(" ", 2)
+            if len(parts) == 3 and parts[0] in tasks and parts[2] in ev.episodes_per_object and seconds > 0:
+                label, split = parts[0], parts[2]
+                k = ev.objects.get(split) or len(get_task(cfg.env_id(tasks[label])).objects(split)) or 1
+                evals.setdefault(label, [0.0, 0.0])
+                evals[label][0] += seconds
+                evals[label][1] += k * int(ev.episodes_per_object[split])
+    return {"member_minutes": {p: m / u for p, (m, u) in train.items() if u > 0},
+            "episode_seconds": {t: s / n for t, (s, n) in evals.items() if n > 0}}
+
+
+def plan(cfg: StudyConfig, member_minutes: float | None = None, episode_seconds: float | None = None,
+         record: Path | None = None, out: Path | None = None, only: frozenset[str] | None = None,
+         logs: list[Path] | None = None) -> dict:
     """What the study costs before it runs: members to train, episodes to evaluate, and the hours
-    they take at the given rates (a member's training at 2500 x 128 steps, scaled by each pool's
-    steps x batch; an episode's evaluation). A selection is costed at its costliest candidate
+    they take. Rates: ``member_minutes`` (a member's training at 2500 x 128 steps, scaled by each
+    pool's steps x batch) and ``episode_seconds`` where given; else the study's own stage times in
+    ``logs`` (default: the timings.jsonl of ``record`` and ``out``; :func:`measured_rates`), each
+    pool and task its own or the mean of the measured ones, else :data:`PLAN_RATES`. A selection is costed at its costliest candidate
     winning. With ``record`` (and ``out``, the working folder): only what is left, the evaluations
     the record lacks and the pools they need that ``out`` has not trained. ``only``: of these arms."""
     from bagbc.stages import is_trained
     from bagbc.tasks import get_task
 
     outcomes = _kept(cfg, record).get("episodes", {}) if record is not None else {}
+    if logs is None:
+        logs = [Path(f) / "timings.jsonl" for f in (record, out) if f is not None]
+    measured = measured_rates(cfg, *logs) if logs else {"member_minutes": {}, "episode_seconds": {}}
+    speedup = PLAN_RATES["two_envs_speedup"] if cfg.evaluation.num_envs >= 2 else 1.0
+
+    def rate(given, table: dict, key: str, default: float) -> float:
+        if given is not None:
+            return float(given)
+        if key in table:
+            return table[key]
+        return sum(table.values()) / len(table) if table else default
 
     r = cfg.recipe
     size = {p.name: (p.steps or r.steps) * (p.batch_size or r.batch_size) / (2500 * 128) for p in cfg.pools}
     pool_of = {a.name: a.pool for a in cfg.arms}
     winners = {s.name: max(s.candidates, key=lambda c: cfg.pool(pool_of[c]).members * size[pool_of[c]])
                for s in cfg.selections}
-    members, units, episodes = 0, 0.0, 0
+    members, train_min, eval_s, episodes = 0, 0.0, 0.0, 0
     for entry in cfg.tasks:
         tasks = dict((label, task) for task, label in cfg.evaluated(entry))
         for seed in cfg.seeds:
@@ -591,13 +644,16 @@ def plan(cfg: StudyConfig, member_minutes: float, episode_seconds: float, record
             trained = [cfg.pool(p) for p in pools if cfg.pool(p).trained is None
                        and not (out is not None and is_trained(pool_run(out, cfg.pool(p), entry, seed)))]
             members += sum(p.members for p in trained)
-            units += sum(p.members * size[p.name] for p in trained)
+            train_min += sum(p.members * size[p.name] * rate(member_minutes, measured["member_minutes"], p.name,
+                                                              PLAN_RATES["member_minutes"]) for p in trained)
             for label, _, split in want:
                 task = tasks[label]
                 k = cfg.evaluation.objects.get(split) or len(get_task(cfg.env_id(task)).objects(split)) or 1
-                episodes += k * int(cfg.evaluation.episodes_per_object[split])
-    speedup = PLAN_RATES["two_envs_speedup"] if cfg.evaluation.num_envs >= 2 else 1.0
-    train_h, eval_h = units * member_minutes / 60, episodes * episode_seconds / 3600 / speedup
-    return {"members": members, "episodes": episodes, "train_hours": train_h, "eval_hours": eval_h,
-            "hours": train_h + eval_h, "member_minutes": member_minutes, "episode_seconds": episode_seconds,
-            "envs_speedup": speedup}
+                n = k * int(cfg.evaluation.episodes_per_object[split])
+                episodes += n
+                given = None if episode_seconds is None else episode_seconds / speedup
+                eval_s += n * rate(given, measured["episode_seconds"], label, PLAN_RATES["episode_seconds"] / speedup)
+    how = ("given" if member_minutes is not None and episode_seconds is not None else
+           "measured" if measured["member_minutes"] or measured["episode_seconds"] else "default")
+    return {"members": members, "episodes": episodes, "train_hours": train_min / 60, "eval_hours": eval_s / 3600,
+            "hours": train_min / 60 + eval_s / 3600, "rates": how, "measured": measured, "envs_speedup": speedup}
