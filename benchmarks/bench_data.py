@@ -21,10 +21,12 @@ EPISODES = int(os.environ.get("BENCH_EPISODES", "10"))
 BEFORE_FREEZE = "a43ba38^"
 
 
-def action_convert(episodes: int = 8, rounds: int = 2) -> None:
+def action_convert(episodes: int = 50, rounds: int = 2) -> None:
     """Frames/s of ``bagbc convert --control-mode pd_ee_delta_pos`` (the demo's conversion) of the
     same PushCube demonstrations by ``BEFORE_FREEZE`` and by this code, one process each,
-    interleaved ``rounds`` times, best of each; and whether both wrote the same frames."""
+    interleaved ``rounds`` times, best of each; and whether both wrote the same frames. Fifty
+    episodes by default, so that a process's start-up does not set the figure (it does not in a
+    study's or the demo's conversion of 150)."""
     from bagbc.data import Dataset
 
     work = OUT / "action-convert"
@@ -32,7 +34,7 @@ def action_convert(episodes: int = 8, rounds: int = 2) -> None:
     if old is None:
         return
     new = SRC
-    raw = work / "demos" / "PushCube-v1.h5"
+    raw = work / f"demos-{episodes}" / "PushCube-v1.h5"
     if not raw.exists():
         bagbc_at(new, "collect", "--env", "PushCube-v1", "--episodes", str(episodes), "--out", str(raw.parent))
     frames = sum(e["elapsed_steps"] for e in json.loads(raw.with_suffix(".json").read_text())["episodes"])

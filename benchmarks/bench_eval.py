@@ -5,7 +5,8 @@ Also ``Policy.act`` latency for one raw observation (``python benchmarks/bench_e
 and ``bagbc eval``'s steps/s before and after it moved onto the Policy object
 (``python benchmarks/bench_eval.py policy_path``). A cabinet env's reset with the start-up objects
 frozen out of garbage collection or not (``reset``). A drawer evaluation by the code before the
-speed work and by this code (``cabinet_eval``)."""
+speed work and by this code (``cabinet_eval``). Where an evaluation step's time goes, part by part
+(``step_profile``)."""
 
 from __future__ import annotations
 
@@ -106,8 +107,6 @@ def cabinet_eval(episodes: int = 6, rounds: int = 2) -> None:
     observation (the code's own gain: the success counts must be equal); and this code as a study
     evaluates now, the same model relabelled unlit in two envs (the whole gain; the observation
     changed, so its successes are not compared). Interleaved ``rounds`` times, best of each."""
-    import shutil
-
     if not CABINET_MODEL.exists():
         print(f"cabinet_eval: skipped (no {CABINET_MODEL})")
         return
@@ -116,14 +115,8 @@ def cabinet_eval(episodes: int = 6, rounds: int = 2) -> None:
         return
     new = SRC
     work = OUT / "cabinet-eval"
-    lit, unlit = work / "lit" / "model", work / "unlit" / "model"
-    for folder, shading in ((lit, "lit"), (unlit, "unlit")):
-        shutil.rmtree(folder.parent, ignore_errors=True)
-        shutil.copytree(CABINET_MODEL, folder)
-        if shading == "unlit":  # data without the field reads as lit, which the old code knows too
-            meta = json.loads((folder / "model.json").read_text())
-            meta["obs"]["shading"] = shading
-            (folder / "model.json").write_text(json.dumps(meta))
+    lit = _model_copy(CABINET_MODEL, work / "lit" / "model")
+    unlit = _model_copy(CABINET_MODEL, work / "unlit" / "model", "unlit")
     arms = {"before": (old, lit, 1), "after_same_obs": (new, lit, 1), "after_as_studies": (new, unlit, 2)}
     best = {k: 0.0 for k in arms}
     success = {}
@@ -268,6 +261,114 @@ def shading(envs=("BagbcOpenDrawer-v1", "BagbcOpenDoor-v1")) -> None:
                points_max_mm=float(dist_mm.max()), points_mean_mm=float(dist_mm.mean()))
 
 
+def _model_copy(model: Path, folder: Path, shading: str | None = None) -> Path:
+    """A copy of a shipped model, relabelled to ``shading`` ("unlit": the cameras studies evaluate
+    with now; a model without the field reads as lit, which the old code knows too)."""
+    import shutil
+
+    shutil.rmtree(folder, ignore_errors=True)
+    shutil.copytree(model, folder)
+    if shading is not None:
+        meta = json.loads((folder / "model.json").read_text())
+        meta["obs"]["shading"] = shading
+        (folder / "model.json").write_text(json.dumps(meta))
+    return folder
+
+
+def step_profile(episodes: int = 2, max_steps: int | None = None) -> None:
+    """Where an evaluation step's time goes, for one shipped drawer and one door policy, single and
+    3-member, acting through ``Policy`` as ``bagbc eval`` does (one env, validation cabinets,
+    unlit cameras as studies evaluate): per step, physics (``scene.step``), rendering (scene
+    update, camera capture, the wait for the pictures and reading them back; ``render_submit``:
+    the update and capture alone), ManiSkill3's point-cloud assembly,
+    the env's other work (controller, evaluation, reward, state), bagbc's observation
+    (masks, quotas, downsampling), the policy's forward, and the loop's own Python. Resets apart.
+    ``max_steps``: an episode's limit (default: the policy's own, as ``bagbc eval``)."""
+    import mani_skill.envs.sapien_env as sapien_env
+    import torch
+
+    from bagbc.policy import Policy
+
+    root = Path(__file__).resolve().parent.parent / "results" / "cabinets" / "runs"
+    parts = ["physics", "render", "to_pointcloud", "env_other", "observe", "forward", "loop"]
+    for task, env_id in (("drawer", "BagbcOpenDrawer-v1"), ("door", "BagbcOpenDoor-v1")):
+        for learner in ("single", "ensemble3"):
+            model = root / task / f"{learner}-s0" / "model"
+            if not model.exists():
+                print(f"step_profile: skipped (no {model})")
+                return
+            policy = Policy.load(_model_copy(model, OUT / "step-profile" / f"{task}-{learner}" / "model", "unlit"), device="cpu")
+            env = policy.make_env(split="val", max_steps=max_steps)
+            base = env.unwrapped
+            acc = {k: 0.0 for k in ["step", "act", "update", "capture", *parts]}
+
+            def timed(obj, name, key):
+                f = getattr(obj, name)
+
+                def wrapped(*a, **k):
+                    t0 = time.perf_counter()
+                    try:
+                        return f(*a, **k)
+                    finally:
+                        acc[key] += time.perf_counter() - t0
+                setattr(obj, name, wrapped)
+                return f
+
+            scene_cls = type(base.scene)  # a cabinet's reset builds a new scene: its class is timed
+            originals = {name: (name in vars(scene_cls), timed(scene_cls, name, key))
+                         for name, key in (("step", "physics"), ("update_render", "update"))}
+            timed(base, "capture_sensor_data", "capture")
+            timed(base, "_get_obs_sensor_data", "render")
+            timed(policy, "observe", "observe")
+            timed(policy, "act_frames", "forward")
+            to_pc = sapien_env.sensor_data_to_pointcloud
+
+            def pointcloud(*a, **k):
+                t0 = time.perf_counter()
+                try:
+                    return to_pc(*a, **k)
+                finally:
+                    acc["to_pointcloud"] += time.perf_counter() - t0
+            steps, resets, loop_s = 0, 0.0, 0.0
+            sapien_env.sensor_data_to_pointcloud = pointcloud
+            try:
+                for ep in range(episodes):
+                    before = dict(acc)  # a reset's own physics and rendering are not a step's
+                    t0 = time.perf_counter()
+                    obs, _ = env.reset(seed=2000 + ep)
+                    policy.reset(obs, seed=2000 + ep)
+                    resets += time.perf_counter() - t0
+                    if ep == 0:
+                        with torch.inference_mode():
+                            policy.act(obs)  # the first forward's one-off allocations are not a step's
+                    acc.update(before)
+                    t_loop = time.perf_counter()
+                    with torch.inference_mode():
+                        done = False
+                        while not done:
+                            t0 = time.perf_counter()
+                            action = policy.act(obs)
+                            acc["act"] += time.perf_counter() - t0
+                            t0 = time.perf_counter()
+                            obs, _, term, trunc, _ = env.step(action)
+                            acc["step"] += time.perf_counter() - t0
+                            steps += 1
+                            done = bool((term | trunc).any())
+                    loop_s += time.perf_counter() - t_loop
+            finally:
+                sapien_env.sensor_data_to_pointcloud = to_pc
+                for name, (own, f) in originals.items():
+                    setattr(scene_cls, name, f) if own else delattr(scene_cls, name)
+                env.close()
+            acc["env_other"] = acc["step"] - acc["physics"] - acc["render"] - acc["to_pointcloud"]
+            acc["loop"] = loop_s - acc["step"] - acc["act"]
+            ms = {f"{k}_ms": 1e3 * acc[k] / steps for k in parts}
+            report(f"step_profile {env_id} {learner} val episodes={episodes} steps={steps}", **ms,
+                   render_submit_ms=1e3 * (acc["update"] + acc["capture"]) / steps, step_ms=1e3 * loop_s / steps,
+                   reset_s=resets / episodes,
+                   render_share=acc["render"] / loop_s)
+
+
 def main() -> None:
     os.environ["BAGBC_PROGRESS"] = "0"
     import gymnasium as gym
@@ -326,6 +427,7 @@ def main() -> None:
     reset()
     cabinet_eval()
     shading()
+    step_profile()
 
 
 if __name__ == "__main__":
@@ -334,7 +436,8 @@ if __name__ == "__main__":
     if len(sys.argv) == 4 and sys.argv[1] == "_shading_child":  # one of shading()'s fresh processes
         _shading_child(sys.argv[2], sys.argv[3])
         sys.exit(0)
-    part = bench_args(__doc__, ["policy_latency", "policy_path", "env_restart", "reset", "cabinet_eval", "shading"]).part
+    part = bench_args(__doc__, ["policy_latency", "policy_path", "env_restart", "reset", "cabinet_eval", "shading",
+                                "step_profile"]).part
     if part == "shading":
         shading()
     elif part == "policy_latency":
@@ -348,5 +451,8 @@ if __name__ == "__main__":
         reset()
     elif part == "cabinet_eval":
         cabinet_eval()
+    elif part == "step_profile":
+        os.environ["BAGBC_PROGRESS"] = "0"
+        step_profile()
     else:
         main()
