@@ -19,7 +19,7 @@ from bagbc.errors import UserError
 @dataclass
 class DemoConfig:
     """Run the whole flow end to end on the default task (PushCube: collect, convert, train a single
-    learner and a 3-member ensemble, evaluate both), sized for a 2-core CPU: about 20-25 minutes."""
+    learner and a 3-member ensemble, evaluate both), sized for a 2-core CPU: about 15 minutes."""
 
     env: str = "PushCube-v1"
     """Task (an env id with an expert)."""
