@@ -656,4 +656,5 @@ def plan(cfg: StudyConfig, member_minutes: float | None = None, episode_seconds:
     how = ("given" if member_minutes is not None and episode_seconds is not None else
            "measured" if measured["member_minutes"] or measured["episode_seconds"] else "default")
     return {"members": members, "episodes": episodes, "train_hours": train_min / 60, "eval_hours": eval_s / 3600,
-            "hours": train_min / 60 + eval_s / 3600, "rates": how, "measured": measured, "envs_speedup": speedup}
+            "hours": train_min / 60 + eval_s / 3600, "rates": how, "measured": measured, "envs_speedup": speedup,
+            "member_minutes": member_minutes, "episode_seconds": episode_seconds}

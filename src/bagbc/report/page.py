@@ -68,10 +68,11 @@ def study_page(study: dict) -> str:
     if pl:
         lines += ["## Cost", "",
                   f"{pl['members']} members to train and {pl['episodes']} episodes to evaluate: about "
-                  f"{pl['hours']:.1f} hours on a 2-core CPU ({pl['member_minutes']:g} min a member, "
-                  f"{pl['episode_seconds']:g} s an episode in one env"
-                  + (f", {pl['envs_speedup']:g}x faster in two" if pl.get("envs_speedup", 1) != 1 else "")
-                  + "; `bagbc study run CONFIG --plan`).", ""]
+                  f"{pl['hours']:.1f} hours on a 2-core CPU ("
+                  + (f"{pl['member_minutes']:g} min a member, {pl['episode_seconds']:g} s an episode in one env"
+                     + (f", {pl['envs_speedup']:g}x faster in two" if pl.get("envs_speedup", 1) != 1 else "") + "; "
+                     if pl.get("member_minutes") is not None and pl.get("episode_seconds") is not None else "")
+                  + "`bagbc study run CONFIG --plan`).", ""]
     tm = study.get("timings_seconds", {})
     if tm:
         lines += ["## Stage times (this machine, summed over the study's sittings)", "",
