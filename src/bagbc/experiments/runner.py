@@ -555,6 +555,21 @@ def load_record(out: Path) -> tuple[StudyConfig, dict]:
 PLAN_RATES = {"member_minutes": 4.5, "episode_seconds": 5.2, "two_envs_speedup": 1.25}
 
 
+def _member_units(cfg: StudyConfig, pool) -> float:
+    """A member of ``pool`` in members at the plan's unit of training, 2500 steps x 128."""
+    r = cfg.recipe
+    return (pool.steps or r.steps) * (pool.batch_size or r.batch_size) / (2500 * 128)
+
+
+def _split_episodes(cfg: StudyConfig, task: str, split: str) -> int:
+    """Episodes of one evaluation of ``task`` on ``split``: its objects (or 1) x episodes per object."""
+    from bagbc.tasks import get_task
+
+    ev = cfg.evaluation
+    k = ev.objects.get(split) or len(get_task(cfg.env_id(task)).objects(split)) or 1
+    return k * int(ev.episodes_per_object[split])
+
+
 def _stage_rows(*paths: Path) -> list[dict]:
     """The stage-time rows of timings logs (a line in more than one counted once)."""
     rows, seen = [], set()
@@ -574,9 +589,7 @@ def measured_rates(cfg: StudyConfig, *logs: Path) -> dict:
     """The rates the study's own stage times give: minutes per member at 2500 x 128 steps for each
     pool that has trained (``train`` stages), and seconds per episode for each evaluated label, as
     the study's evaluations ran them (``eval`` stages, its ``num_envs`` included)."""
-    from bagbc.tasks import get_task
-
-    r, ev = cfg.recipe, cfg.evaluation
+    ev = cfg.evaluation
     pools = {p.name: p for p in cfg.pools}
     tasks = {label: task for entry in cfg.tasks for task, label in cfg.evaluated(entry)}
     train: dict[str, list[float]] = {}
@@ -587,18 +600,16 @@ def measured_rates(cfg: StudyConfig, *logs: Path) -> dict:
         if kind == "train":
             pool = pools.get(rest.rsplit(" ", 1)[-1].rsplit("-s", 1)[0])
             if pool is not None and seconds > 0:
-                units = pool.members * (pool.steps or r.steps) * (pool.batch_size or r.batch_size) / (2500 * 128)
                 train.setdefault(pool.name, [0.0, 0.0])
                 train[pool.name][0] += seconds / 60
-                train[pool.name][1] += units
+                train[pool.name][1] += pool.members * _member_units(cfg, pool)
         elif kind == "eval":
             parts = rest.rsplit(" ", 2)
             if len(parts) == 3 and parts[0] in tasks and parts[2] in ev.episodes_per_object and seconds > 0:
                 label, split = parts[0], parts[2]
-                k = ev.objects.get(split) or len(get_task(cfg.env_id(tasks[label])).objects(split)) or 1
                 evals.setdefault(label, [0.0, 0.0])
                 evals[label][0] += seconds
-                evals[label][1] += k * int(ev.episodes_per_object[split])
+                evals[label][1] += _split_episodes(cfg, tasks[label], split)
     return {"member_minutes": {p: m / u for p, (m, u) in train.items() if u > 0},
             "episode_seconds": {t: s / n for t, (s, n) in evals.items() if n > 0}}
 
@@ -610,11 +621,10 @@ def plan(cfg: StudyConfig, member_minutes: float | None = None, episode_seconds:
     they take. Rates: ``member_minutes`` (a member's training at 2500 x 128 steps, scaled by each
     pool's steps x batch) and ``episode_seconds`` where given; else the study's own stage times in
     ``logs`` (default: the timings.jsonl of ``record`` and ``out``; :func:`measured_rates`), each
-    pool and task its own or the mean of the measured ones, else :data:`PLAN_RATES`. A selection is costed at its costliest candidate
-    winning. With ``record`` (and ``out``, the working folder): only what is left, the evaluations
+    pool and task its own or the mean of the measured ones, else :data:`PLAN_RATES`. A selection
+    is costed at its costliest candidate winning. With ``record`` (and ``out``, the working folder): only what is left, the evaluations
     the record lacks and the pools they need that ``out`` has not trained. ``only``: of these arms."""
     from bagbc.stages import is_trained
-    from bagbc.tasks import get_task
 
     outcomes = _kept(cfg, record).get("episodes", {}) if record is not None else {}
     if logs is None:
@@ -629,8 +639,7 @@ def plan(cfg: StudyConfig, member_minutes: float | None = None, episode_seconds:
             return table[key]
         return sum(table.values()) / len(table) if table else default
 
-    r = cfg.recipe
-    size = {p.name: (p.steps or r.steps) * (p.batch_size or r.batch_size) / (2500 * 128) for p in cfg.pools}
+    size = {p.name: _member_units(cfg, p) for p in cfg.pools}
     pool_of = {a.name: a.pool for a in cfg.arms}
     winners = {s.name: max(s.candidates, key=lambda c: cfg.pool(pool_of[c]).members * size[pool_of[c]])
                for s in cfg.selections}
@@ -648,8 +657,7 @@ def plan(cfg: StudyConfig, member_minutes: float | None = None, episode_seconds:
                                                               PLAN_RATES["member_minutes"]) for p in trained)
             for label, _, split in want:
                 task = tasks[label]
-                k = cfg.evaluation.objects.get(split) or len(get_task(cfg.env_id(task)).objects(split)) or 1
-                n = k * int(cfg.evaluation.episodes_per_object[split])
+                n = _split_episodes(cfg, task, split)
                 episodes += n
                 given = None if episode_seconds is None else episode_seconds / speedup
                 eval_s += n * rate(given, measured["episode_seconds"], label, PLAN_RATES["episode_seconds"] / speedup)
