@@ -384,3 +384,18 @@ def test_help_joins_a_docstring_broken_across_source_lines(capsys, monkeypatch):
     assert "its run.json), a checkpoint or a model folder" in out  # the teacher's docstring, lines 1-2
     assert "the teacher's own training datasets). Other datasets" in out  # --data, lines 1-2
     assert unwrap("one\n    two\n\n    - a\n    - b\n    c") == "one two\n\n- a\n- b c"
+
+
+def test_help_gives_no_default_hint_where_the_help_says_the_default(capsys, monkeypatch):
+    """An option whose help says what its default means shows no "(default: None)" after it; an
+    option whose help does not keeps tyro's hint."""
+    from bagbc.cli import main
+
+    monkeypatch.setenv("COLUMNS", "1000")
+    with pytest.raises(SystemExit):
+        main(["study", "--help"])
+    lines = capsys.readouterr().out.splitlines()
+    said = next(line for line in lines if "--plan: minutes to train one member" in line)
+    assert "Default: measured" in said and "(default: None)" not in said, said
+    plain = next(line for line in lines if "tabulate the training seeds whose stages have all finished" in line)
+    assert "(default: False)" in plain, plain

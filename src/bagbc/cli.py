@@ -100,12 +100,43 @@ def _plain_field_help() -> None:
     _docstrings.get_field_docstring = field_docstring
 
 
+def _no_hint_where_help_says_default() -> None:
+    """tyro ends every option's help with "(default: VALUE)"; where the help itself says what the
+    default is (a None that means "measured", "the run's", "every arm"), that hint contradicts it,
+    so it is left out there and kept everywhere else."""
+    import dataclasses
+    import re
+
+    try:
+        from tyro import _arguments
+    except ImportError:  # another tyro: its help as it makes it
+        return
+    made = getattr(_arguments, "generate_argument_helptext", None)
+    if made is None or getattr(made, "bagbc_hints", False):
+        return
+
+    def helptext(arg, lowered, *args, **kwargs):
+        try:
+            doc = arg.field.helptext() if callable(arg.field.helptext) else arg.field.helptext
+            conf = arg.field.argconf
+            if isinstance(doc, str) and re.search(r"\bdefault\b", doc, re.IGNORECASE) and conf.help_behavior_hint is None:
+                field = dataclasses.replace(arg.field, argconf=dataclasses.replace(conf, help_behavior_hint=""))
+                arg = dataclasses.replace(arg, field=field)
+        except Exception:  # tyro's internals moved: its own hint stays
+            pass
+        return made(arg, lowered, *args, **kwargs)
+
+    helptext.bagbc_hints = True
+    _arguments.generate_argument_helptext = helptext
+
+
 def main(argv: list[str] | None = None) -> int:
     import tyro
 
     argv = sys.argv[1:] if argv is None else argv
     _sigterm_as_interrupt()
     _plain_field_help()
+    _no_hint_where_help_says_default()
     cmds = _commands()
     if argv and argv[0] == "collect" and "--list" in argv:
         from bagbc.tasks import expert_env_ids
