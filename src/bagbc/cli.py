@@ -80,24 +80,34 @@ def unwrap(doc: str) -> str:
     return "\n\n".join(out)
 
 
+def _wrap_tyro(module: str, name: str, wrap) -> None:
+    """Replace tyro's ``module.name`` by ``wrap(original)``, once; a tyro without it keeps its own."""
+    import importlib
+
+    try:
+        mod = importlib.import_module(f"tyro.{module}")
+    except ImportError:
+        return
+    found = getattr(mod, name, None)
+    if found is None or getattr(found, "bagbc_wrapped", False):
+        return
+    wrapped = wrap(found)
+    wrapped.bagbc_wrapped = True
+    setattr(mod, name, wrapped)
+
+
 def _plain_field_help() -> None:
     """Field help from docstrings as running text. tyro joins a docstring's single line breaks only
     where the next line starts with a letter, and an attribute docstring's continuation lines start
     with their indentation, so its help would break wherever the source does."""
-    try:
-        from tyro import _docstrings
-    except ImportError:  # another tyro: its help as it makes it
-        return
-    found = getattr(_docstrings, "get_field_docstring", None)
-    if found is None or getattr(found, "bagbc_unwraps", False):
-        return
 
-    def field_docstring(*args, **kwargs):
-        doc = found(*args, **kwargs)
-        return unwrap(doc) if isinstance(doc, str) else doc
+    def wrap(found):
+        def field_docstring(*args, **kwargs):
+            doc = found(*args, **kwargs)
+            return unwrap(doc) if isinstance(doc, str) else doc
+        return field_docstring
 
-    field_docstring.bagbc_unwraps = True
-    _docstrings.get_field_docstring = field_docstring
+    _wrap_tyro("_docstrings", "get_field_docstring", wrap)
 
 
 def _no_hint_where_help_says_default() -> None:
@@ -107,27 +117,20 @@ def _no_hint_where_help_says_default() -> None:
     import dataclasses
     import re
 
-    try:
-        from tyro import _arguments
-    except ImportError:  # another tyro: its help as it makes it
-        return
-    made = getattr(_arguments, "generate_argument_helptext", None)
-    if made is None or getattr(made, "bagbc_hints", False):
-        return
+    def wrap(made):
+        def helptext(arg, lowered, *args, **kwargs):
+            try:
+                doc = arg.field.helptext() if callable(arg.field.helptext) else arg.field.helptext
+                conf = arg.field.argconf
+                if isinstance(doc, str) and re.search(r"\bdefault\b", doc, re.IGNORECASE) and conf.help_behavior_hint is None:
+                    field = dataclasses.replace(arg.field, argconf=dataclasses.replace(conf, help_behavior_hint=""))
+                    arg = dataclasses.replace(arg, field=field)
+            except Exception:  # tyro's internals moved: its own hint stays
+                pass
+            return made(arg, lowered, *args, **kwargs)
+        return helptext
 
-    def helptext(arg, lowered, *args, **kwargs):
-        try:
-            doc = arg.field.helptext() if callable(arg.field.helptext) else arg.field.helptext
-            conf = arg.field.argconf
-            if isinstance(doc, str) and re.search(r"\bdefault\b", doc, re.IGNORECASE) and conf.help_behavior_hint is None:
-                field = dataclasses.replace(arg.field, argconf=dataclasses.replace(conf, help_behavior_hint=""))
-                arg = dataclasses.replace(arg, field=field)
-        except Exception:  # tyro's internals moved: its own hint stays
-            pass
-        return made(arg, lowered, *args, **kwargs)
-
-    helptext.bagbc_hints = True
-    _arguments.generate_argument_helptext = helptext
+    _wrap_tyro("_arguments", "generate_argument_helptext", wrap)
 
 
 def main(argv: list[str] | None = None) -> int:
