@@ -399,3 +399,22 @@ def test_help_gives_no_default_hint_where_the_help_says_the_default(capsys, monk
     assert "Default: measured" in said and "(default: None)" not in said, said
     plain = next(line for line in lines if "tabulate the training seeds whose stages have all finished" in line)
     assert "(default: False)" in plain, plain
+
+
+def test_help_shows_an_unset_option_s_form_without_none_and_no_empty_default(capsys, monkeypatch):
+    """An option that may be left unset reads ``--out PATH`` (not ``{None}|PATH``), a pair of
+    numbers ``INT INT``, a positional list no "(default: )"; a choice keeps its braces."""
+    from bagbc.cli import main
+
+    monkeypatch.setenv("COLUMNS", "1000")
+    out = {}
+    for command in ("study", "convert", "inspect"):
+        with pytest.raises(SystemExit):
+            main([command, "--help"])
+        out[command] = capsys.readouterr().out
+    every = "\n".join(out.values())
+    assert "{None}" not in every and "(default: )" not in every
+    assert "--out PATH " in out["study"] and "--member-minutes FLOAT " in out["study"]
+    assert "--obs.camera INT INT " in out["convert"]
+    assert "usage: bagbc inspect [-h] [INSPECT OPTIONS] [PATH]" in out["inspect"]
+    assert "{run,report,headline}" in out["study"]

@@ -113,7 +113,7 @@ def _plain_field_help() -> None:
 def _no_hint_where_help_says_default() -> None:
     """tyro ends every option's help with "(default: VALUE)"; where the help itself says what the
     default is (a None that means "measured", "the run's", "every arm"), that hint contradicts it,
-    so it is left out there and kept everywhere else."""
+    and an empty list's hint reads "(default: )", so it is left out there and kept everywhere else."""
     import dataclasses
     import re
 
@@ -122,7 +122,13 @@ def _no_hint_where_help_says_default() -> None:
             try:
                 doc = arg.field.helptext() if callable(arg.field.helptext) else arg.field.helptext
                 conf = arg.field.argconf
-                if isinstance(doc, str) and re.search(r"\bdefault\b", doc, re.IGNORECASE) and conf.help_behavior_hint is None:
+                says = isinstance(doc, str) and re.search(r"\bdefault\b", doc, re.IGNORECASE)
+                from tyro import _singleton
+
+                default = arg.field.default  # an empty or missing list's hint would read "(default: )"
+                empty = (isinstance(default, (tuple, list)) and not default) or \
+                    (_singleton.is_missing(default) and getattr(lowered, "nargs", None) in ("*", "+"))
+                if (says or empty) and conf.help_behavior_hint is None:
                     field = dataclasses.replace(arg.field, argconf=dataclasses.replace(conf, help_behavior_hint=""))
                     arg = dataclasses.replace(arg, field=field)
             except Exception:  # tyro's internals moved: its own hint stays
@@ -133,6 +139,27 @@ def _no_hint_where_help_says_default() -> None:
     _wrap_tyro("_arguments", "generate_argument_helptext", wrap)
 
 
+def _no_none_in_metavars() -> None:
+    """An option that may be left unset shows its value's form alone (``PATH``, not tyro's
+    ``{None}|PATH``): its help says what leaving it out means, and nobody types ``None``."""
+    import re
+
+    def wrap(found):
+        def apply_argconf(arg, lowered, *args, **kwargs):
+            out = found(arg, lowered, *args, **kwargs)
+            metavar = getattr(lowered, "metavar", None)
+            found_none = re.fullmatch(r"(\[?)\{None\}\|(.+?)(\]?)", metavar) if isinstance(metavar, str) else None
+            if found_none:
+                before, form, after = found_none.groups()
+                if form.startswith("{") and form.endswith("}") and "," not in form:  # {INT INT}: braces of the union
+                    form = form[1:-1]
+                lowered.metavar = before + form + after
+            return out
+        return apply_argconf
+
+    _wrap_tyro("_arguments", "_rule_apply_argconf", wrap)
+
+
 def main(argv: list[str] | None = None) -> int:
     import tyro
 
@@ -140,6 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     _sigterm_as_interrupt()
     _plain_field_help()
     _no_hint_where_help_says_default()
+    _no_none_in_metavars()
     cmds = _commands()
     if argv and argv[0] == "collect" and "--list" in argv:
         from bagbc.tasks import expert_env_ids
