@@ -516,3 +516,13 @@ def test_the_plan_prices_each_pool_and_task_at_the_study_s_own_stage_times(tmp_p
     assert d["rates"] == "default" and d["eval_hours"] == pytest.approx(24 * PLAN_RATES["episode_seconds"] / 3600)
     # a pool not timed yet is priced at the mean of the measured ones
     assert plan(cfg, logs=[one])["train_hours"] == pytest.approx(2 * (10 + 2.5 * 10) / 60)
+    # a DAgger student not timed yet: its teacher, itself at the mean rate, and 4 x 2 rollouts at 15 s
+    student = Pool("student", 1, distill_from="five", dagger_episodes=4, dagger_rounds=2)
+    taught = StudyConfig(name="s", question="q", tasks=["drawer"], seeds=[0, 1], pools=pools + [student],
+                         arms=arms + [Arm("c", "student", 1)], primary=cfg.primary, evaluation=ev)
+    check_study(taught)
+    alone = plan(taught, logs=[log], only=frozenset({"c"}))
+    assert alone["train_hours"] == pytest.approx(2 * (12.5 + 7.5 + 4 * 2 * 15 / 60) / 60)
+    log.write_text(log.read_text() + json.dumps({"stage": "train drawer student-s0", "seconds": 300.0}) + "\n")
+    timed = plan(taught, logs=[log], only=frozenset({"c"}))  # its own timing holds the rollouts
+    assert timed["train_hours"] == pytest.approx(2 * (12.5 + 5.0) / 60)

@@ -88,3 +88,24 @@ def test_probability_of_improvement_matches_rliable():
 def test_bad_shapes_are_refused():
     with pytest.raises(ValueError, match="one object per episode"):
         stats.object_mean([[1, 0, 1]], ["a", "b"])
+
+
+def test_mean_of_rates_matches_resampling_the_episodes_themselves():
+    """The score's interval (each rate's seeds, then its episodes, resampled) equals resampling the
+    constructed 0/1 episodes directly, and is the mean of the parts' means."""
+    rng = np.random.default_rng(3)
+    outcomes = [(rng.random((3, 40)) < p).astype(float) for p in ((0.7, 0.6, 0.8), (0.3, 0.2, 0.25))
+                for p in [np.array(p)[:, None]]]
+    parts = [(x.mean(axis=1), 40) for x in outcomes]
+    est = stats.mean_of_rates(parts, resamples=20_000, seed=1)
+    assert est.value == pytest.approx(np.mean([x.mean() for x in outcomes]))
+    direct = np.zeros(20_000)
+    for x in outcomes:  # seeds drawn, then each drawn seed's episodes drawn
+        seeds = rng.integers(0, 3, size=(20_000, 3))
+        eps = rng.integers(0, 40, size=(20_000, 3, 40))
+        direct += x[seeds[:, :, None], eps].mean(axis=(1, 2))
+    lo, hi = np.percentile(direct / len(outcomes), [2.5, 97.5])
+    assert est.low == pytest.approx(lo, abs=0.01) and est.high == pytest.approx(hi, abs=0.01)
+    assert stats.mean_of_rates([([1.0, 1.0], 40), ([0.0], 10)]).as_dict()["ci95"] == [0.5, 0.5]
+    with pytest.raises(ValueError, match="one rate in"):
+        stats.mean_of_rates([([1.2], 40)])

@@ -621,9 +621,11 @@ def plan(cfg: StudyConfig, member_minutes: float | None = None, episode_seconds:
     they take. Rates: ``member_minutes`` (a member's training at 2500 x 128 steps, scaled by each
     pool's steps x batch) and ``episode_seconds`` where given; else the study's own stage times in
     ``logs`` (default: the timings.jsonl of ``record`` and ``out``; :func:`measured_rates`), each
-    pool and task its own or the mean of the measured ones, else :data:`PLAN_RATES`. A selection
-    is costed at its costliest candidate winning. With ``record`` (and ``out``, the working folder): only what is left, the evaluations
-    the record lacks and the pools they need that ``out`` has not trained. ``only``: of these arms."""
+    pool and task its own or the mean of the measured ones, else :data:`PLAN_RATES`; a student pool
+    not timed yet adds its DAgger rollouts at the episode rate. A selection is costed at its
+    costliest candidate winning. With ``record`` (and ``out``, the working folder): only what is
+    left, the evaluations the record lacks and the pools they need that ``out`` has not trained.
+    ``only``: of these arms."""
     from bagbc.stages import is_trained
 
     outcomes = _kept(cfg, record).get("episodes", {}) if record is not None else {}
@@ -655,6 +657,11 @@ def plan(cfg: StudyConfig, member_minutes: float | None = None, episode_seconds:
             members += sum(p.members for p in trained)
             train_min += sum(p.members * size[p.name] * rate(member_minutes, measured["member_minutes"], p.name,
                                                               PLAN_RATES["member_minutes"]) for p in trained)
+            for p in trained:  # a student's DAgger rollouts (one env), unless its own timings hold them
+                if p.dagger_episodes and p.name not in measured["member_minutes"]:
+                    train_min += sum(p.dagger_episodes * p.dagger_rounds * rate(
+                        episode_seconds, measured["episode_seconds"], label, PLAN_RATES["episode_seconds"])
+                        for label in tasks) / 60
             for label, _, split in want:
                 task = tasks[label]
                 n = _split_episodes(cfg, task, split)

@@ -283,14 +283,17 @@ PAPER_SCORE = 0.407
 def headline(records: list[dict], arms: tuple[str, str] = ("single", "ensemble3")) -> str:
     """The four tasks' train / unseen-test success of the single learner and the bagged ensemble,
     each with its 95% interval over training seeds, from study records (the unseen-object study's
-    study.json), beside the ensemble paper's entry; and the challenge's four-task score."""
+    study.json), beside the ensemble paper's entry; and the challenge's four-task score, with its
+    interval (:func:`bagbc.stats.mean_of_rates`)."""
     tasks: dict = {}
     for rec in records:
         for name, t in rec["tasks"].items():
             if name in CHALLENGE_TASKS:
-                tasks[name] = t
+                tasks[name] = {**t, "episodes": rec["episodes"]}
     lines = ["| task | seeds | " + " | ".join(f"{a}, train | {a}, unseen" for a in arms)
              + " | the ensemble paper, train / test |", "|---|---|" + "---|---|" * len(arms) + "---|"]
+    from bagbc.stats import mean_of_rates
+
     scores = {a: [] for a in arms}
     for name in CHALLENGE_TASKS:
         if name not in tasks:
@@ -301,11 +304,14 @@ def headline(records: list[dict], arms: tuple[str, str] = ("single", "ensemble3"
             tr, te = t[a]["train"], t[a]["test"]
             cells += [f"{tr['mean']:.2f} [{tr['ci95'][0]:.2f}, {tr['ci95'][1]:.2f}]",
                       f"{te['mean']:.2f} [{te['ci95'][0]:.2f}, {te['ci95'][1]:.2f}]"]
-            scores[a].append((tr["mean"] + te["mean"]) / 2)
+            scores[a] += [(tr["per_seed"], t["episodes"]), (te["per_seed"], t["episodes"])]
         p = PAPER_ENTRY[name]
         lines.append(f"| {name} | {len(t['seeds_finished'])} | " + " | ".join(cells) + f" | {p[0]:.3f} / {p[1]:.3f} |")
-    n = len(scores[arms[0]])
-    cells = [c for a in arms for c in (f"{sum(scores[a]) / n:.3f}" if n else "–", "")]
+    n = len(scores[arms[0]]) // 2
+    cells = []
+    for a in arms:
+        e = mean_of_rates(scores[a]) if n else None
+        cells += [f"{e.value:.3f} [{e.low:.2f}, {e.high:.2f}]" if e else "–", ""]
     lines.append(f"| score (mean of train and unseen over the {n} tasks) | | " + " | ".join(cells)
                  + f" | {PAPER_SCORE:.3f} |")
     return "\n".join(lines)
