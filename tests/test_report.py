@@ -73,3 +73,22 @@ def test_runs_differing_only_by_seed_share_a_row(tmp_path):
     assert len(row) == 1 and f"{rates.mean():.3f} ± {rates.std(ddof=1) / 3 ** 0.5:.3f} (3 seeds)" in row[0]
     assert sum(1 for l in table.splitlines() if l.startswith("| ") and "ens" in l) == 1
     assert "0.500 ± 0.158" in table  # the ensemble: binomial s.e. of 5/10
+
+
+def test_a_selection_that_chose_the_reference_shows_no_difference_to_itself():
+    """A tuned arm whose winner is the reference's own runs is not set against them (a bootstrap of
+    one set of runs against itself would print an interval about 0 that means nothing); another arm
+    keeps its paired difference."""
+    from bagbc.report.page import _task_tables
+
+    cell = {"seeds": [0, 1], "success": {"value": 0.5, "ci95": [0.3, 0.7]}, "outcomes": {"0": "10", "1": "01"},
+            "per_object": {"o0": 0.5, "o1": 0.5}}
+    diff = {"paired": {"value": 0.0, "ci95": [-0.2, 0.2]}, "p_improvement": {"value": 0.5, "ci95": [0.4, 0.6]},
+            "counts": {"only_a": 0, "only_b": 0, "mcnemar_exact_p": 1.0}}
+    t = {"arms": {"single": {"val": cell}, "tuned": {"val": cell}, "bag": {"val": cell}},
+         "vs_reference": {"tuned": {"val": diff}, "bag": {"val": diff}},
+         "selections": {"tuned": {"chosen": "single", "split": "val", "candidates": {"single": 0.5, "long": 0.4}}}}
+    rows = {line.split(" | ")[0]: line for line in _task_tables(
+        {"evaluation": {"splits": ["val"]}}, "drawer", t, {}, "single") if line.startswith("| ")}
+    assert "the same runs as single" in rows["| tuned (= single)"] and "[-0.200" not in rows["| tuned (= single)"]
+    assert "+0.000 [-0.200, +0.200]" in rows["| bag"] and "0 / 0, 1.00" in rows["| bag"]

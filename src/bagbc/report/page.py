@@ -141,10 +141,13 @@ def _task_tables(cfg: dict, task: str, t: dict, arms: dict, ref: str) -> list[st
             won = t.get("selections", {}).get(arm, {}).get("chosen")
             m, b, f = arms.get(won or arm, ("?", "?", "?"))
             label = f"{arm} (= {won})" if won else arm
+            same = won == ref  # the reference's own runs: no difference to take
+            d = None if same else d
             mc = (f"{d['counts']['only_a']} / {d['counts']['only_b']}, {d['counts']['mcnemar_exact_p']:.2f}"
                   if d else "")
+            delta = f"the same runs as {ref}" if same else _diff(d["paired"]) if d else ""
             lines.append(f"| {label} | {m} | {b} | {f} | {len(c['seeds'])} | {_pct(c['success'])} | {_won(c)} | "
-                         f"{_diff(d['paired']) if d else ''} | {mc} | {_pct(d['p_improvement']) if d else ''} | "
+                         f"{delta} | {mc} | {_pct(d['p_improvement']) if d else ''} | "
                          f"{_paper(cfg, arm, task, split)} |")
         lines.append("")
     lines += _selection_table(task, t)
