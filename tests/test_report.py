@@ -13,7 +13,7 @@ from bagbc.evaluate.summary import summarize
 from bagbc.stats import binomial_se, wilson_interval
 
 
-def _run(path, seed, evals, members=1):
+def _run(path, seed, evals, members=1, env="PickCube-v1"):
     """A run folder with run.json and one results.json per (episodes, seeds, successes, split, mtime)."""
     path.mkdir(parents=True)
     cfg = {"data": ["/d"], "preset": "cpu-small", "steps": 10, "members": members, "seed": seed, "out": str(path)}
@@ -21,10 +21,10 @@ def _run(path, seed, evals, members=1):
         "config": cfg, "resolved": {"batch_size": 16, "members": members, "feature_diversity": members > 1,
                                     "bootstrap": members > 1, "optimizer": "adamw", "schedule": "onecycle",
                                     "steps": 10, "model_preset": "small", "augment": {"rgb_permute": False}},
-        "model_config": {"head_dropout": 0.0}, "datasets": [{"task": "PickCube-v1"}],
+        "model_config": {"head_dropout": 0.0}, "datasets": [{"task": env}],
         "parameters_per_member": 1000, "device": "cpu"}))
     for i, (episodes, rounds, successes, split, mtime, old) in enumerate(evals):
-        eps = [dict(split=split, round=rounds[0], object="PickCube-v1", success_once=j < successes,
+        eps = [dict(split=split, round=rounds[0], object=env, success_once=j < successes,
                     success_at_end=False, length=5, disagreement=0.0, **{"return": 1.0})
                for j in range(episodes * len(rounds))]
         summary = summarize(eps)
@@ -32,9 +32,9 @@ def _run(path, seed, evals, members=1):
             for s in [summary["splits"][split], *summary["splits"][split]["objects"].values()]:
                 for k in ("successes", "success_se", "success_ci95"):
                     s.pop(k)
-        folder = path / "eval" / eval_name("PickCube-v1", split, episodes, rounds, 12, True)
+        folder = path / "eval" / eval_name(env, split, episodes, rounds, 12, True)
         folder.mkdir(parents=True)
-        res = {"env_id": "PickCube-v1", "split": split, "rounds": rounds, "episodes_per_round": episodes,
+        res = {"env_id": env, "split": split, "rounds": rounds, "episodes_per_round": episodes,
                "max_steps": 12, "until_success": True, "members": members, "summary": summary,
                "timing": {"steps_per_s": 1.0}, "episodes": eps, "config": {"max_steps": 12}}
         (folder / "results.json").write_text(json.dumps(res))
@@ -92,3 +92,57 @@ def test_a_selection_that_chose_the_reference_shows_no_difference_to_itself():
         {"evaluation": {"splits": ["val"]}}, "drawer", t, {}, "single") if line.startswith("| ")}
     assert "the same runs as single" in rows["| tuned (= single)"] and "[-0.200" not in rows["| tuned (= single)"]
     assert "+0.000 [-0.200, +0.200]" in rows["| bag"] and "0 / 0, 1.00" in rows["| bag"]
+
+
+def test_the_score_of_runs_evaluated_on_challenge_tasks_is_the_mean_of_their_rates(tmp_path):
+    """Two tasks' runs (two seeds each, train and test): the score is the mean of the four rates'
+    seed means, with the interval of mean_of_rates over those runs; a second recipe on one task
+    leaves the score out and says why."""
+    from bagbc.stats import mean_of_rates
+
+    k = {("BagbcOpenDrawer-v1", 0): (12, 8), ("BagbcOpenDrawer-v1", 1): (14, 6),
+         ("BagbcOpenDoor-v1", 0): (5, 3), ("BagbcOpenDoor-v1", 1): (7, 1)}
+    runs = [_run(tmp_path / env / f"s{seed}", seed, [(20, [0], tr, "train", 1000, False),
+                                                    (20, [0], te, "test", 1000, False)], env=env)
+            for (env, seed), (tr, te) in k.items()]
+    offline = runs[0] / "eval" / "offline-drawers-0123abcd"  # bagbc eval --offline's: no rollouts, not a figure
+    offline.mkdir()
+    (offline / "results.json").write_text('{"offline": true, "env_id": "BagbcOpenDrawer-v1", "action_mse": 0.1}')
+    r = run_cli("report", *map(str, runs), "--out", str(tmp_path / "rep"))
+    assert r.returncode == 0, r.stderr
+    value = sum(a + b for a, b in k.values()) / 20 / (2 * len(k))
+    parts = [([k[(env, 0)][i] / 20, k[(env, 1)][i] / 20], [20, 20])
+             for env in ("BagbcOpenDrawer-v1", "BagbcOpenDoor-v1") for i in (0, 1)]
+    e = mean_of_rates(parts)
+    line = f"**{value:.3f}** [{e.low:.3f}, {e.high:.3f}]"
+    assert line in (tmp_path / "rep" / "report.md").read_text() and line in r.stdout
+    assert "over 2 of the challenge's 4 tasks" in r.stdout and "BagbcOpenDoor-v1 (2 runs)" in r.stdout
+    ens = _run(tmp_path / "ens", 0, [(20, [0], 9, "train", 1000, False), (20, [0], 9, "test", 1000, False)],
+               members=3, env="BagbcOpenDrawer-v1")
+    r = run_cli("report", *map(str, runs), str(ens), "--out", str(tmp_path / "rep2"))
+    assert r.returncode == 0, r.stderr
+    assert "No score: more than one recipe was evaluated on BagbcOpenDrawer-v1" in r.stdout and "**" not in r.stdout
+
+
+def test_an_assembly_is_reported_as_a_run_of_its_members(tmp_path):
+    """An assembled ensemble (assembly.json, no run.json) reads its recipe from its source's run and
+    its member count from the assembly; one whose source run is gone is refused in one line."""
+    import json as _json
+
+    src = _run(tmp_path / "pool", 0, [(10, [0], 3, "all", 1000, False)], members=5)
+    asm = tmp_path / "bag3"
+    (asm / "eval").mkdir(parents=True)
+    (asm / "assembly.json").write_text(_json.dumps({"members": 3, "sources": [
+        {"path": str(src / "model"), "members": 5, "taken": [0, 1, 2], "seed": 0, "step": 10}]}))
+    ev = next((src / "eval").iterdir())
+    (asm / "eval" / ev.name).mkdir()
+    (asm / "eval" / ev.name / "results.json").write_text((ev / "results.json").read_text())
+    r = run_cli("report", str(src), str(asm), "--out", str(tmp_path / "rep"))
+    assert r.returncode == 0, r.stderr
+    rows = {l.split(" | ")[1]: l.split(" | ")[2] for l in r.stdout.splitlines() if l.startswith("| ") and "#" not in l
+            and not l.startswith("|--")}
+    assert rows == {"pool": "5", "bag3": "3"}  # the M column: the pool's 5, the assembly's 3
+    (asm / "assembly.json").write_text(_json.dumps({"members": 1, "sources": [
+        {"path": str(tmp_path / "gone" / "model"), "members": 1, "seed": 0}]}))
+    r = run_cli("report", str(asm), "--out", str(tmp_path / "rep2"))
+    assert r.returncode == 2 and "has no run.json beside it" in r.stderr and "Traceback" not in r.stderr

@@ -109,3 +109,23 @@ def test_mean_of_rates_matches_resampling_the_episodes_themselves():
     assert stats.mean_of_rates([([1.0, 1.0], 40), ([0.0], 10)]).as_dict()["ci95"] == [0.5, 0.5]
     with pytest.raises(ValueError, match="one rate in"):
         stats.mean_of_rates([([1.2], 40)])
+    with pytest.raises(ValueError, match="one per seed"):
+        stats.mean_of_rates([([0.5, 0.5], [40, 40, 40])])
+
+
+def test_mean_of_rates_resamples_each_seed_over_its_own_episodes():
+    """Seeds evaluated on different episode counts (runs of a report): each drawn seed's rate is
+    resampled over its own episodes, as resampling its constructed 0/1 episodes directly; one count
+    given per seed, all equal, is the scalar count's computation."""
+    rng = np.random.default_rng(4)
+    counts = [12, 40, 200]
+    seeds = [(rng.random(n) < p).astype(float) for n, p in zip(counts, (0.3, 0.6, 0.5))]
+    est = stats.mean_of_rates([([x.mean() for x in seeds], counts)], resamples=20_000, seed=2)
+    boot = np.stack([x[rng.integers(0, len(x), size=(20_000, 3, len(x)))].mean(axis=2) for x in seeds])
+    pick = rng.integers(0, 3, size=(20_000, 3))
+    direct = boot[pick, np.arange(20_000)[:, None], np.arange(3)[None, :]].mean(axis=1)
+    lo, hi = np.percentile(direct, [2.5, 97.5])
+    assert est.low == pytest.approx(lo, abs=0.01) and est.high == pytest.approx(hi, abs=0.01)
+    same = [([0.7, 0.6, 0.8], 40), ([0.3, 0.2], 25)]
+    assert stats.mean_of_rates(same, seed=5).as_dict() == stats.mean_of_rates(
+        [(r, [n] * len(r)) for r, n in same], seed=5).as_dict()

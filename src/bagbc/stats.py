@@ -183,19 +183,23 @@ def _poi(ra: np.ndarray, rb: np.ndarray) -> float:
 def mean_of_rates(parts, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 0) -> Estimate:
     """The mean of several independent success rates (the challenge's score: train and test success
     of each task), each given as its training seeds' rates and the episodes behind each rate:
-    ``parts`` = [(per-seed rates, episodes per seed), ...]. Each part is resampled on its own, its
-    seeds and then its episodes (an episode resample of a seed's rate p over n episodes is a
-    Binomial(n, p) / n draw), and each resample's figure is the mean of the parts' means."""
+    ``parts`` = [(per-seed rates, episodes per seed), ...], the episodes one count for every seed
+    or one count per seed. Each part is resampled on its own, its seeds and then its episodes (an
+    episode resample of a seed's rate p over n episodes is a Binomial(n, p) / n draw), and each
+    resample's figure is the mean of the parts' means."""
     rng = np.random.default_rng(seed)
     if not parts:
         raise ValueError("mean_of_rates: no rates")
     boot, value = np.zeros(resamples), 0.0
     for rates, episodes in parts:
         r = np.asarray(rates, dtype=float)
-        if r.ndim != 1 or len(r) == 0 or int(episodes) < 1 or ((r < 0) | (r > 1)).any():
-            raise ValueError("mean_of_rates: each part needs one rate in [0, 1] per seed and >= 1 episode")
-        drawn = r[rng.integers(0, len(r), size=(resamples, len(r)))]
-        boot += (rng.binomial(int(episodes), drawn) / int(episodes)).mean(axis=1)
+        n = np.broadcast_to(np.asarray(episodes, dtype=int), r.shape) if r.ndim == 1 and \
+            np.ndim(episodes) in (0, 1) and np.size(episodes) in (1, len(r)) else None
+        if n is None or len(r) == 0 or (n < 1).any() or ((r < 0) | (r > 1)).any():
+            raise ValueError("mean_of_rates: each part needs one rate in [0, 1] per seed and >= 1 episode "
+                             "(one count, or one per seed)")
+        pick = rng.integers(0, len(r), size=(resamples, len(r)))
+        boot += (rng.binomial(n[pick], r[pick]) / n[pick]).mean(axis=1)
         value += r.mean()
     return _percentile(boot / len(parts), value / len(parts),
                        "bootstrap of each rate over its seeds, then its episodes (percentile, 95%)")

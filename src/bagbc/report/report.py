@@ -67,19 +67,48 @@ def _metrics(path: Path) -> list[dict]:
     return rows
 
 
+def _assembly_run(path: Path) -> dict:
+    """An assembled ensemble read as a run: its first source's run.json, with the assembly's member
+    count and its sources' seeds (so assemblies of other seeds pool into one row)."""
+    from bagbc.train.assemble import assembly_sources
+
+    sources = assembly_sources(path)
+    if not sources:
+        raise UserError(f"{path}/assembly.json is damaged: assemble it again")
+    members = sum(len(s.get("taken", range(s["members"]))) for s in sources)
+    run_json = Path(sources[0]["path"]).parent / "run.json"
+    if not run_json.exists():
+        raise UserError(f"{path} is assembled from {sources[0]['path']}, which has no run.json beside it: "
+                        "the report reads a learner's recipe from its run")
+    run = read_object(run_json, "the assembly's source run is damaged: train it again")
+    seeds = sorted({s["seed"] for s in sources})
+    run["config"] = {**run.get("config", {}), "members": members, "seed": seeds[0] if len(seeds) == 1 else seeds}
+    run["resolved"] = {**run["resolved"], "members": members}
+    return run
+
+
 def load_run(path: Path) -> dict:
+    """A run folder (run.json) or an assembly (``bagbc assemble``'s assembly.json), with its
+    training metrics and every evaluation it holds."""
+    from bagbc.train.assemble import ASSEMBLY
+
     path = Path(path)
     rj = path / "run.json"
-    if not rj.exists():
-        raise UserError(f"{path} is not a bagbc run folder (no run.json)")
-    run = read_object(rj, "the run folder is damaged: train it again")
+    if rj.exists():
+        run = read_object(rj, "the run folder is damaged: train it again")
+    elif (path / ASSEMBLY).exists():
+        run = _assembly_run(path)
+    else:
+        raise UserError(f"{path} is not a bagbc run folder (no run.json) nor an assembly (no {ASSEMBLY})")
     run["path"] = path
     run["name"] = path.name
-    mf = path / "metrics.jsonl"
+    mf = path / "metrics.jsonl"  # an assembly trained nothing: no curve of its own
     run["metrics"] = _metrics(mf) if mf.exists() else []
     run["evals"] = []
     for res in sorted(path.glob("eval/*/results.json")):
         ev = read_object(res, "remove it or evaluate again with --overwrite")
+        if ev.get("offline"):  # the action error on demonstrations (bagbc eval --offline): no rollouts
+            continue
         ev["source"] = res.parent.name
         ev["mtime"] = res.stat().st_mtime
         run["evals"].append(ev)
@@ -162,7 +191,8 @@ def _plot_curves(runs: list[dict], out: Path) -> list[str]:
     ax[1].set_title("learning-rate schedule")
     for a in ax:
         a.grid(alpha=0.3)
-        a.legend(fontsize=8)
+        if a.get_legend_handles_labels()[0]:  # runs without metrics (an assembly) draw nothing
+            a.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "curves.png", dpi=110)
     plt.close(fig)
@@ -317,6 +347,42 @@ def comparison_table(runs: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def score_lines(runs: list[dict]) -> list[str]:
+    """Markdown: the challenge's score of the runs given, as one entry: the mean of train and test
+    success over the challenge's tasks they were evaluated on (all four: drawers, doors, chairs,
+    buckets, for the challenge's own figure), each task's rate over its runs as training seeds, with
+    the interval of :func:`bagbc.stats.mean_of_rates`. A task whose runs are of more than one recipe
+    has no single figure: the lines say so and leave the score out."""
+    from bagbc.report.page import CHALLENGE_TASKS
+    from bagbc.stats import mean_of_rates
+
+    parts, covered, mixed = [], [], []
+    for task in CHALLENGE_TASKS:
+        evaluated = [r for r in runs if (task, "train") in r["chosen"] and (task, "test") in r["chosen"]]
+        if not evaluated:
+            continue
+        groups = seed_groups(evaluated)
+        if len(groups) > 1:
+            mixed.append(f"{task} ({len(groups)} recipes: " + "; ".join(
+                " + ".join(r["name"] for r in g) for g in groups) + ")")
+            continue
+        covered.append(f"{task} ({len(evaluated)} run{'s' if len(evaluated) > 1 else ''})")
+        for split in ("train", "test"):
+            stats = [success_stats(r["chosen"][(task, split)]["summary"]["splits"][split]) for r in evaluated]
+            parts.append(([st[0] for st in stats], [st[3] for st in stats]))
+    if mixed:
+        return [f"No score: more than one recipe was evaluated on {', '.join(mixed)}; give one learner's runs "
+                "per task (its training seeds) to score them."]
+    if not parts:
+        return []
+    e = mean_of_rates(parts)
+    what = ("the challenge's four-task score" if len(covered) == len(CHALLENGE_TASKS)
+            else f"the score over {len(covered)} of the challenge's {len(CHALLENGE_TASKS)} tasks (the challenge's "
+                 "own needs all four)")
+    return [f"{what[0].upper() + what[1:]}, the mean of train and test success over {', '.join(covered)}: "
+            f"**{e.value:.3f}** [{e.low:.3f}, {e.high:.3f}] (95%, {e.method})."]
+
+
 def sources(runs: list[dict]) -> list[str]:
     """Which evaluation folder each figure comes from, with its episodes."""
     out = []
@@ -402,6 +468,9 @@ def report(cfg: ReportConfig) -> Path:
            "Evaluation seeds never appear in the training data (checked by `bagbc eval`).", "",
            "Each figure comes from the run's evaluation with the most episodes of that split (ties: the newest)"
            + (f", among those matching `{cfg.eval}`" if cfg.eval else "") + ":", "", *sources(runs), ""]
+    score = score_lines(runs)
+    if score:
+        md += ["## Score", "", *score, ""]
     md += ["## Per object", "", *_per_object_lines(runs)]
     warn = warning_lines(runs)
     if warn:
@@ -414,7 +483,7 @@ def report(cfg: ReportConfig) -> Path:
         md += [f"![{p}]({p})", ""]
     write_text_atomic(out / "report.md", "\n".join(md))
     print(comparison_table(runs))
-    print("\n".join(sources(runs)))
+    print("\n".join(sources(runs) + score))
     console.print(f"report -> {out / 'report.md'}")
     return out / "report.md"
 
