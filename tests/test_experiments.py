@@ -459,7 +459,7 @@ def test_the_primary_endpoints_arms_run_first_and_an_endpoints_arm_runs_on_every
     assert wanted(cfg, {}, "drawer") == first | {("drawer", "x", s) for s in splits}  # x: named by an endpoint
 
 
-def test_a_selection_on_some_seeds_leaves_the_others_to_its_winner_and_the_plan_counts_steps():
+def test_a_selection_on_some_seeds_leaves_the_others_to_its_winner_and_the_plan_counts_steps(tmp_path):
     from bagbc.experiments.config import Arm, Endpoint, Pool, Selection, StudyConfig, check_study
     from bagbc.experiments.runner import plan, wanted
 
@@ -474,6 +474,14 @@ def test_a_selection_on_some_seeds_leaves_the_others_to_its_winner_and_the_plan_
     # costed at the costliest candidate winning: b trains on both seeds at twice the steps, a on seed 0
     c = plan(cfg, member_minutes=60.0, episode_seconds=1.0)
     assert c["members"] == 5 and c["train_hours"] == 1 + 2 * 2 + 2  # a: 1, b: 2 x 2, r: 2 (hours)
+    assert c["winners"] == {"best": {"drawer": ("b", False)}}
+    # once the record's search has chosen (a: 2 of 2 validation objects, b: 0), it is costed as chosen:
+    # a for its test split on seed 0 and both splits on seed 1, b no more, r on both seeds
+    eps = lambda ok: [{"seed": i, "object": f"o{i}", "success": ok, "length": 5} for i in range(2)]  # noqa: E731
+    (tmp_path / "study.json").write_text(json.dumps({"config": cfg.to_dict(), "episodes": {"drawer": {
+        "a": {"val": {"0": eps(True)}}, "b": {"val": {"0": eps(False)}}}}}))
+    c = plan(cfg, member_minutes=60.0, episode_seconds=1.0, record=tmp_path)
+    assert c["winners"] == {"best": {"drawer": ("a", True)}} and c["train_hours"] == 2 + 2
     # --arms: a selection stands for its candidates; the plan and the evaluations are of those alone
     only = cfg.only(["best"])
     assert only == {"a", "b"} and cfg.only([]) is None

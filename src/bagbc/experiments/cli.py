@@ -118,9 +118,15 @@ def _print_plan(cfg: StudyCommand, sc, only) -> None:
     logs = [Path(f) / "timings.jsonl" for f in (cfg.record, out) if f is not None]
     whole = plan(sc, cfg.member_minutes, cfg.episode_seconds, only=only, logs=logs)
     say(sc.name + (f" ({', '.join(cfg.arms)})" if only else ""), whole)
+    left = None
     if cfg.record is not None:
-        say("left", plan(sc, cfg.member_minutes, cfg.episode_seconds, record=cfg.record, out=out, only=only))
+        left = plan(sc, cfg.member_minutes, cfg.episode_seconds, record=cfg.record, out=out, only=only)
+        say("left", left)
     console.print("rates: " + _rates_line(cfg, whole))
+    for name, by in (left or whole)["winners"].items():
+        console.print(f"{name}: " + "; ".join(
+            f"{entry} {'chosen' if known else 'not chosen yet, costed as if'} {w}{'' if known else ' wins'}"
+            for entry, (w, known) in by.items()))
 
 
 def _rates_line(cfg: StudyCommand, c: dict) -> str:

@@ -622,8 +622,9 @@ def plan(cfg: StudyConfig, member_minutes: float | None = None, episode_seconds:
     pool's steps x batch) and ``episode_seconds`` where given; else the study's own stage times in
     ``logs`` (default: the timings.jsonl of ``record`` and ``out``; :func:`measured_rates`), each
     pool and task its own or the mean of the measured ones, else :data:`PLAN_RATES`; a student pool
-    not timed yet adds its DAgger rollouts at the episode rate. A selection is costed at its
-    costliest candidate winning. With ``record`` (and ``out``, the working folder): only what is
+    not timed yet adds its DAgger rollouts at the episode rate. A selection is costed at the winner
+    the record's search chose, or before it has, at its costliest candidate winning (``winners``:
+    selection -> task entry -> (winner, chosen by the search)). With ``record`` (and ``out``, the working folder): only what is
     left, the evaluations the record lacks and the pools they need that ``out`` has not trained.
     ``only``: of these arms."""
     from bagbc.stages import is_trained
@@ -643,11 +644,20 @@ def plan(cfg: StudyConfig, member_minutes: float | None = None, episode_seconds:
 
     size = {p.name: _member_units(cfg, p) for p in cfg.pools}
     pool_of = {a.name: a.pool for a in cfg.arms}
-    winners = {s.name: max(s.candidates, key=lambda c: cfg.pool(pool_of[c]).members * size[pool_of[c]])
-               for s in cfg.selections}
-    members, train_min, eval_s, episodes = 0, 0.0, 0.0, 0
+    from bagbc.experiments.tables import choose
+
+    costliest = {s.name: max(s.candidates, key=lambda c: cfg.pool(pool_of[c]).members * size[pool_of[c]])
+                 for s in cfg.selections if only is None or set(s.candidates) & only}
+    members, train_min, eval_s, episodes, assumed = 0, 0.0, 0.0, 0, {}
     for entry in cfg.tasks:
         tasks = dict((label, task) for task, label in cfg.evaluated(entry))
+        decided = [choose(cfg, outcomes.get(label, {})) for label in tasks]  # from the record's search
+        winners = {}
+        for name, worst in costliest.items():
+            found = {d.get(name) for d in decided}
+            chosen = next(iter(found)) if len(found) == 1 and None not in found else None
+            winners[name] = chosen or worst
+            assumed.setdefault(name, {})[entry] = (winners[name], chosen is not None)
         for seed in cfg.seeds:
             want = {(label, arm, split) for label, arm, split in wanted(cfg, {}, entry, seed=seed, win=winners, only=only)
                     if str(seed) not in outcomes.get(label, {}).get(arm, {}).get(split, {})}
@@ -672,4 +682,5 @@ def plan(cfg: StudyConfig, member_minutes: float | None = None, episode_seconds:
            "measured" if measured["member_minutes"] or measured["episode_seconds"] else "default")
     return {"members": members, "episodes": episodes, "train_hours": train_min / 60, "eval_hours": eval_s / 3600,
             "hours": train_min / 60 + eval_s / 3600, "rates": how, "measured": measured, "envs_speedup": speedup,
+            "winners": assumed,
             "member_minutes": member_minutes, "episode_seconds": episode_seconds}
