@@ -62,6 +62,30 @@ def test_paired_difference_covers_a_known_shift_and_is_narrower_than_unpaired():
     assert "paired" in paired.method and "objects" in paired.method
 
 
+def test_arms_of_one_training_run_resample_its_seeds_once_for_both():
+    """Two arms of one pool (seed s is one training run in both: its first member and its first
+    five): identical outcomes give exactly 0, and where the seeds' runs differ a lot but the arms'
+    difference does not, the interval that resamples the runs once for both is much narrower than
+    the one that resamples them apart; it still covers a known shift."""
+    rng = np.random.default_rng(5)
+    k, per, seeds = 50, 2, 5
+    objects = _objects(k, per)
+    obj = np.arange(k * per) % k
+    run_skill = np.array([0.1, 0.3, 0.5, 0.7, 0.9])[:, None]  # the training runs differ a lot
+    u = rng.uniform(size=(seeds, k * per))
+    b = (u < run_skill * rng.uniform(0.5, 1.0, k)[obj]).astype(float)
+    same = stats.paired_difference(b, b.copy(), objects, same_runs=True)
+    assert (same.value, same.low, same.high) == (0.0, 0.0, 0.0)
+    a = np.maximum(b, (u < 0.1 + run_skill * rng.uniform(0.5, 1.0, k)[obj]).astype(float))
+    shift = a.mean() - b.mean()
+    joint = stats.paired_difference(a, b, objects, same_runs=True)
+    apart = stats.paired_difference(a, b, objects)
+    assert joint.value == apart.value == pytest.approx(shift) and joint.low <= shift <= joint.high
+    assert joint.high - joint.low < 0.5 * (apart.high - apart.low) and "once for both" in joint.method
+    with pytest.raises(ValueError, match="one row per training run"):
+        stats.paired_difference(a[:3], b, objects, same_runs=True)
+
+
 def test_paired_counts_and_mcnemar_against_scipy():
     from scipy.stats import binomtest
 

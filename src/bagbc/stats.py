@@ -110,18 +110,25 @@ def object_mean(outcomes, objects, resamples: int = BOOTSTRAP_RESAMPLES, seed: i
                        "bootstrap over objects, then training seeds (percentile, 95%)")
 
 
-def paired_difference(a, b, objects, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 0) -> Estimate:
+def paired_difference(a, b, objects, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 0,
+                      same_runs: bool = False) -> Estimate:
     """mean over objects of (success of a - success of b) on the same episodes: objects resampled
-    once for both arms (the pairing), then each arm's training seeds apart."""
+    once for both arms (the pairing), then each arm's training seeds apart; ``same_runs``: row i of
+    both is one training run (arms of one trained pool, e.g. its first 1 and first 5 members), so
+    the seeds are resampled once for both as well."""
     ra, _ = per_object(a, objects)
     rb, _ = per_object(b, objects)
+    if same_runs and ra.shape[0] != rb.shape[0]:
+        raise ValueError("paired_difference: same_runs needs one row per training run in both arms")
     rng = np.random.default_rng(seed)
     ow = _counts(rng, ra.shape[1], resamples)
-    boot = (_resampled_means(ra, _counts(rng, ra.shape[0], resamples), ow)
-            - _resampled_means(rb, _counts(rng, rb.shape[0], resamples), ow))
+    sa = _counts(rng, ra.shape[0], resamples)
+    sb = sa if same_runs else _counts(rng, rb.shape[0], resamples)
+    boot = _resampled_means(ra, sa, ow) - _resampled_means(rb, sb, ow)
     return _percentile(boot, ra.mean() - rb.mean(),
-                       "paired bootstrap: objects resampled for both arms, then each arm's training seeds "
-                       "(percentile, 95%)")
+                       "paired bootstrap: objects and training runs resampled once for both arms (percentile, 95%)"
+                       if same_runs else "paired bootstrap: objects resampled for both arms, then each arm's "
+                       "training seeds (percentile, 95%)")
 
 
 def unpaired_difference(a, objects_a, b, objects_b, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 0) -> Estimate:

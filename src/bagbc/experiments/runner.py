@@ -614,6 +614,29 @@ def measured_rates(cfg: StudyConfig, *logs: Path) -> dict:
             "episode_seconds": {t: s / n for t, (s, n) in evals.items() if n > 0}}
 
 
+def _rate(given, table: dict, key: str, default: float) -> float:
+    """A plan's rate: the one given, else ``key``'s measured one, else the mean measured, else ``default``."""
+    if given is not None:
+        return float(given)
+    if key in table:
+        return table[key]
+    return sum(table.values()) / len(table) if table else default
+
+
+def _plan_winners(cfg: StudyConfig, outcomes: dict, labels, costliest: dict) -> dict:
+    """Per selection, (winner, chosen): the candidate the record's search chose on every one of a
+    task entry's ``labels``, else (not chosen yet) its costliest candidate, ``costliest``'s."""
+    from bagbc.experiments.tables import choose
+
+    decided = [choose(cfg, outcomes.get(label, {})) for label in labels]
+    out = {}
+    for name, worst in costliest.items():
+        found = {d.get(name) for d in decided}
+        chosen = next(iter(found)) if len(found) == 1 and None not in found else None
+        out[name] = (chosen or worst, chosen is not None)
+    return out
+
+
 def plan(cfg: StudyConfig, member_minutes: float | None = None, episode_seconds: float | None = None,
          record: Path | None = None, out: Path | None = None, only: frozenset[str] | None = None,
          logs: list[Path] | None = None) -> dict:
@@ -635,29 +658,17 @@ def plan(cfg: StudyConfig, member_minutes: float | None = None, episode_seconds:
     measured = measured_rates(cfg, *logs) if logs else {"member_minutes": {}, "episode_seconds": {}}
     speedup = PLAN_RATES["two_envs_speedup"] if cfg.evaluation.num_envs >= 2 else 1.0
 
-    def rate(given, table: dict, key: str, default: float) -> float:
-        if given is not None:
-            return float(given)
-        if key in table:
-            return table[key]
-        return sum(table.values()) / len(table) if table else default
-
     size = {p.name: _member_units(cfg, p) for p in cfg.pools}
     pool_of = {a.name: a.pool for a in cfg.arms}
-    from bagbc.experiments.tables import choose
-
     costliest = {s.name: max(s.candidates, key=lambda c: cfg.pool(pool_of[c]).members * size[pool_of[c]])
                  for s in cfg.selections if only is None or set(s.candidates) & only}
     members, train_min, eval_s, episodes, assumed = 0, 0.0, 0.0, 0, {}
     for entry in cfg.tasks:
         tasks = dict((label, task) for task, label in cfg.evaluated(entry))
-        decided = [choose(cfg, outcomes.get(label, {})) for label in tasks]  # from the record's search
-        winners = {}
-        for name, worst in costliest.items():
-            found = {d.get(name) for d in decided}
-            chosen = next(iter(found)) if len(found) == 1 and None not in found else None
-            winners[name] = chosen or worst
-            assumed.setdefault(name, {})[entry] = (winners[name], chosen is not None)
+        winners = _plan_winners(cfg, outcomes, tasks, costliest)
+        for name, won in winners.items():
+            assumed.setdefault(name, {})[entry] = won
+        winners = {name: w for name, (w, _) in winners.items()}
         for seed in cfg.seeds:
             want = {(label, arm, split) for label, arm, split in wanted(cfg, {}, entry, seed=seed, win=winners, only=only)
                     if str(seed) not in outcomes.get(label, {}).get(arm, {}).get(split, {})}
@@ -665,11 +676,11 @@ def plan(cfg: StudyConfig, member_minutes: float | None = None, episode_seconds:
             trained = [cfg.pool(p) for p in pools if cfg.pool(p).trained is None
                        and not (out is not None and is_trained(pool_run(out, cfg.pool(p), entry, seed)))]
             members += sum(p.members for p in trained)
-            train_min += sum(p.members * size[p.name] * rate(member_minutes, measured["member_minutes"], p.name,
+            train_min += sum(p.members * size[p.name] * _rate(member_minutes, measured["member_minutes"], p.name,
                                                               PLAN_RATES["member_minutes"]) for p in trained)
             for p in trained:  # a student's DAgger rollouts (one env), unless its own timings hold them
                 if p.dagger_episodes and p.name not in measured["member_minutes"]:
-                    train_min += sum(p.dagger_episodes * p.dagger_rounds * rate(
+                    train_min += sum(p.dagger_episodes * p.dagger_rounds * _rate(
                         episode_seconds, measured["episode_seconds"], label, PLAN_RATES["episode_seconds"])
                         for label in tasks) / 60
             for label, _, split in want:
@@ -677,7 +688,7 @@ def plan(cfg: StudyConfig, member_minutes: float | None = None, episode_seconds:
                 n = _split_episodes(cfg, task, split)
                 episodes += n
                 given = None if episode_seconds is None else episode_seconds / speedup
-                eval_s += n * rate(given, measured["episode_seconds"], label, PLAN_RATES["episode_seconds"] / speedup)
+                eval_s += n * _rate(given, measured["episode_seconds"], label, PLAN_RATES["episode_seconds"] / speedup)
     how = ("given" if member_minutes is not None and episode_seconds is not None else
            "measured" if measured["member_minutes"] or measured["episode_seconds"] else "default")
     return {"members": members, "episodes": episodes, "train_hours": train_min / 60, "eval_hours": eval_s / 3600,

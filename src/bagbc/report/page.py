@@ -187,8 +187,10 @@ def _design(cfg: dict, ref: str) -> list[str]:
               "- success: the mean over objects of each object's success rate (seeds pooled); intervals: 95% "
               "bootstrap over objects, then training seeds (`bagbc.stats`)",
               f"- Δ: arm − {ref} on the same episodes, paired bootstrap (objects resampled once for both arms, "
-              "then each arm's seeds); McNemar: episodes only the arm / only the reference succeeded on, exact "
-              "p; P(>): probability of improvement (rliable's definition), stratified bootstrap over seeds", ""]
+              "then each arm's seeds; an arm of the reference's own pool, and M members against the first "
+              "alone, are one training run per seed, resampled once for both); McNemar: episodes only the arm "
+              "/ only the reference succeeded on, exact p; P(>): probability of improvement (rliable's "
+              "definition), stratified bootstrap over seeds", ""]
     pools = {q["name"]: q for q in cfg["pools"]}
     r = cfg["recipe"]
     lines += ["| arm | its pool's first M members | bootstrap | F | steps | batch | lr | trained |",
