@@ -542,3 +542,46 @@ def test_the_plan_prices_each_pool_and_task_at_the_study_s_own_stage_times(tmp_p
     log.write_text(log.read_text() + json.dumps({"stage": "train drawer student-s0", "seconds": 300.0}) + "\n")
     timed = plan(taught, logs=[log], only=frozenset({"c"}))  # its own timing holds the rollouts
     assert timed["train_hours"] == pytest.approx(2 * (12.5 + 5.0) / 60)
+
+
+def test_the_members_warning_is_set_against_the_dropout_baseline_on_the_same_objects():
+    """A members' spread that ranks every failure first, against a dropout spread that ranks them
+    at random: the record holds each length-free AUROC with its interval over objects and their
+    difference (the two AUROCs' own difference), and the page prints them."""
+    from bagbc.experiments.config import Arm, Endpoint, Pool, StudyConfig, check_study
+    from bagbc.experiments.tables import tabulate
+    from bagbc.report.page import study_page
+    from bagbc.stats import auroc
+
+    arms = [Arm("single", "plain", 1), Arm("single-mc", "plain", 1, dropout_samples=4), Arm("bag3", "bag", 3)]
+    cfg = StudyConfig(name="s", question="q", tasks=["drawer"], seeds=[0, 1], arms=arms,
+                      pools=[Pool("plain", 1, bootstrap=False), Pool("bag", 3)],
+                      primary=Endpoint("drawer", "bag3", "single", "val"))
+    check_study(cfg)
+    rng = __import__("random").Random(1)
+    summary = lambda first: {"max": first, "mean": first, "steps": 30, "horizon": 20, "first": first}  # noqa: E731
+
+    def episodes(won, key, signal):  # 8 objects x 3 episodes
+        return [{"seed": i, "object": f"o{i % 8}", "success": w, "length": 30,
+                 key: summary((0.0 if w else 1.0) + rng.random() if signal else rng.random())} for i, w in enumerate(won)]
+
+    won = {s: [rng.random() < 0.5 for _ in range(24)] for s in ("0", "1")}
+    outcomes = {"drawer": {"single": {"val": {s: episodes(w, "spread", False) for s, w in won.items()}},
+                           "single-mc": {"val": {s: episodes(w, "dropout", False) for s, w in won.items()}},
+                           "bag3": {"val": {s: episodes(w, "spread", True) for s, w in won.items()}}}}
+    for by in outcomes["drawer"]["single"]["val"].values():
+        for e in by:
+            e["spread"] = summary(0.0)  # one learner: no members' spread
+    t = tabulate(cfg, outcomes, {})["tasks"]["drawer"]
+    flat = lambda arm, key: [(e[key]["first"], not e["success"]) for s in ("0", "1")  # noqa: E731
+                             for e in outcomes["drawer"][arm]["val"][s]]
+    members, dropout = (auroc(*zip(*flat(a, k))) for a, k in (("bag3", "spread"), ("single-mc", "dropout")))
+    w = t["arms"]["bag3"]["val"]["warning"]
+    assert w["auroc_first_steps_spread"] == members == 1.0 and w["auroc_first_steps_ci95"] == [1.0, 1.0]
+    lo, hi = t["arms"]["single-mc"]["val"]["warning_dropout"]["auroc_first_steps_ci95"]
+    assert lo < dropout < hi and hi - lo > 0.1
+    d = t["warning_vs_baseline"]["val"]["bag3"]
+    assert d["baseline"] == "single-mc" and d["value"] == pytest.approx(members - dropout)
+    assert "single" not in t["warning_vs_baseline"]["val"]  # no members' spread: nothing to set against it
+    text = study_page(tabulate(cfg, outcomes, {}))
+    assert f"bag3's members − single-mc's dropout spread, first 20 steps: **{members - dropout:+.2f}**" in text

@@ -153,3 +153,27 @@ def test_mean_of_rates_resamples_each_seed_over_its_own_episodes():
     same = [([0.7, 0.6, 0.8], 40), ([0.3, 0.2], 25)]
     assert stats.mean_of_rates(same, seed=5).as_dict() == stats.mean_of_rates(
         [(r, [n] * len(r)) for r, n in same], seed=5).as_dict()
+
+
+def test_auroc_over_objects_is_the_auroc_of_the_drawn_objects_episodes():
+    """Each resample's AUROC is the plain AUROC of the drawn objects' episodes (an object drawn twice
+    counted twice), as a loop over the same draws computes it; a difference of a warning with itself
+    is exactly 0; a real signal's interval stays above 0.5."""
+    rng = np.random.default_rng(6)
+    objects = np.repeat([f"o{k}" for k in range(12)], 5)
+    failed = rng.random(60) < 0.4
+    scores = np.round(rng.random(60) + 0.6 * failed, 1)  # ties on purpose
+    est = stats.auroc_over_objects([(scores, failed, objects)], resamples=300, seed=3)
+    assert est.value == stats.auroc(scores, failed)
+    draws = np.random.default_rng(3).integers(0, 12, size=(300, 12))  # into the objects' sorted names
+    names, loop = sorted(set(objects)), []
+    for d in draws:
+        idx = np.concatenate([np.flatnonzero(objects == names[k]) for k in d])
+        a = stats.auroc(scores[idx], failed[idx])
+        if a is not None:
+            loop.append(a)
+    lo, hi = np.percentile(loop, [2.5, 97.5])
+    assert est.low == pytest.approx(lo) and est.high == pytest.approx(hi) and 0.5 < est.low
+    same = stats.auroc_over_objects([(scores, failed, objects), (scores, failed, objects)], resamples=300)
+    assert (same.value, same.low, same.high) == (0.0, 0.0, 0.0) and "difference" in same.method
+    assert stats.auroc_over_objects([(scores, np.zeros(60, bool), objects)]) is None  # no failure: undefined

@@ -5,7 +5,8 @@ each object's success rate, and intervals resample objects. A comparison of two 
 same episodes for both (balanced evaluation: episode i of a split runs object i mod K, its start
 from the episode seed), so the difference is taken per object and the objects are resampled once
 for both arms (*paired*); training seeds are independent runs of each arm and are resampled
-within each arm. Outcome arrays are (seeds, episodes) of 0/1, with one object label per episode.
+within each arm, unless both arms are drawn from one trained pool (then seed s is one run in both,
+resampled once for both). Outcome arrays are (seeds, episodes) of 0/1, with one object label per episode.
 
 References: Wilson (1927), "Probable inference, the law of succession, and statistical
 inference"; Efron & Tibshirani (1993), *An Introduction to the Bootstrap*, ch. 13 (percentile
@@ -108,6 +109,65 @@ def object_mean(outcomes, objects, resamples: int = BOOTSTRAP_RESAMPLES, seed: i
     sw = _counts(rng, rates.shape[0], resamples)
     return _percentile(_resampled_means(rates, sw, ow), rates.mean(),
                        "bootstrap over objects, then training seeds (percentile, 95%)")
+
+
+def _auroc_parts(scores, labels) -> tuple[np.ndarray, np.ndarray]:
+    """(episodes, distinct scores) one-hot matrices of the positives and the negatives."""
+    s = np.asarray(scores, dtype=np.float64)
+    y = np.asarray(labels).astype(bool)
+    if s.shape != y.shape or s.ndim != 1:
+        raise ValueError("scores and labels must be 1-D and of one length")
+    _, which = np.unique(s, return_inverse=True)
+    onehot = np.zeros((len(s), int(which.max()) + 1 if len(s) else 0))
+    onehot[np.arange(len(s)), which] = 1.0
+    return onehot * y[:, None], onehot * ~y[:, None]
+
+
+def _weighted_auroc(w: np.ndarray, pos: np.ndarray, neg: np.ndarray) -> np.ndarray:
+    """Per row of episode weights ``w`` (rows, episodes): the AUROC with each episode counted its
+    weight's times, ties one half (NaN where a class has no weight)."""
+    p, n = w @ pos, w @ neg
+    below = np.cumsum(n, axis=1) - n
+    den = p.sum(axis=1) * n.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > 0, (p * (below + 0.5 * n)).sum(axis=1) / np.where(den > 0, den, 1), np.nan)
+
+
+def auroc(scores, labels) -> float | None:
+    """AUROC of ``scores`` for the binary ``labels`` (1/True: positive): the probability that a
+    positive scores higher than a negative, ties one half (the Mann-Whitney U statistic over
+    n_positive x n_negative). None when one class is absent (undefined)."""
+    pos, neg = _auroc_parts(scores, labels)
+    if not pos.any() or not neg.any():
+        return None
+    return float(_weighted_auroc(np.ones((1, len(pos))), pos, neg)[0])
+
+
+def auroc_over_objects(parts, resamples: int = 2000, seed: int = 0) -> Estimate | None:
+    """The AUROC of ``parts`` = [(scores, labels, objects)], one part, or the difference of two
+    parts' AUROCs (the first minus the second; e.g. two warnings on the same episodes), each episode
+    with its object's label, with a bootstrap that draws the objects with replacement, once for
+    both parts, each drawn object bringing all its episodes (percentile, 95%). None when a part's
+    AUROC is undefined."""
+    if len(parts) not in (1, 2):
+        raise ValueError("auroc_over_objects: one part, or two to compare")
+    names = sorted({str(o) for _, _, objects in parts for o in objects})
+    where = {o: i for i, o in enumerate(names)}
+    values = [auroc(s, y) for s, y, _ in parts]
+    if None in values:
+        return None
+    counts = _counts(np.random.default_rng(seed), len(names), resamples)
+    boot = []
+    for s, y, objects in parts:
+        if len(objects) != len(s):
+            raise ValueError("auroc_over_objects: one object label per episode")
+        pos, neg = _auroc_parts(s, y)
+        boot.append(_weighted_auroc(counts[:, [where[str(o)] for o in objects]], pos, neg))
+    diff = boot[0] - boot[1] if len(boot) == 2 else boot[0]
+    value = values[0] - values[1] if len(values) == 2 else values[0]
+    what = "difference of AUROCs, " if len(parts) == 2 else ""
+    return _percentile(diff[~np.isnan(diff)], value,
+                       f"{what}bootstrap over objects, each with all its episodes (percentile, 95%)")
 
 
 def paired_difference(a, b, objects, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 0,

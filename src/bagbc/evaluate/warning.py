@@ -12,29 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-
-def auroc(scores, labels) -> float | None:
-    """AUROC of ``scores`` for the binary ``labels`` (1/True: positive), ties handled as the
-    Mann-Whitney statistic (mid-ranks). None when one class is absent (undefined)."""
-    s = np.asarray(scores, dtype=np.float64)
-    y = np.asarray(labels).astype(bool)
-    if s.shape != y.shape or s.ndim != 1:
-        raise ValueError("scores and labels must be 1-D and of one length")
-    n_pos, n_neg = int(y.sum()), int((~y).sum())
-    if n_pos == 0 or n_neg == 0:
-        return None
-    order = np.argsort(s, kind="mergesort")
-    ranks = np.empty(len(s), dtype=np.float64)
-    sorted_s = s[order]
-    i = 0
-    while i < len(s):  # mid-ranks (1-based) of each run of equal scores
-        j = i
-        while j + 1 < len(s) and sorted_s[j + 1] == sorted_s[i]:
-            j += 1
-        ranks[order[i:j + 1]] = (i + j) / 2 + 1
-        i = j + 1
-    u = ranks[y].sum() - n_pos * (n_pos + 1) / 2
-    return float(u / (n_pos * n_neg))
+from bagbc.stats import auroc
 
 
 #: The fixed horizon of the length-free warning: the spread over every episode's first K steps.

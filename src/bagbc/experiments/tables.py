@@ -43,15 +43,48 @@ def _cell(by_seed: dict) -> dict:
 
 def _warning(episodes: list[dict], key: str = "spread") -> dict | None:
     """The members' spread (``key`` "dropout": a learner's own spread over dropout masks) as a
-    warning of failure (bagbc.evaluate.warning), episodes pooled over seeds; None when there is
-    none (a single learner's members' spread is 0)."""
-    from bagbc.evaluate.warning import failure_warning, spread_summary
+    warning of failure (bagbc.evaluate.warning), episodes pooled over seeds, the length-free AUROC
+    with its interval over objects; None when there is none (a single learner's members' spread is 0)."""
+    from bagbc.evaluate.warning import failure_warning
 
-    eps = [{"spread": e[key] if isinstance(e[key], dict) else spread_summary(e[key]),
-            "success_once": e["success"]} for e in episodes if e.get(key)]
+    eps = [{"spread": _summary(e[key]), "success_once": e["success"]} for e in episodes if e.get(key)]
     if not eps or max(e["spread"]["max"] for e in eps) == 0:
         return None
-    return failure_warning(eps)
+    w = failure_warning(eps)
+    ci = stats.auroc_over_objects([_first_steps(episodes, key)]) if w["auroc_first_steps_spread"] is not None else None
+    return {**w, "auroc_first_steps_ci95": None if ci is None else [ci.low, ci.high]}
+
+
+def _summary(spread):
+    from bagbc.evaluate.warning import spread_summary
+
+    return spread if isinstance(spread, dict) else spread_summary(spread)
+
+
+def _first_steps(episodes: list[dict], key: str) -> tuple[list, list, list]:
+    """(mean spread over the first steps, failed, object) of the episodes that lasted that long."""
+    long = [(_summary(e[key])["first"], not e["success"], e["object"]) for e in episodes
+            if e.get(key) and _summary(e[key])["first"] is not None]
+    return tuple(map(list, zip(*long))) if long else ([], [], [])
+
+
+def _warnings_against_baseline(arms: dict, cells: dict) -> dict:
+    """Per split, each arm's members' length-free warning minus the dropout baseline's (the first
+    arm that recorded one), on the same objects: the difference of AUROCs, objects resampled once."""
+    out: dict = {}
+    for split in sorted({sp for c in cells.values() for sp in c}):
+        base = next((a for a, c in cells.items() if c.get(split, {}).get("warning_dropout")), None)
+        if base is None:
+            continue
+        b = _first_steps([e for by in [arms[base][split]] for s in sorted(by) for e in by[s]], "dropout")
+        for arm, c in cells.items():
+            if not (c.get(split, {}).get("warning") or {}).get("auroc_first_steps_spread"):
+                continue
+            a = _first_steps([e for s in sorted(arms[arm][split]) for e in arms[arm][split][s]], "spread")
+            d = stats.auroc_over_objects([a, b])
+            if d is not None:
+                out.setdefault(split, {})[arm] = {"baseline": base, **d.as_dict()}
+    return out
 
 
 def _compare(a: dict, b: dict, same_runs: bool = False) -> dict | None:
@@ -127,8 +160,10 @@ def _task(cfg, arms: dict, ref: str) -> dict:
     members = {arm: {"of": one, "splits": {split: d for split in arms[arm] if split in arms[one]
                                              and (d := _compare(arms[arm][split], arms[one][split], True))}}
                for arm, one in one_member_arms(cfg).items() if arm in arms and one in arms}
+    warned = _warnings_against_baseline(arms, cells)
     return {"arms": cells, "vs_reference": diffs, "reference": ref, "selections": chosen,
-            **({"vs_one_member": members} if members else {})}
+            **({"vs_one_member": members} if members else {}),
+            **({"warning_vs_baseline": warned} if warned else {})}
 
 
 def one_member_arms(cfg) -> dict[str, str]:

@@ -235,7 +235,7 @@ def _members_table(task: str, t: dict, splits: list[str]) -> list[str]:
 
 def _warning_table(task: str, t: dict, splits: list[str]) -> list[str]:
     """The members' spread as a warning of failure (AUROCs), whole-episode against fixed-horizon."""
-    rows, ks = [], set()
+    rows, ks, cis = [], set(), False
     f = lambda v: "–" if v is None else f"{v:.2f}"  # noqa: E731
     for split in splits:
         for arm, cells in t["arms"].items():
@@ -244,19 +244,29 @@ def _warning_table(task: str, t: dict, splits: list[str]) -> list[str]:
                 if not w:
                     continue
                 ks.add(w["horizon"])
+                ci = w.get("auroc_first_steps_ci95")
+                cis = cis or bool(ci)
                 rows.append(f"| {split} | {arm} | {what} | {w['failures']} of {w['episodes']} | "
                             f"{f(w['auroc_mean_spread'])} | {f(w['auroc_length'])} | "
-                            f"{f(w['auroc_first_steps_spread'])} ({w['episodes_at_horizon']} episodes) |")
+                            f"{f(w['auroc_first_steps_spread'])}" + (f" [{ci[0]:.2f}, {ci[1]:.2f}]" if ci else "")
+                            + f" ({w['episodes_at_horizon']} episodes) |")
     if not rows:
         return []
     k = "/".join(map(str, sorted(ks)))
+    against = [f"- {split}: {arm}'s members − {d['baseline']}'s dropout spread, first {k} steps: "
+               f"**{d['value']:+.2f}** [{d['ci95'][0]:+.2f}, {d['ci95'][1]:+.2f}]"
+               for split, by in t.get("warning_vs_baseline", {}).items() for arm, d in by.items()]
+    if against:
+        against = ["", "Against the baseline, on the same objects (the difference of the two AUROCs; "
+                   "objects resampled once for both, each with all its episodes; 95%):", "", *against]
     return [f"### {task}: the members' disagreement as a warning of failure (AUROC)", "",
             "Whole-episode spread is confounded by length (failures run to the step limit); the "
             f"episode's length alone is the second column; the length-free score is the spread over the first {k} "
             "steps of the episodes that lasted that long. Spread of the members' actions, or (dropout) of one "
             "learner's action over passes with dropout on: its own uncertainty, the baseline.", "",
             "| split | arm | spread of | failed | mean spread, whole episode | length alone | "
-            f"mean spread, first {k} steps |", "|---|---|---|---|---|---|---|", *rows, ""]
+            f"mean spread, first {k} steps{' [95%, objects resampled]' if cis else ''} |", "|---|---|---|---|---|---|---|", *rows,
+            *against, ""]
 
 
 def _objects_table(task: str, t: dict, splits: list[str]) -> list[str]:
