@@ -585,3 +585,38 @@ def test_the_members_warning_is_set_against_the_dropout_baseline_on_the_same_obj
     assert "single" not in t["warning_vs_baseline"]["val"]  # no members' spread: nothing to set against it
     text = study_page(tabulate(cfg, outcomes, {}))
     assert f"bag3's members − single-mc's dropout spread, first 20 steps: **{members - dropout:+.2f}**" in text
+
+
+def test_a_record_retabulated_gets_this_version_s_tables_from_its_own_episodes(tmp_path):
+    """`bagbc study report REC --retabulate` recomputes every table from the episodes the record
+    keeps (a record written by older statistics: here its tables spoilt) and writes them back; a
+    record without episodes is refused in one line; `study run` refuses the flag."""
+    from bagbc.experiments.config import Arm, Endpoint, Pool, StudyConfig
+    from bagbc.experiments.tables import tabulate
+
+    cfg = StudyConfig(name="s", question="q", tasks=["drawer"], seeds=[0, 1],
+                      arms=[Arm("single", "plain", 1), Arm("bag3", "bag", 3)],
+                      pools=[Pool("plain", 1, bootstrap=False), Pool("bag", 3)],
+                      primary=Endpoint("drawer", "bag3", "single", "val"))
+    rng = __import__("random").Random(2)
+    outcomes = {"drawer": {a: {"val": {s: [{"seed": i, "object": f"o{i % 4}", "success": rng.random() < 0.5,
+                                            "length": 5} for i in range(12)] for s in (0, 1)}} for a in ("single", "bag3")}}
+    right = tabulate(cfg, outcomes, {})
+    rec = tmp_path / "rec"
+    rec.mkdir()
+    (rec / "study-config.json").write_text(json.dumps(cfg.to_dict()))
+    stale = {**right, "primary": {**right["primary"], "ci95": [-9.0, 9.0]}, "tasks": {},
+             "episodes": {t: {a: {sp: {str(s): e for s, e in by.items()} for sp, by in arms.items()}
+                              for a, arms in x.items()} for t, x in outcomes.items()}}
+    (rec / "study.json").write_text(json.dumps(stale))
+    r = run_cli("study", "report", str(rec), "--retabulate", "--page", str(tmp_path / "p.md"))
+    assert r.returncode == 0, r.stderr
+    got = json.loads((rec / "study.json").read_text())
+    assert got["primary"] == json.loads(json.dumps(right["primary"])) and got["tasks"] == json.loads(json.dumps(right["tasks"]))
+    assert "tasks, primary changed" in " ".join((r.stdout + r.stderr).split()) and "[-9" not in (tmp_path / "p.md").read_text()
+    del stale["episodes"]
+    (rec / "study.json").write_text(json.dumps(stale))
+    r = run_cli("study", "report", str(rec), "--retabulate")
+    assert r.returncode == 2 and "keeps no episodes" in r.stderr and "Traceback" not in r.stderr
+    r = run_cli("study", "run", str(TINY), "--retabulate")
+    assert r.returncode == 2 and "belong to `bagbc study report`" in r.stderr

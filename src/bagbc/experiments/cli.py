@@ -40,6 +40,9 @@ class StudyCommand:
     page: Path | None = None
     """report: where the results page goes (default: the study folder's table.md), e.g.
     docs/results/bagging.md."""
+    retabulate: bool = False
+    """report: first compute the record's tables again from the episodes it keeps, by this
+    version's statistics, and rewrite its study.json (after bagbc.stats changed)."""
     plan: bool = False
     """run: start nothing; print what the study costs (members, episodes, hours at the rates below)
     and, with --record, what is left of it (what the record lacks, less the runs --out has trained)."""
@@ -67,8 +70,8 @@ def study(cfg: StudyCommand) -> Path:
         raise UserError(f"`bagbc study {cfg.action}` takes one {'config' if cfg.action == 'run' else 'folder'}")
     target = cfg.target[0]
     if cfg.action == "run":
-        if cfg.page is not None:
-            raise UserError("--page belongs to `bagbc study report`")
+        if cfg.page is not None or cfg.retabulate:
+            raise UserError("--page and --retabulate belong to `bagbc study report`")
         sc = load_study(target)
         only = sc.only(cfg.arms)
         if only is not None and cfg.table_only:
@@ -94,7 +97,9 @@ def study(cfg: StudyCommand) -> Path:
             write_text_atomic(page, unseen_page(legacy, out.name))
             console.print(f"page -> {page}")
             return out
-        _, record = load_record(out)
+        sc, record = load_record(out)
+        if cfg.retabulate:
+            record = _retabulated(sc, record, out)
     text = study_page(record)
     page = cfg.page or out / "table.md"
     write_text_atomic(page, text)
@@ -139,6 +144,22 @@ def _rates_line(cfg: StudyCommand, c: dict) -> str:
              "an episode, measured (s): " + ", ".join(f"{t} {v:.1f}" for t, v in sorted(e.items())) if e else
              f"{PLAN_RATES['episode_seconds']:g} s an episode (default; --episode-seconds)")
     return f"{train}; {evals}"
+
+
+def _retabulated(sc, record: dict, out: Path) -> dict:
+    """--retabulate: the record's tables from its episodes, written back to its study.json."""
+    from bagbc.experiments.tables import retabulate
+    from bagbc.files import write_json_atomic
+    from bagbc.progress import console
+
+    try:
+        new = retabulate(sc, record)
+    except ValueError as e:
+        raise UserError(f"{out}: {e}; only a record written by `bagbc study run --record` can be retabulated") from None
+    changed = [k for k in ("tasks", "primary", "secondary") if new[k] != record.get(k)]
+    write_json_atomic(out / "study.json", new, compact=True)
+    console.print(f"retabulated {out / 'study.json'}: " + (", ".join(changed) + " changed" if changed else "unchanged"))
+    return new
 
 
 def _record(folder: Path) -> dict:

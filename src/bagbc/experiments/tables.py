@@ -189,3 +189,14 @@ def tabulate(cfg, outcomes: dict, timings: dict) -> dict:
     return {"name": cfg.name, "question": cfg.question, "config": cfg.to_dict(),
             "primary": _endpoint(tasks, cfg.primary), "secondary": secondary, "timings_seconds": timings,
             "tasks": tasks}
+
+
+def retabulate(cfg, study: dict) -> dict:
+    """A record's study.json with its tables (every cell, comparison and endpoint) computed again
+    from the episodes it keeps, by this version's statistics; the rest as it was."""
+    if not isinstance(study.get("episodes"), dict):
+        raise ValueError("the record keeps no episodes")
+    outcomes = {label: {arm: {split: {int(s): e for s, e in by.items()} for split, by in splits.items()}
+                        for arm, splits in arms.items()} for label, arms in study["episodes"].items()}
+    new = tabulate(cfg, outcomes, study.get("timings_seconds", {}))
+    return {**study, **{k: new[k] for k in ("tasks", "primary", "secondary")}}
