@@ -233,14 +233,14 @@ def test_what_more_members_add_is_each_arm_against_its_own_pools_one_member_arm(
     assert d["splits"]["val"]["counts"]["only_b"] == 0  # bag1 never wins where bag3 fails
     text = study_page(study)
     assert "### drawer: what more members add" in text and "| val | bag3 − bag1 | 2 |" in text
-    # arms of one pool are one training run per seed: resampled once for both (bag3 − bag1, and an arm
-    # of the reference's own pool, whose identical outcomes then differ by exactly 0); other pools apart
+    # seed s of every pool shares its initialisation and batch order: resampled once for both arms
+    # (bag3 − bag1, an arm of the reference's own pool, and another pool's: identical outcomes differ by 0)
     assert "once for both" in d["splits"]["val"]["paired"]["method"]
     cfg.arms.append(Arm("single-mc", "plain", 1, dropout_samples=4))
     outcomes["drawer"]["single-mc"] = outcomes["drawer"]["single"]
     vs = tabulate(cfg, outcomes, {})["tasks"]["drawer"]["vs_reference"]
     assert vs["single-mc"]["val"]["paired"]["ci95"] == [0.0, 0.0]
-    assert "each arm's training seeds" in vs["bag1"]["val"]["paired"]["method"]
+    assert vs["bag1"]["val"]["paired"]["ci95"] == [0.0, 0.0] and "once for both" in vs["bag1"]["val"]["paired"]["method"]
 
 
 def test_a_study_with_seeds_still_to_run_gives_no_answer(tiny_study):

@@ -36,10 +36,12 @@ def test_paired_difference_of_identical_arms_is_centred_on_zero():
     objects = _objects(50, 4)
     p = rng.uniform(0, 1, 50)[np.arange(200) % 50]
     a = (rng.uniform(size=(5, 200)) < p).astype(float)
-    est = stats.paired_difference(a, a.copy(), objects, resamples=4000)
+    est = stats.paired_difference(a, a.copy(), objects, resamples=4000, paired_seeds=False)
     assert est.value == 0.0
     assert est.low < 0 < est.high and abs(est.low + est.high) < 0.02  # symmetric about 0
     assert est.high - est.low < 0.16
+    same = stats.paired_difference(a, a.copy(), objects, resamples=4000)  # seeds paired: one run each
+    assert (same.value, same.low, same.high) == (0.0, 0.0, 0.0)
 
 
 def test_paired_difference_covers_a_known_shift_and_is_narrower_than_unpaired():
@@ -62,11 +64,11 @@ def test_paired_difference_covers_a_known_shift_and_is_narrower_than_unpaired():
     assert "paired" in paired.method and "objects" in paired.method
 
 
-def test_arms_of_one_training_run_resample_its_seeds_once_for_both():
-    """Two arms of one pool (seed s is one training run in both: its first member and its first
-    five): identical outcomes give exactly 0, and where the seeds' runs differ a lot but the arms'
-    difference does not, the interval that resamples the runs once for both is much narrower than
-    the one that resamples them apart; it still covers a known shift."""
+def test_paired_seeds_are_resampled_once_for_both_arms():
+    """Seed s of two arms shares its initialisation and batch order (one training run, for two arms
+    of one pool): identical outcomes give exactly 0, and where the seeds' runs differ a lot but the
+    arms' difference does not, the interval that resamples the seeds once for both is much narrower
+    than the one that resamples them apart; it still covers a known shift."""
     rng = np.random.default_rng(5)
     k, per, seeds = 50, 2, 5
     objects = _objects(k, per)
@@ -74,16 +76,16 @@ def test_arms_of_one_training_run_resample_its_seeds_once_for_both():
     run_skill = np.array([0.1, 0.3, 0.5, 0.7, 0.9])[:, None]  # the training runs differ a lot
     u = rng.uniform(size=(seeds, k * per))
     b = (u < run_skill * rng.uniform(0.5, 1.0, k)[obj]).astype(float)
-    same = stats.paired_difference(b, b.copy(), objects, same_runs=True)
+    same = stats.paired_difference(b, b.copy(), objects)
     assert (same.value, same.low, same.high) == (0.0, 0.0, 0.0)
     a = np.maximum(b, (u < 0.1 + run_skill * rng.uniform(0.5, 1.0, k)[obj]).astype(float))
     shift = a.mean() - b.mean()
-    joint = stats.paired_difference(a, b, objects, same_runs=True)
-    apart = stats.paired_difference(a, b, objects)
+    joint = stats.paired_difference(a, b, objects)
+    apart = stats.paired_difference(a, b, objects, paired_seeds=False)
     assert joint.value == apart.value == pytest.approx(shift) and joint.low <= shift <= joint.high
     assert joint.high - joint.low < 0.5 * (apart.high - apart.low) and "once for both" in joint.method
-    with pytest.raises(ValueError, match="one row per training run"):
-        stats.paired_difference(a[:3], b, objects, same_runs=True)
+    with pytest.raises(ValueError, match="one row per training seed"):
+        stats.paired_difference(a[:3], b, objects)
 
 
 def test_paired_counts_and_mcnemar_against_scipy():
@@ -107,6 +109,16 @@ def test_probability_of_improvement_matches_rliable():
     assert est.value == pytest.approx(1.0) and est.low == pytest.approx(1.0)
     same = stats.probability_of_improvement(np.ones((3, 20)), np.ones((3, 20)), objects, resamples=200)
     assert same.value == pytest.approx(0.5)
+
+
+def test_probability_of_improvement_resamples_objects():
+    """Every seed alike, a better than b on half the objects and tied on the rest: P = 0.75, and
+    only the objects' resampling can give the interval a width (seeds alone would not move it)."""
+    objects = _objects(20, 1)
+    a = np.tile((np.arange(20) < 10).astype(float), (4, 1))
+    est = stats.probability_of_improvement(a, np.zeros((4, 20)), objects, resamples=500)
+    assert est.value == pytest.approx(0.75)
+    assert est.low < 0.70 and est.high > 0.80 and est.low <= 0.75 <= est.high
 
 
 def test_bad_shapes_are_refused():

@@ -4,14 +4,14 @@ The unit of generalisation is the object, so a split's success is the mean over 
 each object's success rate, and intervals resample objects. A comparison of two policies uses the
 same episodes for both (balanced evaluation: episode i of a split runs object i mod K, its start
 from the episode seed), so the difference is taken per object and the objects are resampled once
-for both arms (*paired*); training seeds are independent runs of each arm and are resampled
-within each arm, unless both arms are drawn from one trained pool (then seed s is one run in both,
-resampled once for both). Outcome arrays are (seeds, episodes) of 0/1, with one object label per episode.
+for both arms (*paired*); training seed s of every arm draws the same initialisation, batch order
+and augmentation (:mod:`bagbc.streams`), so its two runs are paired too and are resampled once for
+both. Outcome arrays are (seeds, episodes) of 0/1, with one object label per episode.
 
 References: Wilson (1927), "Probable inference, the law of succession, and statistical
 inference"; Efron & Tibshirani (1993), *An Introduction to the Bootstrap*, ch. 13 (percentile
 intervals); McNemar (1947) for paired counts; Agarwal et al. (2021), "Deep Reinforcement Learning
-at the Edge of the Statistical Precipice" (probability of improvement, stratified bootstrap; the
+at the Edge of the Statistical Precipice" (probability of improvement; the
 definition of their library, rliable, which the tests check this module against).
 """
 
@@ -171,24 +171,25 @@ def auroc_over_objects(parts, resamples: int = 2000, seed: int = 0) -> Estimate 
 
 
 def paired_difference(a, b, objects, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 0,
-                      same_runs: bool = False) -> Estimate:
+                      paired_seeds: bool = True) -> Estimate:
     """mean over objects of (success of a - success of b) on the same episodes: objects resampled
-    once for both arms (the pairing), then each arm's training seeds apart; ``same_runs``: row i of
-    both is one training run (arms of one trained pool, e.g. its first 1 and first 5 members), so
-    the seeds are resampled once for both as well."""
+    once for both arms (the pairing), and row i of both arms, one training seed, resampled once for
+    both as well (``paired_seeds``): a seed's runs share their initialisation, batch order and
+    augmentation whatever the pool (:mod:`bagbc.streams`), so its two runs are not independent draws;
+    ``paired_seeds=False`` resamples each arm's seeds apart (for arms whose seeds do not correspond)."""
     ra, _ = per_object(a, objects)
     rb, _ = per_object(b, objects)
-    if same_runs and ra.shape[0] != rb.shape[0]:
-        raise ValueError("paired_difference: same_runs needs one row per training run in both arms")
+    if paired_seeds and ra.shape[0] != rb.shape[0]:
+        raise ValueError("paired_difference: paired seeds need one row per training seed in both arms")
     rng = np.random.default_rng(seed)
     ow = _counts(rng, ra.shape[1], resamples)
     sa = _counts(rng, ra.shape[0], resamples)
-    sb = sa if same_runs else _counts(rng, rb.shape[0], resamples)
+    sb = sa if paired_seeds else _counts(rng, rb.shape[0], resamples)
     boot = _resampled_means(ra, sa, ow) - _resampled_means(rb, sb, ow)
     return _percentile(boot, ra.mean() - rb.mean(),
-                       "paired bootstrap: objects and training runs resampled once for both arms (percentile, 95%)"
-                       if same_runs else "paired bootstrap: objects resampled for both arms, then each arm's "
-                       "training seeds (percentile, 95%)")
+                       "paired bootstrap: objects and training seeds resampled once for both arms (percentile, 95%)"
+                       if paired_seeds else "paired bootstrap: objects resampled for both arms, then each arm's "
+                       "training seeds apart (percentile, 95%)")
 
 
 def unpaired_difference(a, objects_a, b, objects_b, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 0) -> Estimate:
@@ -224,20 +225,21 @@ def paired_counts(a, b) -> dict:
 
 def probability_of_improvement(a, b, objects, resamples: int = 2_000, seed: int = 0) -> Estimate:
     """P(a > b): for each object, the chance that a random training seed of a beats one of b on it
-    (ties count half: the Mann-Whitney U statistic over seeds), averaged over objects; the interval
-    from a stratified bootstrap of seeds within each object. The definition of rliable's
-    ``probability_of_improvement`` (Agarwal et al., 2021; tests/test_stats.py checks the two agree),
-    vectorised here: rliable's own bootstrap takes minutes for 50 objects."""
+    (ties count half: the Mann-Whitney U statistic over seeds), averaged over objects: the
+    definition of rliable's ``probability_of_improvement`` (Agarwal et al., 2021; tests/test_stats.py
+    checks the two agree). Its interval resamples the objects (once for both arms) and each arm's
+    training seeds as whole runs: the statistic compares a random seed of one arm with a random
+    seed of the other, so two identical arms still get an interval around 0.5, not a point."""
     ra, _ = per_object(a, objects)
     rb, _ = per_object(b, objects)
     value = _poi(ra, rb)
     rng = np.random.default_rng(seed)
     boot = np.empty(resamples)
     for i in range(resamples):
-        ia = rng.integers(0, ra.shape[0], size=ra.shape)  # seeds resampled within each object (stratum)
-        ib = rng.integers(0, rb.shape[0], size=rb.shape)
-        boot[i] = _poi(np.take_along_axis(ra, ia, 0), np.take_along_axis(rb, ib, 0))
-    return _percentile(boot, value, "probability of improvement, stratified bootstrap over seeds")
+        cols = rng.integers(0, ra.shape[1], size=ra.shape[1])
+        ia, ib = rng.integers(0, ra.shape[0], size=ra.shape[0]), rng.integers(0, rb.shape[0], size=rb.shape[0])
+        boot[i] = _poi(ra[np.ix_(ia, cols)], rb[np.ix_(ib, cols)])
+    return _percentile(boot, value, "probability of improvement, bootstrap over objects, then each arm's seeds")
 
 
 def _poi(ra: np.ndarray, rb: np.ndarray) -> float:

@@ -2,8 +2,8 @@
 
 Per task, arm and split: the mean over objects of each object's success (training seeds pooled),
 its bootstrap interval, and each object's own rate. Per arm against the primary endpoint's
-reference arm, on the same episodes: the paired difference (objects resampled once for both arms,
-then each arm's seeds), the unpaired one beside it (what an analysis ignoring the pairing would
+reference arm, on the same episodes: the paired difference (objects and training seeds resampled
+once for both arms), the unpaired one beside it (what an analysis ignoring the pairing would
 say), McNemar's paired counts and the probability of improvement. Only training seeds finished
 for both arms of a comparison enter it. A selection's row is its winner's, chosen on the
 selection's split by :func:`choose`.
@@ -87,10 +87,9 @@ def _warnings_against_baseline(arms: dict, cells: dict) -> dict:
     return out
 
 
-def _compare(a: dict, b: dict, same_runs: bool = False) -> dict | None:
+def _compare(a: dict, b: dict) -> dict | None:
     """arm a against arm b on the same episodes, over the training seeds both have (a study still
-    running may have evaluated one arm of a seed and not yet the other); ``same_runs``: both arms
-    are of one pool, so seed s is the same training run in both and is resampled for both at once."""
+    running may have evaluated one arm of a seed and not yet the other), seed paired with seed."""
     common = sorted(set(a) & set(b))
     if not common:
         return None
@@ -98,8 +97,7 @@ def _compare(a: dict, b: dict, same_runs: bool = False) -> dict | None:
     xb, objects_b = _matrix(b, common)
     if objects != objects_b:
         raise ValueError("two arms ran other episodes: not a paired comparison")
-    # the counts pair seed with seed; the bootstraps resample the arms' seeds apart unless one run
-    return {"paired": stats.paired_difference(xa, xb, objects, same_runs=same_runs).as_dict(),
+    return {"paired": stats.paired_difference(xa, xb, objects).as_dict(),
             "unpaired": stats.unpaired_difference(xa, objects, xb, objects).as_dict(),
             "counts": stats.paired_counts(xa, xb),
             "p_improvement": stats.probability_of_improvement(xa, xb, objects).as_dict(),
@@ -148,17 +146,14 @@ def _task(cfg, arms: dict, ref: str) -> dict:
                        "candidates": {c: _chosen_on(arms, c, s, cfg) for c in s.candidates}} for s in cfg.selections}
     arms = {**arms, **{name: arms[w] for name, w in win.items() if w is not None}}
     cells = {arm: {split: _cell(by_seed) for split, by_seed in splits.items()} for arm, splits in arms.items()}
-    pool = {a.name: a.pool for a in cfg.arms}
-    pool.update({name: pool[w] for name, w in win.items() if w is not None})
     diffs = {}
     for arm in arms:
         if arm == ref or ref not in arms:
             continue
-        one = pool.get(arm) is not None and pool.get(arm) == pool.get(ref)
-        diffs[arm] = {split: _compare(arms[arm][split], arms[ref][split], one) for split in arms[arm]
+        diffs[arm] = {split: _compare(arms[arm][split], arms[ref][split]) for split in arms[arm]
                       if split in arms[ref]}
     members = {arm: {"of": one, "splits": {split: d for split in arms[arm] if split in arms[one]
-                                             and (d := _compare(arms[arm][split], arms[one][split], True))}}
+                                             and (d := _compare(arms[arm][split], arms[one][split]))}}
                for arm, one in one_member_arms(cfg).items() if arm in arms and one in arms}
     warned = _warnings_against_baseline(arms, cells)
     return {"arms": cells, "vs_reference": diffs, "reference": ref, "selections": chosen,

@@ -186,11 +186,12 @@ def _design(cfg: dict, ref: str) -> list[str]:
               + f"; objects balanced: {'yes' if ev['balanced'] else 'no'}; every arm runs the same episodes",
               "- success: the mean over objects of each object's success rate (seeds pooled); intervals: 95% "
               "bootstrap over objects, then training seeds (`bagbc.stats`)",
-              f"- Δ: arm − {ref} on the same episodes, paired bootstrap (objects resampled once for both arms, "
-              "then each arm's seeds; an arm of the reference's own pool, and M members against the first "
-              "alone, are one training run per seed, resampled once for both); McNemar: episodes only the arm "
-              "/ only the reference succeeded on, exact p; P(>): probability of improvement (rliable's "
-              "definition), stratified bootstrap over seeds", ""]
+              f"- Δ: arm − {ref} on the same episodes, paired bootstrap: objects and training seeds resampled "
+              "once for both arms (seed s of every pool shares its initialisation, batch order and augmentation, "
+              "`bagbc.streams`); McNemar: episodes only the arm / only the reference succeeded on, exact p, "
+              "which counts episodes as independent (they are not: they share objects and seeds), so the counts "
+              "say more than the p; P(>): probability of improvement (rliable's definition), bootstrap over "
+              "objects, then each arm's seeds", ""]
     pools = {q["name"]: q for q in cfg["pools"]}
     r = cfg["recipe"]
     lines += ["| arm | its pool's first M members | bootstrap | F | steps | batch | lr | trained |",
@@ -228,7 +229,7 @@ def _members_table(task: str, t: dict, splits: list[str]) -> list[str]:
         return []
     return [f"### {task}: what more members add", "",
             "Each arm of several members against its own pool's first member alone, on the same episodes "
-            "(paired bootstrap over objects, then seeds): the averaging's gain, apart from what the pool's "
+            "(paired bootstrap over objects and seeds): the averaging's gain, apart from what the pool's "
             "bootstrap and F cost against the reference. Descriptive, not an endpoint.", "",
             "| split | arms | seeds | Δ | McNemar (arm / one, p) | P(>) |", "|---|---|---|---|---|---|", *rows, ""]
 
