@@ -6,7 +6,7 @@
 # bagged pool cost one training.
 #   bagbc study run experiments/bagging.yaml --plan      # what it costs on this machine
 #   bagbc study run experiments/bagging.yaml             # studies/bagging/, resumable
-#   bagbc study report studies/bagging --page docs/results/bagging.md
+#   bagbc study report results/bagging --page docs/results/bagging.md   # the record's page
 name: bagging
 question: >-
   On cabinets it never saw, does a bagged ensemble with feature diversity (the ensemble paper's
@@ -15,9 +15,11 @@ tasks: [drawer, door]
 seeds: [0, 1, 2, 3, 4]
 data: {demos: 100, points: 512, per_group: 50, frame: centred}
 recipe: {preset: cpu-small, steps: 2500, batch_size: 128, lr: 0.002}
-# The study grew on 2026-12-23 (drawer seeds 0-2 recorded, seed 3 training; the door not begun),
-# before any of the added pools trained: the -long and deep pools, the single-dropout arm, the
-# selections and the secondary endpoints below. The primary endpoint is as first declared.
+# The primary endpoint is as first declared (2026-12-22, commit 2a8cf23); what came later:
+amendments:
+  - "2026-12-23 (commit b5b26d2), drawer seeds 0-2 recorded, seed 3 training, the door not begun: the -long pools, the selections single-tuned and bagF5-tuned (steps 2500 or 5000 per task, on validation cabinets of seeds 0-2) and the secondary endpoints on door bagF5 − single and on bagF5-tuned − single-tuned"
+  - "2026-12-23 (commit acbf557): the single-dropout arm (the warning's baseline, validation only)"
+  - "2026-12-24 (commit fef7d63): the deep pool, its arm deep5 and the secondary endpoint deep5 − single on drawer test, before the deep pool trained"
 pools:
   - {name: single, members: 1, bootstrap: false, feature_diversity: false}
   - {name: bagF, members: 5, bootstrap: true, feature_diversity: true}

@@ -203,7 +203,7 @@ def test_the_pages_answer_follows_the_paired_interval():
     assert "more often" in answer({"ci95": [0.01, 0.2]}, ep)
     assert "less often" in answer({"ci95": [-0.2, -0.01]}, ep)
     text = answer({"ci95": [-0.1, 0.05]}, ep)
-    assert "no difference" in text and "-0.100 to +0.050" in text
+    assert "no difference" in text and "-0.100 to +0.050" in text and "a gain above +0.050 is ruled out" in text
 
 
 def test_what_more_members_add_is_each_arm_against_its_own_pools_one_member_arm():
@@ -336,6 +336,7 @@ def test_a_study_grows_by_arms_and_endpoints_and_keeps_what_it_finished(tiny_stu
     cfg["arms"].append({"name": "bag1", "pool": "bag", "members": 1})  # drawn from a trained pool
     cfg["arms"].append({"name": "single-mc", "pool": "plain", "members": 1, "dropout_samples": 3, "splits": ["val"]})
     cfg["secondary"] = [{"task": "drawer", "arm": "bag1", "reference": "single", "split": "val"}]
+    cfg["amendments"] = ["day 2, seed 0 recorded: bag1, single-mc and the secondary endpoint"]
     path = tmp_path / "grown.yaml"
     path.write_text(yaml.safe_dump(cfg))
     # --arms: this run evaluates bag1 alone; single-mc waits for the next run
@@ -364,12 +365,23 @@ def test_a_study_grows_by_arms_and_endpoints_and_keeps_what_it_finished(tiny_stu
     assert all(e["dropout"]["max"] > 0 for e in eps) and "dropout" not in study["episodes"]["drawer"]["single"]["val"]["0"][0]
     sec = study["secondary"][0]
     assert (sec["arm"], sec["reference"]) == ("bag1", "single") and sec["value"] is not None
-    assert "Secondary endpoints" in run_page(grown_out, tmp_path)
-    # growing means adding after what was declared: an old arm changed is refused
+    page = run_page(grown_out, tmp_path)
+    assert "Secondary endpoints (declared before they ran; exploratory)" in page
+    assert "- day 2, seed 0 recorded: bag1, single-mc and the secondary endpoint" in page  # the amendment, printed
+    # growing means adding after what was declared: an amendment rewritten, or an old arm changed, is refused
+    cfg["amendments"] = ["day 2: nothing"]
+    path.write_text(yaml.safe_dump(cfg))
+    r = run_cli("study", "run", str(path), "--out", str(grown_out))
+    assert r.returncode == 2 and "differing: amendments" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    cfg["amendments"] = [7]
+    path.write_text(yaml.safe_dump(cfg))
+    r = run_cli("study", "run", str(path), "--out", str(grown_out))
+    assert r.returncode == 2 and "expected a list of str" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    del cfg["amendments"]
     cfg["arms"][0]["members"] = 2
     path.write_text(yaml.safe_dump(cfg))
     r = run_cli("study", "run", str(path), "--out", str(grown_out))
-    assert r.returncode == 2 and "differing: arms" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert r.returncode == 2 and "differing: arms, amendments" in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
 def test_a_study_of_another_studys_pools_takes_its_evaluations_of_the_same_weights(tiny_study, tmp_path):
@@ -613,7 +625,11 @@ def test_a_record_retabulated_gets_this_version_s_tables_from_its_own_episodes(t
     assert r.returncode == 0, r.stderr
     got = json.loads((rec / "study.json").read_text())
     assert got["primary"] == json.loads(json.dumps(right["primary"])) and got["tasks"] == json.loads(json.dumps(right["tasks"]))
-    assert "tasks, primary changed" in " ".join((r.stdout + r.stderr).split()) and "[-9" not in (tmp_path / "p.md").read_text()
+    page = (tmp_path / "p.md").read_text()
+    assert "tasks, primary changed" in " ".join((r.stdout + r.stderr).split()) and "[-9" not in page
+    # what recomputed the tables stands beside the run's own provenance, on the page as in the record
+    assert got["retabulated"]["command"] == f"bagbc study report {rec} --retabulate"
+    assert f"tables computed again from the recorded episodes by `bagbc study report {rec} --retabulate`" in page
     del stale["episodes"]
     (rec / "study.json").write_text(json.dumps(stale))
     r = run_cli("study", "report", str(rec), "--retabulate")

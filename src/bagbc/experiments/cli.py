@@ -147,7 +147,9 @@ def _rates_line(cfg: StudyCommand, c: dict) -> str:
 
 
 def _retabulated(sc, record: dict, out: Path) -> dict:
-    """--retabulate: the record's tables from its episodes, written back to its study.json."""
+    """--retabulate: the record's tables from its episodes, written back to its study.json with
+    what recomputed them (the command, this code's commit, the date) beside the run's provenance."""
+    from bagbc.experiments.runner import provenance
     from bagbc.experiments.tables import retabulate
     from bagbc.files import write_json_atomic
     from bagbc.progress import console
@@ -157,6 +159,9 @@ def _retabulated(sc, record: dict, out: Path) -> dict:
     except ValueError as e:
         raise UserError(f"{out}: {e}; only a record written by `bagbc study run --record` can be retabulated") from None
     changed = [k for k in ("tasks", "primary", "secondary") if new[k] != record.get(k)]
+    if changed or "retabulated" not in record:
+        p = provenance(f"bagbc study report {out} --retabulate")
+        new["retabulated"] = {k: p[k] for k in ("command", "commit", "date")}
     write_json_atomic(out / "study.json", new, compact=True)
     console.print(f"retabulated {out / 'study.json'}: " + (", ".join(changed) + " changed" if changed else "unchanged"))
     return new

@@ -206,7 +206,11 @@ class StudyConfig:
     """Arms whose recipe is chosen on validation objects among candidate arms."""
     secondary: list[Endpoint] = field(default_factory=list)
     """Further comparisons declared before they run (e.g. added when the study grew): reported
-    beside the primary endpoint, never instead of it."""
+    beside the primary endpoint, never instead of it, as exploratory."""
+    amendments: list[str] = field(default_factory=list)
+    """How the study grew after it began, one line each: the date, what had been recorded by then
+    and what was added (printed on its results page, so that a reader sees which endpoints and arms
+    came after which outcomes)."""
 
     def env_id(self, task: str) -> str:
         return TASKS.get(task, task)
@@ -293,6 +297,9 @@ def _typed(v, f, where: str):
         return float(v)
     if base.startswith("list[") and not isinstance(v, list):
         raise UserError(f"{where}: expected a list, got {v!r}")
+    item = base[len("list["):-1] if base.startswith("list[") else None
+    if item in ok and not all(ok[item](x) for x in v):
+        raise UserError(f"{where}: expected a list of {item}, got {v!r}")
     if base.startswith("dict[") and not isinstance(v, dict):
         raise UserError(f"{where}: expected a mapping, got {v!r}")
     return v
@@ -415,15 +422,16 @@ def _check_selections(cfg: StudyConfig) -> None:
 
 def grows(old: StudyConfig, new: StudyConfig) -> list[str]:
     """What keeps ``new`` from being ``old`` grown: it may add pools, arms, selections, secondary
-    endpoints and paper rows, and change nothing ``old`` declared but the studies its evaluations
+    endpoints, amendments and paper rows, and change nothing ``old`` declared but the studies its evaluations
     are taken from ([]: it only grows). A grown study keeps every finished stage and recorded
     outcome of the old one."""
     a, b = old.to_dict(), new.to_dict()
     for d in (a, b):
         d["evaluation"] = {k: v for k, v in d.get("evaluation", {}).items() if k != "reuse"}
-    differ = [k for k in a if k not in ("pools", "arms", "selections", "secondary", "paper") and a[k] != b.get(k)]
-    for k in ("pools", "arms", "selections", "secondary"):
-        if b[k][:len(a[k])] != a[k]:
+    grown = ("pools", "arms", "selections", "secondary", "amendments")
+    differ = [k for k in a if k not in (*grown, "paper") and a[k] != b.get(k)]
+    for k in grown:
+        if b[k][:len(a.get(k, []))] != a.get(k, []):
             differ.append(k)
     return differ
 

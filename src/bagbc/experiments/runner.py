@@ -168,7 +168,7 @@ def _check_config(cfg: StudyConfig, out: Path) -> None:
         if differ:
             raise UserError(f"{out} holds the study {old.get('name')!r} with another config (differing: "
                             f"{', '.join(differ)}); give another output folder (a study may only grow: add "
-                            "pools, arms, selections or secondary endpoints after the ones it has)")
+                            "pools, arms, selections, secondary endpoints or amendments after the ones it has)")
         if study_from_dict(old).to_dict() != cfg.to_dict():
             print(f"[{cfg.name}] the study grows: its finished stages are kept", flush=True)
             write_json_atomic(saved, cfg.to_dict())

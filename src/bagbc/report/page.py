@@ -50,6 +50,10 @@ def study_page(study: dict) -> str:
     if prov:
         lines += [f"- command: `{prov.get('command', '?')}`", f"- commit: {prov.get('commit', '?')}",
                   f"- machine: {prov.get('machine', '?')}", f"- date: {prov.get('date', '?')}", ""]
+    again = study.get("retabulated")
+    if again:
+        lines[-1:] = [f"- tables computed again from the recorded episodes by `{again['command']}` at commit "
+                      f"{again['commit']} ({again['date']}): the statistics are that commit's, the outcomes the run's", ""]
     lines += _design(cfg, ref)
     p = study.get("primary")
     ep = cfg["primary"]
@@ -72,7 +76,9 @@ def study_page(study: dict) -> str:
                   + (f"{pl['member_minutes']:g} min a member, {pl['episode_seconds']:g} s an episode in one env"
                      + (f", {pl['envs_speedup']:g}x faster in two" if pl.get("envs_speedup", 1) != 1 else "") + "; "
                      if pl.get("member_minutes") is not None and pl.get("episode_seconds") is not None else "")
-                  + "`bagbc study run CONFIG --plan`).", ""]
+                  + "`bagbc study run CONFIG --plan`): an estimate made before the run"
+                  + (f"; the stage times below, measured, sum to {sum(study['timings_seconds'].values()) / 3600:.1f} hours"
+                     if study.get("timings_seconds") else "") + ".", ""]
     tm = study.get("timings_seconds", {})
     if tm:
         lines += ["## Stage times (this machine, summed over the study's sittings)", "",
@@ -85,7 +91,11 @@ def _secondary(eps: list[dict], cfg: dict) -> list[str]:
     """The secondary endpoints, each read like the primary one."""
     if not eps:
         return []
-    lines = ["## Secondary endpoints (declared before they ran)", ""]
+    lines = ["## Secondary endpoints (declared before they ran; exploratory)", "",
+             f"Each is read at 95% on its own, with no correction for the {len(eps)} of them: they qualify "
+             "the primary endpoint and answer nothing alone"
+             + (" (some were added when the study grew: see the design's amendments)" if cfg.get("amendments") else "")
+             + ".", ""]
     for p in eps:
         head = f"- {p['arm']} − {p['reference']}, {_where(p)}: "
         if p.get("value") is None:
@@ -121,7 +131,8 @@ def answer(p: dict, ep: dict) -> str:
         verdict = f"{ep['arm']} succeeds less often than {ep['reference']} {where}: the interval excludes 0"
     else:
         verdict = (f"no difference between {ep['arm']} and {ep['reference']} is shown {where}: the interval "
-                   f"holds 0, and differences from {lo:+.3f} to {hi:+.3f} fit the data")
+                   f"holds 0, and differences from {lo:+.3f} to {hi:+.3f} fit the data; a gain above {hi:+.3f} "
+                   "is ruled out at 95%")
     return f"**Answer:** {verdict}."
 
 
@@ -132,9 +143,11 @@ def _task_tables(cfg: dict, task: str, t: dict, arms: dict, ref: str) -> list[st
         have = [a for a in t["arms"] if split in t["arms"][a]]
         if not have:
             continue
+        paper = bool(cfg.get("paper"))
         lines += [f"## {task}, " + ("start states" if split == "all" else f"{split} objects"), "",
                   "| arm | M | bootstrap | F | seeds | success | episodes won | Δ vs " + ref + " | McNemar (arm / ref, p) "
-                  "| P(>) | paper or record |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "| P(>) |" + (" paper or record |" if paper else ""), "|---|---|---|---|---|---|---|---|---|---|"
+                  + ("---|" if paper else "")]
         for arm in have:
             c = t["arms"][arm][split]
             d = t["vs_reference"].get(arm, {}).get(split)
@@ -147,8 +160,8 @@ def _task_tables(cfg: dict, task: str, t: dict, arms: dict, ref: str) -> list[st
                   if d else "")
             delta = f"the same runs as {ref}" if same else _diff(d["paired"]) if d else ""
             lines.append(f"| {label} | {m} | {b} | {f} | {len(c['seeds'])} | {_pct(c['success'])} | {_won(c)} | "
-                         f"{delta} | {mc} | {_pct(d['p_improvement']) if d else ''} | "
-                         f"{_paper(cfg, arm, task, split)} |")
+                         f"{delta} | {mc} | {_pct(d['p_improvement']) if d else ''} |"
+                         + (f" {_paper(cfg, arm, task, split)} |" if paper else ""))
         lines.append("")
     lines += _selection_table(task, t)
     lines += _members_table(task, t, ev["splits"])
@@ -208,9 +221,13 @@ def _design(cfg: dict, ref: str) -> list[str]:
     lines.append("")
     for sel in cfg.get("selections") or []:
         lines.append(f"- selection {sel['name']}: per task the best of {', '.join(sel['candidates'])} on "
-                     f"{sel['split']} objects; only it runs on the other splits")
+                     f"{sel['split']} objects (on point estimates: the better mean wins however close); "
+                     "only it runs on the other splits")
     if cfg.get("selections"):
         lines.append("")
+    if cfg.get("amendments"):
+        lines += ["How the study grew after it began (each before what it added had run):", "",
+                  *[f"- {a}" for a in cfg["amendments"]], ""]
     return lines
 
 
