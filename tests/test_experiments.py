@@ -590,6 +590,7 @@ def test_the_members_warning_is_set_against_the_dropout_baseline_on_the_same_obj
     members, dropout = (auroc(*zip(*flat(a, k))) for a, k in (("bag3", "spread"), ("single-mc", "dropout")))
     w = t["arms"]["bag3"]["val"]["warning"]
     assert w["auroc_first_steps_spread"] == members == 1.0 and w["auroc_first_steps_ci95"] == [1.0, 1.0]
+    assert w["auroc_first_steps_within_objects"]["value"] == 1.0  # each object's own failures ranked first too
     lo, hi = t["arms"]["single-mc"]["val"]["warning_dropout"]["auroc_first_steps_ci95"]
     assert lo < dropout < hi and hi - lo > 0.1
     d = t["warning_vs_baseline"]["val"]["bag3"]
@@ -597,6 +598,8 @@ def test_the_members_warning_is_set_against_the_dropout_baseline_on_the_same_obj
     assert "single" not in t["warning_vs_baseline"]["val"]  # no members' spread: nothing to set against it
     text = study_page(tabulate(cfg, outcomes, {}))
     assert f"bag3's members − single-mc's dropout spread, first 20 steps: **{members - dropout:+.2f}**" in text
+    assert "| 1.00 [1.00, 1.00] (48 episodes) | 1.00 [1.00, 1.00] |" in text  # pooled and within objects
+    assert "**Read:** within objects, the spread warns of failure better than chance for val bag3 (members)" in text
 
 
 def test_a_record_retabulated_gets_this_version_s_tables_from_its_own_episodes(tmp_path):

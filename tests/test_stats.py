@@ -189,3 +189,25 @@ def test_auroc_over_objects_is_the_auroc_of_the_drawn_objects_episodes():
     same = stats.auroc_over_objects([(scores, failed, objects), (scores, failed, objects)], resamples=300)
     assert (same.value, same.low, same.high) == (0.0, 0.0, 0.0) and "difference" in same.method
     assert stats.auroc_over_objects([(scores, np.zeros(60, bool), objects)]) is None  # no failure: undefined
+
+
+def test_auroc_within_objects_ignores_a_score_that_only_ranks_objects():
+    """A score that is each object's difficulty (hard objects fail more and score higher) looks
+    like a warning when pooled but scores exactly 0.5 within objects; a score that ranks each
+    object's own failures first scores 1 within objects; per object the pairs are counted as the
+    plain AUROC of that object's episodes counts them."""
+    rng = np.random.default_rng(7)
+    objects = np.repeat([f"o{k}" for k in range(20)], 6)
+    hard = np.repeat(np.linspace(0.1, 0.9, 20), 6)
+    failed = rng.random(120) < hard
+    pooled = stats.auroc(hard, failed)
+    within = stats.auroc_within_objects(hard, failed, objects, resamples=300)
+    assert pooled > 0.65 and within.value == 0.5 and (within.low, within.high) == (0.5, 0.5)
+    sharp = stats.auroc_within_objects(failed + 0.1 * hard, failed, objects, resamples=300)
+    assert sharp.value == 1.0 and "within-object" in sharp.method
+    noisy = rng.random(120)
+    both = [k for k in range(20) if 0 < failed[objects == f"o{k}"].sum() < 6]
+    pairs = [failed[objects == f"o{k}"].sum() * (6 - failed[objects == f"o{k}"].sum()) for k in both]
+    per = [stats.auroc(noisy[objects == f"o{k}"], failed[objects == f"o{k}"]) for k in both]
+    assert stats.auroc_within_objects(noisy, failed, objects).value == pytest.approx(np.dot(per, pairs) / sum(pairs))
+    assert stats.auroc_within_objects(noisy, np.zeros(120, bool), objects) is None

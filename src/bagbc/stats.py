@@ -170,6 +170,29 @@ def auroc_over_objects(parts, resamples: int = 2000, seed: int = 0) -> Estimate 
                        f"{what}bootstrap over objects, each with all its episodes (percentile, 95%)")
 
 
+def auroc_within_objects(scores, labels, objects, resamples: int = 2000, seed: int = 0) -> Estimate | None:
+    """The AUROC over pairs of episodes of one object only (a positive and a negative of the same
+    object, ties one half), pooled over objects by their pair counts: a score that only tells hard
+    objects from easy ones gets 0.5 here, while the pooled :func:`auroc` rewards it. Bootstrap over
+    objects, each with all its pairs (percentile, 95%); None where no object has both classes."""
+    s, y, o = np.asarray(scores, dtype=np.float64), np.asarray(labels).astype(bool), np.asarray(objects, dtype=str)
+    if not (s.shape == y.shape == o.shape) or s.ndim != 1:
+        raise ValueError("auroc_within_objects: one score, label and object per episode")
+    u, n = [], []
+    for name in np.unique(o):
+        sp, sn = s[(o == name) & y], s[(o == name) & ~y]
+        if len(sp) and len(sn):
+            d = sp[:, None] - sn[None, :]
+            u.append((d > 0).sum() + 0.5 * (d == 0).sum())
+            n.append(d.size)
+    if not n:
+        return None
+    u, n = np.array(u, dtype=np.float64), np.array(n, dtype=np.float64)
+    counts = _counts(np.random.default_rng(seed), len(n), resamples)
+    return _percentile((counts @ u) / (counts @ n), float(u.sum() / n.sum()),
+                       f"within-object AUROC over {len(n)} objects with both outcomes, bootstrap over them (percentile, 95%)")
+
+
 def paired_difference(a, b, objects, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 0,
                       paired_seeds: bool = True) -> Estimate:
     """mean over objects of (success of a - success of b) on the same episodes: objects resampled

@@ -51,8 +51,11 @@ def _warning(episodes: list[dict], key: str = "spread") -> dict | None:
     if not eps or max(e["spread"]["max"] for e in eps) == 0:
         return None
     w = failure_warning(eps)
-    ci = stats.auroc_over_objects([_first_steps(episodes, key)]) if w["auroc_first_steps_spread"] is not None else None
-    return {**w, "auroc_first_steps_ci95": None if ci is None else [ci.low, ci.high]}
+    first = _first_steps(episodes, key)
+    ci = stats.auroc_over_objects([first]) if w["auroc_first_steps_spread"] is not None else None
+    within = stats.auroc_within_objects(*first) if first[0] else None
+    return {**w, "auroc_first_steps_ci95": None if ci is None else [ci.low, ci.high],
+            "auroc_first_steps_within_objects": None if within is None else within.as_dict()}
 
 
 def _summary(spread):

@@ -253,7 +253,7 @@ def _members_table(task: str, t: dict, splits: list[str]) -> list[str]:
 
 def _warning_table(task: str, t: dict, splits: list[str]) -> list[str]:
     """The members' spread as a warning of failure (AUROCs), whole-episode against fixed-horizon."""
-    rows, ks, cis = [], set(), False
+    rows, ks, cis, above = [], set(), False, {}
     f = lambda v: "–" if v is None else f"{v:.2f}"  # noqa: E731
     for split in splits:
         for arm, cells in t["arms"].items():
@@ -264,10 +264,13 @@ def _warning_table(task: str, t: dict, splits: list[str]) -> list[str]:
                 ks.add(w["horizon"])
                 ci = w.get("auroc_first_steps_ci95")
                 cis = cis or bool(ci)
+                within = w.get("auroc_first_steps_within_objects")
+                if within:
+                    above[f"{split} {arm} ({what})"] = within["ci95"][0] > 0.5
                 rows.append(f"| {split} | {arm} | {what} | {w['failures']} of {w['episodes']} | "
                             f"{f(w['auroc_mean_spread'])} | {f(w['auroc_length'])} | "
                             f"{f(w['auroc_first_steps_spread'])}" + (f" [{ci[0]:.2f}, {ci[1]:.2f}]" if ci else "")
-                            + f" ({w['episodes_at_horizon']} episodes) |")
+                            + f" ({w['episodes_at_horizon']} episodes) | {_pct(within)} |")
     if not rows:
         return []
     k = "/".join(map(str, sorted(ks)))
@@ -277,14 +280,22 @@ def _warning_table(task: str, t: dict, splits: list[str]) -> list[str]:
     if against:
         against = ["", "Against the baseline, on the same objects (the difference of the two AUROCs; "
                    "objects resampled once for both, each with all its episodes; 95%):", "", *against]
+    if above:
+        yes = [name for name, v in above.items() if v]
+        against += ["", "**Read:** within objects, " + (
+            f"the spread warns of failure better than chance for {', '.join(yes)} (the interval above 0.5)" if yes
+            else "no spread warns of failure better than chance (every interval reaches 0.5): what the pooled "
+            "AUROC sees is mostly which objects are hard") + "."]
     return [f"### {task}: the members' disagreement as a warning of failure (AUROC)", "",
             "Whole-episode spread is confounded by length (failures run to the step limit); the "
             f"episode's length alone is the second column; the length-free score is the spread over the first {k} "
             "steps of the episodes that lasted that long. Spread of the members' actions, or (dropout) of one "
-            "learner's action over passes with dropout on: its own uncertainty, the baseline.", "",
+            "learner's action over passes with dropout on: its own uncertainty, the baseline. The last column "
+            "compares only episodes of one object (a failure against a success of the same object, seeds "
+            "pooled): a spread that only tells hard objects from easy ones scores 0.5 there.", "",
             "| split | arm | spread of | failed | mean spread, whole episode | length alone | "
-            f"mean spread, first {k} steps{' [95%, objects resampled]' if cis else ''} |", "|---|---|---|---|---|---|---|", *rows,
-            *against, ""]
+            f"mean spread, first {k} steps{' [95%, objects resampled]' if cis else ''} | the same, within objects [95%] |",
+            "|---|---|---|---|---|---|---|---|", *rows, *against, ""]
 
 
 def _objects_table(task: str, t: dict, splits: list[str]) -> list[str]:
