@@ -138,12 +138,11 @@ def answer(p: dict, ep: dict) -> str:
 
 def _task_tables(cfg: dict, task: str, t: dict, arms: dict, ref: str) -> list[str]:
     """One task's tables: per split every arm against the reference, per object, the warning."""
-    ev, lines = cfg["evaluation"], []
+    ev, lines, paper = cfg["evaluation"], [], bool(cfg.get("paper"))
     for split in ev["splits"]:
         have = [a for a in t["arms"] if split in t["arms"][a]]
         if not have:
             continue
-        paper = bool(cfg.get("paper"))
         lines += [f"## {task}, " + ("start states" if split == "all" else f"{split} objects"), "",
                   "| arm | M | bootstrap | F | seeds | success | episodes won | Δ vs " + ref + " | McNemar (arm / ref, p) "
                   "| P(>) |" + (" paper or record |" if paper else ""), "|---|---|---|---|---|---|---|---|---|---|"
