@@ -127,12 +127,12 @@ def expert_action(s: dict) -> np.ndarray:
         rel = quat2mat(qmult(qinverse(s["cab_q"]), s["link_q"]))
         ang = float(np.arctan2(rel[1, 0], rel[0, 0]))
         Rz = _rot_z(ang)
-        toward_part, lateral_part = Rz @ toward, Rz @ lateral
+        toward_part = Rz @ toward
         goal_R = _rot_z(DOOR_YAW_FOLLOW * ang) @ grasp_rotation(toward, lateral)
         if s["part"].hinge == "right":
             goal_R = goal_R @ HALF_TURN
     else:
-        toward_part, lateral_part, goal_R = toward, lateral, grasp_rotation(toward, lateral)
+        toward_part, goal_R = toward, grasp_rotation(toward, lateral)
     approach = goal_R[:, 2]
     rot_err = _rotvec(s["tcp_q"], mat2quat(goal_R))
     handle, tcp = s["handle"], s["tcp_p"]

@@ -5,8 +5,8 @@ As the cabinet expert (:mod:`bagbc.envs.cabinet_expert`), every action is a func
 current privileged state (the chair's pose, shapes and seat, the target, the robot's joints),
 with one rule for every chair and no phases on a clock: the same state always gets the same action.
 
-The rule, each step (``d``: the unit vector from the chair to the target; the grip: the top
-edge's centre of the chair's highest centred back panel, :func:`back_grip_local`):
+The rule, each step (the grip: the top edge's centre of the chair's highest centred back
+panel, :func:`back_grip_local`):
 
 - the torso rises to :data:`TORSO_LIFT`; the right arm goes to :data:`ARM_POSE` (raised, out of
   the chair's way); the left tool goes, by inverse kinematics on the robot's own model at the
@@ -183,8 +183,6 @@ def expert_action(s: dict) -> np.ndarray:
     """The expert's ``pd_joint_delta_pos`` action (20,) for one state read by :func:`read_state`."""
     chair, target, base = s["chair"], s["target"], s["base"]
     to_target = target - chair
-    dist = float(np.linalg.norm(to_target))
-    d = to_target / max(dist, 1e-6)
     yaw = base[2]
     a, h, hp = start_action(s, TORSO_LIFT)
     # the grasp: hand down, fingers closing across the back (the sign nearer the hand's current one)
