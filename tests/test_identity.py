@@ -326,3 +326,27 @@ def test_a_policy_names_the_weights_it_loaded_even_once_its_folder_is_saved_agai
     save_model(model, tmp_path / "model", {"tasks": ["PickCube-v1"]})  # trained on since
     assert policy.source.sha256 == loaded != weights_hash(tmp_path / "model")
     assert (policy.source.path, policy.source.eval_home) == (tmp_path / "model", tmp_path / "eval")
+
+
+def test_a_stop_inside_interrupts_held_lets_the_block_finish_then_interrupts():
+    import os
+
+    from bagbc.files import interrupts_held
+
+    before = signal.getsignal(signal.SIGTERM)
+    finished = []
+    with pytest.raises(KeyboardInterrupt):
+        with interrupts_held():
+            os.kill(os.getpid(), signal.SIGTERM)  # unheld, the default action would end pytest itself
+            time.sleep(0.05)
+            finished.append(True)
+    assert finished == [True]
+    assert signal.getsignal(signal.SIGTERM) is before  # the handler is given back
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)  # a background job's inherited SIG_IGN
+    try:
+        with interrupts_held():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN  # ignored before, ignored still
+    finally:
+        signal.signal(signal.SIGINT, old)

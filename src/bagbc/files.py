@@ -1,12 +1,15 @@
 """bagbc's small files, read and written in one place: a damaged file (missing, empty, truncated,
 not JSON, of the wrong type) is one line naming it and what to do, a failed write (a full disk, a
 read-only folder) is one line too, and every write is atomic (a temporary file beside the target,
-then a rename), so a reader never sees half a file and a failed write leaves nothing behind."""
+then a rename), so a reader never sees half a file and a failed write leaves nothing behind.
+``interrupts_held``: a write of several files that must not be cut short holds Ctrl-C and SIGTERM
+until it ends."""
 
 from __future__ import annotations
 
 import json
 import os
+from contextlib import contextmanager
 from pathlib import Path
 
 from bagbc.errors import UserError
@@ -59,3 +62,28 @@ def write_text_atomic(path: str | Path, text: str) -> None:
 def write_json_atomic(path: str | Path, obj, compact: bool = False) -> None:
     """``obj`` as JSON (indented, or ``compact``: no spaces) written atomically to ``path``."""
     write_text_atomic(path, json.dumps(obj, separators=(",", ":")) if compact else json.dumps(obj, indent=1))
+
+
+@contextmanager
+def interrupts_held():
+    """Ctrl-C and SIGTERM inside the block are held until it ends, then raised as KeyboardInterrupt,
+    so that what it writes (e.g. a study's record after an evaluation) is written whole; a signal
+    the process ignores stays ignored. Outside the main thread, a plain block."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    got = []
+    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    for s, h in old.items():
+        if h is not signal.SIG_IGN:
+            signal.signal(s, lambda signum, frame: got.append(signum))
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    if got:
+        raise KeyboardInterrupt

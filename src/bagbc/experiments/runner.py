@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 from bagbc.errors import UserError
-from bagbc.files import read_object, write_json_atomic
+from bagbc.files import interrupts_held, read_object, write_json_atomic
 from bagbc.experiments.config import StudyConfig, grows, study_from_dict
 
 
@@ -296,7 +296,8 @@ def _keeper(cfg: StudyConfig, outcomes: dict, data_hashes: dict, out: Path, reco
         outcomes.setdefault(label, {}).setdefault(arm, {}).setdefault(split, {})[str(seed)] = [
             _episode(e, by_start=split == "all") for e in eps]
         if record is not None:
-            _write_record(cfg, outcomes, data_hashes, out, record, command)
+            with interrupts_held():  # a stop while the tables are computed would lose this evaluation
+                _write_record(cfg, outcomes, data_hashes, out, record, command)
     return keep
 
 
