@@ -243,6 +243,38 @@ def test_what_more_members_add_is_each_arm_against_its_own_pools_one_member_arm(
     assert vs["bag1"]["val"]["paired"]["ci95"] == [0.0, 0.0] and "once for both" in vs["bag1"]["val"]["paired"]["method"]
 
 
+def test_where_the_ensemble_helps_gathers_every_arm_against_the_reference_and_reads_the_line():
+    from bagbc.experiments.config import Arm, Endpoint, Pool, Selection, StudyConfig, check_study
+    from bagbc.experiments.tables import tabulate
+    from bagbc.report.page import study_page
+
+    arms = [Arm("single", "plain", 1), Arm("bag1", "bag", 1), Arm("bag3", "bag", 3),
+            Arm("single-mc", "plain", 1, dropout_samples=4)]
+    cfg = StudyConfig(name="s", question="q", tasks=["drawer"], seeds=[0, 1], arms=arms,
+                      pools=[Pool("plain", 1, bootstrap=False), Pool("bag", 3)],
+                      selections=[Selection("bag-tuned", ["bag1", "bag3"], "val")],
+                      primary=Endpoint("drawer", "bag3", "single", "val"))
+    check_study(cfg)
+    rng = __import__("random").Random(1)
+
+    def episodes(won):  # 4 objects x 3 episodes, the same objects for every arm and seed
+        return [{"seed": i, "object": f"o{i % 4}", "success": w, "length": 5} for i, w in enumerate(won)]
+
+    base = {s: [rng.random() < 0.4 for _ in range(12)] for s in ("0", "1")}
+    outcomes = {"drawer": {a: {"val": {s: episodes(w) for s, w in base.items()}} for a in ("single", "bag1", "single-mc")}}
+    outcomes["drawer"]["bag3"] = {"val": {s: episodes([True] * 12) for s in base}}  # wins every episode
+    text = study_page(tabulate(cfg, outcomes, {}))
+    part = text[text.index("## Where the ensemble helps"):text.index("## drawer, val objects")]
+    assert "| drawer | val | bag1 | 1 | ✓ / ✓ |" in part and "holds 0" in part
+    assert "| drawer | val | bag3 | 3 | ✓ / ✓ |" in part and "above 0" in part
+    # the selection's winner is shown once, the dropout arm (the same weights) and the reference not at all
+    assert "bag-tuned" not in part and "single-mc" not in part and "| single |" not in part
+    assert "of these 2 intervals, 1 lie above 0 (drawer val: bag3), none below" in part
+    outcomes["drawer"]["bag3"] = outcomes["drawer"]["bag1"]
+    part = study_page(tabulate(cfg, outcomes, {}))
+    assert "none lies above 0, none below: on this benchmark no setting measured here is shown" in part
+
+
 def test_a_study_with_seeds_still_to_run_gives_no_answer(tiny_study):
     from bagbc.report.page import study_page
 

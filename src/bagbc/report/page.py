@@ -63,6 +63,7 @@ def study_page(study: dict) -> str:
     if p:
         lines += [answer(p, ep) if len(p["seeds"][0]) >= len(cfg["seeds"]) else interim(p, cfg), ""]
     lines += _secondary(study.get("secondary") or [], cfg)
+    lines += _where_it_helps(cfg, study["tasks"], ref)
     for task, t in study["tasks"].items():
         lines += _task_tables(cfg, task, t, arms, ref)
     sources = sorted({r["source"] for r in cfg.get("paper", [])})
@@ -105,6 +106,50 @@ def _secondary(eps: list[dict], cfg: dict) -> list[str]:
         lines.append(head + f"**{_diff(p)}** (seeds {p['seeds'][0]}); "
                      + (answer(p, p)[len("**Answer:** "):] if done else "interim"))
     return lines + [""]
+
+
+def _where_it_helps(cfg: dict, tasks: dict, ref: str) -> list[str]:
+    """Every arm's paired difference to the reference, task by task and split by split, in one table
+    with which side of 0 its interval lies, and a sentence on where the intervals leave 0: where the
+    line runs between settings that help and settings that do not. An arm a selection names is shown
+    as its winner (once), the reference's own runs and one-learner dropout arms (the warning's
+    baseline: the same weights) not at all."""
+    pools = {q["name"]: q for q in cfg["pools"]}
+    by_name = {a["name"]: a for a in cfg["arms"]}
+    r, rows, above, below, n, nearest = cfg["recipe"], [], [], [], 0, None
+    for task, t in tasks.items():
+        chosen = {name: sel.get("chosen") for name, sel in (t.get("selections") or {}).items()}
+        for split in cfg["evaluation"]["splits"]:
+            for arm, by_split in t.get("vs_reference", {}).items():
+                d = (by_split or {}).get(split)
+                won = chosen.get(arm)
+                base = by_name.get(won or arm)
+                if (not d or base is None or (won or arm) == ref or base.get("dropout_samples")
+                        or (arm in chosen and won in t.get("vs_reference", {}))):
+                    continue
+                q, (lo, hi) = pools[base["pool"]], d["paired"]["ci95"]
+                side = "above 0" if lo > 0 else "below 0" if hi < 0 else "holds 0"
+                where = f"{task} {split}: {arm}" + (f" (= {won})" if won else "")
+                (above if lo > 0 else below if hi < 0 else []).append(where)
+                n += 1
+                if nearest is None or lo > nearest[1]["ci95"][0]:
+                    nearest = (where, d["paired"])
+                rows.append(f"| {task} | {split} | {arm}" + (f" (= {won})" if won else "") + f" | {base['members']} | "
+                            f"{'✓' if q['bootstrap'] else '✗'} / {'✓' if q['feature_diversity'] else '✗'} | "
+                            f"{q.get('steps') or r['steps']} | {len(d['seeds'][0])} | {_diff(d['paired'])} | {side} |")
+    if not rows:
+        return []
+    read = (f"of these {n} intervals, " + (f"{len(above)} lie above 0 ({'; '.join(above)})" if above else "none lies above 0")
+            + (f", {len(below)} below ({'; '.join(below)})" if below else ", none below")
+            + (": on this benchmark no setting measured here is shown to help or to hurt; the nearest to a gain "
+               f"is {nearest[0]}, {_diff(nearest[1])}" if not above and not below
+               else ": the line runs between those rows and the rest"))
+    return ["## Where the ensemble helps", "",
+            f"Every arm against {ref} on the same episodes (the tables below, gathered): how many members, "
+            "bootstrap / F, how long they trained. Each interval is read at 95% on its own, with no correction "
+            "for their number, and an arm chosen on validation objects carries that choice's optimism there.", "",
+            "| task | split | arm | M | bootstrap / F | steps | seeds | Δ vs " + ref + " | its interval |",
+            "|---|---|---|---|---|---|---|---|---|", *rows, "", f"**Read:** {read}.", ""]
 
 
 def interim(p: dict, cfg: dict) -> str:
