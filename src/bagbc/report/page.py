@@ -116,7 +116,7 @@ def _where_it_helps(cfg: dict, tasks: dict, ref: str) -> list[str]:
     baseline: the same weights) not at all."""
     pools = {q["name"]: q for q in cfg["pools"]}
     by_name = {a["name"]: a for a in cfg["arms"]}
-    r, rows, above, below, n, nearest = cfg["recipe"], [], [], [], 0, None
+    r, rows, above, below, nearest = cfg["recipe"], [], [], [], None
     for task, t in tasks.items():
         chosen = {name: sel.get("chosen") for name, sel in (t.get("selections") or {}).items()}
         for split in cfg["evaluation"]["splits"]:
@@ -129,17 +129,17 @@ def _where_it_helps(cfg: dict, tasks: dict, ref: str) -> list[str]:
                     continue
                 q, (lo, hi) = pools[base["pool"]], d["paired"]["ci95"]
                 side = "above 0" if lo > 0 else "below 0" if hi < 0 else "holds 0"
-                where = f"{task} {split}: {arm}" + (f" (= {won})" if won else "")
+                label = arm + (f" (= {won})" if won else "")
+                where = f"{task} {split}: {label}"
                 (above if lo > 0 else below if hi < 0 else []).append(where)
-                n += 1
                 if nearest is None or lo > nearest[1]["ci95"][0]:
                     nearest = (where, d["paired"])
-                rows.append(f"| {task} | {split} | {arm}" + (f" (= {won})" if won else "") + f" | {base['members']} | "
+                rows.append(f"| {task} | {split} | {label} | {base['members']} | "
                             f"{'✓' if q['bootstrap'] else '✗'} / {'✓' if q['feature_diversity'] else '✗'} | "
                             f"{q.get('steps') or r['steps']} | {len(d['seeds'][0])} | {_diff(d['paired'])} | {side} |")
     if not rows:
         return []
-    read = (f"of these {n} intervals, " + (f"{len(above)} lie above 0 ({'; '.join(above)})" if above else "none lies above 0")
+    read = (f"of these {len(rows)} intervals, " + (f"{len(above)} lie above 0 ({'; '.join(above)})" if above else "none lies above 0")
             + (f", {len(below)} below ({'; '.join(below)})" if below else ", none below")
             + (": on this benchmark no setting measured here is shown to help or to hurt; the nearest to a gain "
                f"is {nearest[0]}, {_diff(nearest[1])}" if not above and not below
