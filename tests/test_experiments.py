@@ -269,7 +269,8 @@ def test_where_the_ensemble_helps_gathers_every_arm_against_the_reference_and_re
     assert "| drawer | val | bag3 | 3 | ✓ / ✓ |" in part and "above 0" in part
     # the selection's winner is shown once, the dropout arm (the same weights) and the reference not at all
     assert "bag-tuned" not in part and "single-mc" not in part and "| single |" not in part
-    assert "of these 2 intervals, 1 lie above 0 (drawer val: bag3), none below" in part
+    assert "of these 2 intervals, 1 lies above 0 (drawer val: bag3), none below" in part
+    assert "about 0.1 of 2 would lie on each side by chance alone" in part  # 2.5% a side at 95%, no correction
     outcomes["drawer"]["bag3"] = outcomes["drawer"]["bag1"]
     part = study_page(tabulate(cfg, outcomes, {}))
     assert "none lies above 0, none below: on this benchmark no setting measured here is shown" in part

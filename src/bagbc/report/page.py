@@ -139,11 +139,13 @@ def _where_it_helps(cfg: dict, tasks: dict, ref: str) -> list[str]:
                             f"{q.get('steps') or r['steps']} | {len(d['seeds'][0])} | {_diff(d['paired'])} | {side} |")
     if not rows:
         return []
-    read = (f"of these {len(rows)} intervals, " + (f"{len(above)} lie above 0 ({'; '.join(above)})" if above else "none lies above 0")
+    read = (f"of these {len(rows)} intervals, " + (f"{len(above)} {'lies' if len(above) == 1 else 'lie'} above 0 ({'; '.join(above)})" if above else "none lies above 0")
             + (f", {len(below)} below ({'; '.join(below)})" if below else ", none below")
             + (": on this benchmark no setting measured here is shown to help or to hurt; the nearest to a gain "
                f"is {nearest[0]}, {_diff(nearest[1])}" if not above and not below
-               else ": the line runs between those rows and the rest"))
+               else ": the line runs between those rows and the rest")
+            + f" (with no difference anywhere, about {0.025 * len(rows):.1f} of {len(rows)} would lie on each side "
+              "by chance alone)")
     return ["## Where the ensemble helps", "",
             f"Every arm against {ref} on the same episodes (the tables below, gathered): how many members, "
             "bootstrap / F, how long they trained. Each interval is read at 95% on its own, with no correction "
