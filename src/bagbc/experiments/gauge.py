@@ -295,7 +295,7 @@ def _state_learner(cfg: GaugeConfig, env_id: str, out: Path) -> Path:
     raw = out / "demos" / f"{env_id}.h5"
     timed("collect", raw.exists(), lambda: collect(CollectConfig(
         env=env_id, episodes=cfg.demos, out=raw.parent, split="train", action_noise=cfg.action_noise,
-        procs=cfg.procs)))
+        procs=cfg.procs, max_attempts=10 * cfg.demos + 10)))  # a noised expert fails more seeds (DART on buckets)
     index = read_object(raw.with_suffix(".json"), "delete the gauge's demos folder")
     noise, n = index.get("bagbc_collect", {}).get("action_noise", 0.0), len(index.get("episodes", []))
     if noise != cfg.action_noise or n != cfg.demos:
