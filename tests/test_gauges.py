@@ -100,3 +100,26 @@ def test_a_gauge_trains_the_state_learner_evaluates_each_part_on_the_same_episod
 def test_a_gauge_refuses_bad_settings_before_it_collects(tmp_path, bad):
     r = run_cli("gauge", "door", "--out", str(tmp_path / "g"), *bad)
     assert r.returncode == 2 and "Traceback" not in r.stderr and not (tmp_path / "g" / "demos").exists(), r.stderr
+
+
+def test_a_gauge_whose_expert_fails_too_often_names_the_gauges_own_options(tmp_path, monkeypatch):
+    """Collect's advice (--max-attempts, --allow-fewer) names options the gauge lacks: the gauge gives its own."""
+    import dataclasses
+
+    import bagbc.tasks
+    from bagbc.errors import UserError
+    from bagbc.experiments.gauge import GaugeConfig, gauge
+
+    real, calls = bagbc.tasks.get_task, []
+
+    def first_seed_only(env_id):  # the expert solves the first seed it is given and fails every other
+        task = real(env_id)
+        return dataclasses.replace(task, expert=lambda env, seed: calls.append(seed) or (
+            task.expert(env, seed=seed) if len(calls) == 1 else -1))
+
+    monkeypatch.setattr(bagbc.tasks, "get_task", first_seed_only)
+    with pytest.raises(UserError, match=r"only 1 of 2 demonstrations succeeded \(30 seeds tried\).*lower "
+                                        r"--action-noise or --demos") as e:
+        gauge(GaugeConfig(task="drawer", out=tmp_path / "g", demos=2, steps=5, episodes=1, splits=["val"]))
+    assert "--max-attempts" not in str(e.value) and "--allow-fewer" not in str(e.value)
+    assert len(calls) == 30 and not (tmp_path / "g" / "demos" / "BagbcOpenDrawer-v1.h5").exists()

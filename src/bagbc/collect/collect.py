@@ -27,6 +27,16 @@ from bagbc.errors import UserError
 UNDECLARED_STEPS = 500
 
 
+class TooFewDemonstrations(UserError):
+    """The expert succeeded on fewer seeds than demonstrations were asked for, within the attempts allowed."""
+
+    def __init__(self, ok: int, asked: int, tried: int, advice: str = "raise --max-attempts, or pass --allow-fewer "
+                 "to keep them"):
+        self.ok, self.asked, self.tried = ok, asked, tried
+        super().__init__(f"only {ok} of {asked} demonstrations succeeded ({tried} seeds tried); nothing written: "
+                         f"{advice}")
+
+
 @dataclass
 class CollectConfig:
     """Collect expert demonstrations (ManiSkill3 .h5 + .json)."""
@@ -293,8 +303,7 @@ def collect(cfg: CollectConfig) -> Path:
         if ok == 0:
             raise UserError(f"no successful demonstrations for {cfg.env} in {fail} attempts; nothing written")
         if ok < cfg.episodes and not cfg.allow_fewer:
-            raise UserError(f"only {ok} of {cfg.episodes} demonstrations succeeded ({ok + fail} seeds tried); nothing "
-                            "written: raise --max-attempts, or pass --allow-fewer to keep them")
+            raise TooFewDemonstrations(ok, cfg.episodes, ok + fail)
         _merge_into_place(jobs, tmp, final_h5, {"action_noise": cfg.action_noise,
                                                 "expert_control_mode": spec.expert_control_mode})
     except BaseException:

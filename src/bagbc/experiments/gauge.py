@@ -283,7 +283,7 @@ def summary_line(task: str, c: Coach, done: dict) -> str:
 
 def _state_learner(cfg: GaugeConfig, env_id: str, out: Path) -> Path:
     """Collect, convert to privileged states and train ManiSkill3's state BC recipe, each reused."""
-    from bagbc.collect.collect import CollectConfig, collect
+    from bagbc.collect.collect import CollectConfig, TooFewDemonstrations, collect
     from bagbc.convert.convert import ConvertConfig, convert
     from bagbc.experiments.runner import Stages
     from bagbc.files import read_object
@@ -293,9 +293,13 @@ def _state_learner(cfg: GaugeConfig, env_id: str, out: Path) -> Path:
 
     timed = Stages("gauge", out / "timings.jsonl")
     raw = out / "demos" / f"{env_id}.h5"
-    timed("collect", raw.exists(), lambda: collect(CollectConfig(
-        env=env_id, episodes=cfg.demos, out=raw.parent, split="train", action_noise=cfg.action_noise,
-        procs=cfg.procs, max_attempts=10 * cfg.demos + 10)))  # a noised expert fails more seeds (DART on buckets)
+    try:
+        timed("collect", raw.exists(), lambda: collect(CollectConfig(
+            env=env_id, episodes=cfg.demos, out=raw.parent, split="train", action_noise=cfg.action_noise,
+            procs=cfg.procs, max_attempts=10 * cfg.demos + 10)))  # a noised expert fails more seeds (DART on buckets)
+    except TooFewDemonstrations as e:  # collect's own advice names options the gauge does not have
+        raise TooFewDemonstrations(e.ok, e.asked, e.tried, "the noised expert fails too many seeds: lower "
+                                   "--action-noise or --demos") from None
     index = read_object(raw.with_suffix(".json"), "delete the gauge's demos folder")
     noise, n = index.get("bagbc_collect", {}).get("action_noise", 0.0), len(index.get("episodes", []))
     if noise != cfg.action_noise or n != cfg.demos:
