@@ -298,7 +298,7 @@ def _state_learner(cfg: GaugeConfig, env_id: str, out: Path) -> Path:
             env=env_id, episodes=cfg.demos, out=raw.parent, split="train", action_noise=cfg.action_noise,
             procs=cfg.procs, max_attempts=10 * cfg.demos + 10)))  # a noised expert fails more seeds (DART on buckets)
     except TooFewDemonstrations as e:  # collect's own advice names options the gauge does not have
-        raise TooFewDemonstrations(e.ok, e.asked, e.tried, "the noised expert fails too many seeds: lower "
+        raise TooFewDemonstrations(e.ok, e.asked, e.tried, "the expert fails too many seeds: lower "
                                    "--action-noise or --demos") from None
     index = read_object(raw.with_suffix(".json"), "delete the gauge's demos folder")
     noise, n = index.get("bagbc_collect", {}).get("action_noise", 0.0), len(index.get("episodes", []))
